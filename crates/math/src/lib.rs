@@ -1,0 +1,30 @@
+//! Geometry and numerics shared by every stage: SE(3)/SO(3) Lie algebra (pose parametrisation of
+//! paper §5.1/§5.3, DESIGN §4.6), the pinhole camera and its rays (DESIGN §4.4), boxes, rigid
+//! alignment for ATE (Horn 1987), triangle meshes, trajectories and a seeded RNG (DESIGN §3).
+
+pub mod align;
+pub mod bbox;
+pub mod camera;
+pub mod error;
+pub mod lie;
+pub mod rng;
+pub mod trajectory;
+pub mod trimesh;
+
+pub use align::{align_rigid, RigidAlignment};
+pub use bbox::Aabb;
+pub use camera::PinholeCamera;
+pub use error::MathError;
+pub use lie::{hat, vee, Se3, So3, Tangent6};
+pub use rng::Rng;
+pub use trajectory::{StampedPose, Trajectory};
+pub use trimesh::{MeshDefect, TriMesh};
+
+/// Double-precision 3-vector (pose algebra and evaluation use f64, DESIGN §3).
+pub type Vec3 = nalgebra::Vector3<f64>;
+/// Double-precision 3×3 matrix.
+pub type Mat3 = nalgebra::Matrix3<f64>;
+/// Double-precision 4×4 matrix.
+pub type Mat4 = nalgebra::Matrix4<f64>;
+/// Double-precision 6×6 matrix (SE(3) adjoints and Jacobians).
+pub type Mat6 = nalgebra::Matrix6<f64>;
