@@ -1,1 +1,11 @@
-//! placeholder
+//! Input and output of everything that crosses a file boundary: RGB-D dataset readers (one file per
+//! format, DESIGN §5), trajectory files, PLY meshes, and the shared-test-data locator.
+
+pub mod dataset;
+pub mod error;
+pub mod frame;
+pub mod trajectory;
+
+pub use dataset::Dataset;
+pub use error::IoError;
+pub use frame::Frame;

@@ -1,1 +1,4 @@
-//! placeholder
+//! Meshes from fields and meshes as geometry: marching cubes with colouring (DESIGN §4.10),
+//! BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
+
+pub mod raycast;

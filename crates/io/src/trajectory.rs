@@ -1,0 +1,1 @@
+//! Trajectory files (owned by the eval helper; placeholder until it lands).
