@@ -4,8 +4,11 @@
 pub mod dataset;
 pub mod error;
 pub mod frame;
+pub mod ply;
+pub mod testdata;
 pub mod trajectory;
 
 pub use dataset::Dataset;
 pub use error::IoError;
 pub use frame::Frame;
+pub use ply::{read_ply, write_ply};
