@@ -5,3 +5,4 @@ pub mod error;
 pub mod raycast;
 
 pub use error::MeshError;
+pub use raycast::{MeshRaycaster, RayHit};
