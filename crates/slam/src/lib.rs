@@ -1,1 +1,17 @@
-//! placeholder
+//! The S3-SLAM loop (paper §5, DESIGN §4.7–§4.9, §5): configuration, tracking, keyframe selection
+//! and storage, the hierarchical ray sampler, hierarchical bundle adjustment, and the per-frame
+//! pipeline that writes a self-describing run folder.
+
+pub mod config;
+pub mod error;
+pub mod keyframe;
+pub mod mapper;
+pub mod model;
+pub mod pose_adam;
+pub mod sampler;
+pub mod tracker;
+
+pub use config::{SceneBounds, SlamConfig};
+pub use error::SlamError;
+pub use keyframe::{Keyframe, KeyframeStore, StoredRay, reprojection_overlap};
+pub use model::{PassLoss, PassMode, SceneModel};

@@ -1,0 +1,603 @@
+//! The run configuration (DESIGN §3): typed serde structs with `deny_unknown_fields`, whose
+//! defaults in code are the paper's settings (DESIGN §4, paper §5 and appendix A). Presets
+//! (`configs/*.toml`) and `--set key=value` overrides only override those defaults; the resolved
+//! config is serialisable back to TOML and is written into every run folder (DESIGN §5).
+
+use crate::SlamError;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything a run needs to know, grouped by pipeline stage.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlamConfig {
+    /// Seed of the one RNG passed down through the pipeline (DESIGN §3).
+    pub seed: u64,
+    /// Scene box and depth validity (DESIGN §4.1, §4.5).
+    pub scene: SceneConfig,
+    /// Neural field: encodings, decoders and their optimiser (DESIGN §4.2–§4.3, §4.6).
+    pub field: FieldSection,
+    /// Ray sampling, rendering and loss weights (DESIGN §4.4–§4.5).
+    pub render: RenderSection,
+    /// Pose tracking (DESIGN §4.7).
+    pub tracking: TrackingConfig,
+    /// Hierarchical bundle adjustment and the first-frame initialisation (DESIGN §4.9).
+    pub mapping: MappingConfig,
+    /// Keyframe selection and storage (DESIGN §4.8).
+    pub keyframes: KeyframeConfig,
+    /// Mesh extraction at the end of the run (DESIGN §4.10).
+    pub mesh: MeshConfig,
+    /// Which frames to process and in which mode.
+    pub run: RunConfig,
+}
+
+impl Default for SlamConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            scene: SceneConfig::default(),
+            field: FieldSection::default(),
+            render: RenderSection::default(),
+            tracking: TrackingConfig::default(),
+            mapping: MappingConfig::default(),
+            keyframes: KeyframeConfig::default(),
+            mesh: MeshConfig::default(),
+            run: RunConfig::default(),
+        }
+    }
+}
+
+/// The axis-aligned box the tri-plane covers (DESIGN §4.1).
+#[derive(Clone, Debug, PartialEq)]
+pub enum SceneBounds {
+    /// A cube centred on frame 0's back-projected points, side `max(2 × depth range, min_side_m)`.
+    Auto,
+    /// A box given in metres (world frame).
+    Fixed {
+        /// Lower corner.
+        min: [f64; 3],
+        /// Upper corner.
+        max: [f64; 3],
+    },
+}
+
+/// On-disk form of [`SceneBounds`]: the string `"auto"` or a table `{ min = [..], max = [..] }`.
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum BoundsRepr {
+    Keyword(String),
+    Box { min: [f64; 3], max: [f64; 3] },
+}
+
+impl Serialize for SceneBounds {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            SceneBounds::Auto => BoundsRepr::Keyword("auto".into()).serialize(s),
+            SceneBounds::Fixed { min, max } => BoundsRepr::Box { min: *min, max: *max }.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for SceneBounds {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        match BoundsRepr::deserialize(d) {
+            Ok(BoundsRepr::Keyword(k)) if k == "auto" => Ok(SceneBounds::Auto),
+            Ok(BoundsRepr::Keyword(k)) => Err(serde::de::Error::custom(format!(
+                "scene.bounds must be \"auto\" or {{ min = [x, y, z], max = [x, y, z] }}, got \"{k}\""
+            ))),
+            Ok(BoundsRepr::Box { min, max }) => Ok(SceneBounds::Fixed { min, max }),
+            Err(_) => Err(serde::de::Error::custom(
+                "scene.bounds must be \"auto\" or { min = [x, y, z], max = [x, y, z] } (metres)",
+            )),
+        }
+    }
+}
+
+/// Scene box and depth validity.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneConfig {
+    /// `"auto"` (default) or a fixed box.
+    pub bounds: SceneBounds,
+    /// Smallest side of the `auto` cube, metres (12 m: hashing makes a large box affordable).
+    pub min_side_m: f64,
+    /// Depths at or beyond this are invalid (DESIGN §4.5), metres.
+    pub depth_max_m: f64,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, depth_max_m: 10.0 }
+    }
+}
+
+/// Field settings, mirrored here until they can be taken from the field crate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FieldSection {
+    /// Number of resolution levels L.
+    pub levels: u32,
+    /// Features per grid vertex F.
+    pub features_per_level: u32,
+    /// log2 of the hash table size T.
+    pub log2_table_size: u32,
+    /// Coarsest resolution N_min.
+    pub base_resolution: u32,
+    /// Finest cell size, metres (N_max = box side / this).
+    pub finest_cell_m: f64,
+    /// Hidden width of both decoders.
+    pub hidden: u32,
+    /// Table initialisation half-range (uniform in ±init_scale).
+    pub init_scale: f64,
+    /// Adam learning rate of the encodings.
+    pub lr_encoding: f64,
+    /// Adam learning rate of the decoders.
+    pub lr_decoder: f64,
+    /// Adam β1.
+    pub beta1: f64,
+    /// Adam β2.
+    pub beta2: f64,
+    /// Adam ε of the tables.
+    pub eps: f64,
+}
+
+impl Default for FieldSection {
+    fn default() -> Self {
+        Self {
+            levels: 16,
+            features_per_level: 2,
+            log2_table_size: 18,
+            base_resolution: 16,
+            finest_cell_m: 0.02,
+            hidden: 32,
+            init_scale: 1e-4,
+            lr_encoding: 0.01,
+            lr_decoder: 0.01,
+            beta1: 0.9,
+            beta2: 0.99,
+            eps: 1e-15,
+        }
+    }
+}
+
+/// Rendering and loss settings, mirrored here until they can be taken from the render crate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderSection {
+    /// Samples per ray M.
+    pub n_samples: u32,
+    /// TSDF truncation tr, metres.
+    pub trunc_m: f64,
+    /// Rendering bandwidth β, metres (paper's formula: β = tr).
+    pub bandwidth_m: f64,
+    /// Near bound of the uniform samples, metres along z.
+    pub near_m: f64,
+    /// Far bound of the uniform samples, metres along z.
+    pub far_m: f64,
+    /// λ_c.
+    pub weight_color: f64,
+    /// λ_d.
+    pub weight_depth: f64,
+    /// λ_sdf.
+    pub weight_sdf: f64,
+    /// λ_fs.
+    pub weight_fs: f64,
+}
+
+impl Default for RenderSection {
+    fn default() -> Self {
+        Self {
+            n_samples: 64,
+            trunc_m: 0.1,
+            bandwidth_m: 0.1,
+            near_m: 0.0,
+            far_m: 10.0,
+            weight_color: 5.0,
+            weight_depth: 1.0,
+            weight_sdf: 10000.0,
+            weight_fs: 10.0,
+        }
+    }
+}
+
+/// Pose tracking (DESIGN §4.7).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackingConfig {
+    /// Iterations per frame (10 for Replica, TUM, 7-Scenes; 15 for ScanNet).
+    pub iters: u32,
+    /// Random pixels per iteration.
+    pub rays: u32,
+    /// Pixels excluded at every image side.
+    pub border_px: u32,
+    /// Adam learning rate of the rotation part of the se(3) increment.
+    pub lr_rot: f64,
+    /// Adam learning rate of the translation part of the se(3) increment.
+    pub lr_trans: f64,
+    /// Start from `T_{t-1}·(T_{t-2}⁻¹·T_{t-1})` (true) or from `T_{t-1}` (false).
+    pub constant_velocity: bool,
+    /// A frame's best loss above this multiple of the running mean of previous best losses is
+    /// flagged as a tracking failure.
+    pub loss_jump_factor: f64,
+    /// Weight of the newest frame in that running mean (an EMA).
+    pub loss_ema_alpha: f64,
+    /// A frame-to-frame translation above this is flagged as a trajectory jump, metres.
+    pub max_step_m: f64,
+    /// A frame-to-frame rotation above this is flagged as a trajectory jump, degrees.
+    pub max_step_deg: f64,
+    /// Frames with a smaller fraction of valid depth keep the constant-velocity pose, unmapped.
+    pub min_valid_depth_fraction: f64,
+    /// Do not map (no keyframe, no HBA) a frame flagged as a tracking failure.
+    pub skip_mapping_on_failure: bool,
+}
+
+impl Default for TrackingConfig {
+    fn default() -> Self {
+        Self {
+            iters: 10,
+            rays: 1024,
+            border_px: 20,
+            lr_rot: 0.005,
+            lr_trans: 0.005,
+            constant_velocity: true,
+            loss_jump_factor: 5.0,
+            loss_ema_alpha: 0.1,
+            max_step_m: 0.5,
+            max_step_deg: 30.0,
+            min_valid_depth_fraction: 0.01,
+            skip_mapping_on_failure: true,
+        }
+    }
+}
+
+/// Hierarchical bundle adjustment (DESIGN §4.9).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MappingConfig {
+    /// HBA iterations per tracked frame (the paper uses the tracking count).
+    pub iters: u32,
+    /// Rays per HBA iteration.
+    pub rays: u32,
+    /// Mapping iterations on the first frame before tracking starts.
+    pub first_frame_iters: u32,
+    /// Number of newest keyframes in the local window (plus the current frame).
+    pub window: u32,
+    /// Fraction of rays drawn uniformly over all keyframes' stored rays.
+    pub global_fraction: f64,
+    /// Floor ρ of the loss-weighted window shares: share_k = (1−ρ)·ℓ_k/Σℓ + ρ/|W|.
+    pub rho: f64,
+    /// Hierarchical sampling (true) or uniform keyframe sampling (false, the paper's ablation).
+    pub hba: bool,
+    /// Optimise the window keyframes' poses (the first keyframe always stays fixed).
+    pub optimize_keyframe_poses: bool,
+    /// Optimise the current frame's pose during HBA.
+    pub optimize_current_pose: bool,
+    /// Adam learning rate of pose rotations in HBA.
+    pub lr_rot: f64,
+    /// Adam learning rate of pose translations in HBA.
+    pub lr_trans: f64,
+    /// Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (an EMA).
+    pub loss_ema_alpha: f64,
+}
+
+impl Default for MappingConfig {
+    fn default() -> Self {
+        Self {
+            iters: 10,
+            rays: 2048,
+            first_frame_iters: 500,
+            window: 20,
+            global_fraction: 0.1,
+            rho: 0.1,
+            hba: true,
+            optimize_keyframe_poses: true,
+            optimize_current_pose: true,
+            lr_rot: 0.005,
+            lr_trans: 0.005,
+            loss_ema_alpha: 0.1,
+        }
+    }
+}
+
+/// Keyframe selection and storage (DESIGN §4.8).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    /// A frame whose reprojection overlap with the last keyframe is below this becomes a keyframe.
+    pub overlap_threshold: f64,
+    /// Grid step of the pixel subsample used for the overlap test, pixels.
+    pub overlap_stride_px: u32,
+    /// Fraction of each keyframe's pixels stored as rays.
+    pub ray_fraction: f64,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self { overlap_threshold: 0.8, overlap_stride_px: 8, ray_fraction: 0.05 }
+    }
+}
+
+/// Mesh extraction (DESIGN §4.10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MeshConfig {
+    /// Marching-cubes cell size, metres.
+    pub voxel_m: f64,
+}
+
+impl Default for MeshConfig {
+    fn default() -> Self {
+        Self { voxel_m: 0.02 }
+    }
+}
+
+/// Frame range and mode of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Keep every pose at ground truth and only map (issue 4's `--gt-poses`).
+    pub gt_poses: bool,
+    /// First frame index to process.
+    pub start_frame: usize,
+    /// Number of frames to process (0: to the end).
+    pub max_frames: usize,
+}
+
+impl SlamConfig {
+    /// Defaults, then the preset file (if any), then each `KEY=VALUE` override in order; unknown
+    /// keys are errors naming the file (or override) and the valid keys; the result is validated.
+    pub fn load(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig, SlamError> {
+        let mut table = toml::Table::new();
+        let defaults = default_table()?;
+        if let Some(path) = preset {
+            let source_name = path.display().to_string();
+            let text = std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?;
+            let preset_table: toml::Table = toml::from_str(&text)
+                .map_err(|e| SlamError::Config { source_name: source_name.clone(), msg: e.to_string() })?;
+            check_known_keys(&preset_table, &defaults, "", &source_name)?;
+            merge_into(&mut table, preset_table);
+        }
+        for ov in overrides {
+            let source_name = format!("--set {ov}");
+            let (key, value) = parse_override(ov, &source_name)?;
+            let single = nest(&key, value);
+            check_known_keys(&single, &defaults, "", &source_name)?;
+            merge_into(&mut table, single);
+        }
+        let cfg: SlamConfig = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
+            SlamError::Config { source_name: describe_sources(preset, overrides), msg: e.to_string() }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses a whole config from TOML text (`source_name` names it in errors) and validates it.
+    pub fn from_toml_str(text: &str, source_name: &str) -> Result<SlamConfig, SlamError> {
+        let table: toml::Table = toml::from_str(text)
+            .map_err(|e| SlamError::Config { source_name: source_name.into(), msg: e.to_string() })?;
+        check_known_keys(&table, &default_table()?, "", source_name)?;
+        let cfg: SlamConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| SlamError::Config { source_name: source_name.into(), msg: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved config as TOML (every key, so a run folder describes itself).
+    pub fn to_toml_string(&self) -> Result<String, SlamError> {
+        toml::to_string_pretty(self)
+            .map_err(|e| SlamError::Config { source_name: "resolved config".into(), msg: e.to_string() })
+    }
+
+    /// Range checks that serde cannot express.
+    pub fn validate(&self) -> Result<(), SlamError> {
+        fn bad(key: &str, value: impl std::fmt::Display, msg: &str) -> SlamError {
+            SlamError::InvalidValue { key: key.into(), value: value.to_string(), msg: msg.into() }
+        }
+        let unit = |key: &str, v: f64| -> Result<(), SlamError> {
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(bad(key, v, "must lie in [0, 1]")) }
+        };
+        let positive = |key: &str, v: f64| -> Result<(), SlamError> {
+            if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be positive and finite")) }
+        };
+        positive("scene.min_side_m", self.scene.min_side_m)?;
+        positive("scene.depth_max_m", self.scene.depth_max_m)?;
+        if let SceneBounds::Fixed { min, max } = &self.scene.bounds {
+            if !(0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i]) {
+                return Err(bad("scene.bounds", format!("{min:?}..{max:?}"), "needs finite min < max on every axis"));
+            }
+        }
+        positive("field.finest_cell_m", self.field.finest_cell_m)?;
+        positive("render.trunc_m", self.render.trunc_m)?;
+        positive("render.bandwidth_m", self.render.bandwidth_m)?;
+        if self.render.n_samples < 2 {
+            return Err(bad("render.n_samples", self.render.n_samples, "needs at least 2 samples per ray"));
+        }
+        if !(self.render.near_m >= 0.0 && self.render.far_m > self.render.near_m) {
+            return Err(bad("render.far_m", self.render.far_m, "needs 0 <= near_m < far_m"));
+        }
+        if self.tracking.rays == 0 {
+            return Err(bad("tracking.rays", 0, "must be at least 1"));
+        }
+        positive("tracking.loss_jump_factor", self.tracking.loss_jump_factor)?;
+        unit("tracking.loss_ema_alpha", self.tracking.loss_ema_alpha)?;
+        positive("tracking.max_step_m", self.tracking.max_step_m)?;
+        positive("tracking.max_step_deg", self.tracking.max_step_deg)?;
+        unit("tracking.min_valid_depth_fraction", self.tracking.min_valid_depth_fraction)?;
+        for (key, v) in [
+            ("tracking.lr_rot", self.tracking.lr_rot),
+            ("tracking.lr_trans", self.tracking.lr_trans),
+            ("mapping.lr_rot", self.mapping.lr_rot),
+            ("mapping.lr_trans", self.mapping.lr_trans),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(bad(key, v, "must be >= 0 and finite"));
+            }
+        }
+        if self.mapping.rays == 0 {
+            return Err(bad("mapping.rays", 0, "must be at least 1"));
+        }
+        if self.mapping.window == 0 {
+            return Err(bad("mapping.window", 0, "must be at least 1"));
+        }
+        unit("mapping.global_fraction", self.mapping.global_fraction)?;
+        unit("mapping.rho", self.mapping.rho)?;
+        unit("mapping.loss_ema_alpha", self.mapping.loss_ema_alpha)?;
+        unit("keyframes.overlap_threshold", self.keyframes.overlap_threshold)?;
+        if self.keyframes.overlap_stride_px == 0 {
+            return Err(bad("keyframes.overlap_stride_px", 0, "must be at least 1"));
+        }
+        if !(self.keyframes.ray_fraction > 0.0 && self.keyframes.ray_fraction <= 1.0) {
+            return Err(bad("keyframes.ray_fraction", self.keyframes.ray_fraction, "must lie in (0, 1]"));
+        }
+        positive("mesh.voxel_m", self.mesh.voxel_m)?;
+        Ok(())
+    }
+}
+
+fn describe_sources(preset: Option<&Path>, overrides: &[String]) -> String {
+    let mut parts: Vec<String> = preset.map(|p| p.display().to_string()).into_iter().collect();
+    parts.extend(overrides.iter().map(|o| format!("--set {o}")));
+    if parts.is_empty() { "default config".into() } else { parts.join(" + ") }
+}
+
+/// The defaults as a TOML table: every valid key, for the unknown-key check.
+fn default_table() -> Result<toml::Table, SlamError> {
+    toml::Table::try_from(SlamConfig::default())
+        .map_err(|e| SlamError::Config { source_name: "default config".into(), msg: e.to_string() })
+}
+
+/// Fails on the first key of `user` that `known` lacks, descending where both hold tables.
+fn check_known_keys(user: &toml::Table, known: &toml::Table, prefix: &str, source_name: &str) -> Result<(), SlamError> {
+    for (key, value) in user {
+        let dotted = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        match known.get(key) {
+            None => {
+                return Err(SlamError::UnknownKey {
+                    source_name: source_name.into(),
+                    key: dotted,
+                    known: known.keys().cloned().collect::<Vec<_>>().join(", "),
+                });
+            }
+            Some(toml::Value::Table(known_sub)) => {
+                if let toml::Value::Table(user_sub) = value {
+                    check_known_keys(user_sub, known_sub, &dotted, source_name)?;
+                }
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
+/// Recursive merge: tables merge key by key, anything else replaces.
+fn merge_into(dst: &mut toml::Table, src: toml::Table) {
+    for (key, value) in src {
+        match (dst.get_mut(&key), value) {
+            (Some(toml::Value::Table(d)), toml::Value::Table(s)) => merge_into(d, s),
+            (_, v) => {
+                let _ = dst.insert(key, v);
+            }
+        }
+    }
+}
+
+/// `a.b.c=VALUE` into its key path and a TOML value (a bare word that is not TOML is a string).
+fn parse_override(ov: &str, source_name: &str) -> Result<(Vec<String>, toml::Value), SlamError> {
+    let Some((key, raw)) = ov.split_once('=') else {
+        return Err(SlamError::Config { source_name: source_name.into(), msg: "expected KEY=VALUE".into() });
+    };
+    let path: Vec<String> = key.trim().split('.').map(|s| s.trim().to_string()).collect();
+    if path.iter().any(|p| p.is_empty()) {
+        return Err(SlamError::Config { source_name: source_name.into(), msg: format!("bad key `{key}`") });
+    }
+    let raw = raw.trim();
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.into()),
+    };
+    Ok((path, value))
+}
+
+/// A one-entry nested table for key path `path`.
+fn nest(path: &[String], value: toml::Value) -> toml::Table {
+    let mut value = value;
+    for key in path.iter().skip(1).rev() {
+        let mut t = toml::Table::new();
+        let _ = t.insert(key.clone(), value);
+        value = toml::Value::Table(t);
+    }
+    let mut root = toml::Table::new();
+    if let Some(first) = path.first() {
+        let _ = root.insert(first.clone(), value);
+    }
+    root
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_settings() {
+        let c = SlamConfig::default();
+        assert_eq!(c.render.trunc_m, 0.1);
+        assert_eq!(c.render.n_samples, 64);
+        assert_eq!((c.tracking.rays, c.tracking.iters, c.tracking.border_px), (1024, 10, 20));
+        assert_eq!((c.mapping.rays, c.mapping.window, c.mapping.first_frame_iters), (2048, 20, 500));
+        assert_eq!((c.mapping.global_fraction, c.mapping.rho), (0.1, 0.1));
+        assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
+        assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
+        assert_eq!(c.scene.bounds, SceneBounds::Auto);
+        assert_eq!((c.scene.min_side_m, c.scene.depth_max_m), (12.0, 10.0));
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_toml() {
+        let mut c = SlamConfig::default();
+        c.scene.bounds = SceneBounds::Fixed { min: [-1.0, -2.0, -3.0], max: [1.0, 2.0, 3.5] };
+        c.seed = 7;
+        let text = c.to_toml_string().unwrap();
+        let back = SlamConfig::from_toml_str(&text, "round trip").unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn overrides_apply_in_order_and_parse_types() {
+        let ov = [
+            "tracking.iters=15".to_string(),
+            "mapping.hba=false".into(),
+            "render.trunc_m=0.05".into(),
+            "tracking.iters=12".into(),
+            "scene.bounds={ min = [0, 0, 0], max = [1, 2, 3] }".into(),
+            "scene.min_side_m=8".into(),
+        ];
+        let c = SlamConfig::load(None, &ov).unwrap();
+        assert_eq!(c.tracking.iters, 12);
+        assert!(!c.mapping.hba);
+        assert_eq!(c.render.trunc_m, 0.05);
+        assert_eq!(c.scene.min_side_m, 8.0);
+        assert_eq!(c.scene.bounds, SceneBounds::Fixed { min: [0.0; 3], max: [1.0, 2.0, 3.0] });
+        let auto = SlamConfig::load(None, &["scene.bounds=auto".to_string()]).unwrap();
+        assert_eq!(auto.scene.bounds, SceneBounds::Auto);
+    }
+
+    #[test]
+    fn unknown_override_key_is_named() {
+        let err = SlamConfig::load(None, &["tracking.iterz=3".to_string()]).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("tracking.iterz") && msg.contains("iters"), "{msg}");
+        let err = SlamConfig::load(None, &["trackin.iters=3".to_string()]).unwrap_err();
+        assert!(err.to_string().contains("trackin"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_are_rejected() {
+        for ov in ["mapping.rho=1.5", "tracking.rays=0", "scene.bounds=cube", "render.trunc_m=-1", "noequals"] {
+            assert!(SlamConfig::load(None, &[ov.to_string()]).is_err(), "{ov} accepted");
+        }
+        let err = SlamConfig::load(None, &["tracking.iters=\"ten\"".to_string()]).unwrap_err();
+        assert!(err.to_string().contains("--set tracking.iters"), "{err}");
+    }
+}

@@ -1,0 +1,289 @@
+//! Keyframe selection by reprojection overlap and the keyframe store (paper §5.2, DESIGN §4.8):
+//! u_ref = K·T_ref⁻¹·T_cur·K⁻¹·u_cur on a grid subsample of the current frame's valid pixels; a frame
+//! whose in-image, in-front fraction is below the threshold becomes a keyframe, and stores its pose,
+//! its best tracking loss, a running loss ℓ_k and a seeded random fraction of its pixels as rays.
+
+use crate::SlamError;
+use s3slam_io::Frame;
+use s3slam_io::frame::is_valid_depth;
+use s3slam_math::{PinholeCamera, Rng, Se3};
+
+/// Fraction of the valid pixels on a `stride_px` grid of the current frame that, back-projected with
+/// `world_from_cur` and projected into the reference camera `world_from_ref`, land inside the image
+/// in front of the camera. `None` when the subsample holds no valid depth.
+pub fn reprojection_overlap(
+    cam: &PinholeCamera,
+    depth_m: &[f32],
+    world_from_cur: &Se3,
+    world_from_ref: &Se3,
+    stride_px: u32,
+    depth_max_m: f32,
+) -> Option<f64> {
+    let ref_from_cur = world_from_ref.inverse() * *world_from_cur;
+    let stride = stride_px.max(1) as usize;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let (mut valid, mut inside) = (0usize, 0usize);
+    // Offset by half a stride so the grid is centred in the image.
+    for row in (stride / 2..h).step_by(stride) {
+        for col in (stride / 2..w).step_by(stride) {
+            let d = depth_m[row * w + col];
+            if !is_valid_depth(d, depth_max_m) {
+                continue;
+            }
+            valid += 1;
+            let p_cur = cam.backproject(col as f64, row as f64, d as f64);
+            let p_ref = ref_from_cur.transform_point(&p_cur);
+            if let Some((u, v)) = cam.project(&p_ref) {
+                if cam.contains(u, v) {
+                    inside += 1;
+                }
+            }
+        }
+    }
+    (valid > 0).then(|| inside as f64 / valid as f64)
+}
+
+/// One stored pixel of a keyframe: where it is and what the sensor saw there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StoredRay {
+    /// Pixel column (u of the pixel centre).
+    pub col: u16,
+    /// Pixel row (v of the pixel centre).
+    pub row: u16,
+    /// Observed colour.
+    pub rgb: [u8; 3],
+    /// Observed depth along z in metres; 0 when invalid (the ray then only gets the colour loss).
+    pub depth_m: f32,
+}
+
+/// A keyframe: pose, losses and its stored rays.
+#[derive(Clone, Debug)]
+pub struct Keyframe {
+    /// Index of the frame in the input stream.
+    pub frame_index: usize,
+    /// Timestamp of the frame, seconds.
+    pub timestamp: f64,
+    /// Current pose estimate (refined by HBA).
+    pub world_from_cam: Se3,
+    /// Best tracking loss of the frame.
+    pub best_loss: f64,
+    /// Running per-ray loss ℓ_k in HBA (EMA, started from `best_loss`).
+    pub loss_ema: f64,
+    /// The stored pixels (a seeded random fraction of the image).
+    pub rays: Vec<StoredRay>,
+}
+
+/// All keyframes, oldest first, with prefix sums of their ray counts for global sampling.
+#[derive(Clone, Debug, Default)]
+pub struct KeyframeStore {
+    keyframes: Vec<Keyframe>,
+    /// `ray_prefix[k]` = rays stored by keyframes before k; one entry more than keyframes.
+    ray_prefix: Vec<usize>,
+    /// Reused index buffer for the partial shuffle that picks pixels.
+    pick_scratch: Vec<u32>,
+}
+
+impl KeyframeStore {
+    /// An empty store.
+    pub fn new() -> Self {
+        Self { keyframes: Vec::new(), ray_prefix: vec![0], pick_scratch: Vec::new() }
+    }
+
+    /// Number of keyframes.
+    pub fn len(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    /// True when there is no keyframe.
+    pub fn is_empty(&self) -> bool {
+        self.keyframes.is_empty()
+    }
+
+    /// The keyframes, oldest first.
+    pub fn keyframes(&self) -> &[Keyframe] {
+        &self.keyframes
+    }
+
+    /// Mutable access (poses and running losses are updated by HBA).
+    pub fn keyframes_mut(&mut self) -> &mut [Keyframe] {
+        &mut self.keyframes
+    }
+
+    /// The newest keyframe.
+    pub fn last(&self) -> Option<&Keyframe> {
+        self.keyframes.last()
+    }
+
+    /// Total stored rays over all keyframes.
+    pub fn total_rays(&self) -> usize {
+        self.ray_prefix.last().copied().unwrap_or(0)
+    }
+
+    /// Global ray index `g` (0 ≤ g < total_rays) to (keyframe, ray within it).
+    pub fn locate(&self, g: usize) -> (usize, usize) {
+        // Last prefix ≤ g; keyframes with no rays are skipped because their prefix repeats.
+        let k = self.ray_prefix.partition_point(|&p| p <= g).saturating_sub(1);
+        (k, g - self.ray_prefix[k])
+    }
+
+    /// Bytes held by the store: the stored rays plus the per-keyframe records.
+    pub fn memory_bytes(&self) -> usize {
+        let rays: usize = self.keyframes.iter().map(|k| k.rays.capacity() * size_of::<StoredRay>()).sum();
+        rays + self.keyframes.capacity() * size_of::<Keyframe>()
+            + self.ray_prefix.capacity() * size_of::<usize>()
+            + self.pick_scratch.capacity() * size_of::<u32>()
+    }
+
+    /// Makes `frame` a keyframe at `world_from_cam`, storing `round(ray_fraction × pixels)` (at least
+    /// one) distinct pixels drawn with `rng`. Returns the new keyframe's index.
+    pub fn add(
+        &mut self,
+        frame: &Frame,
+        world_from_cam: Se3,
+        best_loss: f64,
+        ray_fraction: f64,
+        rng: &mut Rng,
+    ) -> Result<usize, SlamError> {
+        if frame.width > u16::MAX as u32 + 1 || frame.height > u16::MAX as u32 + 1 {
+            return Err(SlamError::BadSequence {
+                dataset: format!("frame {}", frame.index),
+                msg: format!("image {}x{} is too large to store as keyframe rays", frame.width, frame.height),
+            });
+        }
+        let n_pixels = frame.width as usize * frame.height as usize;
+        let n_keep = ((ray_fraction * n_pixels as f64).round() as usize).clamp(1, n_pixels.max(1));
+        // Partial Fisher–Yates: the first n_keep entries become a uniform random subset.
+        self.pick_scratch.clear();
+        self.pick_scratch.extend(0..n_pixels as u32);
+        for i in 0..n_keep {
+            let j = i + rng.below(n_pixels - i);
+            self.pick_scratch.swap(i, j);
+        }
+        let picked = &mut self.pick_scratch[..n_keep];
+        picked.sort_unstable(); // row-major order: friendlier to caches, and order-independent
+        let width = frame.width as usize;
+        let rays: Vec<StoredRay> = picked
+            .iter()
+            .map(|&p| {
+                let p = p as usize;
+                StoredRay {
+                    col: (p % width) as u16,
+                    row: (p / width) as u16,
+                    rgb: frame.rgb[p],
+                    depth_m: frame.depth_m[p],
+                }
+            })
+            .collect();
+        let total = self.total_rays() + rays.len();
+        self.keyframes.push(Keyframe {
+            frame_index: frame.index,
+            timestamp: frame.timestamp,
+            world_from_cam,
+            best_loss,
+            loss_ema: best_loss,
+            rays,
+        });
+        self.ray_prefix.push(total);
+        Ok(self.keyframes.len() - 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::{So3, Vec3};
+
+    fn cam() -> PinholeCamera {
+        PinholeCamera::new(64, 48, 50.0, 50.0, 31.5, 23.5).unwrap()
+    }
+
+    fn flat_depth(d: f32) -> Vec<f32> {
+        vec![d; 64 * 48]
+    }
+
+    #[test]
+    fn identical_poses_overlap_fully() {
+        let pose = Se3::new(So3::exp(&Vec3::new(0.1, -0.2, 0.3)), Vec3::new(1.0, 2.0, 3.0));
+        let o = reprojection_overlap(&cam(), &flat_depth(2.0), &pose, &pose, 4, 10.0).unwrap();
+        assert_eq!(o, 1.0);
+    }
+
+    #[test]
+    fn large_rotation_drops_overlap() {
+        // A 90° yaw turns the reference camera away from the whole current view.
+        let cur = Se3::identity();
+        let r = Se3::new(So3::exp(&Vec3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0)), Vec3::zeros());
+        let o = reprojection_overlap(&cam(), &flat_depth(2.0), &cur, &r, 4, 10.0).unwrap();
+        assert!(o < 0.8, "{o}");
+        assert_eq!(o, 0.0);
+    }
+
+    #[test]
+    fn sideways_shift_overlap_matches_hand_count() {
+        // Plane at 2 m; shifting the reference camera by x = 0.64 m moves every point by
+        // fx·0.64/2 = 16 px to the left in the reference image, so columns u < 16 − 0.5 fall out.
+        // Grid columns 2, 6, …, 62 (16 of them): those with u − 16 ≥ −0.5, i.e. u ≥ 18, stay: 12 of 16.
+        let cur = Se3::identity();
+        let r = Se3::new(So3::identity(), Vec3::new(0.64, 0.0, 0.0));
+        let o = reprojection_overlap(&cam(), &flat_depth(2.0), &cur, &r, 4, 10.0).unwrap();
+        assert!((o - 12.0 / 16.0).abs() < 1e-12, "{o}");
+    }
+
+    #[test]
+    fn invalid_depth_gives_none() {
+        let pose = Se3::identity();
+        assert!(reprojection_overlap(&cam(), &flat_depth(0.0), &pose, &pose, 4, 10.0).is_none());
+        assert!(reprojection_overlap(&cam(), &flat_depth(12.0), &pose, &pose, 4, 10.0).is_none());
+    }
+
+    fn frame(index: usize) -> Frame {
+        let (w, h) = (20u32, 10u32);
+        let n = (w * h) as usize;
+        Frame {
+            index,
+            timestamp: index as f64 * 0.1,
+            width: w,
+            height: h,
+            rgb: (0..n).map(|i| [i as u8, 0, 0]).collect(),
+            depth_m: (0..n).map(|i| i as f32 * 0.01).collect(),
+            world_from_cam_gt: None,
+        }
+    }
+
+    #[test]
+    fn store_keeps_distinct_pixels_and_locates_global_indices() {
+        let mut store = KeyframeStore::new();
+        let mut rng = Rng::new(3);
+        store.add(&frame(0), Se3::identity(), 1.0, 0.1, &mut rng).unwrap();
+        store.add(&frame(5), Se3::identity(), 2.0, 0.05, &mut rng).unwrap();
+        assert_eq!(store.keyframes()[0].rays.len(), 20);
+        assert_eq!(store.keyframes()[1].rays.len(), 10);
+        assert_eq!(store.total_rays(), 30);
+        let kf = &store.keyframes()[0];
+        let mut pix: Vec<_> = kf.rays.iter().map(|r| (r.row, r.col)).collect();
+        pix.dedup();
+        assert_eq!(pix.len(), 20, "pixels are distinct");
+        for r in &kf.rays {
+            let p = r.row as usize * 20 + r.col as usize;
+            assert_eq!(r.rgb[0], p as u8);
+            assert_eq!(r.depth_m, p as f32 * 0.01);
+        }
+        assert_eq!(store.locate(0), (0, 0));
+        assert_eq!(store.locate(19), (0, 19));
+        assert_eq!(store.locate(20), (1, 0));
+        assert_eq!(store.locate(29), (1, 9));
+        assert_eq!(store.keyframes()[1].loss_ema, 2.0);
+        assert!(store.memory_bytes() >= 30 * size_of::<StoredRay>());
+    }
+
+    #[test]
+    fn store_is_deterministic_per_seed() {
+        let pick = |seed| {
+            let mut s = KeyframeStore::new();
+            s.add(&frame(0), Se3::identity(), 1.0, 0.2, &mut Rng::new(seed)).unwrap();
+            s.keyframes()[0].rays.clone()
+        };
+        assert_eq!(pick(1), pick(1));
+        assert_ne!(pick(1), pick(2));
+    }
+}

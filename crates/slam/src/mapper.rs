@@ -1,0 +1,318 @@
+//! Mapping by hierarchical bundle adjustment (paper §5.3, DESIGN §4.9): per iteration one batch
+//! from the hierarchical sampler, one mapping pass (field and pose gradients), an Adam step on the
+//! field and on the optimised poses — the window keyframes (never the first keyframe: the gauge)
+//! and the current frame. Each keyframe's running loss ℓ_k is an EMA of its rays' mean loss.
+//! With every pose frozen this is mapping with known poses (issue 4, `--gt-poses`).
+
+use crate::SlamError;
+use crate::keyframe::KeyframeStore;
+use crate::model::{PassLoss, PassMode, SceneModel};
+use crate::pose_adam::{PoseAdam, PoseAdamParams};
+use crate::sampler::{MappingPlan, MappingSampler, RayBatchBuf};
+use s3slam_io::Frame;
+use s3slam_math::{Rng, Se3, Tangent6};
+
+/// Settings of one frame's mapping.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapParams {
+    /// Iterations.
+    pub iters: u32,
+    /// Batch composition.
+    pub plan: MappingPlan,
+    /// Number of newest keyframes in the window.
+    pub window: usize,
+    /// Optimise the window keyframes' poses (except keyframe 0).
+    pub optimize_keyframe_poses: bool,
+    /// Optimise the current frame's pose.
+    pub optimize_current_pose: bool,
+    /// Pose Adam settings.
+    pub adam: PoseAdamParams,
+    /// EMA weight of the newest mean per-ray loss in ℓ_k.
+    pub loss_ema_alpha: f64,
+}
+
+/// The current frame as the mapper sees it.
+pub struct CurrentFrame<'a> {
+    /// The frame (its rays come from the whole image).
+    pub frame: &'a Frame,
+    /// Its pose; updated in place when optimised.
+    pub world_from_cam: &'a mut Se3,
+    /// Its loss for the window shares (the best tracking loss), updated as an EMA like ℓ_k.
+    pub loss: f64,
+    /// Its keyframe index if it has just become a keyframe.
+    pub keyframe: Option<usize>,
+}
+
+/// Statistics of one frame's mapping.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MapStats {
+    /// Loss of the first iteration.
+    pub first_loss: PassLoss,
+    /// Loss of the last iteration.
+    pub last_loss: PassLoss,
+    /// Iterations whose loss was not finite (their steps were skipped).
+    pub skipped_iters: u32,
+}
+
+/// Reusable buffers of the mapping loop.
+#[derive(Debug, Default)]
+pub struct Mapper {
+    sampler: MappingSampler,
+    batch: RayBatchBuf,
+    poses: Vec<Se3>,
+    grads: Vec<Tangent6>,
+    opts: Vec<Option<PoseAdam>>,
+    ray_loss: Vec<f32>,
+    slot_loss_sum: Vec<f64>,
+    slot_rays: Vec<u32>,
+    window: Vec<usize>,
+}
+
+impl Mapper {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Rays per window member in the last batch (for diagnostics).
+    pub fn last_counts(&self) -> &[usize] {
+        self.sampler.last_counts()
+    }
+
+    /// Runs `p.iters` mapping iterations for `current` against the keyframes in `store`.
+    pub fn map_frame(
+        &mut self,
+        model: &mut dyn SceneModel,
+        store: &mut KeyframeStore,
+        current: CurrentFrame<'_>,
+        p: &MapParams,
+        rng: &mut Rng,
+    ) -> Result<MapStats, SlamError> {
+        let n_kf = store.len();
+        // Slots: one per keyframe, plus one for the current frame unless it is itself a keyframe.
+        let current_slot = current.keyframe.unwrap_or(n_kf);
+        let n_slots = n_kf + usize::from(current.keyframe.is_none());
+        self.poses.clear();
+        self.poses.extend(store.keyframes().iter().map(|k| k.world_from_cam));
+        if current.keyframe.is_none() {
+            self.poses.push(*current.world_from_cam);
+        } else {
+            self.poses[current_slot] = *current.world_from_cam;
+        }
+        // The window: newest keyframes other than the current frame; in the ablation, all of them.
+        self.window.clear();
+        let candidates = (0..n_kf).rev().filter(|&k| Some(k) != current.keyframe);
+        if p.plan.hba {
+            self.window.extend(candidates.take(p.window));
+        } else {
+            self.window.extend(candidates);
+        }
+        self.window.reverse();
+        // Which poses move: the window keyframes (by recency even in the ablation) and the current.
+        self.opts.clear();
+        self.opts.resize(n_slots, None);
+        if p.optimize_keyframe_poses {
+            let newest = (0..n_kf).rev().filter(|&k| Some(k) != current.keyframe).take(p.window);
+            for k in newest.filter(|&k| k != 0) {
+                self.opts[k] = Some(PoseAdam::new(self.poses[k]));
+            }
+        }
+        if p.optimize_current_pose && current_slot != 0 {
+            self.opts[current_slot] = Some(PoseAdam::new(self.poses[current_slot]));
+        }
+
+        let mut stats = MapStats::default();
+        let mut current_loss = current.loss;
+        self.grads.resize(n_slots, Tangent6::zeros());
+        self.slot_loss_sum.resize(n_slots, 0.0);
+        self.slot_rays.resize(n_slots, 0);
+        for it in 0..p.iters {
+            self.sampler.sample(
+                &p.plan,
+                store,
+                &self.window,
+                Some((current.frame, current_loss)),
+                current_slot as u32,
+                rng,
+                &mut self.batch,
+            );
+            self.ray_loss.resize(self.batch.len(), 0.0);
+            self.grads.fill(Tangent6::zeros());
+            let loss = model.forward_backward(&self.batch, &self.poses, PassMode::Mapping, &mut self.grads, &mut self.ray_loss)?;
+            if it == 0 {
+                stats.first_loss = loss;
+            }
+            stats.last_loss = loss;
+            if !loss.total.is_finite() {
+                stats.skipped_iters += 1;
+                continue;
+            }
+            model.step_field()?;
+            for (slot, opt) in self.opts.iter_mut().enumerate() {
+                if let Some(opt) = opt {
+                    let _ = opt.step(&self.grads[slot], &p.adam);
+                    self.poses[slot] = opt.pose();
+                }
+            }
+            // Running losses: mean loss of each slot's rays in this batch.
+            self.slot_loss_sum.fill(0.0);
+            self.slot_rays.fill(0);
+            for (&slot, &l) in self.batch.pose_slot.iter().zip(&self.ray_loss) {
+                if l.is_finite() {
+                    self.slot_loss_sum[slot as usize] += l as f64;
+                    self.slot_rays[slot as usize] += 1;
+                }
+            }
+            let a = p.loss_ema_alpha;
+            for (k, kf) in store.keyframes_mut().iter_mut().enumerate() {
+                if self.slot_rays[k] > 0 && k != current_slot {
+                    kf.loss_ema = (1.0 - a) * kf.loss_ema + a * self.slot_loss_sum[k] / self.slot_rays[k] as f64;
+                }
+            }
+            if self.slot_rays[current_slot] > 0 {
+                let mean = self.slot_loss_sum[current_slot] / self.slot_rays[current_slot] as f64;
+                current_loss = if current_loss.is_finite() { (1.0 - a) * current_loss + a * mean } else { mean };
+            }
+        }
+        // Write the optimised poses back.
+        for (k, kf) in store.keyframes_mut().iter_mut().enumerate() {
+            if self.opts[k].is_some() {
+                kf.world_from_cam = self.poses[k];
+            }
+        }
+        *current.world_from_cam = self.poses[current_slot];
+        if let Some(k) = current.keyframe {
+            store.keyframes_mut()[k].loss_ema = current_loss;
+        }
+        Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::{Aabb, So3, TriMesh, Vec3};
+    use std::path::Path;
+
+    /// Every slot's loss is ½‖log(T_target⁻¹·T_s)‖² (the same target for all): checks which poses
+    /// the mapper moves, that field steps happen, and that ray losses reach ℓ_k.
+    struct SharedWell {
+        target: Se3,
+        field_steps: u32,
+        slots_seen: Vec<usize>,
+    }
+
+    fn well(t: &Se3, target: &Se3) -> f64 {
+        0.5 * (target.inverse() * *t).log().norm_squared()
+    }
+
+    impl SceneModel for SharedWell {
+        fn forward_backward(
+            &mut self,
+            rays: &RayBatchBuf,
+            poses: &[Se3],
+            mode: PassMode,
+            grads: &mut [Tangent6],
+            ray_loss: &mut [f32],
+        ) -> Result<PassLoss, SlamError> {
+            assert_eq!(mode, PassMode::Mapping);
+            self.slots_seen.resize(poses.len(), 0);
+            for (i, &s) in rays.pose_slot.iter().enumerate() {
+                self.slots_seen[s as usize] += 1;
+                ray_loss[i] = 1.0 + s as f32; // slot-dependent so the EMAs can be checked
+            }
+            let h = 1e-6;
+            for (s, pose) in poses.iter().enumerate() {
+                for i in 0..6 {
+                    let mut d = Tangent6::zeros();
+                    d[i] = h;
+                    grads[s][i] = (well(&(*pose * Se3::exp(&d)), &self.target)
+                        - well(&(*pose * Se3::exp(&-d)), &self.target))
+                        / (2.0 * h);
+                }
+            }
+            Ok(PassLoss { total: 1.0, ..PassLoss::default() })
+        }
+        fn step_field(&mut self) -> Result<(), SlamError> {
+            self.field_steps += 1;
+            Ok(())
+        }
+        fn param_count(&self) -> usize {
+            0
+        }
+        fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
+            Ok(())
+        }
+        fn extract_mesh(&self, _: &Aabb, _: f64, _: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError> {
+            Ok(TriMesh::default())
+        }
+    }
+
+    fn frame(index: usize) -> Frame {
+        Frame {
+            index,
+            timestamp: index as f64,
+            width: 32,
+            height: 24,
+            rgb: vec![[10, 20, 30]; 32 * 24],
+            depth_m: vec![1.0; 32 * 24],
+            world_from_cam_gt: None,
+        }
+    }
+
+    fn params(window: usize, hba: bool) -> MapParams {
+        MapParams {
+            iters: 5,
+            plan: MappingPlan { n_rays: 256, global_fraction: 0.1, rho: 0.1, hba },
+            window,
+            optimize_keyframe_poses: true,
+            optimize_current_pose: true,
+            adam: PoseAdamParams::new(0.01, 0.01),
+            loss_ema_alpha: 0.5,
+        }
+    }
+
+    #[test]
+    fn window_poses_move_gauge_and_old_keyframes_stay() {
+        let mut store = KeyframeStore::new();
+        let mut rng = Rng::new(1);
+        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
+        for i in 0..5 {
+            store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
+        }
+        let mut model = SharedWell { target: Se3::identity(), field_steps: 0, slots_seen: vec![] };
+        let mut pose = off;
+        let cur = frame(9);
+        let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
+        Mapper::new().map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        assert_eq!(model.field_steps, 5);
+        let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
+        // Window = keyframes 3 and 4; keyframe 0 is the gauge; 1 and 2 are outside the window.
+        assert_eq!(moved, vec![false, false, false, true, true]);
+        assert!(pose.translation.x < 0.1, "current pose optimised towards the target");
+        // ℓ_k of the window keyframes moved towards their ray loss 1 + k with α = 0.5.
+        assert!(store.keyframes()[4].loss_ema > 2.0 && store.keyframes()[4].loss_ema < 5.0);
+        assert!(model.slots_seen[5] > 0, "current frame slot sampled");
+    }
+
+    #[test]
+    fn frozen_poses_for_known_pose_mapping() {
+        let mut store = KeyframeStore::new();
+        let mut rng = Rng::new(2);
+        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
+        for i in 0..3 {
+            store.add(&frame(i), off, 1.0, 0.05, &mut rng).unwrap();
+        }
+        let mut model = SharedWell { target: Se3::identity(), field_steps: 0, slots_seen: vec![] };
+        let mut pose = off;
+        let cur = frame(2);
+        let mut p = params(20, true);
+        p.optimize_current_pose = false;
+        p.optimize_keyframe_poses = false;
+        let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 1.0, keyframe: Some(2) };
+        Mapper::new().map_frame(&mut model, &mut store, current, &p, &mut rng).unwrap();
+        assert!(store.keyframes().iter().all(|k| k.world_from_cam == off));
+        assert_eq!(pose, off);
+        assert_eq!(model.slots_seen.len(), 3, "a keyframe current frame reuses its keyframe slot");
+    }
+}

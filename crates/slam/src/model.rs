@@ -1,0 +1,68 @@
+//! The scene model as the pipeline sees it (DESIGN §1): one fused render/loss pass over a ray batch
+//! that serves tracking (pose gradients only, field frozen) and mapping (field and pose gradients),
+//! an optimiser step on the field, and the outputs of a run (checkpoint, mesh). The tracker and
+//! the HBA mapper are written against this trait, so their logic is tested with small analytic
+//! models and the neural field plugs in behind it.
+
+use crate::SlamError;
+use crate::sampler::RayBatchBuf;
+use s3slam_math::{Aabb, Se3, Tangent6, TriMesh};
+use std::path::Path;
+
+/// Which gradients a pass computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PassMode {
+    /// Pose gradients only; the field is frozen and gets no gradients (the fast path).
+    Tracking,
+    /// Field gradients (accumulated until [`SceneModel::step_field`]) and pose gradients.
+    Mapping,
+}
+
+/// The loss of one pass (DESIGN §4.5), total and per term, already weighted by the λs.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PassLoss {
+    /// L = λ_c·L_c + λ_d·L_d + λ_sdf·L_sdf + λ_fs·L_fs.
+    pub total: f64,
+    /// λ_c·L_c.
+    pub color: f64,
+    /// λ_d·L_d.
+    pub depth: f64,
+    /// λ_sdf·L_sdf.
+    pub sdf: f64,
+    /// λ_fs·L_fs.
+    pub free_space: f64,
+}
+
+/// What the pipeline needs from the field + renderer.
+pub trait SceneModel {
+    /// One forward/backward over `rays`; ray i is seen from `world_from_cam[rays.pose_slot[i]]`.
+    /// Writes ∂L/∂δ_s for a right increment `T_s·exp(δ_s)` of every slot into `pose_grads`
+    /// (`pose_grads.len() == world_from_cam.len()`), and each ray's own loss contribution into
+    /// `ray_loss` (`ray_loss.len() == rays.len()`), used for the keyframes' running losses.
+    fn forward_backward(
+        &mut self,
+        rays: &RayBatchBuf,
+        world_from_cam: &[Se3],
+        mode: PassMode,
+        pose_grads: &mut [Tangent6],
+        ray_loss: &mut [f32],
+    ) -> Result<PassLoss, SlamError>;
+
+    /// Applies the field gradients accumulated since the last step (Adam) and clears them.
+    fn step_field(&mut self) -> Result<(), SlamError>;
+
+    /// Number of trainable parameters.
+    fn param_count(&self) -> usize;
+
+    /// Bytes of the trainable parameters (f32).
+    fn param_bytes(&self) -> usize {
+        self.param_count() * size_of::<f32>()
+    }
+
+    /// Writes a checkpoint that can resume the run or be meshed and rendered later.
+    fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError>;
+
+    /// Marching cubes over `bounds` at `voxel_m`, visiting only cells for which `observed(p_world)`
+    /// holds; vertex colours from the colour decoder.
+    fn extract_mesh(&self, bounds: &Aabb, voxel_m: f64, observed: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError>;
+}

@@ -1,0 +1,155 @@
+//! Adam on a pose's right se(3) increment (DESIGN §4.6): T = T₀·exp(ξ), with separate learning rates
+//! for the translation part ρ and the rotation part φ, re-anchored (T₀ ← T, ξ ← 0) after each frame.
+//!
+//! The renderer returns g = ∂L/∂δ for a right perturbation of the pose it was given,
+//! T·exp(δ). Since T₀·exp(ξ + dξ) ≈ T₀·exp(ξ)·exp(Jr(ξ)·dξ), the gradient in ξ is Jr(ξ)ᵀ·g.
+
+use s3slam_math::{Se3, Tangent6};
+
+/// Adam hyper-parameters for a pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseAdamParams {
+    /// Learning rate of the translation components.
+    pub lr_trans: f64,
+    /// Learning rate of the rotation components.
+    pub lr_rot: f64,
+    /// First-moment decay.
+    pub beta1: f64,
+    /// Second-moment decay.
+    pub beta2: f64,
+    /// Denominator guard.
+    pub eps: f64,
+}
+
+impl PoseAdamParams {
+    /// The paper's settings (DESIGN §4.6) with the given learning rates.
+    pub fn new(lr_trans: f64, lr_rot: f64) -> Self {
+        Self { lr_trans, lr_rot, beta1: 0.9, beta2: 0.99, eps: 1e-8 }
+    }
+}
+
+/// The optimisation state of one pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PoseAdam {
+    anchor: Se3,
+    xi: Tangent6,
+    m: Tangent6,
+    v: Tangent6,
+    steps: u32,
+}
+
+impl PoseAdam {
+    /// Starts at `anchor` with ξ = 0 and fresh moments.
+    pub fn new(anchor: Se3) -> Self {
+        Self { anchor, xi: Tangent6::zeros(), m: Tangent6::zeros(), v: Tangent6::zeros(), steps: 0 }
+    }
+
+    /// The current pose T₀·exp(ξ).
+    pub fn pose(&self) -> Se3 {
+        self.anchor * Se3::exp(&self.xi)
+    }
+
+    /// The current increment ξ.
+    pub fn xi(&self) -> &Tangent6 {
+        &self.xi
+    }
+
+    /// One Adam step from `grad_right` = ∂L/∂δ at T·exp(δ), δ = 0. Non-finite gradients are ignored
+    /// (the step is skipped) so one bad batch cannot poison the pose; returns false then.
+    pub fn step(&mut self, grad_right: &Tangent6, p: &PoseAdamParams) -> bool {
+        if !grad_right.iter().all(|g| g.is_finite()) {
+            return false;
+        }
+        let g = Se3::right_jacobian(&self.xi).transpose() * grad_right;
+        self.steps += 1;
+        let t = self.steps as i32;
+        let bc1 = 1.0 - p.beta1.powi(t);
+        let bc2 = 1.0 - p.beta2.powi(t);
+        for i in 0..6 {
+            self.m[i] = p.beta1 * self.m[i] + (1.0 - p.beta1) * g[i];
+            self.v[i] = p.beta2 * self.v[i] + (1.0 - p.beta2) * g[i] * g[i];
+            let lr = if i < 3 { p.lr_trans } else { p.lr_rot };
+            let m_hat = self.m[i] / bc1;
+            let v_hat = self.v[i] / bc2;
+            self.xi[i] -= lr * m_hat / (v_hat.sqrt() + p.eps);
+        }
+        true
+    }
+
+    /// Sets the increment directly (used to restore the best pose seen).
+    pub fn set_pose(&mut self, pose: Se3) {
+        self.anchor = pose;
+        self.xi = Tangent6::zeros();
+    }
+
+    /// Folds ξ into the anchor and resets the moments (after a frame's optimisation).
+    pub fn reanchor(&mut self) {
+        *self = Self::new(self.pose());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::{So3, Vec3};
+
+    /// L(T) = ½‖log(T_target⁻¹·T)‖², whose right-perturbation gradient at T is
+    /// Jr(e)⁻ᵀ·e ≈ e for small e = log(T_target⁻¹·T); we use the finite difference for exactness.
+    fn loss(t: &Se3, target: &Se3) -> f64 {
+        0.5 * (target.inverse() * *t).log().norm_squared()
+    }
+
+    fn grad_right_fd(t: &Se3, target: &Se3) -> Tangent6 {
+        let h = 1e-6;
+        let mut g = Tangent6::zeros();
+        for i in 0..6 {
+            let mut d = Tangent6::zeros();
+            d[i] = h;
+            let lp = loss(&(*t * Se3::exp(&d)), target);
+            let lm = loss(&(*t * Se3::exp(&-d)), target);
+            g[i] = (lp - lm) / (2.0 * h);
+        }
+        g
+    }
+
+    #[test]
+    fn converges_to_a_target_pose() {
+        let target = Se3::new(So3::exp(&Vec3::new(0.05, -0.03, 0.08)), Vec3::new(0.04, -0.02, 0.03));
+        let mut opt = PoseAdam::new(Se3::identity());
+        let p = PoseAdamParams::new(0.005, 0.005);
+        let start = loss(&opt.pose(), &target);
+        for _ in 0..200 {
+            let g = grad_right_fd(&opt.pose(), &target);
+            assert!(opt.step(&g, &p));
+        }
+        let end = loss(&opt.pose(), &target);
+        assert!(end < 1e-3 * start, "{start} -> {end}");
+    }
+
+    #[test]
+    fn first_step_moves_each_component_by_its_lr() {
+        // Adam's first step is lr·sign(g) (up to ε): translation and rotation use their own rates.
+        let mut opt = PoseAdam::new(Se3::identity());
+        let p = PoseAdamParams::new(0.01, 0.002);
+        assert!(opt.step(&Tangent6::new(3.0, -1.0, 0.5, 2.0, -4.0, 1.0), &p));
+        let xi = opt.xi();
+        let expected = [-0.01, 0.01, -0.01, -0.002, 0.002, -0.002];
+        for i in 0..6 {
+            assert!((xi[i] - expected[i]).abs() < 1e-9, "{i}: {}", xi[i]);
+        }
+    }
+
+    #[test]
+    fn non_finite_gradient_is_skipped_and_reanchor_keeps_the_pose() {
+        let mut opt = PoseAdam::new(Se3::identity());
+        let p = PoseAdamParams::new(0.01, 0.01);
+        assert!(!opt.step(&Tangent6::new(f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0), &p));
+        assert_eq!(opt.xi(), &Tangent6::zeros());
+        assert!(opt.step(&Tangent6::new(1.0, 1.0, 1.0, 1.0, 1.0, 1.0), &p));
+        let before = opt.pose();
+        opt.reanchor();
+        assert_eq!(opt.xi(), &Tangent6::zeros());
+        let after = opt.pose();
+        assert!((before.translation - after.translation).norm() < 1e-15);
+    }
+}

@@ -1,0 +1,306 @@
+//! Camera tracking (paper §5.1, DESIGN §4.7): a constant-velocity initial guess
+//! T_t = T_{t−1}·(T_{t−2}⁻¹·T_{t−1}), then per iteration a fresh set of random pixels (border
+//! excluded), one pose-only pass of the frozen field, and an Adam step on the right se(3)
+//! increment; the lowest-loss pose seen is kept. Also the failure detector: a best loss far above
+//! the running mean, or a frame-to-frame jump of the estimate, is flagged (DESIGN §4.7).
+
+use crate::SlamError;
+use crate::model::{PassMode, SceneModel};
+use crate::pose_adam::{PoseAdam, PoseAdamParams};
+use crate::sampler::{RayBatchBuf, sample_frame_pixels};
+use s3slam_io::Frame;
+use s3slam_math::{Rng, Se3, Tangent6};
+use serde::Serialize;
+
+/// The constant-velocity prediction `prev · (prev2⁻¹ · prev)`.
+pub fn constant_velocity(prev2: &Se3, prev: &Se3) -> Se3 {
+    *prev * (prev2.inverse() * *prev)
+}
+
+/// Tracking settings for one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackParams {
+    /// Iterations.
+    pub iters: u32,
+    /// Rays per iteration.
+    pub rays: usize,
+    /// Border excluded from pixel sampling.
+    pub border_px: u32,
+    /// Pose Adam settings.
+    pub adam: PoseAdamParams,
+}
+
+/// The outcome of tracking one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackResult {
+    /// The lowest-loss pose seen.
+    pub world_from_cam: Se3,
+    /// Its loss (infinite when no pass gave a finite loss).
+    pub best_loss: f64,
+    /// Loss at the initial guess.
+    pub initial_loss: f64,
+}
+
+/// Reusable buffers of the tracking loop (nothing is allocated per iteration).
+#[derive(Debug, Default)]
+pub struct Tracker {
+    batch: RayBatchBuf,
+    grads: Vec<Tangent6>,
+    ray_loss: Vec<f32>,
+}
+
+impl Tracker {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Tracks `frame` from `init` with the field frozen.
+    pub fn track(
+        &mut self,
+        model: &mut dyn SceneModel,
+        frame: &Frame,
+        init: Se3,
+        p: &TrackParams,
+        rng: &mut Rng,
+    ) -> Result<TrackResult, SlamError> {
+        let mut opt = PoseAdam::new(init);
+        let mut best = TrackResult { world_from_cam: init, best_loss: f64::INFINITY, initial_loss: f64::NAN };
+        self.grads.resize(1, Tangent6::zeros());
+        for it in 0..p.iters {
+            let pose = opt.pose();
+            self.batch.clear();
+            sample_frame_pixels(frame, p.border_px, p.rays, 0, rng, &mut self.batch);
+            self.ray_loss.resize(self.batch.len(), 0.0);
+            self.grads[0] = Tangent6::zeros();
+            let loss = model.forward_backward(
+                &self.batch,
+                std::slice::from_ref(&pose),
+                PassMode::Tracking,
+                &mut self.grads,
+                &mut self.ray_loss,
+            )?;
+            if it == 0 {
+                best.initial_loss = loss.total;
+            }
+            if !loss.total.is_finite() {
+                continue; // a bad pass: keep the best so far, do not step
+            }
+            if loss.total < best.best_loss {
+                best.best_loss = loss.total;
+                best.world_from_cam = pose;
+            }
+            let _ = opt.step(&self.grads[0], &p.adam);
+        }
+        Ok(best)
+    }
+}
+
+/// Why a frame was flagged.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FrameFlag {
+    /// The frame had (almost) no valid depth: the constant-velocity pose was kept, nothing mapped.
+    NoDepth {
+        /// Fraction of pixels with valid depth.
+        valid_fraction: f64,
+    },
+    /// The best tracking loss jumped above `factor ×` the running mean of earlier frames.
+    LossJump {
+        /// This frame's best loss.
+        loss: f64,
+        /// The running mean it was compared with.
+        running_mean: f64,
+    },
+    /// The estimated pose moved more than the allowed step since the previous frame.
+    TrajectoryJump {
+        /// Translation since the previous frame, metres.
+        step_m: f64,
+        /// Rotation since the previous frame, degrees.
+        step_deg: f64,
+    },
+    /// No tracking pass produced a finite loss.
+    NonFiniteLoss,
+    /// A leading frame without valid depth, skipped before the map could start.
+    SkippedBeforeStart,
+    /// The frame has no ground-truth pose in `gt_poses` mode: not mapped.
+    NoGroundTruth,
+}
+
+/// Loss-jump and trajectory-jump detection over the stream of tracked frames.
+#[derive(Clone, Debug)]
+pub struct FailureDetector {
+    running_mean: Option<f64>,
+    frames_seen: u32,
+    factor: f64,
+    alpha: f64,
+    max_step_m: f64,
+    max_step_rad: f64,
+}
+
+/// Tracked frames before loss jumps are judged (the running mean needs a few samples).
+const LOSS_WARMUP_FRAMES: u32 = 3;
+
+impl FailureDetector {
+    /// A detector with the given thresholds.
+    pub fn new(factor: f64, alpha: f64, max_step_m: f64, max_step_deg: f64) -> Self {
+        Self { running_mean: None, frames_seen: 0, factor, alpha, max_step_m, max_step_rad: max_step_deg.to_radians() }
+    }
+
+    /// The running mean of accepted best losses.
+    pub fn running_mean(&self) -> Option<f64> {
+        self.running_mean
+    }
+
+    /// Judges one tracked frame; flagged losses do not enter the running mean, so one failure does
+    /// not raise the bar for the next.
+    pub fn check(&mut self, best_loss: f64, prev: &Se3, pose: &Se3, flags: &mut Vec<FrameFlag>) {
+        let before = flags.len();
+        let step = prev.inverse() * *pose;
+        let (step_m, step_rad) = (step.translation.norm(), step.rotation.angle());
+        if step_m > self.max_step_m || step_rad > self.max_step_rad {
+            flags.push(FrameFlag::TrajectoryJump { step_m, step_deg: step_rad.to_degrees() });
+        }
+        if !best_loss.is_finite() {
+            flags.push(FrameFlag::NonFiniteLoss);
+        } else if let Some(mean) = self.running_mean {
+            if self.frames_seen >= LOSS_WARMUP_FRAMES && best_loss > self.factor * mean {
+                flags.push(FrameFlag::LossJump { loss: best_loss, running_mean: mean });
+            }
+        }
+        if flags.len() == before {
+            self.frames_seen += 1;
+            self.running_mean = Some(match self.running_mean {
+                None => best_loss,
+                Some(m) => (1.0 - self.alpha) * m + self.alpha * best_loss,
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::PassLoss;
+    use s3slam_math::{Aabb, So3, TriMesh, Vec3};
+    use std::path::Path;
+
+    /// A model whose loss is ½‖log(T_target⁻¹·T)‖² plus a per-pixel constant, with the exact
+    /// right-perturbation gradient by central differences: it checks the tracking loop, not a field.
+    struct PoseWell {
+        target: Se3,
+        passes: usize,
+    }
+
+    fn well(t: &Se3, target: &Se3) -> f64 {
+        0.5 * (target.inverse() * *t).log().norm_squared()
+    }
+
+    impl SceneModel for PoseWell {
+        fn forward_backward(
+            &mut self,
+            rays: &RayBatchBuf,
+            poses: &[Se3],
+            mode: PassMode,
+            grads: &mut [Tangent6],
+            ray_loss: &mut [f32],
+        ) -> Result<PassLoss, SlamError> {
+            assert_eq!(mode, PassMode::Tracking);
+            assert_eq!(rays.len(), ray_loss.len());
+            self.passes += 1;
+            let t = poses[0];
+            let h = 1e-6;
+            for i in 0..6 {
+                let mut d = Tangent6::zeros();
+                d[i] = h;
+                grads[0][i] = (well(&(t * Se3::exp(&d)), &self.target) - well(&(t * Se3::exp(&-d)), &self.target)) / (2.0 * h);
+            }
+            let total = well(&t, &self.target);
+            Ok(PassLoss { total, ..PassLoss::default() })
+        }
+        fn step_field(&mut self) -> Result<(), SlamError> {
+            Ok(())
+        }
+        fn param_count(&self) -> usize {
+            0
+        }
+        fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
+            Ok(())
+        }
+        fn extract_mesh(&self, _: &Aabb, _: f64, _: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError> {
+            Ok(TriMesh::default())
+        }
+    }
+
+    fn frame() -> Frame {
+        Frame {
+            index: 0,
+            timestamp: 0.0,
+            width: 64,
+            height: 48,
+            rgb: vec![[0, 0, 0]; 64 * 48],
+            depth_m: vec![1.0; 64 * 48],
+            world_from_cam_gt: None,
+        }
+    }
+
+    #[test]
+    fn constant_velocity_repeats_the_last_motion() {
+        let step = Se3::new(So3::exp(&Vec3::new(0.0, 0.1, 0.0)), Vec3::new(0.1, 0.0, 0.02));
+        let t0 = Se3::new(So3::exp(&Vec3::new(0.2, 0.0, 0.1)), Vec3::new(1.0, 2.0, 3.0));
+        let t1 = t0 * step;
+        let pred = constant_velocity(&t0, &t1);
+        let expected = t1 * step;
+        assert!((pred.translation - expected.translation).norm() < 1e-12);
+        assert!((pred.rotation.matrix() - expected.rotation.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn tracking_descends_and_keeps_the_best_pose() {
+        let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
+        let mut model = PoseWell { target, passes: 0 };
+        let p = TrackParams { iters: 30, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
+        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        assert_eq!(model.passes, 30);
+        assert!(r.best_loss < 0.2 * r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
+        assert!((well(&r.world_from_cam, &target) - r.best_loss).abs() < 1e-15, "best pose matches best loss");
+    }
+
+    #[test]
+    fn zero_iterations_keep_the_initial_guess() {
+        let mut model = PoseWell { target: Se3::identity(), passes: 0 };
+        let init = Se3::new(So3::identity(), Vec3::new(0.3, 0.0, 0.0));
+        let p = TrackParams { iters: 0, rays: 16, border_px: 0, adam: PoseAdamParams::new(0.01, 0.01) };
+        let r = Tracker::new().track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();
+        assert_eq!(r.world_from_cam, init);
+        assert!(r.best_loss.is_infinite());
+    }
+
+    #[test]
+    fn detector_flags_loss_and_pose_jumps_only() {
+        let mut d = FailureDetector::new(5.0, 0.1, 0.5, 30.0);
+        let mut flags = Vec::new();
+        let id = Se3::identity();
+        for _ in 0..5 {
+            d.check(1.0, &id, &id, &mut flags);
+        }
+        assert!(flags.is_empty());
+        d.check(4.9, &id, &id, &mut flags);
+        assert!(flags.is_empty(), "below 5× the running mean");
+        let mean = d.running_mean().unwrap();
+        d.check(5.1 * mean, &id, &id, &mut flags);
+        assert!(matches!(flags[..], [FrameFlag::LossJump { .. }]), "{flags:?}");
+        assert_eq!(d.running_mean().unwrap(), mean, "flagged loss is not averaged in");
+        flags.clear();
+        let moved = Se3::new(So3::identity(), Vec3::new(0.6, 0.0, 0.0));
+        d.check(1.0, &id, &moved, &mut flags);
+        assert!(matches!(flags[..], [FrameFlag::TrajectoryJump { step_m, .. }] if (step_m - 0.6).abs() < 1e-12));
+        flags.clear();
+        let turned = Se3::new(So3::exp(&Vec3::new(0.0, 0.6, 0.0)), Vec3::zeros());
+        d.check(1.0, &id, &turned, &mut flags);
+        assert!(matches!(flags[..], [FrameFlag::TrajectoryJump { .. }]), "34° > 30°");
+        flags.clear();
+        d.check(f64::NAN, &id, &id, &mut flags);
+        assert_eq!(flags, vec![FrameFlag::NonFiniteLoss]);
+    }
+}
