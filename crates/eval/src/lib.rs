@@ -1,1 +1,18 @@
-//! placeholder
+//! Evaluation of SLAM outputs from files (DESIGN §5): trajectory accuracy (ATE, RPE, TUM benchmark
+//! definitions), reconstruction accuracy (Acc, Comp, Comp ratio, F-score on area-uniform surface
+//! samples; Depth L1 over virtual views, NICE-SLAM's protocol; frustum and occlusion culling), and
+//! image metrics for rendered views (PSNR, depth L1). It judges any system: it reads only files.
+
+pub mod associate;
+pub mod ate;
+pub mod error;
+pub mod rpe;
+pub mod stats;
+pub mod trajectory_eval;
+
+pub use associate::associate;
+pub use ate::{compute_ate, AteReport};
+pub use error::EvalError;
+pub use rpe::{compute_rpe, RpeDelta, RpeReport};
+pub use stats::ErrorStats;
+pub use trajectory_eval::{eval_ate_files, evaluate_trajectories, TrajectoryEvalOptions, TrajectoryEvalReport, TrajectoryEvalSummary};

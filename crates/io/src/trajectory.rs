@@ -114,10 +114,8 @@ pub fn read_trajectory(path: &Path, opts: &TrajectoryReadOptions) -> Result<Traj
 
 /// Parses trajectory text; `path` is only used to name the source in errors.
 pub fn parse_trajectory(text: &str, path: &Path, opts: &TrajectoryReadOptions) -> Result<TrajectoryFile, IoError> {
-    if let Some(fps) = opts.fps {
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(parse_err(path, 0, format!("frame rate must be positive and finite, got {fps}")));
-        }
+    if let Some(fps) = opts.fps.filter(|f| !(f.is_finite() && *f > 0.0)) {
+        return Err(parse_err(path, 0, format!("frame rate must be positive and finite, got {fps}")));
     }
     let mut format = opts.format;
     let mut trajectory = Trajectory::default();
@@ -254,6 +252,7 @@ pub fn memory_path(name: &str) -> PathBuf {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use s3slam_math::{Tangent6, Vec3};
