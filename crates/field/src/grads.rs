@@ -1,0 +1,176 @@
+//! Gradient accumulators of the field (DESIGN §4.2 backward, §6): sparse table gradients that never
+//! zero a whole table, and dense decoder gradients; deterministic merging.
+//!
+//! A table accumulator is a dense f32 buffer the size of the table (allocated zeroed, so the OS maps
+//! pages only where touched) plus a bitset over blocks of [`BLOCK_ENTRIES`] entries. Scatters set the
+//! block's bit unconditionally (no branch); clearing, merging and the lazy Adam visit only marked
+//! blocks. Gradients are sums over samples (the caller scales by its loss normalisation).
+
+use crate::encoding::BLOCK_ENTRIES;
+use crate::field::Field;
+use crate::FieldError;
+
+/// Sparse gradient accumulator of one encoding's table.
+#[derive(Clone, Debug)]
+pub(crate) struct TableGrads {
+    pub(crate) features: usize,
+    /// Dense gradient buffer (entries · F).
+    pub(crate) g: Vec<f32>,
+    /// One bit per block of `BLOCK_ENTRIES` entries: set if any entry of the block may be non-zero.
+    pub(crate) marks: Vec<u64>,
+}
+
+impl TableGrads {
+    pub(crate) fn new(entries: usize, features: usize) -> Self {
+        let blocks = entries.div_ceil(BLOCK_ENTRIES);
+        Self { features, g: vec![0.0; entries * features], marks: vec![0; blocks.div_ceil(64)] }
+    }
+
+    /// Adds `acc[c][f]` to feature `f` of entry `e[c]` for the 4 corners.
+    #[inline(always)]
+    pub(crate) fn add_corners(&mut self, e: &[usize; 4], acc: &[[f32; 8]; 4], f_n: usize) {
+        for c in 0..4 {
+            let base = e[c] * f_n;
+            for f in 0..f_n {
+                self.g[base + f] += acc[c][f];
+            }
+            let b = e[c] / BLOCK_ENTRIES;
+            self.marks[b >> 6] |= 1u64 << (b & 63);
+        }
+    }
+
+    /// Calls `visit(first_entry, entry_count)` for every marked block, in increasing order.
+    pub(crate) fn for_each_block(marks: &[u64], entries: usize, mut visit: impl FnMut(usize, usize)) {
+        for (w, &word) in marks.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let b = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let first = b * BLOCK_ENTRIES;
+                visit(first, BLOCK_ENTRIES.min(entries - first));
+            }
+        }
+    }
+
+    pub(crate) fn entries(&self) -> usize {
+        self.g.len() / self.features
+    }
+
+    fn merge(&mut self, other: &TableGrads) {
+        let f_n = self.features;
+        let (g, og) = (&mut self.g, &other.g);
+        Self::for_each_block(&other.marks, other.entries(), |first, n| {
+            for i in first * f_n..(first + n) * f_n {
+                g[i] += og[i];
+            }
+        });
+        for (a, b) in self.marks.iter_mut().zip(&other.marks) {
+            *a |= *b;
+        }
+    }
+
+    pub(crate) fn clear(&mut self) {
+        let f_n = self.features;
+        let entries = self.entries();
+        let g = &mut self.g;
+        Self::for_each_block(&self.marks, entries, |first, n| g[first * f_n..(first + n) * f_n].fill(0.0));
+        self.marks.fill(0);
+    }
+
+    /// Entries with a non-zero gradient.
+    fn nonzero_entries(&self) -> usize {
+        let f_n = self.features;
+        let mut count = 0;
+        Self::for_each_block(&self.marks, self.entries(), |first, n| {
+            count += (first..first + n).filter(|e| self.g[e * f_n..(e + 1) * f_n].iter().any(|&v| v != 0.0)).count();
+        });
+        count
+    }
+}
+
+/// Gradients of every field parameter: sparse for both tables, dense for both decoders.
+///
+/// Make one per thread (or, for results independent of the thread count, one per fixed chunk group),
+/// pass it to [`Field::backward`], then [`FieldGrads::merge`] them in a fixed order and hand the sum
+/// to [`crate::FieldOptimizer::step`]. [`FieldGrads::clear`] costs O(touched entries).
+#[derive(Clone, Debug)]
+pub struct FieldGrads {
+    pub(crate) geo: TableGrads,
+    pub(crate) col: TableGrads,
+    pub(crate) sdf_mlp: Vec<f32>,
+    pub(crate) col_mlp: Vec<f32>,
+}
+
+impl FieldGrads {
+    /// Zero gradients shaped for `field`.
+    pub fn new(field: &Field) -> Self {
+        let f_n = field.config().features_per_level;
+        Self {
+            geo: TableGrads::new(field.geometry.layout.total_entries, f_n),
+            col: TableGrads::new(field.colour.layout.total_entries, f_n),
+            sdf_mlp: vec![0.0; field.sdf_mlp.param_count()],
+            col_mlp: vec![0.0; field.colour_mlp.param_count()],
+        }
+    }
+
+    pub(crate) fn check_shape(&self, field: &Field) -> Result<(), FieldError> {
+        let ok = self.geo.g.len() == field.geometry.table.len()
+            && self.col.g.len() == field.colour.table.len()
+            && self.sdf_mlp.len() == field.sdf_mlp.param_count()
+            && self.col_mlp.len() == field.colour_mlp.param_count();
+        if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldGrads" }) }
+    }
+
+    /// Adds `other` into `self`. Merging a fixed list in a fixed order is deterministic.
+    pub fn merge(&mut self, other: &FieldGrads) -> Result<(), FieldError> {
+        let same = self.geo.g.len() == other.geo.g.len()
+            && self.col.g.len() == other.col.g.len()
+            && self.sdf_mlp.len() == other.sdf_mlp.len()
+            && self.col_mlp.len() == other.col_mlp.len();
+        if !same {
+            return Err(FieldError::Incompatible { what: "FieldGrads in merge" });
+        }
+        self.geo.merge(&other.geo);
+        self.col.merge(&other.col);
+        for (a, b) in self.sdf_mlp.iter_mut().zip(&other.sdf_mlp) {
+            *a += b;
+        }
+        for (a, b) in self.col_mlp.iter_mut().zip(&other.col_mlp) {
+            *a += b;
+        }
+        Ok(())
+    }
+
+    /// Zeroes everything; visits only touched table blocks.
+    pub fn clear(&mut self) {
+        self.geo.clear();
+        self.col.clear();
+        self.sdf_mlp.fill(0.0);
+        self.col_mlp.fill(0.0);
+    }
+
+    /// Table entries (geometry + colour) with a non-zero gradient.
+    pub fn touched_entries(&self) -> usize {
+        self.geo.nonzero_entries() + self.col.nonzero_entries()
+    }
+
+    /// Dense view of the geometry table gradient (entries · F), for tests and diagnostics.
+    pub fn geometry_table(&self) -> &[f32] {
+        &self.geo.g
+    }
+
+    /// Dense view of the colour table gradient (entries · F).
+    pub fn colour_table(&self) -> &[f32] {
+        &self.col.g
+    }
+
+    /// SDF decoder gradient (flat, parameter layout of [`crate::Mlp`]).
+    pub fn sdf_decoder(&self) -> &[f32] {
+        &self.sdf_mlp
+    }
+
+    /// Colour decoder gradient.
+    pub fn colour_decoder(&self) -> &[f32] {
+        &self.col_mlp
+    }
+}
