@@ -11,4 +11,8 @@ pub enum MeshError {
     /// The operation needs at least one triangle.
     #[error("mesh has no faces")]
     NoFaces,
+    /// Mesh extraction cannot run on this grid or configuration (bad box, voxel size, chunk size,
+    /// camera, or a grid too large to index); the message names the value and the problem.
+    #[error("mesh extraction: {0}")]
+    InvalidMeshing(String),
 }

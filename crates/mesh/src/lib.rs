@@ -2,7 +2,16 @@
 //! BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
 
 pub mod error;
+pub mod grid;
+pub mod marching_cubes;
+mod mc_table;
+pub mod observed;
 pub mod raycast;
 
 pub use error::MeshError;
+pub use grid::MeshGrid;
+pub use marching_cubes::{
+    extract_mesh, extract_mesh_with_stats, ColorBatchFn, MeshingConfig, MeshingStats, ObservedFn, SdfBatchFn,
+};
+pub use observed::{observed_by_frusta, ObservedGrid};
 pub use raycast::{MeshRaycaster, RayHit};
