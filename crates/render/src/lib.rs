@@ -1,1 +1,20 @@
-//! placeholder
+//! Ray sampling, SDF→weight volume rendering, the four RGB-D losses and the fused ray-batch
+//! forward/backward shared by tracking and mapping (paper §4, eq. (4)–(5); DESIGN §4.4–§4.7, §6),
+//! plus rendering colour and depth images from a field.
+
+pub mod analytic;
+pub mod batch;
+pub mod composite;
+pub mod config;
+pub mod error;
+pub mod field_api;
+pub mod real;
+pub mod sampling;
+pub mod synthetic;
+
+pub use analytic::AnalyticField;
+pub use batch::{BatchKernel, LossReport, Mode, PhaseTimes, PoseLoss, RayBatch};
+pub use config::{LossWeights, RenderConfig};
+pub use error::RenderError;
+pub use field_api::{FieldSamples, RenderField};
+pub use real::Real;

@@ -1,0 +1,160 @@
+//! Sampling, rendering and loss settings (DESIGN §4.4, §4.5; paper §4 and eq. (4)–(5)).
+//! The defaults are the paper's settings; `beta_m`, `near_m` and `far_m` are our documented
+//! choices (see `crates/render/NOTES.md`).
+
+use crate::RenderError;
+use serde::{Deserialize, Serialize};
+
+/// The loss weights λ of paper eq. (5) / DESIGN §4.5 (metric units: metres, colours in [0, 1]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossWeights {
+    /// λ_c, colour.
+    pub color: f64,
+    /// λ_d, depth.
+    pub depth: f64,
+    /// λ_sdf, SDF inside the truncation band.
+    pub sdf: f64,
+    /// λ_fs, free space.
+    pub free_space: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self { color: 5.0, depth: 1.0, sdf: 10_000.0, free_space: 10.0 }
+    }
+}
+
+/// Per-ray sampling, SDF→weight rendering and loss settings shared by tracking and mapping.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderConfig {
+    /// M, samples per ray (64 for Replica/TUM, 128 for ScanNet).
+    pub samples_per_ray: usize,
+    /// tr, the SDF truncation in metres (paper: 10 cm). The field's SDF output is in units of tr.
+    pub trunc_m: f64,
+    /// β, the rendering bandwidth in metres: `w = σ(s·tr/β)·σ(−s·tr/β)`. Default tr² = 0.01
+    /// (Co-SLAM's effective value); the paper's literal formula is β = tr = 0.1. See NOTES.md.
+    pub beta_m: f64,
+    /// Half-width of the depth-guided band in units of tr (paper: 1.2).
+    pub band_half_width_tr: f64,
+    /// Start of the uniform samples along camera z, metres.
+    pub near_m: f64,
+    /// End of the uniform samples along camera z, metres (covers `depth_max_m` by default).
+    pub far_m: f64,
+    /// Depths at or beyond this are invalid (DESIGN §4.5, default 10 m).
+    pub depth_max_m: f64,
+    /// Zero the weights beyond the first surface crossing + tr (DESIGN §4.4).
+    pub first_surface_cut: bool,
+    /// Loss weights.
+    pub loss_weights: LossWeights,
+    /// Rays per work chunk: each chunk runs sampling → field → render → loss → backward in cache.
+    pub chunk_rays: usize,
+    /// Fixed number of parallel work groups (each owns scratch and a gradient accumulator).
+    /// Results are bit-identical for any thread count; changing this changes the summation order
+    /// of field gradients only.
+    pub parallel_groups: usize,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self {
+            samples_per_ray: 64,
+            trunc_m: 0.1,
+            beta_m: 0.01,
+            band_half_width_tr: 1.2,
+            near_m: 0.0,
+            far_m: 10.0,
+            depth_max_m: 10.0,
+            first_surface_cut: true,
+            loss_weights: LossWeights::default(),
+            chunk_rays: 16,
+            parallel_groups: 8,
+        }
+    }
+}
+
+impl RenderConfig {
+    /// Checks every value's domain; returns a message naming the offending field.
+    pub fn validate(&self) -> Result<(), RenderError> {
+        let bad = |m: String| Err(RenderError::BadConfig(m));
+        let positive = [
+            ("trunc_m", self.trunc_m),
+            ("beta_m", self.beta_m),
+            ("band_half_width_tr", self.band_half_width_tr),
+            ("depth_max_m", self.depth_max_m),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} must be finite and > 0, got {v}"));
+            }
+        }
+        if !(self.near_m.is_finite() && self.near_m >= 0.0) {
+            return bad(format!("near_m must be finite and >= 0, got {}", self.near_m));
+        }
+        if !(self.far_m.is_finite() && self.far_m > self.near_m) {
+            return bad(format!("far_m must be finite and > near_m ({}), got {}", self.near_m, self.far_m));
+        }
+        if self.samples_per_ray == 0 || self.samples_per_ray > 4096 {
+            return bad(format!("samples_per_ray must be in 1..=4096, got {}", self.samples_per_ray));
+        }
+        if self.chunk_rays == 0 || self.parallel_groups == 0 {
+            return bad("chunk_rays and parallel_groups must be >= 1".into());
+        }
+        let w = &self.loss_weights;
+        for (name, v) in [("color", w.color), ("depth", w.depth), ("sdf", w.sdf), ("free_space", w.free_space)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("loss_weights.{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// ⌈2M/3⌉: the number of depth-guided samples on a ray with valid depth.
+    pub fn band_samples(&self) -> usize {
+        (2 * self.samples_per_ray).div_ceil(3)
+    }
+
+    /// The DESIGN §4.5 validity rule: > 0, finite, < `depth_max_m`.
+    pub fn is_valid_depth(&self, depth_m: f32) -> bool {
+        depth_m > 0.0 && depth_m.is_finite() && (depth_m as f64) < self.depth_max_m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_band_count_is_ceil() {
+        let c = RenderConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.band_samples(), 43); // ⌈128/3⌉
+        let c128 = RenderConfig { samples_per_ray: 128, ..c };
+        assert_eq!(c128.band_samples(), 86); // ⌈256/3⌉ = 85.33 → 86
+        let c3 = RenderConfig { samples_per_ray: 3, ..c };
+        assert_eq!(c3.band_samples(), 2);
+    }
+
+    #[test]
+    fn rejects_bad_values() {
+        let c = RenderConfig::default();
+        assert!(RenderConfig { beta_m: 0.0, ..c }.validate().is_err());
+        assert!(RenderConfig { far_m: 0.0, ..c }.validate().is_err());
+        assert!(RenderConfig { near_m: f64::NAN, ..c }.validate().is_err());
+        assert!(RenderConfig { samples_per_ray: 0, ..c }.validate().is_err());
+        let lw = LossWeights { sdf: -1.0, ..LossWeights::default() };
+        assert!(RenderConfig { loss_weights: lw, ..c }.validate().is_err());
+    }
+
+    #[test]
+    fn depth_validity_rule() {
+        let c = RenderConfig::default();
+        assert!(c.is_valid_depth(1.0));
+        assert!(!c.is_valid_depth(0.0));
+        assert!(!c.is_valid_depth(-1.0));
+        assert!(!c.is_valid_depth(f32::NAN));
+        assert!(!c.is_valid_depth(f32::INFINITY));
+        assert!(!c.is_valid_depth(10.0));
+    }
+}
