@@ -5,8 +5,11 @@
 
 pub mod associate;
 pub mod ate;
+pub mod cull;
 pub mod error;
+pub mod point_metrics;
 pub mod rpe;
+pub mod sampling;
 pub mod stats;
 pub mod trajectory_eval;
 
@@ -16,3 +19,6 @@ pub use error::EvalError;
 pub use rpe::{compute_rpe, RpeDelta, RpeReport};
 pub use stats::ErrorStats;
 pub use trajectory_eval::{eval_ate_files, evaluate_trajectories, TrajectoryEvalOptions, TrajectoryEvalReport, TrajectoryEvalSummary};
+pub use cull::{cull_mesh, CullOptions, CullRule, CulledMesh};
+pub use point_metrics::{point_metrics, FScore, PointMetrics};
+pub use sampling::sample_surface;
