@@ -74,8 +74,9 @@ impl MeshGrid {
     /// The cell containing `p_world` (half-open cells), or `None` outside the grid or for NaN.
     pub fn cell_of(&self, p_world: [f64; 3]) -> Option<[usize; 3]> {
         let mut ijk = [0usize; 3];
+        let inv = 1.0 / self.voxel_size_m;
         for a in 0..3 {
-            let x = ((p_world[a] - self.origin_m[a]) / self.voxel_size_m).floor();
+            let x = ((p_world[a] - self.origin_m[a]) * inv).floor();
             if !(x >= 0.0 && x < self.cells[a] as f64) {
                 return None;
             }

@@ -538,6 +538,24 @@ mod tests {
         }
     }
 
+    /// Every corner is evaluated once, across tile and slab seams alike, and the stats say so.
+    #[test]
+    fn each_corner_is_evaluated_once() {
+        let sphere = sphere_sdf(0.45);
+        let seen = std::sync::Mutex::new(Vec::new());
+        let sdf = |p: &[[f32; 3]], out: &mut [f32]| {
+            seen.lock().unwrap().extend(p.iter().map(|q| q.map(f32::to_bits)));
+            sphere(p, out);
+        };
+        let (_, stats) = extract_mesh_with_stats(&box_m(0.6), &cfg(7), &sdf, None, None).unwrap();
+        let mut points = seen.into_inner().unwrap();
+        assert_eq!(points.len(), 61 * 61 * 61);
+        assert_eq!(stats.sdf_evaluations, points.len());
+        points.sort();
+        points.dedup();
+        assert_eq!(points.len(), 61 * 61 * 61, "a corner was evaluated twice");
+    }
+
     #[test]
     fn same_output_for_any_thread_count() {
         let sdf = torus_sdf(0.3, 0.1);

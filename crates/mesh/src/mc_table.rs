@@ -139,26 +139,31 @@ pub(crate) const CENTRE_CODE: u8 = 12;
 /// left, i.e. counter-clockwise seen from the inside, so triangles are emitted in reverse order:
 /// counter-clockwise seen from outside, normals toward positive SDF.
 ///
-/// A loop is fanned from its first vertex, except a loop that crosses an ambiguous face twice: a
-/// fan could then put a diagonal between two vertices of that face, lying in the face itself, and
-/// the neighbouring cell could produce the same diagonal (an edge of four triangles). Such a loop
-/// is triangulated as a star around a new vertex at its centre, so all its edges are face
-/// segments or spokes that belong to this cell alone.
+/// A loop is fanned from an apex chosen so that no diagonal joins two vertices on a common cube
+/// face: such a diagonal lies in the face itself, and the neighbouring cell could produce the same
+/// one (an edge of four triangles). This only constrains loops that cross an ambiguous face twice;
+/// when no apex qualifies, the loop is triangulated as a star around a new vertex at its centre, so
+/// all its edges are face segments or spokes that belong to this cell alone.
 pub(crate) fn case_triangles(case: u8, join_inside: [bool; 6]) -> (Vec<[u8; 3]>, Vec<Vec<u8>>) {
+    let share_face = |a: u8, b: u8| (0..6).any(|f| edge_on_face(a as usize, f) && edge_on_face(b as usize, f));
     let mut tris = Vec::new();
     let mut centres = Vec::new();
     for lp in case_loops(case, join_inside) {
         let k = lp.len();
-        let twice = (0..6).any(|f| lp.iter().filter(|&&e| edge_on_face(e as usize, f)).count() > 2);
-        if twice {
-            let centre = CENTRE_CODE + centres.len() as u8;
-            for j in 0..k {
-                tris.push([centre, lp[(j + 1) % k], lp[j]]);
+        // Apex r is valid when it shares no face with any loop vertex except its two neighbours.
+        let apex = (0..k).find(|&r| (2..k.saturating_sub(1)).all(|d| !share_face(lp[r], lp[(r + d) % k])));
+        match apex {
+            Some(r) => {
+                for j in 1..k.saturating_sub(1) {
+                    tris.push([lp[r], lp[(r + j + 1) % k], lp[(r + j) % k]]);
+                }
             }
-            centres.push(lp);
-        } else {
-            for j in 1..k.saturating_sub(1) {
-                tris.push([lp[0], lp[j + 1], lp[j]]);
+            None => {
+                let centre = CENTRE_CODE + centres.len() as u8;
+                for j in 0..k {
+                    tris.push([centre, lp[(j + 1) % k], lp[j]]);
+                }
+                centres.push(lp);
             }
         }
     }
@@ -387,6 +392,48 @@ mod tests {
     fn canonical_cycle(l: Vec<u8>) -> Vec<u8> {
         let k = l.iter().enumerate().min_by_key(|(_, e)| **e).map(|(i, _)| i).unwrap_or(0);
         l[k..].iter().chain(l[..k].iter()).copied().collect()
+    }
+
+    /// The manifold guarantee across cells: an edge between two vertices that lie on a common cube
+    /// face (and so could be produced by the neighbour too) is always one of that face's contour
+    /// segments, never an interior diagonal.
+    #[test]
+    fn interior_edges_never_lie_in_a_face() {
+        let mut n_star = 0;
+        for case in 0..=255u8 {
+            let amb: Vec<usize> = (0..6).filter(|&f| face_is_ambiguous(case, f)).collect();
+            for bits in 0..(1usize << amb.len()) {
+                let mut join = [false; 6];
+                for (j, &f) in amb.iter().enumerate() {
+                    join[f] = bits >> j & 1 == 1;
+                }
+                let mut segments = std::collections::HashSet::new();
+                for lp in case_loops(case, join) {
+                    for j in 0..lp.len() {
+                        let (a, b) = (lp[j], lp[(j + 1) % lp.len()]);
+                        segments.insert((a.min(b), a.max(b)));
+                    }
+                }
+                let (tris, centres) = case_triangles(case, join);
+                n_star += centres.len();
+                // A disc per loop: L − 2 triangles for a fan, L for a star.
+                let loops = case_loops(case, join);
+                let want = loops.iter().map(|l| l.len() - 2).sum::<usize>() + 2 * centres.len();
+                assert_eq!(tris.len(), want, "case {case:#010b} bits {bits}");
+                for t in &tris {
+                    for k in 0..3 {
+                        let (a, b) = (t[k], t[(k + 1) % 3]);
+                        if a >= CENTRE_CODE || b >= CENTRE_CODE || segments.contains(&(a.min(b), a.max(b))) {
+                            continue;
+                        }
+                        let common = (0..6).find(|&f| edge_on_face(a as usize, f) && edge_on_face(b as usize, f));
+                        assert_eq!(common, None, "case {case:#010b} bits {bits}: diagonal {a}-{b} lies in a face");
+                    }
+                }
+            }
+        }
+        // Some loops need a centre vertex (the checkerboard cases); the test must see them.
+        assert!(n_star > 0);
     }
 
     #[test]
