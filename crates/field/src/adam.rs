@@ -10,6 +10,7 @@ use rayon::prelude::*;
 use crate::encoding::{TriPlaneEncoding, BLOCK_ENTRIES};
 use crate::field::Field;
 use crate::grads::{FieldGrads, TableGrads};
+use crate::hugemem::huge_vec;
 use crate::mlp::Mlp;
 use crate::FieldError;
 
@@ -57,7 +58,7 @@ pub(crate) struct TableState {
 impl TableState {
     fn new(enc: &TriPlaneEncoding) -> Self {
         let n = enc.table.len();
-        Self { m: vec![0.0; n], v: vec![0.0; n], steps: vec![0; enc.layout.total_entries], global_step: 0 }
+        Self { m: huge_vec(n, 0.0), v: huge_vec(n, 0.0), steps: huge_vec(enc.layout.total_entries, 0), global_step: 0 }
     }
 
     /// Entries per parallel work item: a whole number of mark words.

@@ -15,6 +15,7 @@ use s3slam_math::Rng;
 
 use crate::config::{EncodingLayout, FieldConfig, PLANE_AXES};
 use crate::grads::TableGrads;
+use crate::hugemem::{huge_copy, huge_vec};
 use crate::simd::TILE;
 use crate::FieldError;
 
@@ -22,11 +23,17 @@ use crate::FieldError;
 pub(crate) const BLOCK_ENTRIES: usize = 8;
 
 /// One multi-resolution sparse tri-plane encoding: layout plus its feature table.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct TriPlaneEncoding {
     pub(crate) layout: EncodingLayout,
     /// `total_entries · F` features; entry `e` holds features `e·F .. e·F + F`.
     pub(crate) table: Vec<f32>,
+}
+
+impl Clone for TriPlaneEncoding {
+    fn clone(&self) -> Self {
+        Self { layout: self.layout.clone(), table: huge_copy(&self.table) }
+    }
 }
 
 /// Cell index and fraction of coordinate `pos` (≥ 0) on a grid with `n` vertices per side.
@@ -41,7 +48,10 @@ impl TriPlaneEncoding {
     pub fn new(cfg: &FieldConfig, side_m: f64, rng: &mut Rng) -> Result<Self, FieldError> {
         let layout = EncodingLayout::new(cfg, side_m)?;
         let s = cfg.init_scale;
-        let table = (0..layout.param_count()).map(|_| rng.uniform_f32(-s, s)).collect();
+        let mut table = huge_vec(layout.param_count(), 0.0f32);
+        for v in &mut table {
+            *v = rng.uniform_f32(-s, s);
+        }
         Ok(Self { layout, table })
     }
 

@@ -8,10 +8,11 @@
 
 use crate::encoding::BLOCK_ENTRIES;
 use crate::field::Field;
+use crate::hugemem::{huge_copy, huge_vec};
 use crate::FieldError;
 
 /// Sparse gradient accumulator of one encoding's table.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub(crate) struct TableGrads {
     pub(crate) features: usize,
     /// Dense gradient buffer (entries · F).
@@ -20,10 +21,16 @@ pub(crate) struct TableGrads {
     pub(crate) marks: Vec<u64>,
 }
 
+impl Clone for TableGrads {
+    fn clone(&self) -> Self {
+        Self { features: self.features, g: huge_copy(&self.g), marks: self.marks.clone() }
+    }
+}
+
 impl TableGrads {
     pub(crate) fn new(entries: usize, features: usize) -> Self {
         let blocks = entries.div_ceil(BLOCK_ENTRIES);
-        Self { features, g: vec![0.0; entries * features], marks: vec![0; blocks.div_ceil(64)] }
+        Self { features, g: huge_vec(entries * features, 0.0), marks: vec![0; blocks.div_ceil(64)] }
     }
 
     /// Adds `acc[c][f]` to feature `f` of entry `e[c]` for the 4 corners.

@@ -24,6 +24,7 @@ pub mod encoding;
 pub mod error;
 pub mod field;
 pub mod grads;
+mod hugemem;
 pub mod mlp;
 pub mod simd;
 

@@ -218,3 +218,266 @@ fn bad_points_get_zero_features_and_no_gradient() {
     let bad_box = Aabb::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(f64::NAN, 1.0, 1.0));
     assert!(matches!(Field::new(small_cfg(), bad_box, 0), Err(FieldError::BadSceneBox(_))));
 }
+
+/// Parameter accounting against hand computation (paper config, 2 cm finest cell, T = 18).
+/// 8 m box: N_max = 400, b = 25^(1/15); resolutions (computed by hand, ceil(16·b^l − 1) + 1):
+/// 16 20 25 31 38 47 58 72 90 111 137 170 211 261 323 400, all with N² ≤ 2^18 = 262144, so all dense.
+/// 20 m box: N_max = 1000; 16 22 28 37 49 64 84 111 146 192 252 332 438 577 760 1000; the last three
+/// have N² > 2^18 and are hashed to 2^18 entries.
+#[test]
+fn param_count_matches_hand_computation() {
+    let decoders = (96 * 32 + 32 + 32 * 32 + 32 + 32 + 1) + (96 * 32 + 32 + 32 * 32 + 32 + 3 * 32 + 3);
+    assert_eq!(decoders, 4193 + 4259);
+    let cases: [(f64, [u64; 16], usize); 2] = [
+        (8.0, [16, 20, 25, 31, 38, 47, 58, 72, 90, 111, 137, 170, 211, 261, 323, 400], 0),
+        (20.0, [16, 22, 28, 37, 49, 64, 84, 111, 146, 192, 252, 332, 438, 577, 760, 1000], 3),
+    ];
+    for (side, res, n_hashed) in cases {
+        let b = Aabb::cube(Vec3::new(0.5, -1.0, 2.0), side);
+        let f = Field::new(FieldConfig::default(), b, 0).unwrap();
+        let lv = &f.geometry().layout().levels;
+        assert_eq!(lv.iter().map(|l| l.resolution as u64).collect::<Vec<_>>(), res.to_vec(), "side {side}");
+        assert_eq!(lv.iter().filter(|l| l.hashed).count(), n_hashed);
+        let per_plane: u64 = res.iter().map(|&n| (n * n).min(1 << 18)).sum();
+        let per_encoding = 3 * 2 * per_plane as usize;
+        assert_eq!(f.encoding_param_count(), 2 * per_encoding);
+        assert_eq!(f.decoder_param_count(), decoders);
+        assert_eq!(f.param_count(), 2 * per_encoding + decoders);
+        assert_eq!(f.param_bytes(), 4 * f.param_count());
+    }
+    // The totals, written out: 8 m → 2 × 2 757 024 + 8 452; 20 m → 2 × 7 433 706 + 8 452.
+    let f8 = Field::new(FieldConfig::default(), Aabb::cube(Vec3::zeros(), 8.0), 0).unwrap();
+    assert_eq!(f8.param_count(), 5_522_500);
+    let f20 = Field::new(FieldConfig::default(), Aabb::cube(Vec3::zeros(), 20.0), 0).unwrap();
+    assert_eq!(f20.param_count(), 14_875_864);
+}
+
+/// Samples and targets of a tiny regression problem on the small field.
+fn fit_batch(field: &Field, rng: &mut Rng, n: usize) -> (Vec<[f32; 3]>, Vec<f32>, Vec<[f32; 3]>) {
+    let b = *field.scene_box();
+    let pts: Vec<[f32; 3]> = (0..n).map(|_| rand_inside(rng, &b).map(|v| v as f32)).collect();
+    let sdf_t = pts.iter().map(|p| (p[0] * 3.0).sin() * 0.5 + p[2] - 0.7).collect();
+    let rgb_t = pts.iter().map(|p| [0.5 + 0.3 * p[0], 0.5 - 0.3 * p[1], 0.2 + 0.3 * p[2]]).collect();
+    (pts, sdf_t, rgb_t)
+}
+
+/// Runs `steps` Adam steps of a squared-error fit; returns the final mean loss on a held-out batch.
+fn fit(field: &mut Field, mode: TableAdamMode, steps: usize) -> f64 {
+    let mut opt = FieldOptimizer::new(field);
+    opt.mode = mode;
+    let mut grads = FieldGrads::new(field);
+    let mut sc = FieldScratch::new();
+    let mut rng = Rng::new(21);
+    for _ in 0..steps {
+        let (pts, st, ct) = fit_batch(field, &mut rng, 256);
+        field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+        let n = pts.len() as f32;
+        let d_sdf: Vec<f32> = (0..pts.len()).map(|i| 2.0 * (sc.sdf()[i] - st[i]) / n).collect();
+        let d_rgb: Vec<[f32; 3]> = (0..pts.len()).map(|i| [0, 1, 2].map(|c| 2.0 * (sc.rgb()[i][c] - ct[i][c]) / n)).collect();
+        field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), None).unwrap();
+        opt.step(field, &grads).unwrap();
+        grads.clear();
+    }
+    let (pts, st, ct) = fit_batch(field, &mut Rng::new(99), 2048);
+    field.forward(&pts, &mut sc, BackwardNeeds::NONE);
+    let mut loss = 0.0;
+    for i in 0..pts.len() {
+        loss += ((sc.sdf()[i] - st[i]) as f64).powi(2);
+        loss += (0..3).map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2)).sum::<f64>();
+    }
+    loss / pts.len() as f64
+}
+
+/// Lazy vs dense table Adam on the same problem. They differ only for entries skipped in some step:
+/// dense Adam keeps moving them on momentum and decays their moments; lazy Adam leaves them and
+/// corrects bias by the entry's own step count. On this problem both must fit well, and the final
+/// losses agree within a factor 2 (measured here: initial 0.373, lazy 4.2e-5, dense 3.6e-5).
+#[test]
+fn lazy_and_dense_adam_fit_alike() {
+    let init = Field::new(FieldConfig { init_scale: 1e-4, ..small_cfg() }, small_box(), 4).unwrap();
+    let mut sc = FieldScratch::new();
+    let (pts, st, ct) = fit_batch(&init, &mut Rng::new(99), 2048);
+    init.forward(&pts, &mut sc, BackwardNeeds::NONE);
+    let loss0: f64 = (0..pts.len())
+        .map(|i| {
+            ((sc.sdf()[i] - st[i]) as f64).powi(2)
+                + (0..3).map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2)).sum::<f64>()
+        })
+        .sum::<f64>()
+        / pts.len() as f64;
+    let (mut lazy, mut dense) = (init.clone(), init.clone());
+    let l_lazy = fit(&mut lazy, TableAdamMode::Lazy, 150);
+    let l_dense = fit(&mut dense, TableAdamMode::Dense, 150);
+    println!("initial loss {loss0:.5}, lazy {l_lazy:.6}, dense {l_dense:.6}");
+    assert!(l_lazy < 0.1 * loss0 && l_dense < 0.1 * loss0, "no fit: {loss0} → lazy {l_lazy}, dense {l_dense}");
+    assert!(l_lazy < 2.0 * l_dense && l_dense < 2.0 * l_lazy);
+    // Decoders follow the same dense rule in both modes, tables differ.
+    assert_ne!(lazy.geometry().table(), dense.geometry().table());
+}
+
+/// When every entry is touched in every step, lazy and dense Adam are the same update.
+#[test]
+fn lazy_adam_equals_dense_when_all_touched() {
+    let cfg = FieldConfig { levels: 1, base_resolution: 2, finest_cell_m: 0.5, ..small_cfg() };
+    let b = Aabb::cube(Vec3::zeros(), 1.0);
+    let init = Field::new(cfg, b, 3).unwrap();
+    // Points near the centre of the single cell touch all 4 corners of each plane.
+    let pts = [[0.01f32, -0.02, 0.03], [-0.04, 0.05, 0.0]];
+    let mut results = Vec::new();
+    for mode in [TableAdamMode::Lazy, TableAdamMode::Dense] {
+        let mut f = init.clone();
+        let mut opt = FieldOptimizer::new(&f);
+        opt.mode = mode;
+        let mut g = FieldGrads::new(&f);
+        let mut sc = FieldScratch::new();
+        for _ in 0..5 {
+            f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+            let d: Vec<f32> = sc.sdf().to_vec();
+            f.backward(&mut sc, &d, &[[0.1, 0.2, 0.3]; 2], Some(&mut g), None).unwrap();
+            opt.step(&mut f, &g).unwrap();
+            g.clear();
+        }
+        results.push(f);
+    }
+    assert_eq!(results[0].geometry().table(), results[1].geometry().table());
+    assert_eq!(results[0].colour().table(), results[1].colour().table());
+}
+
+/// Merging per-part gradients in a fixed order is deterministic and equals one accumulator.
+#[test]
+fn grads_merge_is_deterministic() {
+    let field = Field::new(small_cfg(), small_box(), 8).unwrap();
+    let (pts, st, _) = fit_batch(&field, &mut Rng::new(1), 500);
+    let run = |parts: usize| {
+        let per = pts.len().div_ceil(parts);
+        let mut all = FieldGrads::new(&field);
+        for (chunk, d_sdf) in pts.chunks(per).zip(st.chunks(per)) {
+            let mut g = FieldGrads::new(&field);
+            let mut sc = FieldScratch::new();
+            field.forward(chunk, &mut sc, BackwardNeeds::PARAMS);
+            let n = chunk.len();
+            field.backward(&mut sc, d_sdf, &vec![[0.3; 3]; n], Some(&mut g), None).unwrap();
+            all.merge(&g).unwrap();
+        }
+        all
+    };
+    let (a, b, c) = (run(4), run(4), run(1));
+    assert_eq!(a.geometry_table(), b.geometry_table());
+    assert_eq!(a.sdf_decoder(), b.sdf_decoder());
+    for (x, y) in a.geometry_table().iter().zip(c.geometry_table()) {
+        assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()));
+    }
+    let mut cleared = a.clone();
+    cleared.clear();
+    assert_eq!(cleared.touched_entries(), 0);
+    assert!(cleared.geometry_table().iter().all(|&v| v == 0.0));
+}
+
+#[test]
+fn checkpoint_round_trip_and_errors() {
+    let dir = std::env::temp_dir().join(format!("s3slam-field-ck-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("field.safetensors");
+    let mut field = Field::new(small_cfg(), small_box(), 5).unwrap();
+    fit(&mut field, TableAdamMode::Lazy, 3);
+    // An optimiser with non-trivial state.
+    let mut opt = FieldOptimizer::new(&field);
+    let mut g = FieldGrads::new(&field);
+    let mut sc = FieldScratch::new();
+    let pts = [[0.1f32, 0.2, 0.3], [0.5, -0.3, 1.0]];
+    field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+    field.backward(&mut sc, &[1.0, -1.0], &[[0.5; 3]; 2], Some(&mut g), None).unwrap();
+    opt.step(&mut field, &g).unwrap();
+    save_checkpoint(&path, &field, Some(&opt)).unwrap();
+    let ck = load_checkpoint(&path, Some(field.config())).unwrap();
+    assert_eq!(ck.field.geometry().table(), field.geometry().table());
+    assert_eq!(ck.field.colour().table(), field.colour().table());
+    assert_eq!(ck.field.sdf_decoder().params(), field.sdf_decoder().params());
+    assert_eq!(ck.field.colour_decoder().params(), field.colour_decoder().params());
+    assert_eq!(ck.field.scene_box(), field.scene_box());
+    let o = ck.optimizer.unwrap();
+    assert_eq!(o.geo.m, opt.geo.m);
+    assert_eq!(o.col.v, opt.col.v);
+    assert_eq!(o.geo.steps, opt.geo.steps);
+    assert_eq!(o.sdf.m, opt.sdf.m);
+    assert_eq!(o.steps(), opt.steps());
+    // Identical results after the round trip.
+    let mut sc2 = FieldScratch::new();
+    ck.field.forward(&pts, &mut sc2, BackwardNeeds::NONE);
+    field.forward(&pts, &mut sc, BackwardNeeds::NONE);
+    assert_eq!(sc.sdf(), sc2.sdf());
+    // Without optimiser.
+    save_checkpoint(&path, &field, None).unwrap();
+    assert!(load_checkpoint(&path, None).unwrap().optimizer.is_none());
+    // Config mismatch: named in the error.
+    let other = FieldConfig { log2_table_size: 12, ..small_cfg() };
+    let err = load_checkpoint(&path, Some(&other)).unwrap_err().to_string();
+    assert!(err.contains("log2_table_size") && err.contains("field.safetensors"), "{err}");
+    // Truncated file.
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() - 100]).unwrap();
+    let err = load_checkpoint(&path, None).unwrap_err().to_string();
+    assert!(err.contains("truncated"), "{err}");
+    std::fs::write(&path, &bytes[..5]).unwrap();
+    assert!(matches!(load_checkpoint(&path, None), Err(FieldError::Checkpoint { .. })));
+    // Missing file.
+    assert!(matches!(load_checkpoint(&dir.join("nope.safetensors"), None), Err(FieldError::Io { .. })));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Analytic SDF: a 2.4 m box with a sphere of radius 0.8 m cut out of it (max(box, −sphere)), in a
+/// 4 m cube. Fits the geometry encoding + SDF decoder on random samples for a fixed number of steps.
+///
+/// Bound: with truncation tr = 0.1 m the targets are clamped to ±1 (truncation units). A field that
+/// has learnt nothing has a near-surface mean error ≈ 0.5 (targets spread uniformly in ±1). We require
+/// below 0.1 truncation units = 1 cm, a quarter of this test's 4 cm finest cell: only a field whose
+/// fine levels have located the surface gets there (the coarse levels alone have ~20 cm cells).
+#[test]
+fn fits_analytic_sdf() {
+    let cfg = FieldConfig { levels: 8, finest_cell_m: 0.04, ..FieldConfig::default() };
+    let bx = Aabb::cube(Vec3::zeros(), 4.0);
+    let mut field = Field::new(cfg, bx, 17).unwrap();
+    let tr = 0.1f32;
+    let sdf_m = |p: [f32; 3]| -> f32 {
+        let q = p.map(|v| v.abs() - 1.2);
+        let outside = q.iter().map(|v| v.max(0.0).powi(2)).sum::<f32>().sqrt();
+        let inside = q[0].max(q[1]).max(q[2]).min(0.0);
+        let boxd = outside + inside;
+        let c = [0.6f32, 0.6, 0.6];
+        let sphere = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt() - 0.8;
+        boxd.max(-sphere)
+    };
+    let target = |p: [f32; 3]| (sdf_m(p) / tr).clamp(-1.0, 1.0);
+    let mut rng = Rng::new(3);
+    // Samples: half near the surface (projected from random points), half uniform in the box.
+    let sample = |rng: &mut Rng| -> [f32; 3] {
+        loop {
+            let p = [0, 1, 2].map(|_| rng.uniform_f32(-2.0, 2.0));
+            if rng.next_f32() < 0.5 || sdf_m(p).abs() < 0.15 {
+                return p;
+            }
+        }
+    };
+    let mut opt = FieldOptimizer::new(&field);
+    let mut grads = FieldGrads::new(&field);
+    let mut sc = FieldScratch::new();
+    let n = 2048;
+    for _ in 0..300 {
+        let pts: Vec<[f32; 3]> = (0..n).map(|_| sample(&mut rng)).collect();
+        field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+        let d_sdf: Vec<f32> = (0..n).map(|i| 2.0 * (sc.sdf()[i] - target(pts[i])) / n as f32).collect();
+        field.backward(&mut sc, &d_sdf, &vec![[0.0; 3]; n], Some(&mut grads), None).unwrap();
+        opt.step(&mut field, &grads).unwrap();
+        grads.clear();
+    }
+    let mut eval_rng = Rng::new(1234);
+    let near: Vec<[f32; 3]> = std::iter::repeat_with(|| [0, 1, 2].map(|_| eval_rng.uniform_f32(-2.0, 2.0)))
+        .filter(|&p| sdf_m(p).abs() < tr)
+        .take(4000)
+        .collect();
+    let mut out = vec![0.0; near.len()];
+    field.query_sdf_batch(&near, &mut out).unwrap();
+    let mae: f64 = near.iter().zip(&out).map(|(p, s)| (s - target(*p)).abs() as f64).sum::<f64>() / near.len() as f64;
+    println!("near-surface mean |sdf error| = {mae:.4} truncation units = {:.2} cm", mae * 10.0);
+    assert!(mae < 0.1, "mean near-surface error {mae} truncation units");
+}
