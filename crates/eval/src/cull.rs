@@ -96,8 +96,8 @@ pub struct CulledMesh {
     pub unseen_vertices: Vec<Vec3>,
 }
 
-/// Camera-frame point and pixel of a world point, if it projects inside the image for `rule`.
-fn project(rule: CullRule, camera: &PinholeCamera, cam_from_world: &Se3, p_world: &Vec3) -> Option<(f64, f64, f64)> {
+/// Pixel (u, v) and depth z of a world point, if it projects inside the image under `rule`.
+pub(crate) fn project(rule: CullRule, camera: &PinholeCamera, cam_from_world: &Se3, p_world: &Vec3) -> Option<(f64, f64, f64)> {
     let p = cam_from_world.transform_point(p_world);
     let (u, v) = camera.project(&p)?;
     let (w, h) = (camera.width as f64, camera.height as f64);
@@ -182,10 +182,10 @@ fn seen_vertices(mesh: &TriMesh, opts: &CullOptions, rc: Option<&MeshRaycaster>)
                     .collect();
                 for &(i, p, z) in &hits {
                     // `pixels` holds every p of `hits`, so the search always finds it.
-                    if let Ok(k) = pixels.binary_search(&p) {
-                        if z < depth[k] + opts.occlusion_eps_m {
-                            seen[i] = true;
-                        }
+                    if let Ok(k) = pixels.binary_search(&p)
+                        && z < depth[k] + opts.occlusion_eps_m
+                    {
+                        seen[i] = true;
                     }
                 }
             }

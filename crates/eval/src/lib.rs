@@ -6,7 +6,10 @@
 pub mod associate;
 pub mod ate;
 pub mod cull;
+pub mod depth_views;
 pub mod error;
+pub mod image_metrics;
+pub mod mesh_eval;
 pub mod point_metrics;
 pub mod rpe;
 pub mod sampling;
@@ -22,3 +25,6 @@ pub use trajectory_eval::{eval_ate_files, evaluate_trajectories, TrajectoryEvalO
 pub use cull::{cull_mesh, CullOptions, CullRule, CulledMesh};
 pub use point_metrics::{point_metrics, FScore, PointMetrics};
 pub use sampling::sample_surface;
+pub use depth_views::{depth_l1_views, DepthViewOptions, DepthViewsResult};
+pub use image_metrics::{depth_l1, psnr, psnr_f32, DepthL1, DepthL1Pixels};
+pub use mesh_eval::{eval_mesh_files, evaluate_meshes, MeshEvalFileOptions, MeshEvalOptions, MeshEvalReport};
