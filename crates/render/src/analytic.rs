@@ -2,7 +2,7 @@
 //! spherical room seen from inside) and a colour `σ(A·p + b)`, with 16 parameters
 //! θ = [centre (3), radius, A (3×3, row-major), b (3)]. Implements [`RenderField`] in f32 and f64.
 
-use crate::{FieldSamples, Real, RenderError, RenderField};
+use crate::{FieldSamples, GradNeeds, Real, RenderError, RenderField};
 use s3slam_math::Aabb;
 
 /// Number of parameters of [`AnalyticField`].
@@ -73,8 +73,13 @@ impl<T: Real> RenderField<T> for AnalyticField {
         [0.0; ANALYTIC_PARAMS]
     }
 
-    fn forward(&self, points_world: &[[T; 3]], scratch: &mut Self::Scratch, out: &mut FieldSamples<T>)
-    -> Result<(), RenderError> {
+    fn forward(
+        &self,
+        points_world: &[[T; 3]],
+        scratch: &mut Self::Scratch,
+        _needs: GradNeeds,
+        out: &mut FieldSamples<T>,
+    ) -> Result<(), RenderError> {
         scratch.points.clear();
         scratch.points.extend_from_slice(points_world);
         for (i, p) in points_world.iter().enumerate() {
@@ -128,10 +133,11 @@ impl<T: Real> RenderField<T> for AnalyticField {
         Ok(())
     }
 
-    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads) {
+    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads) -> Result<(), RenderError> {
         for (a, b) in into.iter_mut().zip(from.iter_mut()) {
             *a += *b;
             *b = 0.0;
         }
+        Ok(())
     }
 }

@@ -9,7 +9,7 @@
 
 use crate::composite::{composite_ray, CompositeParams, LossScale, RaySamples, RayTarget, RayWork};
 use crate::sampling::{sample_ray, SamplingParams};
-use crate::{FieldSamples, Real, RenderConfig, RenderError, RenderField};
+use crate::{FieldSamples, GradNeeds, Real, RenderConfig, RenderError, RenderField};
 use rayon::prelude::*;
 use s3slam_math::{Rng, Se3};
 use std::time::{Duration, Instant};
@@ -416,7 +416,7 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
                 for grp in self.groups.iter_mut() {
                     if let Some(g) = grp.grads.as_mut() {
                         let mut discard = field.new_grads();
-                        field.merge_grads(&mut discard, g);
+                        field.merge_grads(&mut discard, g)?;
                     }
                 }
                 return Err(RenderError::NonFiniteLoss { term, value });
@@ -432,7 +432,7 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
         if let Some(fg) = field_grads.as_deref_mut() {
             for grp in self.groups.iter_mut() {
                 if let Some(g) = grp.grads.as_mut() {
-                    field.merge_grads(fg, g);
+                    field.merge_grads(fg, g)?;
                 }
             }
         }
@@ -505,7 +505,8 @@ fn run_group<T: Real, F: RenderField<T>>(
         }
         let t1 = Instant::now();
         grp.out.resize(ns);
-        field.forward(&grp.points[..ns], scratch, &mut grp.out)?;
+        let needs = GradNeeds { params: ctx.param_grads, points: ctx.point_grads };
+        field.forward(&grp.points[..ns], scratch, needs, &mut grp.out)?;
         let t2 = Instant::now();
 
         // Rendering and losses per ray (and their backward to per-sample s and c).

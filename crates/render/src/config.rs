@@ -48,11 +48,13 @@ pub struct RenderConfig {
     pub first_surface_cut: bool,
     /// Loss weights.
     pub loss_weights: LossWeights,
-    /// Rays per work chunk: each chunk runs sampling → field → render → loss → backward in cache.
+    /// Rays per work chunk: each chunk runs sampling → field → render → loss → backward in cache
+    /// (8 rays × 64 samples = 512 samples keeps the field's activations in L2).
     pub chunk_rays: usize,
-    /// Fixed number of parallel work groups (each owns scratch and a gradient accumulator).
-    /// Results are bit-identical for any thread count; changing this changes the summation order
-    /// of field gradients only.
+    /// Fixed number of parallel work groups (each owns scratch and a field-gradient accumulator,
+    /// about 18 MB at the paper's settings). Results are bit-identical for any thread count;
+    /// changing this changes the summation order of field gradients only. 4 keeps both cores of
+    /// the target machine busy with bounded memory; raise it on machines with more cores.
     pub parallel_groups: usize,
 }
 
@@ -68,8 +70,8 @@ impl Default for RenderConfig {
             depth_max_m: 10.0,
             first_surface_cut: true,
             loss_weights: LossWeights::default(),
-            chunk_rays: 16,
-            parallel_groups: 8,
+            chunk_rays: 8,
+            parallel_groups: 4,
         }
     }
 }

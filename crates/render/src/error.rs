@@ -41,5 +41,5 @@ pub enum RenderError {
     ImageWrite { path: PathBuf, source: image::ImageError },
     /// An error reported by the neural field.
     #[error("field: {0}")]
-    Field(String),
+    Field(#[from] s3slam_field::FieldError),
 }

@@ -25,6 +25,21 @@ impl<T: Real> FieldSamples<T> {
     }
 }
 
+/// Which gradients the backward after a forward will be asked for (the forward keeps only what
+/// those need).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GradNeeds {
+    /// Parameter gradients (mapping).
+    pub params: bool,
+    /// Point gradients (tracking, pose refinement).
+    pub points: bool,
+}
+
+impl GradNeeds {
+    /// Forward only.
+    pub const NONE: Self = Self { params: false, points: false };
+}
+
 /// A differentiable field over world points, evaluated a chunk at a time.
 pub trait RenderField<T: Real>: Sync {
     /// Per-worker activations kept between forward and backward.
@@ -37,18 +52,14 @@ pub trait RenderField<T: Real>: Sync {
     /// An empty gradient accumulator.
     fn new_grads(&self) -> Self::Grads;
     /// Evaluates the field at `points_world`, writing `out` (the caller has resized it) and keeping
-    /// what [`RenderField::backward`] needs in `scratch`.
-    fn forward(&self, points_world: &[[T; 3]], scratch: &mut Self::Scratch, out: &mut FieldSamples<T>)
-    -> Result<(), RenderError>;
-    /// Like `forward`, for callers that will not run a backward (rendering images); defaults to it.
-    fn forward_only(
+    /// in `scratch` what a [`RenderField::backward`] for `needs` will use.
+    fn forward(
         &self,
         points_world: &[[T; 3]],
         scratch: &mut Self::Scratch,
+        needs: GradNeeds,
         out: &mut FieldSamples<T>,
-    ) -> Result<(), RenderError> {
-        self.forward(points_world, scratch, out)
-    }
+    ) -> Result<(), RenderError>;
     /// Back-propagates `d_sdf`, `d_rgb` (per point of the last forward on `scratch`): adds parameter
     /// gradients into `grads` when given, and overwrites `d_points` with ∂L/∂p_world when given.
     fn backward(
@@ -60,5 +71,5 @@ pub trait RenderField<T: Real>: Sync {
         d_points: Option<&mut [[T; 3]]>,
     ) -> Result<(), RenderError>;
     /// Adds `from` into `into` and leaves `from` empty for reuse. Called in a fixed order.
-    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads);
+    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads) -> Result<(), RenderError>;
 }

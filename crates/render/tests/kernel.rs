@@ -6,7 +6,7 @@ use s3slam_math::{PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::analytic::{AnalyticScratch, ANALYTIC_PARAMS};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};
 use s3slam_render::{
-    AnalyticField, BatchKernel, FieldSamples, LossReport, Mode, RayBatch, Real, RenderConfig, RenderError, RenderField,
+    AnalyticField, BatchKernel, FieldSamples, GradNeeds, LossReport, Mode, RayBatch, Real, RenderConfig, RenderError, RenderField,
 };
 
 struct Scene {
@@ -227,8 +227,14 @@ impl RenderField<f32> for Spy {
     fn new_grads(&self) -> Self::Grads {
         [0.0; ANALYTIC_PARAMS]
     }
-    fn forward(&self, p: &[[f32; 3]], s: &mut Self::Scratch, o: &mut FieldSamples<f32>) -> Result<(), RenderError> {
-        self.inner.forward(p, s, o)
+    fn forward(
+        &self,
+        p: &[[f32; 3]],
+        s: &mut Self::Scratch,
+        needs: GradNeeds,
+        o: &mut FieldSamples<f32>,
+    ) -> Result<(), RenderError> {
+        self.inner.forward(p, s, needs, o)
     }
     fn backward(
         &self,
@@ -247,7 +253,7 @@ impl RenderField<f32> for Spy {
         }
         self.inner.backward(s, d_sdf, d_rgb, grads, d_points)
     }
-    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads) {
+    fn merge_grads(&self, into: &mut Self::Grads, from: &mut Self::Grads) -> Result<(), RenderError> {
         RenderField::<f32>::merge_grads(&self.inner, into, from)
     }
 }
