@@ -20,6 +20,20 @@ fn room_sdf(p: [f32; 3]) -> f32 {
     walls.min(sphere).min(cuboid).min(ring)
 }
 
+/// CPU seconds (user + system) used by this process so far; less sensitive than wall time to other
+/// jobs on shared cores.
+fn cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
 fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
@@ -51,12 +65,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("6 m cube, voxel {voxel} m, chunk {chunk}, {threads} threads");
     pool.install(|| -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         for with_color in [false, true] {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), cpu_s());
             let (mesh, stats) = extract_mesh_with_stats(&bounds, &cfg, &sdf, None, with_color.then_some(&color as _))?;
             println!(
-                "all cells{}: {:.3} s, cells {:?}, SDF evaluations {} in {} calls, {} vertices, {} faces",
+                "all cells{}: {:.3} s wall, {:.2} s CPU, cells {:?}, SDF evaluations {} in {} calls, {} vertices, {} faces",
                 if with_color { " + colour" } else { "" },
                 t.elapsed().as_secs_f64(),
+                cpu_s() - c,
                 stats.cells,
                 stats.sdf_evaluations,
                 stats.sdf_calls,
@@ -78,14 +93,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let grid = ObservedGrid::from_frusta(&bounds, voxel, &cameras, 5.0)?;
         let build_s = t.elapsed().as_secs_f64();
         let observed = |p: [f32; 3]| grid.contains(p);
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), cpu_s());
         let (mesh, stats) = extract_mesh_with_stats(&bounds, &cfg, &sdf, Some(&observed), None)?;
         println!(
-            "observed (60 keyframes): bitmap {:.3} s ({} of {} cells), extraction {:.3} s, SDF evaluations {}, {} faces",
+            "observed (60 keyframes): bitmap {:.3} s ({} of {} cells), extraction {:.3} s wall, {:.2} s CPU, SDF evaluations {}, {} faces",
             build_s,
             grid.count_observed(),
             grid.grid().num_cells(),
             t.elapsed().as_secs_f64(),
+            cpu_s() - c,
             stats.sdf_evaluations,
             mesh.num_faces()
         );

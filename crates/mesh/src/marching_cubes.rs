@@ -141,13 +141,8 @@ pub fn extract_mesh_with_stats(
         stats.cells_visited += visited.iter().filter(|&&v| v).count();
 
         // Corners some visited cell needs, less those carried from the slab below.
-        let mut need = vec![false; plane * (tz + 1)];
-        need.par_chunks_mut(px).enumerate().for_each(|(row, out)| {
-            let (zl, y) = (row / py, row % py);
-            for (x, o) in out.iter_mut().enumerate() {
-                *o = corner_needed(&visited, [nx, ny, tz], [x, y, zl]) && !(zl == 0 && carried_have[y * px + x]);
-            }
-        });
+        let mut need = corners_touching(&visited, [nx, ny, tz]);
+        need[..plane].iter_mut().zip(&carried_have).for_each(|(n, &have)| *n &= !have);
 
         let mut values = vec![f32::NAN; plane * (tz + 1)];
         values[..plane].copy_from_slice(&carried_values);
@@ -208,20 +203,37 @@ pub fn extract_mesh_with_stats(
     Ok((mesh, stats))
 }
 
-/// Does any visited cell of the slab touch corner `(x, y, zl)`? (`dims` = slab cells.)
-fn corner_needed(visited: &[bool], dims: [usize; 3], [x, y, zl]: [usize; 3]) -> bool {
-    let [nx, ny, tz] = dims;
-    // wrapping_sub turns "cell −1" into a huge index that the range checks reject.
-    for cz in [zl.wrapping_sub(1), zl].into_iter().filter(|&c| c < tz) {
-        for cy in [y.wrapping_sub(1), y].into_iter().filter(|&c| c < ny) {
-            for cx in [x.wrapping_sub(1), x].into_iter().filter(|&c| c < nx) {
-                if visited[(cz * ny + cy) * nx + cx] {
-                    return true;
-                }
+/// For each corner of a block of `dims` cells (index `(z·(ny+1) + y)·(nx+1) + x`): does a visited
+/// cell touch it? The 2×2×2 dilation of the cell mask, done as three separable passes (x, y, z),
+/// each in parallel over rows.
+fn corners_touching(visited: &[bool], dims: [usize; 3]) -> Vec<bool> {
+    let [nx, ny, nz] = dims;
+    let (px, py) = (nx + 1, ny + 1);
+    // Along x: cell rows (z, y) → corner rows.
+    let mut along_x = vec![false; nz * ny * px];
+    along_x.par_chunks_mut(px).zip(visited.par_chunks(nx)).for_each(|(out, cells)| {
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = (x > 0 && cells[x - 1]) || (x < nx && cells[x]);
+        }
+    });
+    // Along y: layers of ny rows → layers of ny + 1 rows.
+    let mut along_y = vec![false; nz * py * px];
+    along_y.par_chunks_mut(py * px).zip(along_x.par_chunks(ny * px)).for_each(|(out, layer)| {
+        for (y, row) in out.chunks_mut(px).enumerate() {
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = (y > 0 && layer[(y - 1) * px + x]) || (y < ny && layer[y * px + x]);
             }
         }
-    }
-    false
+    });
+    // Along z: nz layers → nz + 1 layers.
+    let plane = py * px;
+    let mut out = vec![false; (nz + 1) * plane];
+    out.par_chunks_mut(plane).enumerate().for_each(|(z, layer)| {
+        for (i, o) in layer.iter_mut().enumerate() {
+            *o = (z > 0 && along_y[(z - 1) * plane + i]) || (z < nz && along_y[z * plane + i]);
+        }
+    });
+    out
 }
 
 /// Cells `[x0, x1) × [y0, y1) × [z0, z1)` (global cell indices) meshed by one task.
@@ -535,6 +547,31 @@ mod tests {
             let chunked = extract_mesh(&box_m(0.6), &cfg(chunk), &sdf, None, None).unwrap();
             assert_eq!(chunked.num_vertices(), whole.num_vertices(), "chunk {chunk}: duplicated seam vertices");
             assert_eq!(canonical(&chunked), canonical(&whole), "chunk {chunk}");
+        }
+    }
+
+    /// The separable dilation equals the direct "any of the eight cells around the corner" test.
+    #[test]
+    fn corner_mask_equals_direct_test() {
+        let mut rng = Rng::new(3);
+        for dims in [[5usize, 4, 3], [1, 1, 1], [7, 1, 2]] {
+            let [nx, ny, nz] = dims;
+            let visited: Vec<bool> = (0..nx * ny * nz).map(|_| rng.next_f64() < 0.2).collect();
+            let fast = corners_touching(&visited, dims);
+            for z in 0..=nz {
+                for y in 0..=ny {
+                    for x in 0..=nx {
+                        let mut want = false;
+                        for (cx, cy, cz) in (0..8).map(|c| (x + (c & 1), y + (c >> 1 & 1), z + (c >> 2 & 1))) {
+                            // Cell (cx − 1, cy − 1, cz − 1) in range and visited.
+                            if cx >= 1 && cy >= 1 && cz >= 1 && cx <= nx && cy <= ny && cz <= nz {
+                                want |= visited[((cz - 1) * ny + cy - 1) * nx + cx - 1];
+                            }
+                        }
+                        assert_eq!(fast[(z * (ny + 1) + y) * (nx + 1) + x], want, "{dims:?} corner {x},{y},{z}");
+                    }
+                }
+            }
         }
     }
 
