@@ -4,6 +4,7 @@
 
 pub mod analytic;
 pub mod batch;
+pub mod bench;
 pub mod composite;
 pub mod config;
 pub mod error;
@@ -15,6 +16,7 @@ pub mod sampling;
 pub mod synthetic;
 
 pub use analytic::AnalyticField;
+pub use bench::{bench_iteration, BenchConfig, BenchReport};
 pub use batch::{BatchKernel, LossReport, Mode, PhaseTimes, PoseLoss, RayBatch};
 pub use config::{LossWeights, RenderConfig};
 pub use error::RenderError;
