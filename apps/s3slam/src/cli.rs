@@ -1,0 +1,261 @@
+//! Command-line interface: one subcommand per stage of the data flow (DESIGN §2).
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// Dense RGB-D SLAM with a sparse tri-plane neural field (S3-SLAM), on the CPU.
+#[derive(Parser, Debug)]
+#[command(name = "s3slam", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Only warnings and errors.
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run SLAM on an RGB-D sequence folder and write a self-describing run folder.
+    Run(RunArgs),
+    /// Render the built-in synthetic scene, run SLAM on it and evaluate the result.
+    Demo(DemoArgs),
+    /// Evaluate trajectories or meshes (of any system) against ground truth.
+    #[command(subcommand)]
+    Eval(EvalCommand),
+    /// Extract a coloured mesh from a saved field checkpoint.
+    Mesh(MeshArgs),
+    /// Render a synthetic RGB-D sequence from a mesh (or the built-in scene) along a trajectory.
+    Synth(SynthArgs),
+    /// Render colour and depth images from a saved field at given poses.
+    Render(RenderArgs),
+    /// Benchmarks that print numbers.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    /// Dataset folder (TUM, Replica, ScanNet export or 7-Scenes layout; detected automatically).
+    pub dataset: PathBuf,
+    /// Dataset format, when detection is not wanted: tum, replica, scannet, 7scenes.
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Preset TOML that overrides defaults (see configs/).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one config value, e.g. --set tracking.iterations=20 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Output folder (default: runs/<dataset name>-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Keep poses at ground truth: mapping only (no tracking).
+    #[arg(long)]
+    pub gt_poses: bool,
+    /// Process at most this many frames.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Output folder.
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    /// Number of frames of the built-in sequence.
+    #[arg(long, default_value_t = 120)]
+    pub frames: usize,
+    /// Use the `fast` preset.
+    #[arg(long)]
+    pub fast: bool,
+    /// Override one config value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// No progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// ATE (Horn alignment, no scale) and RPE between two trajectories (TUM or 16-float lines).
+    Ate(EvalAteArgs),
+    /// Accuracy, completion, completion ratio, F-score and Depth L1 between two meshes.
+    Mesh(EvalMeshArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct EvalAteArgs {
+    /// Ground-truth trajectory.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Estimated trajectory.
+    #[arg(long)]
+    pub est: PathBuf,
+    /// Maximum timestamp difference for association, in seconds.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_diff: f64,
+    /// RPE frame delta.
+    #[arg(long, default_value_t = 1)]
+    pub rpe_delta: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum CullingArg {
+    /// No culling.
+    None,
+    /// NICE-SLAM frustum culling.
+    Frustum,
+    /// Frustum + occlusion (Co-SLAM's evaluation; S3-SLAM's tables).
+    Occlusion,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalMeshArgs {
+    /// Ground-truth mesh (PLY).
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Reconstructed mesh (PLY).
+    #[arg(long)]
+    pub rec: PathBuf,
+    /// Trajectory to cull both meshes against (TUM or 16-float lines).
+    #[arg(long)]
+    pub cull_traj: Option<PathBuf>,
+    /// Culling rule (default: frustum when --cull-traj is given, else none).
+    #[arg(long, value_enum)]
+    pub culling: Option<CullingArg>,
+    /// Camera for culling as "w,h,fx,fy,cx,cy" (default: Replica 1200,680,600,600,599.5,339.5).
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// Surface samples per mesh.
+    #[arg(long, default_value_t = 200_000)]
+    pub samples: usize,
+    /// Random virtual views for Depth L1 (0 to skip).
+    #[arg(long, default_value_t = 1000)]
+    pub depth_views: usize,
+    /// Seed for sampling and views.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct MeshArgs {
+    /// Field checkpoint (field.safetensors of a run folder).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Marching-cubes voxel size in metres.
+    #[arg(long, default_value_t = 0.02)]
+    pub voxel: f64,
+    /// Output PLY (default: mesh.ply next to the checkpoint).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum LayoutArg {
+    /// NICE-SLAM Replica layout.
+    Replica,
+    /// TUM RGB-D layout.
+    Tum,
+    /// 7-Scenes layout.
+    #[value(name = "7scenes")]
+    SevenScenes,
+}
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Mesh to render (PLY with vertex colours); default: the built-in procedural room.
+    #[arg(long)]
+    pub mesh: Option<PathBuf>,
+    /// Trajectory (Replica traj.txt, TUM groundtruth); default: the built-in trajectory.
+    #[arg(long)]
+    pub traj: Option<PathBuf>,
+    /// First frame of the trajectory to render.
+    #[arg(long, default_value_t = 0)]
+    pub first: usize,
+    /// Number of frames to render (default: all of the trajectory, 300 for the built-in one).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Output layout.
+    #[arg(long, value_enum, default_value = "replica")]
+    pub layout: LayoutArg,
+    /// Camera "w,h,fx,fy,cx,cy" (default: Replica's for --mesh, the built-in one otherwise).
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// Apply the depth-noise model.
+    #[arg(long)]
+    pub noise: bool,
+    /// Seed for the scene and the noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// Field checkpoint.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Pose as "tx ty tz qx qy qz qw" (world_from_cam, TUM order).
+    #[arg(long, conflicts_with = "traj")]
+    pub pose: Option<String>,
+    /// Trajectory file to take poses from.
+    #[arg(long)]
+    pub traj: Option<PathBuf>,
+    /// Frame indices of --traj to render (comma-separated; default: 0).
+    #[arg(long, value_delimiter = ',')]
+    pub frame: Vec<usize>,
+    /// Camera "w,h,fx,fy,cx,cy" (default: the run's camera from config.toml next to the checkpoint).
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// Output folder for PNGs.
+    #[arg(long, default_value = "render")]
+    pub out: PathBuf,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Field kernels: samples/s for forward, mapping and tracking passes; lazy-Adam step time.
+    Field(BenchArgs),
+    /// Dataset decoding cost per frame.
+    Io(BenchIoArgs),
+    /// Tracking and mapping iterations at paper settings, per phase.
+    Slam(BenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Print one JSON object (per thread count) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct BenchIoArgs {
+    /// Dataset folder (default: the shared 7-Scenes redkitchen sample).
+    pub dataset: Option<PathBuf>,
+    /// Frames to decode.
+    #[arg(long, default_value_t = 30)]
+    pub frames: usize,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}

@@ -1,0 +1,38 @@
+//! `s3slam synth`: renders an RGB-D sequence from a mesh (or the built-in room) to a dataset layout.
+
+use super::{parse_intrinsics, replica_camera};
+use crate::cli::{LayoutArg, SynthArgs};
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use s3slam_synth::{DepthNoise, Layout, SynthOptions, synth_from_mesh};
+
+pub fn run(args: SynthArgs) -> Result<()> {
+    let layout = match args.layout {
+        LayoutArg::Replica => Layout::Replica,
+        LayoutArg::Tum => Layout::Tum,
+        LayoutArg::SevenScenes => Layout::SevenScenes,
+    };
+    let mut opts = SynthOptions::new(layout, &args.out);
+    opts.camera = match (&args.intrinsics, &args.mesh) {
+        (Some(text), _) => parse_intrinsics(text)?,
+        (None, Some(_)) => replica_camera(),
+        (None, None) => opts.camera,
+    };
+    opts.mesh = args.mesh.clone();
+    opts.scene_seed = args.seed;
+    opts.trajectory = args.traj.clone();
+    opts.first_frame = args.first;
+    opts.num_frames = args.frames;
+    if args.noise {
+        opts.noise = Some(DepthNoise { seed: args.seed, ..DepthNoise::default() });
+    }
+    let bar = ProgressBar::new(args.frames.unwrap_or(0) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} rendering frame {pos} [{elapsed_precise}] {per_sec}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    let summary = synth_from_mesh(&opts, &|_| bar.inc(1)).with_context(|| format!("synthesising into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    println!("{summary:?}");
+    Ok(())
+}
