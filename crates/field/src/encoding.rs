@@ -16,7 +16,7 @@ use s3slam_math::Rng;
 use crate::config::{EncodingLayout, FieldConfig, PLANE_AXES};
 use crate::grads::TableGrads;
 use crate::hugemem::{huge_copy, huge_vec};
-use crate::simd::TILE;
+use crate::simd::{Isa, TILE};
 use crate::FieldError;
 
 /// Entries per accumulation block of the sparse table gradients (one 64-byte line for F = 2).
@@ -129,7 +129,24 @@ impl TriPlaneEncoding {
     /// only; outside lanes must hold any in-box value, e.g. 0) into `feat` (D rows of TILE). With
     /// `dfeat` (2·D rows), also stores ∂feat_k/∂x_u and ∂feat_k/∂x_v (rows 2k, 2k+1): the derivatives
     /// with respect to the normalised coordinates of the plane's two axes, for the point gradient.
-    pub(crate) fn encode_tile(&self, pts: &[f32], feat: &mut [f32], mut dfeat: Option<&mut [f32]>) {
+    pub(crate) fn encode_tile(&self, isa: Isa, pts: &[f32], feat: &mut [f32], dfeat: Option<&mut [f32]>) {
+        let d = self.dim();
+        // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
+        assert!(pts.len() >= 3 * TILE && feat.len() >= d * TILE);
+        assert!(dfeat.as_ref().is_none_or(|df| df.len() >= 2 * d * TILE));
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 && self.layout.features == 2 {
+            // SAFETY: AVX-512F was detected at runtime (Isa); buffer sizes checked above; every
+            // gathered index is clamped into the table inside the kernel.
+            unsafe { encode_tile_avx512_f2(&self.layout, &self.table, pts, feat, dfeat) };
+            return;
+        }
+        let _ = isa;
+        self.encode_tile_portable(pts, feat, dfeat);
+    }
+
+    /// Portable tile encoding (any F); the reference of the SIMD kernel.
+    pub(crate) fn encode_tile_portable(&self, pts: &[f32], feat: &mut [f32], mut dfeat: Option<&mut [f32]>) {
         let f_n = self.layout.features;
         let table = &self.table[..];
         for (l, lv) in self.layout.levels.iter().enumerate() {
@@ -162,53 +179,210 @@ impl TriPlaneEncoding {
     }
 
     /// Fast path backward to the table for one tile: scatters `d_feat` (D rows of TILE) through the
-    /// bilinear weights into the sparse accumulator, for lanes with `active[s]`. Consecutive samples in
-    /// the same cell (the common case along a ray at coarse levels) are combined in registers first.
+    /// bilinear weights into the sparse accumulator, for lanes with `active[s]`.
+    ///
+    /// Per level-plane, a vector stage computes every sample's cell, corner entries and weights and
+    /// prefetches the touched gradient lines one level-plane ahead; the scalar stage then combines
+    /// consecutive samples in the same cell (the common case along a ray) before each read-modify-write,
+    /// so its branches no longer stall on cache misses.
     pub(crate) fn backward_tile_table(
         &self,
+        isa: Isa,
         pts: &[f32],
         active: &[bool],
         d_feat: &[f32],
         grads: &mut TableGrads,
     ) {
         let f_n = self.layout.features;
-        for (l, lv) in self.layout.levels.iter().enumerate() {
-            let scale = (lv.resolution - 1) as f32;
-            let max_cell = lv.resolution - 2;
-            for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
-                let k0 = (l * 3 + p) * f_n;
-                let plane_off = lv.offset + p * lv.entries_per_plane;
-                let (pu, pv) = (&pts[a * TILE..(a + 1) * TILE], &pts[b * TILE..(b + 1) * TILE]);
-                let mut cur: Option<(u32, u32)> = None;
-                let mut acc = [[0.0f32; 8]; 4];
-                for s in 0..TILE {
-                    if !active[s] {
-                        continue;
-                    }
-                    let (u, v) = (pu[s] * scale, pv[s] * scale);
-                    let iu = (u as u32).min(max_cell);
-                    let iv = (v as u32).min(max_cell);
-                    let (fu, fv) = (u - iu as f32, v - iv as f32);
-                    if cur != Some((iu, iv)) {
-                        if let Some((cu, cv)) = cur {
-                            let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, cu, cv);
-                            grads.add_corners(&e, &acc, f_n);
-                        }
-                        cur = Some((iu, iv));
-                        acc = [[0.0; 8]; 4];
-                    }
-                    let w = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
-                    for f in 0..f_n {
-                        let g = d_feat[(k0 + f) * TILE + s];
-                        for c in 0..4 {
-                            acc[c][f] += w[c] * g;
-                        }
-                    }
-                }
-                if let Some((cu, cv)) = cur {
-                    let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, cu, cv);
-                    grads.add_corners(&e, &acc, f_n);
-                }
+        let n_lp = self.layout.levels.len() * 3;
+        // Double buffer on the stack (no allocation per call): level-plane lp uses bufs[lp % 2].
+        let mut bufs = [CellBatch::default(), CellBatch::default()];
+        self.cells(isa, 0, pts, &mut bufs[0], &grads.g);
+        for lp in 0..n_lp {
+            let (b0, b1) = bufs.split_at_mut(1);
+            let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+            if lp + 1 < n_lp {
+                self.cells(isa, lp + 1, pts, next, &grads.g);
+            }
+            let k0 = lp * f_n;
+            // One instantiation per F (validated 1..=8) so the accumulators live in registers.
+            match f_n {
+                1 => scatter_cells::<1>(cur, k0, active, d_feat, grads),
+                2 => scatter_cells::<2>(cur, k0, active, d_feat, grads),
+                3 => scatter_cells::<3>(cur, k0, active, d_feat, grads),
+                4 => scatter_cells::<4>(cur, k0, active, d_feat, grads),
+                5 => scatter_cells::<5>(cur, k0, active, d_feat, grads),
+                6 => scatter_cells::<6>(cur, k0, active, d_feat, grads),
+                7 => scatter_cells::<7>(cur, k0, active, d_feat, grads),
+                _ => scatter_cells::<8>(cur, k0, active, d_feat, grads),
+            }
+        }
+    }
+
+    /// Cells, corner entries and bilinear weights of level-plane `lp` for a tile; with AVX-512 also
+    /// prefetches the gradient lines of the corners (`grad` is the accumulator buffer).
+    fn cells(&self, isa: Isa, lp: usize, pts: &[f32], out: &mut CellBatch, grad: &[f32]) {
+        let (l, p) = (lp / 3, lp % 3);
+        let lv = &self.layout.levels[l];
+        let (a, b) = PLANE_AXES[p];
+        let plane_off = lv.offset + p * lv.entries_per_plane;
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 {
+            // SAFETY: AVX-512F detected at runtime; `pts` holds 3 rows of TILE (checked by the caller's
+            // encode path invariant, re-checked here), and prefetches never fault.
+            assert!(pts.len() >= 3 * TILE);
+            unsafe { cells_avx512(&self.layout, l, plane_off, &pts[a * TILE..], &pts[b * TILE..], out, grad) };
+            return;
+        }
+        let _ = (isa, grad);
+        let scale = (lv.resolution - 1) as f32;
+        let max_cell = lv.resolution - 2;
+        for s in 0..TILE {
+            let (u, v) = (pts[a * TILE + s] * scale, pts[b * TILE + s] * scale);
+            let iu = (u as u32).min(max_cell);
+            let iv = (v as u32).min(max_cell);
+            let (fu, fv) = (u - iu as f32, v - iv as f32);
+            let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
+            let w = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
+            out.iu[s] = iu;
+            out.iv[s] = iv;
+            for c in 0..4 {
+                out.e[c][s] = e[c] as u32;
+                out.w[c][s] = w[c];
+            }
+        }
+    }
+}
+
+/// Scalar stage of the table backward for one level-plane: combine runs of samples in the same cell,
+/// then one read-modify-write per corner and run.
+#[inline(always)]
+fn scatter_cells<const F: usize>(cur: &CellBatch, k0: usize, active: &[bool], d_feat: &[f32], grads: &mut TableGrads) {
+    let mut cur_cell: Option<(u32, u32)> = None;
+    let mut cur_e = [0usize; 4];
+    let mut acc = [[0.0f32; F]; 4];
+    for s in 0..TILE {
+        if !active[s] {
+            continue;
+        }
+        let cell = (cur.iu[s], cur.iv[s]);
+        if cur_cell != Some(cell) {
+            if cur_cell.is_some() {
+                grads.add_corners::<F>(&cur_e, &acc);
+            }
+            cur_cell = Some(cell);
+            cur_e = [0, 1, 2, 3].map(|c| cur.e[c][s] as usize);
+            acc = [[0.0; F]; 4];
+        }
+        for f in 0..F {
+            let g = d_feat[(k0 + f) * TILE + s];
+            for c in 0..4 {
+                acc[c][f] += cur.w[c][s] * g;
+            }
+        }
+    }
+    if cur_cell.is_some() {
+        grads.add_corners::<F>(&cur_e, &acc);
+    }
+}
+
+/// Per-sample cells of one level-plane of a tile (see [`TriPlaneEncoding::backward_tile_table`]).
+#[derive(Clone)]
+struct CellBatch {
+    iu: [u32; TILE],
+    iv: [u32; TILE],
+    /// Corner entries 00, 10, 01, 11.
+    e: [[u32; TILE]; 4],
+    /// Bilinear weights of the corners.
+    w: [[f32; TILE]; 4],
+}
+
+impl Default for CellBatch {
+    fn default() -> Self {
+        Self { iu: [0; TILE], iv: [0; TILE], e: [[0; TILE]; 4], w: [[0.0; TILE]; 4] }
+    }
+}
+
+/// Clamped cells, fractions and corner entries (00, 10, 01, 11) of 16 samples at one level-plane.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn corners16(
+    layout: &EncodingLayout,
+    lv: &crate::config::LevelInfo,
+    plane_off: usize,
+    u: std::arch::x86_64::__m512,
+    v: std::arch::x86_64::__m512,
+) -> ([std::arch::x86_64::__m512i; 4], std::arch::x86_64::__m512, std::arch::x86_64::__m512, std::arch::x86_64::__m512i, std::arch::x86_64::__m512i) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let one = _mm512_set1_epi32(1);
+        let zero = _mm512_setzero_si512();
+        let max_cell = _mm512_set1_epi32((lv.resolution - 2) as i32);
+        let off = _mm512_set1_epi32(plane_off as i32);
+        // Truncation = floor for u ≥ 0; NaN/negative give ≤ 0 and are clamped to cell 0.
+        let iu = _mm512_min_epi32(_mm512_max_epi32(_mm512_cvttps_epi32(u), zero), max_cell);
+        let iv = _mm512_min_epi32(_mm512_max_epi32(_mm512_cvttps_epi32(v), zero), max_cell);
+        let fu = _mm512_sub_ps(u, _mm512_cvtepi32_ps(iu));
+        let fv = _mm512_sub_ps(v, _mm512_cvtepi32_ps(iv));
+        let iu1 = _mm512_add_epi32(iu, one);
+        let e = if lv.hashed {
+            let prime = _mm512_set1_epi32(crate::config::HASH_PRIME as i32);
+            let mask = _mm512_set1_epi32(layout.hash_mask as i32);
+            let h0 = _mm512_mullo_epi32(iv, prime);
+            let h1 = _mm512_mullo_epi32(_mm512_add_epi32(iv, one), prime);
+            let h = |x: __m512i, y: __m512i| _mm512_add_epi32(_mm512_and_si512(_mm512_xor_si512(x, y), mask), off);
+            [h(iu, h0), h(iu1, h0), h(iu, h1), h(iu1, h1)]
+        } else {
+            let n_i = _mm512_set1_epi32(lv.resolution as i32);
+            let e00 = _mm512_add_epi32(off, _mm512_add_epi32(iu, _mm512_mullo_epi32(iv, n_i)));
+            let e01 = _mm512_add_epi32(e00, n_i);
+            [e00, _mm512_add_epi32(e00, one), e01, _mm512_add_epi32(e01, one)]
+        };
+        (e, fu, fv, iu, iv)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn cells_avx512(
+    layout: &EncodingLayout,
+    l: usize,
+    plane_off: usize,
+    pu: &[f32],
+    pv: &[f32],
+    out: &mut CellBatch,
+    grad: &[f32],
+) {
+    use std::arch::x86_64::*;
+    let lv = &layout.levels[l];
+    let scale = _mm512_set1_ps((lv.resolution - 1) as f32);
+    let one = _mm512_set1_ps(1.0);
+    for v0 in (0..TILE).step_by(16) {
+        unsafe {
+            let u = _mm512_mul_ps(_mm512_loadu_ps(pu.as_ptr().add(v0)), scale);
+            let v = _mm512_mul_ps(_mm512_loadu_ps(pv.as_ptr().add(v0)), scale);
+            let (e, fu, fv, iu, iv) = corners16(layout, lv, plane_off, u, v);
+            let (gu, gv) = (_mm512_sub_ps(one, fu), _mm512_sub_ps(one, fv));
+            let w = [_mm512_mul_ps(gu, gv), _mm512_mul_ps(fu, gv), _mm512_mul_ps(gu, fv), _mm512_mul_ps(fu, fv)];
+            _mm512_storeu_si512(out.iu.as_mut_ptr().add(v0) as *mut __m512i, iu);
+            _mm512_storeu_si512(out.iv.as_mut_ptr().add(v0) as *mut __m512i, iv);
+            for c in 0..4 {
+                _mm512_storeu_si512(out.e[c].as_mut_ptr().add(v0) as *mut __m512i, e[c]);
+                _mm512_storeu_ps(out.w[c].as_mut_ptr().add(v0), w[c]);
+            }
+        }
+    }
+    // Prefetch each distinct corner line once per run of equal cells (f_n = 2 → 8 bytes per entry).
+    let f_n = layout.features;
+    let g = grad.as_ptr();
+    let mut prev = u32::MAX;
+    for s in 0..TILE {
+        let e00 = out.e[0][s];
+        if e00 != prev {
+            prev = e00;
+            for c in 0..4 {
+                // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
+                _mm_prefetch::<_MM_HINT_T0>(g.wrapping_add(out.e[c][s] as usize * f_n) as *const i8);
             }
         }
     }
@@ -231,5 +405,115 @@ fn corner_entries(
         let e = plane_off + (iu + iv * n) as usize;
         let n = n as usize;
         [e, e + 1, e + n, e + n + 1]
+    }
+}
+
+/// AVX-512 tile encoding for F = 2, 16 samples per step: clamped cell indices, dense or hashed corner
+/// entries, four 64-bit gathers per 8 samples (an entry's two features in one element), bilinear
+/// interpolation in the interleaved (f0, f1) layout, one deinterleave per output pair.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn encode_tile_avx512_f2(
+    layout: &EncodingLayout,
+    table: &[f32],
+    pts: &[f32],
+    feat: &mut [f32],
+    mut dfeat: Option<&mut [f32]>,
+) {
+    use std::arch::x86_64::*;
+    let base = table.as_ptr() as *const i64;
+    let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    let dup_lo = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
+    let dup_hi = _mm512_setr_epi32(8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13, 14, 14, 15, 15);
+    let pp = pts.as_ptr();
+    let fp = feat.as_mut_ptr();
+    for (l, lv) in layout.levels.iter().enumerate() {
+        let scale_f = (lv.resolution - 1) as f32;
+        let scale = _mm512_set1_ps(scale_f);
+        for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
+            let plane_off = lv.offset + p * lv.entries_per_plane;
+            let k0 = (l * 3 + p) * 2;
+            for v0 in (0..TILE).step_by(16) {
+                unsafe {
+                    let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + v0)), scale);
+                    let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
+                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
+                    let gather = |e: __m512i| -> (__m512, __m512) {
+                        let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
+                        let hi = _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
+                        (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
+                    };
+                    let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
+                    let halves = [
+                        (c00.0, c10.0, c01.0, c11.0, _mm512_permutexvar_ps(dup_lo, fu), _mm512_permutexvar_ps(dup_lo, fv)),
+                        (c00.1, c10.1, c01.1, c11.1, _mm512_permutexvar_ps(dup_hi, fu), _mm512_permutexvar_ps(dup_hi, fv)),
+                    ];
+                    let mut f = [_mm512_setzero_ps(); 2];
+                    let mut du = [_mm512_setzero_ps(); 2];
+                    let mut dv = [_mm512_setzero_ps(); 2];
+                    for (i, &(a00, a10, a01, a11, wu, wv)) in halves.iter().enumerate() {
+                        let d_lo = _mm512_sub_ps(a10, a00);
+                        let d_hi = _mm512_sub_ps(a11, a01);
+                        let lo = _mm512_fmadd_ps(wu, d_lo, a00);
+                        let hi = _mm512_fmadd_ps(wu, d_hi, a01);
+                        let dlh = _mm512_sub_ps(hi, lo);
+                        f[i] = _mm512_fmadd_ps(wv, dlh, lo);
+                        du[i] = _mm512_mul_ps(_mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo), scale);
+                        dv[i] = _mm512_mul_ps(dlh, scale);
+                    }
+                    _mm512_storeu_ps(fp.add(k0 * TILE + v0), _mm512_permutex2var_ps(f[0], even, f[1]));
+                    _mm512_storeu_ps(fp.add((k0 + 1) * TILE + v0), _mm512_permutex2var_ps(f[0], odd, f[1]));
+                    if let Some(df) = dfeat.as_deref_mut() {
+                        let dp = df.as_mut_ptr();
+                        _mm512_storeu_ps(dp.add(2 * k0 * TILE + v0), _mm512_permutex2var_ps(du[0], even, du[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), _mm512_permutex2var_ps(dv[0], even, dv[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), _mm512_permutex2var_ps(du[0], odd, du[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), _mm512_permutex2var_ps(dv[0], odd, dv[1]));
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::Rng;
+
+    /// Every ISA's tile encoding equals the portable one (features and spatial derivatives), on dense
+    /// and hashed levels, including points on the box faces and on cell vertices.
+    #[test]
+    fn simd_tile_encoding_matches_portable() {
+        let cfg = FieldConfig { levels: 8, log2_table_size: 12, base_resolution: 5, finest_cell_m: 0.01, ..FieldConfig::default() };
+        let enc = TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(1)).unwrap();
+        assert!(enc.layout.levels.iter().any(|l| l.hashed));
+        let mut rng = Rng::new(2);
+        let mut pts = vec![0.0f32; 3 * TILE];
+        for v in pts.iter_mut() {
+            *v = rng.next_f32();
+        }
+        pts[0] = 1.0;
+        pts[TILE + 1] = 0.0;
+        pts[2 * TILE + 2] = 0.5; // a vertex of every even resolution's grid
+        let d = enc.dim();
+        let mut f_ref = vec![0.0; d * TILE];
+        let mut df_ref = vec![0.0; 2 * d * TILE];
+        enc.encode_tile_portable(&pts, &mut f_ref, Some(&mut df_ref));
+        for isa in Isa::available() {
+            let mut f = vec![f32::NAN; d * TILE];
+            let mut df = vec![f32::NAN; 2 * d * TILE];
+            enc.encode_tile(isa, &pts, &mut f, Some(&mut df));
+            for (i, (a, r)) in f.iter().zip(&f_ref).enumerate() {
+                assert!((a - r).abs() <= 1e-6, "{isa:?} feat {i}: {a} vs {r}");
+            }
+            for (i, (a, r)) in df.iter().zip(&df_ref).enumerate() {
+                assert!((a - r).abs() <= 1e-5 * (1.0 + r.abs()), "{isa:?} dfeat {i}: {a} vs {r}");
+            }
+            let mut f2 = vec![f32::NAN; d * TILE];
+            enc.encode_tile(isa, &pts, &mut f2, None);
+            assert_eq!(f, f2);
+        }
     }
 }

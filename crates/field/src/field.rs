@@ -406,10 +406,10 @@ impl Field {
             let active = &mut sc.active[t * TILE..(t + 1) * TILE];
             let any_inactive = self.load_tile(points, t, pts, active);
             let geo_df = needs.points.then(|| &mut sc.geo_dfeat[2 * t * ds..2 * (t + 1) * ds]);
-            encode_masked(&self.geometry, pts, active, any_inactive, &mut sc.geo_feat[t * ds..(t + 1) * ds], geo_df);
+            encode_masked(isa, &self.geometry, pts, active, any_inactive, &mut sc.geo_feat[t * ds..(t + 1) * ds], geo_df);
             if !geometry_only {
                 let col_df = needs.points.then(|| &mut sc.col_dfeat[2 * t * ds..2 * (t + 1) * ds]);
-                encode_masked(&self.colour, pts, active, any_inactive, &mut sc.col_feat[t * ds..(t + 1) * ds], col_df);
+                encode_masked(isa, &self.colour, pts, active, any_inactive, &mut sc.col_feat[t * ds..(t + 1) * ds], col_df);
             }
             self.sdf_mlp.forward_tile(
                 isa,
@@ -536,7 +536,7 @@ impl Field {
                 let d_feat = &sc.d_feat[..ds];
                 if let Some(g) = param_grads.as_deref_mut() {
                     let tg = if pi == 0 { &mut g.geo } else { &mut g.col };
-                    enc.backward_tile_table(pts, active, d_feat, tg);
+                    enc.backward_tile_table(isa, pts, active, d_feat, tg);
                 }
                 if want_points {
                     let dfeat = &dfeat[2 * t * ds..2 * (t + 1) * ds];
@@ -592,6 +592,7 @@ impl Field {
 
 /// Encodes one tile and zeroes the features (and spatial derivatives) of inactive lanes.
 fn encode_masked(
+    isa: Isa,
     enc: &TriPlaneEncoding,
     pts: &[f32],
     active: &[bool],
@@ -599,7 +600,7 @@ fn encode_masked(
     feat: &mut [f32],
     mut dfeat: Option<&mut [f32]>,
 ) {
-    enc.encode_tile(pts, feat, dfeat.as_deref_mut());
+    enc.encode_tile(isa, pts, feat, dfeat.as_deref_mut());
     if any_inactive {
         zero_inactive(feat, active);
         if let Some(df) = dfeat {

@@ -35,10 +35,10 @@ impl TableGrads {
 
     /// Adds `acc[c][f]` to feature `f` of entry `e[c]` for the 4 corners.
     #[inline(always)]
-    pub(crate) fn add_corners(&mut self, e: &[usize; 4], acc: &[[f32; 8]; 4], f_n: usize) {
+    pub(crate) fn add_corners<const F: usize>(&mut self, e: &[usize; 4], acc: &[[f32; F]; 4]) {
         for c in 0..4 {
-            let base = e[c] * f_n;
-            for f in 0..f_n {
+            let base = e[c] * F;
+            for f in 0..F {
                 self.g[base + f] += acc[c][f];
             }
             let b = e[c] / BLOCK_ENTRIES;
