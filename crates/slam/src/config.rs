@@ -4,6 +4,8 @@
 //! config is serialisable back to TOML and is written into every run folder (DESIGN §5).
 
 use crate::SlamError;
+use s3slam_field::FieldConfig;
+use s3slam_render::RenderConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -13,12 +15,12 @@ use std::path::Path;
 pub struct SlamConfig {
     /// Seed of the one RNG passed down through the pipeline (DESIGN §3).
     pub seed: u64,
-    /// Scene box and depth validity (DESIGN §4.1, §4.5).
+    /// Scene box (DESIGN §4.1).
     pub scene: SceneConfig,
     /// Neural field: encodings, decoders and their optimiser (DESIGN §4.2–§4.3, §4.6).
-    pub field: FieldSection,
-    /// Ray sampling, rendering and loss weights (DESIGN §4.4–§4.5).
-    pub render: RenderSection,
+    pub field: FieldConfig,
+    /// Ray sampling, rendering, depth validity and loss weights (DESIGN §4.4–§4.5).
+    pub render: RenderConfig,
     /// Pose tracking (DESIGN §4.7).
     pub tracking: TrackingConfig,
     /// Hierarchical bundle adjustment and the first-frame initialisation (DESIGN §4.9).
@@ -36,8 +38,8 @@ impl Default for SlamConfig {
         Self {
             seed: 0,
             scene: SceneConfig::default(),
-            field: FieldSection::default(),
-            render: RenderSection::default(),
+            field: FieldConfig::default(),
+            render: RenderConfig::default(),
             tracking: TrackingConfig::default(),
             mapping: MappingConfig::default(),
             keyframes: KeyframeConfig::default(),
@@ -93,7 +95,7 @@ impl<'de> Deserialize<'de> for SceneBounds {
     }
 }
 
-/// Scene box and depth validity.
+/// The scene box (depth validity is `render.depth_max_m`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SceneConfig {
@@ -101,102 +103,11 @@ pub struct SceneConfig {
     pub bounds: SceneBounds,
     /// Smallest side of the `auto` cube, metres (12 m: hashing makes a large box affordable).
     pub min_side_m: f64,
-    /// Depths at or beyond this are invalid (DESIGN §4.5), metres.
-    pub depth_max_m: f64,
 }
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, depth_max_m: 10.0 }
-    }
-}
-
-/// Field settings, mirrored here until they can be taken from the field crate.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FieldSection {
-    /// Number of resolution levels L.
-    pub levels: u32,
-    /// Features per grid vertex F.
-    pub features_per_level: u32,
-    /// log2 of the hash table size T.
-    pub log2_table_size: u32,
-    /// Coarsest resolution N_min.
-    pub base_resolution: u32,
-    /// Finest cell size, metres (N_max = box side / this).
-    pub finest_cell_m: f64,
-    /// Hidden width of both decoders.
-    pub hidden: u32,
-    /// Table initialisation half-range (uniform in ±init_scale).
-    pub init_scale: f64,
-    /// Adam learning rate of the encodings.
-    pub lr_encoding: f64,
-    /// Adam learning rate of the decoders.
-    pub lr_decoder: f64,
-    /// Adam β1.
-    pub beta1: f64,
-    /// Adam β2.
-    pub beta2: f64,
-    /// Adam ε of the tables.
-    pub eps: f64,
-}
-
-impl Default for FieldSection {
-    fn default() -> Self {
-        Self {
-            levels: 16,
-            features_per_level: 2,
-            log2_table_size: 18,
-            base_resolution: 16,
-            finest_cell_m: 0.02,
-            hidden: 32,
-            init_scale: 1e-4,
-            lr_encoding: 0.01,
-            lr_decoder: 0.01,
-            beta1: 0.9,
-            beta2: 0.99,
-            eps: 1e-15,
-        }
-    }
-}
-
-/// Rendering and loss settings, mirrored here until they can be taken from the render crate.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RenderSection {
-    /// Samples per ray M.
-    pub n_samples: u32,
-    /// TSDF truncation tr, metres.
-    pub trunc_m: f64,
-    /// Rendering bandwidth β, metres (paper's formula: β = tr).
-    pub bandwidth_m: f64,
-    /// Near bound of the uniform samples, metres along z.
-    pub near_m: f64,
-    /// Far bound of the uniform samples, metres along z.
-    pub far_m: f64,
-    /// λ_c.
-    pub weight_color: f64,
-    /// λ_d.
-    pub weight_depth: f64,
-    /// λ_sdf.
-    pub weight_sdf: f64,
-    /// λ_fs.
-    pub weight_fs: f64,
-}
-
-impl Default for RenderSection {
-    fn default() -> Self {
-        Self {
-            n_samples: 64,
-            trunc_m: 0.1,
-            bandwidth_m: 0.1,
-            near_m: 0.0,
-            far_m: 10.0,
-            weight_color: 5.0,
-            weight_depth: 1.0,
-            weight_sdf: 10000.0,
-            weight_fs: 10.0,
-        }
+        Self { bounds: SceneBounds::Auto, min_side_m: 12.0 }
     }
 }
 
@@ -401,21 +312,13 @@ impl SlamConfig {
             if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be positive and finite")) }
         };
         positive("scene.min_side_m", self.scene.min_side_m)?;
-        positive("scene.depth_max_m", self.scene.depth_max_m)?;
         if let SceneBounds::Fixed { min, max } = &self.scene.bounds {
             if !(0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i]) {
                 return Err(bad("scene.bounds", format!("{min:?}..{max:?}"), "needs finite min < max on every axis"));
             }
         }
-        positive("field.finest_cell_m", self.field.finest_cell_m)?;
-        positive("render.trunc_m", self.render.trunc_m)?;
-        positive("render.bandwidth_m", self.render.bandwidth_m)?;
-        if self.render.n_samples < 2 {
-            return Err(bad("render.n_samples", self.render.n_samples, "needs at least 2 samples per ray"));
-        }
-        if !(self.render.near_m >= 0.0 && self.render.far_m > self.render.near_m) {
-            return Err(bad("render.far_m", self.render.far_m, "needs 0 <= near_m < far_m"));
-        }
+        self.field.validate().map_err(|e| SlamError::Config { source_name: "[field]".into(), msg: e.to_string() })?;
+        self.render.validate().map_err(|e| SlamError::Config { source_name: "[render]".into(), msg: e.to_string() })?;
         if self.tracking.rays == 0 {
             return Err(bad("tracking.rays", 0, "must be at least 1"));
         }
@@ -542,14 +445,16 @@ mod tests {
     fn defaults_are_the_papers_settings() {
         let c = SlamConfig::default();
         assert_eq!(c.render.trunc_m, 0.1);
-        assert_eq!(c.render.n_samples, 64);
+        assert_eq!(c.render.samples_per_ray, 64);
+        assert_eq!(c.render.depth_max_m, 10.0);
+        assert_eq!((c.field.levels, c.field.log2_table_size, c.field.finest_cell_m), (16, 18, 0.02));
         assert_eq!((c.tracking.rays, c.tracking.iters, c.tracking.border_px), (1024, 10, 20));
         assert_eq!((c.mapping.rays, c.mapping.window, c.mapping.first_frame_iters), (2048, 20, 500));
         assert_eq!((c.mapping.global_fraction, c.mapping.rho), (0.1, 0.1));
         assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
         assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
         assert_eq!(c.scene.bounds, SceneBounds::Auto);
-        assert_eq!((c.scene.min_side_m, c.scene.depth_max_m), (12.0, 10.0));
+        assert_eq!(c.scene.min_side_m, 12.0);
         c.validate().unwrap();
     }
 
@@ -594,7 +499,7 @@ mod tests {
 
     #[test]
     fn bad_values_are_rejected() {
-        for ov in ["mapping.rho=1.5", "tracking.rays=0", "scene.bounds=cube", "render.trunc_m=-1", "noequals"] {
+        for ov in ["mapping.rho=1.5", "tracking.rays=0", "scene.bounds=cube", "render.trunc_m=-1", "field.levels=0", "noequals"] {
             assert!(SlamConfig::load(None, &[ov.to_string()]).is_err(), "{ov} accepted");
         }
         let err = SlamConfig::load(None, &["tracking.iters=\"ten\"".to_string()]).unwrap_err();

@@ -6,7 +6,7 @@
 
 use crate::SlamError;
 use crate::keyframe::KeyframeStore;
-use crate::model::{PassLoss, PassMode, SceneModel};
+use crate::model::{PassLoss, PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams};
 use crate::sampler::{MappingPlan, MappingSampler, RayBatchBuf};
 use s3slam_io::Frame;
@@ -62,9 +62,7 @@ pub struct Mapper {
     poses: Vec<Se3>,
     grads: Vec<Tangent6>,
     opts: Vec<Option<PoseAdam>>,
-    ray_loss: Vec<f32>,
-    slot_loss_sum: Vec<f64>,
-    slot_rays: Vec<u32>,
+    slot_loss: Vec<SlotLoss>,
     window: Vec<usize>,
 }
 
@@ -124,8 +122,7 @@ impl Mapper {
         let mut stats = MapStats::default();
         let mut current_loss = current.loss;
         self.grads.resize(n_slots, Tangent6::zeros());
-        self.slot_loss_sum.resize(n_slots, 0.0);
-        self.slot_rays.resize(n_slots, 0);
+        self.slot_loss.resize(n_slots, SlotLoss::default());
         for it in 0..p.iters {
             self.sampler.sample(
                 &p.plan,
@@ -136,9 +133,9 @@ impl Mapper {
                 rng,
                 &mut self.batch,
             );
-            self.ray_loss.resize(self.batch.len(), 0.0);
             self.grads.fill(Tangent6::zeros());
-            let loss = model.forward_backward(&self.batch, &self.poses, PassMode::Mapping, &mut self.grads, &mut self.ray_loss)?;
+            self.slot_loss.fill(SlotLoss::default());
+            let loss = model.forward_backward(&self.batch, &self.poses, PassMode::Mapping, &mut self.grads, &mut self.slot_loss)?;
             if it == 0 {
                 stats.first_loss = loss;
             }
@@ -154,24 +151,16 @@ impl Mapper {
                     self.poses[slot] = opt.pose();
                 }
             }
-            // Running losses: mean loss of each slot's rays in this batch.
-            self.slot_loss_sum.fill(0.0);
-            self.slot_rays.fill(0);
-            for (&slot, &l) in self.batch.pose_slot.iter().zip(&self.ray_loss) {
-                if l.is_finite() {
-                    self.slot_loss_sum[slot as usize] += l as f64;
-                    self.slot_rays[slot as usize] += 1;
-                }
-            }
+            // Running losses: EMA of the mean loss of each slot's rays in this batch.
             let a = p.loss_ema_alpha;
+            let ema = |old: f64, mean: f64| if old.is_finite() { (1.0 - a) * old + a * mean } else { mean };
             for (k, kf) in store.keyframes_mut().iter_mut().enumerate() {
-                if self.slot_rays[k] > 0 && k != current_slot {
-                    kf.loss_ema = (1.0 - a) * kf.loss_ema + a * self.slot_loss_sum[k] / self.slot_rays[k] as f64;
+                if let (Some(mean), true) = (self.slot_loss[k].mean(), k != current_slot) {
+                    kf.loss_ema = ema(kf.loss_ema, mean);
                 }
             }
-            if self.slot_rays[current_slot] > 0 {
-                let mean = self.slot_loss_sum[current_slot] / self.slot_rays[current_slot] as f64;
-                current_loss = if current_loss.is_finite() { (1.0 - a) * current_loss + a * mean } else { mean };
+            if let Some(mean) = self.slot_loss[current_slot].mean() {
+                current_loss = ema(current_loss, mean);
             }
         }
         // Write the optimised poses back.
@@ -191,7 +180,7 @@ impl Mapper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use s3slam_math::{Aabb, So3, TriMesh, Vec3};
+    use s3slam_math::{So3, Vec3};
     use std::path::Path;
 
     /// Every slot's loss is ½‖log(T_target⁻¹·T_s)‖² (the same target for all): checks which poses
@@ -213,13 +202,14 @@ mod tests {
             poses: &[Se3],
             mode: PassMode,
             grads: &mut [Tangent6],
-            ray_loss: &mut [f32],
+            slot_loss: &mut [SlotLoss],
         ) -> Result<PassLoss, SlamError> {
             assert_eq!(mode, PassMode::Mapping);
             self.slots_seen.resize(poses.len(), 0);
-            for (i, &s) in rays.pose_slot.iter().enumerate() {
+            for &s in &rays.pose_slot {
                 self.slots_seen[s as usize] += 1;
-                ray_loss[i] = 1.0 + s as f32; // slot-dependent so the EMAs can be checked
+                slot_loss[s as usize].rays += 1;
+                slot_loss[s as usize].loss_sum += 1.0 + s as f64; // slot-dependent: checks the EMAs
             }
             let h = 1e-6;
             for (s, pose) in poses.iter().enumerate() {
@@ -243,8 +233,11 @@ mod tests {
         fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
             Ok(())
         }
-        fn extract_mesh(&self, _: &Aabb, _: f64, _: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError> {
-            Ok(TriMesh::default())
+        fn query_sdf_m(&self, _: &[[f32; 3]], _: &mut [f32]) -> Result<(), SlamError> {
+            Ok(())
+        }
+        fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), SlamError> {
+            Ok(())
         }
     }
 

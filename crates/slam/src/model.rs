@@ -6,7 +6,7 @@
 
 use crate::SlamError;
 use crate::sampler::RayBatchBuf;
-use s3slam_math::{Aabb, Se3, Tangent6, TriMesh};
+use s3slam_math::{Se3, Tangent6};
 use std::path::Path;
 
 /// Which gradients a pass computes.
@@ -33,19 +33,36 @@ pub struct PassLoss {
     pub free_space: f64,
 }
 
+/// The rays of one pose slot in a batch and the sum of their own losses λ·terms.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SlotLoss {
+    /// Σ over the slot's rays of the ray's weighted loss.
+    pub loss_sum: f64,
+    /// Number of the slot's rays in the batch.
+    pub rays: u32,
+}
+
+impl SlotLoss {
+    /// Mean per-ray loss, `None` without rays or when not finite.
+    pub fn mean(&self) -> Option<f64> {
+        let m = self.loss_sum / self.rays as f64;
+        (self.rays > 0 && m.is_finite()).then_some(m)
+    }
+}
+
 /// What the pipeline needs from the field + renderer.
-pub trait SceneModel {
+pub trait SceneModel: Sync {
     /// One forward/backward over `rays`; ray i is seen from `world_from_cam[rays.pose_slot[i]]`.
-    /// Writes ∂L/∂δ_s for a right increment `T_s·exp(δ_s)` of every slot into `pose_grads`
-    /// (`pose_grads.len() == world_from_cam.len()`), and each ray's own loss contribution into
-    /// `ray_loss` (`ray_loss.len() == rays.len()`), used for the keyframes' running losses.
+    /// Writes ∂L/∂δ_s for a right increment `T_s·exp(δ_s)` of every slot into `pose_grads`, and the
+    /// sum of the per-ray losses of each slot's rays into `slot_losses` (both of length
+    /// `world_from_cam.len()`), used for the keyframes' running losses ℓ_k.
     fn forward_backward(
         &mut self,
         rays: &RayBatchBuf,
         world_from_cam: &[Se3],
         mode: PassMode,
         pose_grads: &mut [Tangent6],
-        ray_loss: &mut [f32],
+        slot_losses: &mut [SlotLoss],
     ) -> Result<PassLoss, SlamError>;
 
     /// Applies the field gradients accumulated since the last step (Adam) and clears them.
@@ -62,7 +79,14 @@ pub trait SceneModel {
     /// Writes a checkpoint that can resume the run or be meshed and rendered later.
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError>;
 
-    /// Marching cubes over `bounds` at `voxel_m`, visiting only cells for which `observed(p_world)`
-    /// holds; vertex colours from the colour decoder.
-    fn extract_mesh(&self, bounds: &Aabb, voxel_m: f64, observed: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError>;
+    /// Metric signed distance (metres, positive in free space) at world points, for meshing.
+    fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
+
+    /// Colour in [0, 1] at world points (the colour decoder), for vertex colours.
+    fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+
+    /// Accumulated time per internal phase (name, seconds), for `metrics.json`.
+    fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }

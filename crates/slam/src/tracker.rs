@@ -5,7 +5,7 @@
 //! the running mean, or a frame-to-frame jump of the estimate, is flagged (DESIGN §4.7).
 
 use crate::SlamError;
-use crate::model::{PassMode, SceneModel};
+use crate::model::{PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams};
 use crate::sampler::{RayBatchBuf, sample_frame_pixels};
 use s3slam_io::Frame;
@@ -46,7 +46,7 @@ pub struct TrackResult {
 pub struct Tracker {
     batch: RayBatchBuf,
     grads: Vec<Tangent6>,
-    ray_loss: Vec<f32>,
+    slot_loss: Vec<SlotLoss>,
 }
 
 impl Tracker {
@@ -67,18 +67,18 @@ impl Tracker {
         let mut opt = PoseAdam::new(init);
         let mut best = TrackResult { world_from_cam: init, best_loss: f64::INFINITY, initial_loss: f64::NAN };
         self.grads.resize(1, Tangent6::zeros());
+        self.slot_loss.resize(1, SlotLoss::default());
         for it in 0..p.iters {
             let pose = opt.pose();
             self.batch.clear();
             sample_frame_pixels(frame, p.border_px, p.rays, 0, rng, &mut self.batch);
-            self.ray_loss.resize(self.batch.len(), 0.0);
             self.grads[0] = Tangent6::zeros();
             let loss = model.forward_backward(
                 &self.batch,
                 std::slice::from_ref(&pose),
                 PassMode::Tracking,
                 &mut self.grads,
-                &mut self.ray_loss,
+                &mut self.slot_loss,
             )?;
             if it == 0 {
                 best.initial_loss = loss.total;
@@ -182,7 +182,7 @@ impl FailureDetector {
 mod tests {
     use super::*;
     use crate::model::PassLoss;
-    use s3slam_math::{Aabb, So3, TriMesh, Vec3};
+    use s3slam_math::{So3, Vec3};
     use std::path::Path;
 
     /// A model whose loss is ½‖log(T_target⁻¹·T)‖² plus a per-pixel constant, with the exact
@@ -203,10 +203,11 @@ mod tests {
             poses: &[Se3],
             mode: PassMode,
             grads: &mut [Tangent6],
-            ray_loss: &mut [f32],
+            slot_loss: &mut [SlotLoss],
         ) -> Result<PassLoss, SlamError> {
             assert_eq!(mode, PassMode::Tracking);
-            assert_eq!(rays.len(), ray_loss.len());
+            assert_eq!(slot_loss.len(), 1);
+            assert!(!rays.is_empty());
             self.passes += 1;
             let t = poses[0];
             let h = 1e-6;
@@ -227,8 +228,11 @@ mod tests {
         fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
             Ok(())
         }
-        fn extract_mesh(&self, _: &Aabb, _: f64, _: &(dyn Fn(&[f64; 3]) -> bool + Sync)) -> Result<TriMesh, SlamError> {
-            Ok(TriMesh::default())
+        fn query_sdf_m(&self, _: &[[f32; 3]], _: &mut [f32]) -> Result<(), SlamError> {
+            Ok(())
+        }
+        fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), SlamError> {
+            Ok(())
         }
     }
 

@@ -1,0 +1,100 @@
+//! Scene-box geometry (DESIGN §4.1, §4.10): the `auto` box from the first frame, and the tight box
+//! around everything the keyframes observed, which bounds marching cubes.
+
+use crate::keyframe::KeyframeStore;
+use s3slam_io::Frame;
+use s3slam_io::frame::is_valid_depth;
+use s3slam_math::{Aabb, PinholeCamera, Se3, Vec3};
+
+/// The `auto` box: a cube centred on the centre of the bounding box of `frame`'s back-projected
+/// valid points (under `world_from_cam`), with side `max(2 × farthest valid depth, min_side_m)`.
+/// `None` when the frame has no valid depth.
+pub fn auto_scene_box(frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, min_side_m: f64, depth_max_m: f32) -> Option<Aabb> {
+    let mut points_box = Aabb::empty();
+    let mut farthest = 0.0f64;
+    let w = frame.width as usize;
+    for (i, &d) in frame.depth_m.iter().enumerate() {
+        if !is_valid_depth(d, depth_max_m) {
+            continue;
+        }
+        let p_cam = cam.backproject((i % w) as f64, (i / w) as f64, d as f64);
+        points_box.grow(&world_from_cam.transform_point(&p_cam));
+        farthest = farthest.max(d as f64);
+    }
+    if farthest <= 0.0 {
+        return None;
+    }
+    Some(Aabb::cube(points_box.center(), (2.0 * farthest).max(min_side_m)))
+}
+
+/// The box around the keyframes' stored rays with valid depth, back-projected with the keyframes'
+/// current poses, padded by `pad_m` and clipped to `scene_box`. `None` without such a ray.
+pub fn observed_bounds(store: &KeyframeStore, cam: &PinholeCamera, scene_box: &Aabb, pad_m: f64, depth_max_m: f32) -> Option<Aabb> {
+    let mut b = Aabb::empty();
+    for kf in store.keyframes() {
+        for r in kf.rays.iter().filter(|r| is_valid_depth(r.depth_m, depth_max_m)) {
+            let p_cam = cam.backproject(r.col as f64, r.row as f64, r.depth_m as f64);
+            b.grow(&kf.world_from_cam.transform_point(&p_cam));
+        }
+    }
+    if !b.is_valid() {
+        return None;
+    }
+    let padded = b.padded(pad_m);
+    let clipped = Aabb::new(padded.min.sup(&scene_box.min), padded.max.inf(&scene_box.max));
+    let positive = (0..3).all(|i| clipped.max[i] > clipped.min[i]);
+    positive.then_some(clipped)
+}
+
+/// The corners of a box as arrays (for logs and metrics).
+pub fn corners(b: &Aabb) -> ([f64; 3], [f64; 3]) {
+    let v = |p: &Vec3| [p.x, p.y, p.z];
+    (v(&b.min), v(&b.max))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::{Rng, So3};
+
+    fn wall(depth: f32) -> (Frame, PinholeCamera) {
+        let cam = PinholeCamera::new(40, 30, 20.0, 20.0, 19.5, 14.5).unwrap();
+        let mut depth_m = vec![depth; 1200];
+        depth_m[0] = 0.0; // one hole: ignored
+        let frame = Frame { index: 0, timestamp: 0.0, width: 40, height: 30, rgb: vec![[0; 3]; 1200], depth_m, world_from_cam_gt: None };
+        (frame, cam)
+    }
+
+    #[test]
+    fn auto_box_by_hand() {
+        // A fronto-parallel wall at 2 m: points span x ∈ 2·[−19.5, 19.5]/20, y ∈ 2·[−14.5, 14.5]/20,
+        // z = 2, so the centre is (0, 0, 2); side max(2·2, 3) = 4, or the 12 m floor.
+        let (frame, cam) = wall(2.0);
+        let b = auto_scene_box(&frame, &cam, &Se3::identity(), 3.0, 10.0).unwrap();
+        assert!((b.center() - Vec3::new(0.0, 0.0, 2.0)).norm() < 1e-12);
+        assert!((b.largest_side() - 4.0).abs() < 1e-12);
+        let b = auto_scene_box(&frame, &cam, &Se3::identity(), 12.0, 10.0).unwrap();
+        assert!((b.largest_side() - 12.0).abs() < 1e-12);
+        // Moved camera: the centre moves with the pose.
+        let pose = Se3::new(So3::identity(), Vec3::new(1.0, 2.0, 3.0));
+        let b = auto_scene_box(&frame, &cam, &pose, 3.0, 10.0).unwrap();
+        assert!((b.center() - Vec3::new(1.0, 2.0, 5.0)).norm() < 1e-12);
+        let (empty, _) = wall(0.0);
+        assert!(auto_scene_box(&empty, &cam, &Se3::identity(), 3.0, 10.0).is_none());
+    }
+
+    #[test]
+    fn observed_bounds_cover_the_stored_points_and_clip_to_the_box() {
+        let (frame, cam) = wall(2.0);
+        let mut store = KeyframeStore::new();
+        store.add(&frame, Se3::identity(), 1.0, 1.0, &mut Rng::new(0)).unwrap();
+        let scene = Aabb::cube(Vec3::new(0.0, 0.0, 2.0), 12.0);
+        let b = observed_bounds(&store, &cam, &scene, 0.1, 10.0).unwrap();
+        assert!((b.min.z - 1.9).abs() < 1e-6 && (b.max.z - 2.1).abs() < 1e-6);
+        assert!((b.max.x - (2.0 * 19.5 / 20.0 + 0.1)).abs() < 1e-6);
+        let small = Aabb::new(Vec3::new(-0.5, -0.5, 0.0), Vec3::new(0.5, 0.5, 2.05));
+        let c = observed_bounds(&store, &cam, &small, 0.1, 10.0).unwrap();
+        assert_eq!(c.max.z, 2.05);
+        assert_eq!(c.min.x, -0.5);
+    }
+}

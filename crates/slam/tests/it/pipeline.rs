@@ -1,0 +1,176 @@
+//! End-to-end runs of the pipeline on a tiny synthetic room (80×60 pixels, reduced field and
+//! iteration counts so each run takes seconds): the run folder is complete and self-consistent,
+//! the same seed gives the same trajectory, and faults get their defined behaviour (leading frames
+//! without depth skipped, a depth dropout keeps the constant-velocity pose, a jump is flagged).
+
+use s3slam_io::{Dataset, Frame, IoError};
+use s3slam_math::{PinholeCamera, Se3, So3, Trajectory, Vec3};
+use s3slam_slam::{NullObserver, RunObserver, SlamConfig, run};
+use s3slam_synth::{SyntheticSequence, default_trajectory, procedural_room};
+use std::path::{Path, PathBuf};
+
+fn tiny_camera() -> PinholeCamera {
+    PinholeCamera { width: 80, height: 60, fx: 65.625, fy: 65.625, cx: 39.5, cy: 29.5 }
+}
+
+fn sequence(trajectory: Trajectory) -> SyntheticSequence {
+    SyntheticSequence::new("procedural room", &procedural_room(1), tiny_camera(), trajectory, None).unwrap()
+}
+
+/// Small enough to run in seconds, large enough to track a few frames.
+fn tiny_config() -> SlamConfig {
+    let mut c = SlamConfig::default();
+    c.field.levels = 8;
+    c.field.log2_table_size = 14;
+    c.field.finest_cell_m = 0.04;
+    c.render.samples_per_ray = 24;
+    c.tracking.iters = 8;
+    c.tracking.rays = 256;
+    c.tracking.border_px = 4;
+    c.mapping.iters = 4;
+    c.mapping.rays = 512;
+    c.mapping.first_frame_iters = 100;
+    c.mesh.voxel_m = 0.05;
+    c.validate().unwrap();
+    c
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("s3slam-it-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A dataset whose listed frames lose all depth.
+struct DepthDropout<D> {
+    inner: D,
+    zero_depth: Vec<usize>,
+}
+
+impl<D: Dataset> Dataset for DepthDropout<D> {
+    fn name(&self) -> String {
+        format!("{} with depth dropouts", self.inner.name())
+    }
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn camera(&self) -> PinholeCamera {
+        self.inner.camera()
+    }
+    fn frame(&self, index: usize) -> Result<Frame, IoError> {
+        let mut f = self.inner.frame(index)?;
+        if self.zero_depth.contains(&index) {
+            f.depth_m.fill(0.0);
+        }
+        Ok(f)
+    }
+}
+
+#[derive(Default)]
+struct Recorder {
+    frames: Vec<usize>,
+    started: Option<usize>,
+}
+
+impl RunObserver for Recorder {
+    fn on_start(&mut self, total: usize) {
+        self.started = Some(total);
+    }
+    fn on_frame(&mut self, p: &s3slam_slam::FrameProgress) {
+        self.frames.push(p.frame_index);
+    }
+}
+
+fn metrics(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn clean_run_writes_a_complete_run_folder_and_is_deterministic() {
+    let seq = sequence(default_trajectory(8));
+    let cfg = tiny_config();
+    let dir = out_dir("clean");
+    let mut rec = Recorder::default();
+    let summary = run(&seq, &cfg, &dir, &mut rec).unwrap();
+    for f in ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(rec.started, Some(8));
+    assert_eq!(rec.frames, (0..8).collect::<Vec<_>>());
+    // The written config is the resolved one.
+    let back = SlamConfig::load(Some(&dir.join("config.toml")), &[]).unwrap();
+    assert_eq!(back, cfg);
+    let traj = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 8);
+    let m = metrics(&dir);
+    for key in ["frames", "keyframes", "param_bytes", "peak_rss_bytes", "time_per_frame_s", "ate_rmse_m", "timings", "tracking"] {
+        assert!(!m[key].is_null(), "metrics.json lacks {key}");
+    }
+    assert_eq!(m["frames"], 8);
+    assert!(m["keyframes"].as_u64().unwrap() >= 1);
+    assert_eq!(m["tracking"].as_array().unwrap().len(), 7);
+    let ate = summary.ate_rmse_m.unwrap();
+    assert!(ate < 0.05, "ATE {ate} m on 8 easy frames");
+    let mesh = s3slam_io::read_ply(&dir.join("mesh.ply")).unwrap();
+    assert!(mesh.num_faces() > 100, "{} faces", mesh.num_faces());
+    assert_eq!(mesh.colors.len(), mesh.num_vertices());
+    // Same seed, same trajectory (bit for bit in the file).
+    let dir2 = out_dir("clean-again");
+    let _ = run(&seq, &cfg, &dir2, &mut NullObserver).unwrap();
+    let a = std::fs::read_to_string(dir.join("trajectory.txt")).unwrap();
+    let b = std::fs::read_to_string(dir2.join("trajectory.txt")).unwrap();
+    assert_eq!(a, b);
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&dir2);
+}
+
+#[test]
+fn missing_depth_is_skipped_at_the_start_and_bridged_later() {
+    let seq = DepthDropout { inner: sequence(default_trajectory(8)), zero_depth: vec![0, 1, 5] };
+    let mut cfg = tiny_config();
+    cfg.mapping.first_frame_iters = 40;
+    let dir = out_dir("dropout");
+    let summary = run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
+    assert_eq!(summary.frames, 6, "frames 0 and 1 have no pose");
+    let m = metrics(&dir);
+    assert_eq!(m["skipped_frames"], serde_json::json!([0, 1]));
+    let flagged = m["flagged"].as_array().unwrap();
+    let f5 = flagged.iter().find(|r| r["frame"] == 5).expect("frame 5 flagged");
+    assert_eq!(f5["flags"][0]["kind"], "no_depth");
+    let traj = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 6);
+    assert!((traj.poses[0].timestamp - 2.0 / 30.0).abs() < 1e-6, "first row is frame 2");
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("frame 0: skipped") && log.contains("frame 5:"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_sequence_without_depth_is_a_clear_error() {
+    let seq = DepthDropout { inner: sequence(default_trajectory(3)), zero_depth: vec![0, 1, 2] };
+    let dir = out_dir("nodepth");
+    let err = run(&seq, &tiny_config(), &dir, &mut NullObserver).unwrap_err();
+    assert!(err.to_string().contains("valid depth"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_trajectory_jump_is_flagged() {
+    // The camera teleports 0.4 m sideways and turns 35° between frames 4 and 5.
+    let mut traj = default_trajectory(8);
+    let jump = Se3::new(So3::exp(&Vec3::new(0.0, 0.0, 35f64.to_radians())), Vec3::new(0.4, 0.0, 0.0));
+    for p in traj.poses.iter_mut().skip(5) {
+        p.world_from_cam = jump * p.world_from_cam;
+    }
+    let seq = sequence(traj);
+    let dir = out_dir("jump");
+    let summary = run(&seq, &tiny_config(), &dir, &mut NullObserver).unwrap();
+    assert!(summary.flagged_frames >= 1);
+    let m = metrics(&dir);
+    let flagged = m["flagged"].as_array().unwrap();
+    let f5 = flagged.iter().find(|r| r["frame"] == 5).unwrap_or_else(|| panic!("frame 5 not flagged: {flagged:?}"));
+    let kind = f5["flags"][0]["kind"].as_str().unwrap();
+    assert!(kind == "loss_jump" || kind == "trajectory_jump", "{kind}");
+    assert!(flagged.iter().all(|r| r["frame"].as_u64().unwrap() >= 5), "no false alarm before the jump: {flagged:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
