@@ -17,4 +17,9 @@ pub trait Dataset: Send + Sync {
     fn camera(&self) -> PinholeCamera;
     /// Decodes frame `index`.
     fn frame(&self, index: usize) -> Result<Frame, IoError>;
+    /// Things the reader noticed and recovered from when opening (for example a trajectory longer
+    /// than the image list); already logged with `tracing::warn!`.
+    fn notes(&self) -> Vec<String> {
+        Vec::new()
+    }
 }

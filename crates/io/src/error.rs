@@ -66,6 +66,12 @@ pub enum IoError {
         /// What is missing.
         what: String,
     },
+    /// The background frame decoder could not start, or stopped before delivering every frame.
+    #[error("background frame decoder: {msg}")]
+    Decoder {
+        /// What happened.
+        msg: String,
+    },
     /// A frame index past the end of the sequence.
     #[error("frame {index} out of range: the sequence has {len} frames")]
     FrameOutOfRange {

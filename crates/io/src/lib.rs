@@ -1,14 +1,21 @@
 //! Input and output of everything that crosses a file boundary: RGB-D dataset readers (one file per
 //! format, DESIGN §5), trajectory files, PLY meshes, and the shared-test-data locator.
 
+pub mod bench;
 pub mod dataset;
 pub mod error;
+pub mod formats;
 pub mod frame;
 pub mod ply;
+pub mod prefetch;
+pub mod resample;
 pub mod testdata;
 pub mod trajectory;
 
+pub use bench::{bench_io, IoBenchReport};
 pub use dataset::Dataset;
 pub use error::IoError;
+pub use formats::{detect_format, open_dataset, DatasetFormat, ReaderOptions, TumCamera};
 pub use frame::Frame;
 pub use ply::{read_ply, write_ply};
+pub use prefetch::Prefetcher;

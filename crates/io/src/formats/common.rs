@@ -1,0 +1,261 @@
+//! Pieces every dataset reader shares (DESIGN §5): PNG/JPEG decoding to 8-bit RGB and metric depth,
+//! numeric text files (pose and intrinsics matrices), and the one file-backed sequence type that
+//! turns per-frame file pairs into [`Frame`]s.
+
+use crate::resample::{crop, resize_rgb, RemapTable};
+use crate::{Dataset, Frame, IoError};
+use s3slam_math::{PinholeCamera, Se3};
+use std::path::{Path, PathBuf};
+
+/// A decoded 8-bit RGB image.
+pub(crate) struct RgbImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<[u8; 3]>,
+}
+
+/// A decoded depth image in metres (0 = no measurement).
+pub(crate) struct DepthImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<f32>,
+}
+
+/// How a format stores depth: metres = raw / `scale`; raw 0 (and 65535 where flagged) mean no depth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct DepthCodec {
+    pub scale: f32,
+    pub max_is_invalid: bool,
+}
+
+fn image_err(path: &Path, msg: impl Into<String>) -> IoError {
+    IoError::Image { path: path.to_path_buf(), msg: msg.into() }
+}
+
+/// Decodes a PNG or JPEG (recognised by content, not name).
+fn decode(path: &Path) -> Result<image::DynamicImage, IoError> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
+    let format = image::guess_format(&bytes).map_err(|_| image_err(path, "not a PNG or JPEG file"))?;
+    if !matches!(format, image::ImageFormat::Png | image::ImageFormat::Jpeg) {
+        return Err(image_err(path, format!("unsupported image format {format:?} (PNG or JPEG expected)")));
+    }
+    image::load_from_memory_with_format(&bytes, format).map_err(|e| image_err(path, format!("cannot decode: {e}")))
+}
+
+/// Reads a colour image as 8-bit RGB (grey is replicated, alpha dropped, 16-bit scaled down).
+pub(crate) fn read_colour(path: &Path) -> Result<RgbImage, IoError> {
+    let img = decode(path)?.into_rgb8();
+    let (width, height) = img.dimensions();
+    let data = img.into_raw().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    Ok(RgbImage { width, height, data })
+}
+
+/// Reads a 16-bit single-channel depth PNG and converts it to metres.
+pub(crate) fn read_depth(path: &Path, codec: DepthCodec) -> Result<DepthImage, IoError> {
+    let img = decode(path)?;
+    let image::DynamicImage::ImageLuma16(buf) = img else {
+        return Err(image_err(path, format!("depth must be a 16-bit single-channel PNG, found {:?}", img.color())));
+    };
+    let (width, height) = buf.dimensions();
+    let data = buf
+        .into_raw()
+        .into_iter()
+        .map(|raw| if raw == 0 || (codec.max_is_invalid && raw == u16::MAX) { 0.0 } else { raw as f32 / codec.scale })
+        .collect();
+    Ok(DepthImage { width, height, data })
+}
+
+/// Image size from the file header, without decoding the pixels.
+pub(crate) fn image_size(path: &Path) -> Result<(u32, u32), IoError> {
+    image::ImageReader::open(path)
+        .map_err(|e| IoError::os(path, e))?
+        .with_guessed_format()
+        .map_err(|e| IoError::os(path, e))?
+        .into_dimensions()
+        .map_err(|e| image_err(path, format!("cannot read the image header: {e}")))
+}
+
+/// Reads a text file.
+pub(crate) fn read_text(path: &Path) -> Result<String, IoError> {
+    std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
+}
+
+/// Parses whitespace-separated numbers on one line (`line` is 1-based, for the error).
+pub(crate) fn parse_numbers(path: &Path, line: usize, text: &str) -> Result<Vec<f64>, IoError> {
+    text.split_whitespace()
+        .map(|tok| {
+            tok.parse::<f64>().map_err(|_| IoError::Parse {
+                path: path.to_path_buf(),
+                line,
+                msg: format!("`{tok}` is not a number"),
+            })
+        })
+        .collect()
+}
+
+/// Every number of a small matrix file (whitespace and newlines both separate).
+pub(crate) fn read_matrix_file(path: &Path, expected: usize) -> Result<Vec<f64>, IoError> {
+    let text = read_text(path)?;
+    let mut values = Vec::with_capacity(expected);
+    for (i, line) in text.lines().enumerate() {
+        values.extend(parse_numbers(path, i + 1, line)?);
+    }
+    if values.len() != expected {
+        return Err(IoError::Parse {
+            path: path.to_path_buf(),
+            line: 0,
+            msg: format!("expected {expected} numbers, found {}", values.len()),
+        });
+    }
+    Ok(values)
+}
+
+/// A camera-to-world pose from 16 row-major values. With `neg_inf_is_none`, a matrix whose non-finite
+/// entries are all −inf (ScanNet's "tracking lost") gives `None`; any other non-finite value, a bad
+/// bottom row or a non-rotation is an error.
+pub(crate) fn pose_from_row_major(path: &Path, line: usize, v: &[f64], neg_inf_is_none: bool) -> Result<Option<Se3>, IoError> {
+    let bad = |msg: String| IoError::BadPose { path: path.to_path_buf(), line, msg };
+    let values: [f64; 16] = v.try_into().map_err(|_| bad(format!("expected 16 values, found {}", v.len())))?;
+    let non_finite: Vec<f64> = values.iter().copied().filter(|x| !x.is_finite()).collect();
+    if !non_finite.is_empty() {
+        if neg_inf_is_none && non_finite.iter().all(|&x| x == f64::NEG_INFINITY) {
+            return Ok(None);
+        }
+        return Err(bad(format!("non-finite value {}", non_finite[0])));
+    }
+    Se3::from_row_major(&values).map(Some).map_err(|e| bad(e.to_string()))
+}
+
+/// Pinhole intrinsics from a 3×3 K (row-major) for an image of `width × height`.
+pub(crate) fn camera_from_k(path: &Path, k: &[f64], width: u32, height: u32) -> Result<PinholeCamera, IoError> {
+    let layout = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
+    if k.len() < 9 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+        return Err(layout(format!("not an intrinsics matrix: bottom row must be [0 0 1], found {:?}", k.get(6..9))));
+    }
+    PinholeCamera::new(width, height, k[0], k[4], k[2], k[5]).map_err(|e| layout(e.to_string()))
+}
+
+/// The file names (not paths) in a folder.
+pub(crate) fn list_names(dir: &Path) -> Result<Vec<String>, IoError> {
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
+        let entry = entry.map_err(|e| IoError::os(dir, e))?;
+        if let Some(name) = entry.file_name().to_str() {
+            names.push(name.to_string());
+        }
+    }
+    names.sort();
+    Ok(names)
+}
+
+/// The number `N` of a name `prefix N suffix` where N is all decimal digits.
+pub(crate) fn numbered(name: &str, prefix: &str, suffix: &str) -> Option<u64> {
+    let digits = name.strip_prefix(prefix)?.strip_suffix(suffix)?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
+/// What a format does to colour before it is registered to depth.
+#[derive(Clone, Debug)]
+pub(crate) enum ColourFix {
+    /// Colour must already be depth-sized.
+    None,
+    /// Undistort with a precomputed map (TUM); colour must have the map's size.
+    Undistort(RemapTable),
+    /// Resize colour to the depth size (ScanNet).
+    ResizeToDepth,
+}
+
+/// The files and metadata of one frame.
+#[derive(Clone, Debug)]
+pub(crate) struct FrameFiles {
+    pub colour: PathBuf,
+    pub depth: PathBuf,
+    pub timestamp: f64,
+    pub world_from_cam_gt: Option<Se3>,
+}
+
+/// A dataset backed by one colour and one depth file per frame: the common core of every reader.
+pub(crate) struct FileSequence {
+    pub name: String,
+    /// Camera of the delivered frames (after `crop_px`).
+    pub camera: PinholeCamera,
+    pub frames: Vec<FrameFiles>,
+    pub depth: DepthCodec,
+    pub colour_fix: ColourFix,
+    /// Pixels removed from each side after registration.
+    pub crop_px: u32,
+    pub notes: Vec<String>,
+}
+
+impl Dataset for FileSequence {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    fn camera(&self) -> PinholeCamera {
+        self.camera
+    }
+
+    fn frame(&self, index: usize) -> Result<Frame, IoError> {
+        let files = self.frames.get(index).ok_or(IoError::FrameOutOfRange { index, len: self.frames.len() })?;
+        let depth = read_depth(&files.depth, self.depth)?;
+        let mut colour = read_colour(&files.colour)?;
+        match &self.colour_fix {
+            ColourFix::None => {}
+            ColourFix::Undistort(table) => {
+                if (colour.width, colour.height) != (table.width, table.height) {
+                    return Err(image_err(
+                        &files.colour,
+                        format!(
+                            "colour is {}x{} but the calibration is for {}x{}",
+                            colour.width, colour.height, table.width, table.height
+                        ),
+                    ));
+                }
+                colour.data = table.apply(&colour.data);
+            }
+            ColourFix::ResizeToDepth => {
+                colour.data = resize_rgb(&colour.data, colour.width, colour.height, depth.width, depth.height);
+                colour.width = depth.width;
+                colour.height = depth.height;
+            }
+        }
+        if (colour.width, colour.height) != (depth.width, depth.height) {
+            return Err(image_err(
+                &files.colour,
+                format!(
+                    "colour is {}x{} but depth {} is {}x{}",
+                    colour.width,
+                    colour.height,
+                    files.depth.display(),
+                    depth.width,
+                    depth.height
+                ),
+            ));
+        }
+        let (w, h, b) = (depth.width, depth.height, self.crop_px);
+        let (rgb, depth_m) = if b > 0 { (crop(&colour.data, w, h, b), crop(&depth.data, w, h, b)) } else { (colour.data, depth.data) };
+        let (width, height) = (w.saturating_sub(2 * b), h.saturating_sub(2 * b));
+        if (width, height) != (self.camera.width, self.camera.height) {
+            return Err(image_err(
+                &files.depth,
+                format!(
+                    "frame is {width}x{height} (after a {b} px crop) but the sequence camera is {}x{}",
+                    self.camera.width, self.camera.height
+                ),
+            ));
+        }
+        Ok(Frame { index, timestamp: files.timestamp, width, height, rgb, depth_m, world_from_cam_gt: files.world_from_cam_gt })
+    }
+
+    fn notes(&self) -> Vec<String> {
+        self.notes.clone()
+    }
+}

@@ -1,0 +1,86 @@
+//! 7-Scenes / 3DMatch reader (DESIGN §5): `frame-%06d.color.{png,jpg}`, `frame-%06d.depth.png`
+//! (millimetres; 0 and 65535 invalid), `frame-%06d.pose.txt` (4×4 row-major camera-to-world) and
+//! `camera-intrinsics.txt` (3×3 K) in the folder or its parent (SUN3D/3DMatch keep it one level up).
+//! There are no timestamps: frame N is at N / fps.
+
+use super::common::{
+    camera_from_k, image_size, list_names, numbered, pose_from_row_major, read_matrix_file, ColourFix, DepthCodec,
+    FileSequence, FrameFiles,
+};
+use super::ReaderOptions;
+use crate::IoError;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+const DEPTH: DepthCodec = DepthCodec { scale: 1000.0, max_is_invalid: true };
+const INTRINSICS_FILE: &str = "camera-intrinsics.txt";
+
+/// The frame number of a 7-Scenes colour file name, if it is one.
+pub(crate) fn colour_number(name: &str) -> Option<u64> {
+    numbered(name, "frame-", ".color.png").or_else(|| numbered(name, "frame-", ".color.jpg"))
+}
+
+#[derive(Default)]
+struct Entry {
+    colour: Option<String>,
+    depth: Option<String>,
+    pose: Option<String>,
+}
+
+/// Opens a 7-Scenes / 3DMatch sequence folder.
+pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoError> {
+    let layout = |msg: String| IoError::Layout { path: dir.to_path_buf(), msg };
+    let mut entries: BTreeMap<u64, Entry> = BTreeMap::new();
+    for name in list_names(dir)? {
+        let slot = if let Some(n) = colour_number(&name) {
+            &mut entries.entry(n).or_default().colour
+        } else if let Some(n) = numbered(&name, "frame-", ".depth.png") {
+            &mut entries.entry(n).or_default().depth
+        } else if let Some(n) = numbered(&name, "frame-", ".pose.txt") {
+            &mut entries.entry(n).or_default().pose
+        } else {
+            continue;
+        };
+        if let Some(prev) = slot.replace(name.clone()) {
+            return Err(layout(format!("two files for the same frame: {prev} and {name}")));
+        }
+    }
+    if entries.is_empty() {
+        return Err(IoError::Empty { path: dir.to_path_buf(), what: "no frame-NNNNNN.color.{png,jpg} files".into() });
+    }
+    let mut frames = Vec::with_capacity(entries.len());
+    for (n, e) in &entries {
+        let have = |f: &Option<String>, what: &str| -> Result<PathBuf, IoError> {
+            match f {
+                Some(name) => Ok(dir.join(name)),
+                None => {
+                    let other = e.colour.as_ref().or(e.depth.as_ref()).or(e.pose.as_ref()).map_or("", |s| s.as_str());
+                    Err(layout(format!("frame {n}: {other} exists but its {what} file is missing")))
+                }
+            }
+        };
+        let colour = have(&e.colour, "colour (frame-NNNNNN.color.png/jpg)")?;
+        let depth = have(&e.depth, "depth (frame-NNNNNN.depth.png)")?;
+        let pose_path = have(&e.pose, "pose (frame-NNNNNN.pose.txt)")?;
+        let values = read_matrix_file(&pose_path, 16)?;
+        let world_from_cam_gt = pose_from_row_major(&pose_path, 0, &values, false)?;
+        frames.push(FrameFiles { colour, depth, timestamp: *n as f64 / opts.fps, world_from_cam_gt });
+    }
+
+    let k_path = [dir.join(INTRINSICS_FILE), dir.join("..").join(INTRINSICS_FILE)]
+        .into_iter()
+        .find(|p| p.is_file())
+        .ok_or_else(|| layout(format!("no {INTRINSICS_FILE} in the folder or its parent")))?;
+    let k = read_matrix_file(&k_path, 9)?;
+    let (width, height) = image_size(&frames[0].depth)?;
+    let camera = camera_from_k(&k_path, &k, width, height)?;
+    Ok(FileSequence {
+        name: format!("7scenes:{}", dir.display()),
+        camera,
+        frames,
+        depth: DEPTH,
+        colour_fix: ColourFix::None,
+        crop_px: 0,
+        notes: Vec::new(),
+    })
+}

@@ -1,0 +1,577 @@
+//! Reader tests: the real sequences in the shared data (7-Scenes redkitchen, SUN3D studyroom,
+//! Replica office0), generated TUM and ScanNet fixtures with hand-computed expectations, and one
+//! test per kind of bad input (each error must name the file and the problem). Not verified here:
+//! full-size TUM/ScanNet sequences (none exist on this machine).
+
+use super::*;
+use crate::testdata::shared_data_dir;
+use crate::{Frame, Prefetcher};
+use image::{ImageBuffer, Luma, Rgb};
+use s3slam_math::Se3;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// A fresh, empty temporary folder unique to this test process and `name`.
+fn fresh_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("s3slam-io-{}", std::process::id())).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn write_rgb(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    ImageBuffer::<Rgb<u8>, Vec<u8>>::from_fn(w, h, |x, y| Rgb(f(x, y))).save(path).unwrap();
+}
+
+fn write_depth(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> u16) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    ImageBuffer::<Luma<u16>, Vec<u16>>::from_fn(w, h, |x, y| Luma([f(x, y)])).save(path).unwrap();
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    std::fs::write(path, text).unwrap();
+}
+
+/// Row-major text of a pose, 4 lines of 4 numbers.
+fn matrix_text(p: &Se3) -> String {
+    let m = p.to_matrix4();
+    (0..4).map(|r| format!("{} {} {} {}\n", m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)])).collect()
+}
+
+fn pose(k: usize) -> Se3 {
+    Se3::exp(&s3slam_math::Tangent6::new(0.1 * k as f64, -0.2, 0.3, 0.05 * k as f64, 0.1, -0.02))
+}
+
+fn assert_err_mentions(e: IoError, needles: &[&str]) {
+    let msg = e.to_string();
+    for n in needles {
+        assert!(msg.contains(n), "error `{msg}` lacks `{n}`");
+    }
+}
+
+fn err_of<T>(r: Result<T, IoError>) -> IoError {
+    match r {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e,
+    }
+}
+
+fn assert_poses_close(a: &Se3, b: &Se3) {
+    let d = (a.to_matrix4() - b.to_matrix4()).abs().max();
+    assert!(d < 1e-9, "poses differ by {d}");
+}
+
+// ---------------------------------------------------------------- real data
+
+#[test]
+fn seven_scenes_redkitchen() {
+    let dir = shared_data_dir().join("7scenes-redkitchen");
+    assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::SevenScenes);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_eq!(ds.len(), 300);
+    let cam = ds.camera();
+    assert_eq!((cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), (640, 480, 585.0, 585.0, 320.0, 240.0));
+    let f = ds.frame(150).unwrap();
+    assert_eq!((f.index, f.width, f.height, f.rgb.len(), f.depth_m.len()), (150, 640, 480, 640 * 480, 640 * 480));
+    assert!((f.timestamp - 5.0).abs() < 1e-12);
+    // Depth equals raw / 1000 with 0 and 65535 read as no measurement, checked on the raw PNG.
+    let raw = image::open(dir.join("frame-000150.depth.png")).unwrap().into_luma16();
+    for (d, r) in f.depth_m.iter().zip(raw.as_raw()) {
+        let want = if *r == 0 || *r == u16::MAX { 0.0 } else { *r as f32 / 1000.0 };
+        assert_eq!(*d, want);
+    }
+    let valid = f.num_valid_depth(10.0);
+    assert!(valid > 640 * 480 / 2, "only {valid} valid depths");
+    let gt = f.world_from_cam_gt.unwrap();
+    let m = crate::formats::common::read_matrix_file(&dir.join("frame-000150.pose.txt"), 16).unwrap();
+    assert!((gt.translation.x - m[3]).abs() < 1e-12 && (gt.translation.z - m[11]).abs() < 1e-12);
+    assert!(ds.notes().is_empty());
+}
+
+#[test]
+fn sun3d_studyroom_keeps_frame_numbers_and_finds_the_intrinsics_one_level_up() {
+    let dir = shared_data_dir().join("sun3d-studyroom/seq-01");
+    let ds = open_dataset(&dir, Some(DatasetFormat::SevenScenes), &ReaderOptions::default()).unwrap();
+    assert_eq!(ds.len(), 5);
+    let cam = ds.camera();
+    assert_eq!((cam.width, cam.height, cam.fx, cam.cx, cam.cy), (640, 480, 570.342205, 320.0, 240.0));
+    let stamps: Vec<f64> = (0..5).map(|i| ds.frame(i).unwrap().timestamp * 30.0).collect();
+    for (s, want) in stamps.iter().zip([0.0, 1.0, 2.0, 116.0, 422.0]) {
+        assert!((s - want).abs() < 1e-9, "{stamps:?}");
+    }
+    let f = ds.frame(3).unwrap();
+    assert!(f.rgb.iter().any(|c| c != &f.rgb[0]));
+    assert!(f.world_from_cam_gt.is_some());
+}
+
+#[test]
+fn replica_office0_with_a_longer_trajectory() {
+    let dir = shared_data_dir().join("replica-office0/office0");
+    assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::Replica);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_eq!(ds.len(), 4);
+    let notes = ds.notes();
+    assert!(notes.iter().any(|n| n.contains("2000 poses for 4 images")), "{notes:?}");
+    let cam = ds.camera();
+    assert_eq!((cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), (1200, 680, 600.0, 600.0, 599.5, 339.5));
+    let f = ds.frame(3).unwrap();
+    let raw = image::open(dir.join("results/depth000003.png")).unwrap().into_luma16();
+    let k = 400 * 1200 + 500;
+    assert_eq!(f.depth_m[k], raw.as_raw()[k] as f32 / 6553.5_f32);
+    assert!(f.num_valid_depth(20.0) > 1200 * 680 * 9 / 10);
+    // Frame 3 takes line 4 of traj.txt.
+    let traj = crate::trajectory::read_replica_traj(&dir.join("traj.txt"), None).unwrap();
+    assert_poses_close(&f.world_from_cam_gt.unwrap(), &traj.poses[3].world_from_cam);
+    assert!((f.timestamp - 0.1).abs() < 1e-12);
+}
+
+#[test]
+fn prefetched_frames_equal_direct_reads_and_bench_reports() {
+    let dir = shared_data_dir().join("sun3d-studyroom/seq-01");
+    let ds: Arc<dyn Dataset> = Arc::from(open_dataset(&dir, None, &ReaderOptions::default()).unwrap());
+    let pre: Vec<Frame> = Prefetcher::all(ds.clone(), 2).unwrap().map(|r| r.unwrap()).collect();
+    assert_eq!(pre.len(), 5);
+    for (i, f) in pre.iter().enumerate() {
+        assert_eq!(f, &ds.frame(i).unwrap());
+    }
+    let report = crate::bench_io(ds.as_ref(), 3);
+    assert_eq!((report.frames, report.errors, report.width), (3, 0, 640));
+    assert!(report.decode_ms_median > 0.0 && report.prefetched_fps > 0.0 && report.overlap_ms_per_frame > 0.0);
+    assert!(serde_json::to_string(&report).unwrap().contains("\"decode_ms_median\""));
+}
+
+// ---------------------------------------------------------------- 7-Scenes fixtures and bad input
+
+/// A 3-frame 7-Scenes folder of 8×6 images; depth (x, y) = 100·x + y + 1 mm, except 0 and 65535
+/// at two pixels.
+fn seven_scenes_fixture(name: &str) -> PathBuf {
+    let dir = fresh_dir(name);
+    for k in 0..3 {
+        write_rgb(&dir.join(format!("frame-{k:06}.color.png")), 8, 6, |x, y| [x as u8, y as u8, k as u8]);
+        write_depth(&dir.join(format!("frame-{k:06}.depth.png")), 8, 6, |x, y| match (x, y) {
+            (0, 0) => 0,
+            (1, 0) => u16::MAX,
+            _ => (100 * x + y + 1) as u16,
+        });
+        write(&dir.join(format!("frame-{k:06}.pose.txt")), &matrix_text(&pose(k)));
+    }
+    write(&dir.join("camera-intrinsics.txt"), "5 0 3.5\n0 6 2.5\n0 0 1\n");
+    dir
+}
+
+#[test]
+fn seven_scenes_fixture_reads_exact_values() {
+    let dir = seven_scenes_fixture("7s-good");
+    let ds = open_dataset(&dir, None, &ReaderOptions { fps: 10.0, ..Default::default() }).unwrap();
+    assert_eq!(ds.len(), 3);
+    assert_eq!(ds.camera(), s3slam_math::PinholeCamera::new(8, 6, 5.0, 6.0, 3.5, 2.5).unwrap());
+    let f = ds.frame(2).unwrap();
+    assert_eq!((f.depth_at(0, 0), f.depth_at(1, 0)), (0.0, 0.0));
+    assert_eq!(f.depth_at(3, 4), 0.305);
+    assert_eq!(f.rgb_at(7, 5), [7, 5, 2]);
+    assert!((f.timestamp - 0.2).abs() < 1e-12);
+    assert_poses_close(&f.world_from_cam_gt.unwrap(), &pose(2));
+    assert!(matches!(ds.frame(3), Err(IoError::FrameOutOfRange { index: 3, len: 3 })));
+}
+
+#[test]
+fn missing_and_extra_frames_are_errors() {
+    let dir = seven_scenes_fixture("7s-missing");
+    std::fs::remove_file(dir.join("frame-000001.depth.png")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame 1", "frame-000001.color.png", "depth"]);
+
+    let dir = seven_scenes_fixture("7s-extra");
+    write_depth(&dir.join("frame-000007.depth.png"), 8, 6, |_, _| 1000);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame 7", "frame-000007.depth.png", "colour"]);
+
+    let dir = seven_scenes_fixture("7s-no-pose");
+    std::fs::remove_file(dir.join("frame-000002.pose.txt")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame 2", "pose"]);
+
+    let dir = seven_scenes_fixture("7s-no-k");
+    std::fs::remove_file(dir.join("camera-intrinsics.txt")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["7s-no-k", "camera-intrinsics.txt"]);
+}
+
+#[test]
+fn corrupt_images_are_errors_naming_the_file() {
+    let dir = seven_scenes_fixture("7s-corrupt");
+    let depth = dir.join("frame-000001.depth.png");
+    let mut bytes = std::fs::read(&depth).unwrap();
+    bytes.truncate(bytes.len() / 2);
+    std::fs::write(&depth, &bytes).unwrap();
+    write(&dir.join("frame-000002.color.png"), "this is not an image");
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert!(ds.frame(0).is_ok());
+    assert_err_mentions(err_of(ds.frame(1)), &["frame-000001.depth.png", "bad image"]);
+    assert_err_mentions(err_of(ds.frame(2)), &["frame-000002.color.png", "not a PNG or JPEG"]);
+
+    // A colour PNG where depth should be, and a truncated JPEG.
+    let dir = seven_scenes_fixture("7s-kind");
+    write_rgb(&dir.join("frame-000000.depth.png"), 8, 6, |_, _| [1, 2, 3]);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(0)), &["frame-000000.depth.png", "16-bit single-channel"]);
+    std::fs::remove_file(dir.join("frame-000001.color.png")).unwrap();
+    let jpg = dir.join("frame-000001.color.jpg");
+    write_rgb(&jpg, 8, 6, |x, _| [x as u8 * 30, 0, 0]);
+    let bytes = std::fs::read(&jpg).unwrap();
+    std::fs::write(&jpg, &bytes[..bytes.len() / 3]).unwrap();
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(1)), &["frame-000001.color.jpg", "bad image"]);
+}
+
+#[test]
+fn colour_and_depth_of_different_sizes_is_an_error() {
+    let dir = seven_scenes_fixture("7s-size");
+    write_rgb(&dir.join("frame-000001.color.png"), 10, 6, |_, _| [0, 0, 0]);
+    write_depth(&dir.join("frame-000002.depth.png"), 4, 3, |_, _| 1000);
+    write_rgb(&dir.join("frame-000002.color.png"), 4, 3, |_, _| [0, 0, 0]);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(1)), &["frame-000001.color.png", "colour is 10x6", "8x6"]);
+    // Registered with each other but not with the rest of the sequence.
+    assert_err_mentions(err_of(ds.frame(2)), &["frame-000002.depth.png", "4x3", "camera is 8x6"]);
+}
+
+#[test]
+fn unparsable_and_non_finite_poses_are_errors() {
+    let dir = seven_scenes_fixture("7s-pose-text");
+    write(&dir.join("frame-000001.pose.txt"), "1 0 0 0\n0 1 0 zero\n0 0 1 0\n0 0 0 1\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000001.pose.txt:2", "`zero`"]);
+
+    for bad in ["nan", "inf", "-inf"] {
+        let dir = seven_scenes_fixture(&format!("7s-pose-{bad}"));
+        write(&dir.join("frame-000001.pose.txt"), &format!("1 0 0 {bad}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"));
+        assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000001.pose.txt", "non-finite"]);
+    }
+    let dir = seven_scenes_fixture("7s-pose-shear");
+    write(&dir.join("frame-000000.pose.txt"), "1 0.5 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000000.pose.txt", "rotation"]);
+    let dir = seven_scenes_fixture("7s-pose-short");
+    write(&dir.join("frame-000000.pose.txt"), "1 0 0 0\n0 1 0 0\n0 0 1 0\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000000.pose.txt", "expected 16 numbers, found 12"]);
+}
+
+#[test]
+fn missing_folder_and_unknown_layout_are_errors() {
+    let missing = std::env::temp_dir().join("s3slam-io-definitely-missing-folder");
+    assert_err_mentions(err_of(open_dataset(&missing, None, &ReaderOptions::default())), &["definitely-missing-folder"]);
+    assert_err_mentions(
+        err_of(open_dataset(&missing, Some(DatasetFormat::Tum), &ReaderOptions::default())),
+        &["definitely-missing-folder"],
+    );
+    let dir = fresh_dir("unknown-layout");
+    write(&dir.join("readme.txt"), "hello");
+    assert_err_mentions(err_of(detect_format(&dir)), &["unknown-layout", "unknown dataset layout", "rgb.txt", "traj.txt"]);
+    // Named explicitly, the reader says what it misses.
+    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::SevenScenes), &ReaderOptions::default())), &["empty", "frame-"]);
+    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Replica), &ReaderOptions::default())), &["results"]);
+    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Scannet), &ReaderOptions::default())), &["color"]);
+    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Tum), &ReaderOptions::default())), &["TUM camera"]);
+    let file = dir.join("readme.txt");
+    assert_err_mentions(err_of(open_dataset(&file, None, &ReaderOptions::default())), &["readme.txt", "not a folder"]);
+    // Two layouts at once.
+    write(&dir.join("rgb.txt"), "");
+    write(&dir.join("depth.txt"), "");
+    write(&dir.join("traj.txt"), "");
+    std::fs::create_dir_all(dir.join("results")).unwrap();
+    assert_err_mentions(err_of(detect_format(&dir)), &["ambiguous", "tum and replica"]);
+}
+
+#[test]
+fn format_names_parse_and_print() {
+    for f in DatasetFormat::ALL {
+        assert_eq!(f.name().parse::<DatasetFormat>().unwrap(), f);
+        assert_eq!(f.to_string(), f.name());
+    }
+    assert_eq!("3DMatch".parse::<DatasetFormat>().unwrap(), DatasetFormat::SevenScenes);
+    assert!("kitti".parse::<DatasetFormat>().unwrap_err().contains("tum, replica, scannet or 7scenes"));
+    let opts: ReaderOptions = serde_json::from_str(r#"{"tum_camera": "fr2", "scannet_crop_px": 4}"#).unwrap();
+    assert_eq!(opts, ReaderOptions { tum_camera: Some(TumCamera::Fr2), scannet_crop_px: 4, ..Default::default() });
+    assert!(serde_json::from_str::<ReaderOptions>(r#"{"tum_cam": "fr2"}"#).is_err());
+}
+
+// ---------------------------------------------------------------- Replica fixtures
+
+fn replica_fixture(name: &str, n_images: usize, n_poses: usize) -> PathBuf {
+    let dir = fresh_dir(name).join("seq");
+    for k in 0..n_images {
+        write_rgb(&dir.join(format!("results/frame{k:06}.jpg")), 12, 8, |_, _| [200, 100, 50]);
+        write_depth(&dir.join(format!("results/depth{k:06}.png")), 12, 8, |x, _| 6553 + x as u16);
+    }
+    let traj: String = (0..n_poses)
+        .map(|k| {
+            let m = pose(k).to_matrix4();
+            (0..16).map(|i| format!("{} ", m[(i / 4, i % 4)])).collect::<String>() + "\n"
+        })
+        .collect();
+    write(&dir.join("traj.txt"), &traj);
+    write(
+        &dir.join("../cam_params.json"),
+        r#"{"camera": {"w": 12, "h": 8, "fx": 6.0, "fy": 6.5, "cx": 5.5, "cy": 3.5, "scale": 6553.5}}"#,
+    );
+    dir
+}
+
+#[test]
+fn replica_fixture_pairs_images_with_trajectory_lines() {
+    let dir = replica_fixture("rep-good", 3, 3);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_eq!((ds.len(), ds.camera().fy), (3, 6.5));
+    assert!(ds.notes().is_empty(), "{:?}", ds.notes());
+    let f = ds.frame(2).unwrap();
+    assert_eq!(f.depth_at(2, 3), 6555.0 / 6553.5);
+    assert_poses_close(&f.world_from_cam_gt.unwrap(), &pose(2));
+    // JPEG is lossy: the flat colour comes back within a few levels.
+    assert!(f.rgb.iter().all(|c| c.iter().zip([200u8, 100, 50]).all(|(a, b)| a.abs_diff(b) <= 3)));
+
+    let dir = replica_fixture("rep-long", 2, 5);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert!(ds.notes()[0].contains("5 poses for 2 images"), "{:?}", ds.notes());
+
+    std::fs::remove_file(dir.join("../cam_params.json")).unwrap();
+    let ds = open_dataset(&dir, None, &ReaderOptions::default());
+    // The published camera is 1200x680, so the 12x8 fixture no longer fits it.
+    assert_err_mentions(err_of(ds), &["depth000000.png", "12x8", "1200x680"]);
+}
+
+#[test]
+fn replica_bad_input() {
+    let dir = replica_fixture("rep-short", 4, 3);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt", "frame 3", "only 3 lines"]);
+
+    let dir = replica_fixture("rep-empty", 2, 0);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt", "empty"]);
+
+    let dir = replica_fixture("rep-bad-line", 2, 3);
+    let text = std::fs::read_to_string(dir.join("traj.txt")).unwrap().replacen("1 ", "1x ", 1);
+    write(&dir.join("traj.txt"), &text);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt:", "not a number"]);
+
+    let dir = replica_fixture("rep-nan", 2, 3);
+    let mut lines: Vec<String> = std::fs::read_to_string(dir.join("traj.txt")).unwrap().lines().map(String::from).collect();
+    lines[1] = lines[1].replacen(' ', " nan ", 1).split_whitespace().take(16).collect::<Vec<_>>().join(" ");
+    write(&dir.join("traj.txt"), &(lines.join("\n") + "\n"));
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt:2", "NaN"]);
+
+    let dir = replica_fixture("rep-no-depth", 3, 3);
+    std::fs::remove_file(dir.join("results/depth000001.png")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame000001.jpg", "no depth"]);
+
+    let dir = replica_fixture("rep-bad-json", 1, 1);
+    write(&dir.join("../cam_params.json"), r#"{"camera": {"w": 12}}"#);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["cam_params.json", "missing field"]);
+
+    let dir = replica_fixture("rep-corrupt", 2, 2);
+    std::fs::write(dir.join("results/frame000001.jpg"), b"\xFF\xD8\xFF\xE0garbage").unwrap();
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(1)), &["frame000001.jpg", "bad image"]);
+}
+
+// ---------------------------------------------------------------- TUM fixtures
+
+/// TUM fixture in a folder named like an fr1 sequence. Depth image j has the constant value
+/// 5000·(j + 1), i.e. j + 1 metres, so a frame shows which depth it was paired with.
+fn tum_fixture(name: &str, rgb_t: &[f64], depth_t: &[f64], gt_t: &[f64]) -> PathBuf {
+    let dir = fresh_dir(name).join("rgbd_dataset_freiburg1_fixture");
+    let mut rgb = String::from("# color images\n# file: 'fixture'\n# timestamp filename\n");
+    for (i, t) in rgb_t.iter().enumerate() {
+        let file = format!("rgb/{t:.6}.png");
+        write_rgb(&dir.join(&file), 640, 480, |_, _| [90, 120, 150 + i as u8]);
+        rgb.push_str(&format!("{t:.6} {file}\n"));
+    }
+    let mut depth = String::from("# depth maps\n# timestamp filename\n");
+    for (j, t) in depth_t.iter().enumerate() {
+        let file = format!("depth/{t:.6}.png");
+        write_depth(&dir.join(&file), 640, 480, |_, _| 5000 * (j as u16 + 1));
+        depth.push_str(&format!("{t:.6} {file}\n"));
+    }
+    write(&dir.join("rgb.txt"), &rgb);
+    write(&dir.join("depth.txt"), &depth);
+    let mut gt = String::from("# ground truth trajectory\n# timestamp tx ty tz qx qy qz qw\n");
+    for (k, t) in gt_t.iter().enumerate() {
+        let (tr, q) = pose(k).to_tum();
+        gt.push_str(&format!("{t:.4} {} {} {} {} {} {} {}\n", tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]));
+    }
+    write(&dir.join("groundtruth.txt"), &gt);
+    dir
+}
+
+#[test]
+fn tum_fixture_association_matches_hand_computed_pairs() {
+    // Jittered 30 Hz colour and depth. Hand association (< 0.02 s, greedy, unique):
+    //   rgb 10.000 – depth 10.012 (0.012)   rgb 10.033 – depth 10.031 (0.002, wins depth 10.031)
+    //   rgb 10.040 would also want 10.031 (0.009) but it is taken; 10.052 is 0.012 away → paired
+    //   rgb 10.100 – depth 10.125 is 0.025: no pair; rgb 10.140 – depth 10.125 (0.015)
+    let rgb_t = [10.000, 10.033, 10.040, 10.100, 10.140];
+    let depth_t = [10.012, 10.031, 10.052, 10.125];
+    // Ground truth at 10.00 and 10.16 only: rgb 10.100 is 0.06 from 10.16 but has no depth;
+    // 10.040 is 0.04 from 10.00 (and 0.12 from 10.16) → pose 0; 10.140 → pose 1 (0.02).
+    let gt_t = [10.00, 10.16];
+    let dir = tum_fixture("tum-assoc", &rgb_t, &depth_t, &gt_t);
+    assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::Tum);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert!(ds.name().contains("fr1"));
+    let frames: Vec<Frame> = (0..ds.len()).map(|i| ds.frame(i).unwrap()).collect();
+    let got: Vec<(f64, f32)> = frames.iter().map(|f| (f.timestamp, f.depth_at(320, 240))).collect();
+    assert_eq!(got, vec![(10.000, 1.0), (10.033, 2.0), (10.040, 3.0), (10.140, 4.0)]);
+    let poses: Vec<Option<Se3>> = frames.iter().map(|f| f.world_from_cam_gt).collect();
+    assert_poses_close(&poses[0].unwrap(), &pose(0));
+    assert_poses_close(&poses[2].unwrap(), &pose(0));
+    assert_poses_close(&poses[3].unwrap(), &pose(1));
+    // rgb 10.033 is 0.033 from gt 10.00 (< 0.08): pose 0 as well.
+    assert_poses_close(&poses[1].unwrap(), &pose(0));
+    assert!(ds.notes().iter().any(|n| n.contains("1 of 5 colour frames have no depth")), "{:?}", ds.notes());
+}
+
+#[test]
+fn tum_frames_far_from_ground_truth_have_no_pose() {
+    let dir = tum_fixture("tum-nopose", &[1.0, 2.0], &[1.005, 2.005], &[1.05, 3.0]);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert!(ds.frame(0).unwrap().world_from_cam_gt.is_some());
+    assert!(ds.frame(1).unwrap().world_from_cam_gt.is_none());
+    assert!(ds.notes().iter().any(|n| n.contains("1 of 2 frames have no pose")), "{:?}", ds.notes());
+}
+
+#[test]
+fn tum_colour_is_undistorted_with_the_fr1_coefficients() {
+    let dir = tum_fixture("tum-undistort", &[1.0], &[1.001], &[1.0]);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    let cam = ds.camera();
+    assert_eq!((cam.fx, cam.fy, cam.cx, cam.cy), (517.3, 516.5, 318.6, 255.3));
+    let f = ds.frame(0).unwrap();
+    // Flat input: the centre keeps its colour; the top-left corner's ray lands 24 px outside the
+    // distorted image (hand: x = −0.616, y = −0.494, radial 1.075 → u ≈ −24), so it turns black.
+    assert_eq!(f.rgb_at(320, 240), [90, 120, 150]);
+    assert_eq!(f.rgb_at(0, 0), [0, 0, 0]);
+    let plain = open_dataset(&dir, None, &ReaderOptions { undistort: false, ..Default::default() }).unwrap();
+    assert_eq!(plain.frame(0).unwrap().rgb_at(0, 0), [90, 120, 150]);
+    // fr3 images are already undistorted: no black border.
+    let fr3 = ReaderOptions { tum_camera: Some(TumCamera::Fr3), ..Default::default() };
+    let ds3 = open_dataset(&dir, None, &fr3).unwrap();
+    assert_eq!((ds3.camera().fx, ds3.frame(0).unwrap().rgb_at(0, 0)), (535.4, [90, 120, 150]));
+}
+
+#[test]
+fn tum_bad_input() {
+    let dir = tum_fixture("tum-missing-file", &[1.0, 2.0], &[1.0, 2.0], &[1.0]);
+    std::fs::remove_file(dir.join("depth/2.000000.png")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["depth.txt", "line 4", "2.000000.png", "does not exist"]);
+
+    let dir = tum_fixture("tum-gt-line", &[1.0], &[1.0], &[1.0, 2.0]);
+    let gt = std::fs::read_to_string(dir.join("groundtruth.txt")).unwrap().replace("2.0000 ", "2.0000 abc ");
+    write(&dir.join("groundtruth.txt"), &gt);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["groundtruth.txt:4"]);
+
+    let dir = tum_fixture("tum-gt-inf", &[1.0], &[1.0], &[1.0]);
+    write(&dir.join("groundtruth.txt"), "1.0 0 0 inf 0 0 0 1\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["groundtruth.txt:1", "bad pose"]);
+
+    let dir = tum_fixture("tum-gt-empty", &[1.0], &[1.0], &[]);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["groundtruth.txt", "empty"]);
+
+    let dir = tum_fixture("tum-no-pairs", &[1.0], &[1.5], &[1.0]);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["no colour/depth pair"]);
+
+    let dir = tum_fixture("tum-bad-ts", &[1.0], &[1.0], &[1.0]);
+    write(&dir.join("rgb.txt"), "one rgb/1.000000.png\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["rgb.txt:1", "timestamp `one`"]);
+
+    let dir = tum_fixture("tum-empty-list", &[1.0], &[1.0], &[1.0]);
+    write(&dir.join("rgb.txt"), "# nothing\n");
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["rgb.txt", "no images listed"]);
+
+    let dir = tum_fixture("tum-size", &[1.0], &[1.0], &[1.0]);
+    write_rgb(&dir.join("rgb/1.000000.png"), 320, 240, |_, _| [0, 0, 0]);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(0)), &["1.000000.png", "320x240", "640x480"]);
+
+    // No camera in the folder name and none in the options.
+    let plain = fresh_dir("tum-unnamed").join("sequence");
+    std::fs::rename(tum_fixture("tum-unnamed-src", &[1.0], &[1.0], &[1.0]), &plain).unwrap();
+    assert_err_mentions(err_of(open_dataset(&plain, None, &ReaderOptions::default())), &["sequence", "TUM camera", "tum_camera"]);
+    let named = ReaderOptions { tum_camera: Some(TumCamera::Fr2), ..Default::default() };
+    assert_eq!(open_dataset(&plain, None, &named).unwrap().camera().fx, 520.9);
+}
+
+// ---------------------------------------------------------------- ScanNet fixtures
+
+/// ScanNet fixture: frames 0, 1, 2, 10 (so lexicographic and numeric order differ). Colour is
+/// 2× the 40×30 depth size, in 2×2 blocks of one value, so the area resize is exact. Depth at
+/// (x, y) is 10·x + y + 100·n mm. Frame 2's pose is all −inf.
+fn scannet_fixture(name: &str) -> PathBuf {
+    let dir = fresh_dir(name);
+    for n in [0u16, 1, 2, 10] {
+        write_rgb(&dir.join(format!("color/{n}.png")), 80, 60, |x, y| [(x / 2) as u8, (y / 2) as u8, n as u8]);
+        write_depth(&dir.join(format!("depth/{n}.png")), 40, 30, |x, y| 10 * x as u16 + y as u16 + 100 * n);
+        let text = if n == 2 { "-inf -inf -inf -inf\n".repeat(4) } else { matrix_text(&pose(n as usize)) };
+        write(&dir.join(format!("pose/{n}.txt")), &text);
+    }
+    write(&dir.join("intrinsic/intrinsic_depth.txt"), "30 0 19.5 0\n0 31 14.5 0\n0 0 1 0\n0 0 0 1\n");
+    write(&dir.join("intrinsic/intrinsic_color.txt"), "60 0 39.5 0\n0 62 29.5 0\n0 0 1 0\n0 0 0 1\n");
+    dir
+}
+
+#[test]
+fn scannet_fixture_sorts_resizes_crops_and_keeps_lost_poses() {
+    let dir = scannet_fixture("scannet-good");
+    assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::Scannet);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_eq!(ds.len(), 4);
+    let cam = ds.camera();
+    assert_eq!((cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy), (20, 10, 30.0, 31.0, 9.5, 4.5));
+    let frames: Vec<Frame> = (0..4).map(|i| ds.frame(i).unwrap()).collect();
+    let order: Vec<f64> = frames.iter().map(|f| (f.timestamp * 30.0).round()).collect();
+    assert_eq!(order, vec![0.0, 1.0, 2.0, 10.0]);
+    let f = &frames[3];
+    // Cropped pixel (0, 0) is original (10, 10): depth 10·10 + 10 + 1000 mm; colour block (10, 10).
+    assert_eq!(f.depth_at(0, 0), 1.11);
+    assert_eq!(f.depth_at(19, 9), (10.0 * 29.0 + 19.0 + 1000.0) / 1000.0);
+    assert_eq!(f.rgb_at(0, 0), [10, 10, 10]);
+    assert_eq!(f.rgb_at(19, 9), [29, 19, 10]);
+    assert_eq!(f.rgb.len(), 200);
+    assert!(frames[2].world_from_cam_gt.is_none());
+    assert_poses_close(&frames[3].world_from_cam_gt.unwrap(), &pose(10));
+    assert!(ds.notes().iter().any(|n| n.contains("1 of 4 poses are -inf")), "{:?}", ds.notes());
+
+    // Without intrinsic_depth.txt the colour intrinsics are rescaled to the depth size:
+    // fx 60·0.5 = 30, cx (39.5 + 0.5)·0.5 − 0.5 = 19.5, then the crop.
+    std::fs::remove_file(dir.join("intrinsic/intrinsic_depth.txt")).unwrap();
+    let ds = open_dataset(&dir, None, &ReaderOptions { scannet_crop_px: 0, ..Default::default() }).unwrap();
+    let cam = ds.camera();
+    assert_eq!((cam.width, cam.fx, cam.fy, cam.cx, cam.cy), (40, 30.0, 31.0, 19.5, 14.5));
+}
+
+#[test]
+fn scannet_bad_input() {
+    let dir = scannet_fixture("scannet-missing");
+    std::fs::remove_file(dir.join("depth/10.png")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["10.png", "no depth"]);
+
+    let dir = scannet_fixture("scannet-extra");
+    write_depth(&dir.join("depth/11.png"), 40, 30, |_, _| 0);
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["11.png", "no colour"]);
+
+    let dir = scannet_fixture("scannet-no-pose");
+    std::fs::remove_file(dir.join("pose/1.txt")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["1.png", "no pose file 1.txt"]);
+
+    for (bad, what) in [("nan", "non-finite"), ("inf", "non-finite")] {
+        let dir = scannet_fixture(&format!("scannet-{bad}"));
+        write(&dir.join("pose/1.txt"), &format!("1 0 0 0\n0 1 0 {bad}\n0 0 1 0\n0 0 0 1\n"));
+        assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["pose/1.txt", what]);
+    }
+    let dir = scannet_fixture("scannet-no-k");
+    std::fs::remove_dir_all(dir.join("intrinsic")).unwrap();
+    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["intrinsic", "neither"]);
+
+    let dir = scannet_fixture("scannet-crop");
+    let opts = ReaderOptions { scannet_crop_px: 15, ..Default::default() };
+    assert_err_mentions(err_of(open_dataset(&dir, None, &opts)), &["15 px crop", "40x30"]);
+
+    let dir = scannet_fixture("scannet-corrupt");
+    std::fs::write(dir.join("depth/1.png"), b"\x89PNG\r\n\x1a\nbroken").unwrap();
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_err_mentions(err_of(ds.frame(1)), &["depth/1.png", "bad image"]);
+}

@@ -1,0 +1,307 @@
+//! TUM RGB-D reader (DESIGN §5): `rgb.txt`, `depth.txt` (lines `timestamp file`), optional
+//! `groundtruth.txt` (`timestamp tx ty tz qx qy qz qw`, camera-to-world, read by
+//! [`read_tum`](crate::trajectory::read_tum)). Colour and depth are paired
+//! the way the benchmark's `associate.py` does it (all candidate pairs closer than 0.02 s, taken
+//! greedily by increasing time difference, each timestamp used once); each pair takes the nearest
+//! ground-truth pose within 0.08 s of its colour timestamp, or none. Depth is raw / 5000 m. The
+//! fr1/fr2/fr3 intrinsics and distortion are the published values, and colour is undistorted.
+
+use super::common::{image_size, read_text, ColourFix, DepthCodec, FileSequence, FrameFiles};
+use super::ReaderOptions;
+use crate::resample::{Distortion, RemapTable};
+use crate::trajectory::read_tum;
+use crate::IoError;
+use s3slam_math::{PinholeCamera, Se3};
+use std::path::{Path, PathBuf};
+
+/// Maximum colour–depth time difference for a pair, in seconds.
+pub const MAX_DEPTH_DT_S: f64 = 0.02;
+/// Maximum colour–ground-truth time difference, in seconds.
+pub const MAX_POSE_DT_S: f64 = 0.08;
+const DEPTH: DepthCodec = DepthCodec { scale: 5000.0, max_is_invalid: false };
+
+/// The three TUM RGB-D Kinects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TumCamera {
+    /// freiburg1 sequences.
+    Fr1,
+    /// freiburg2 sequences.
+    Fr2,
+    /// freiburg3 sequences (factory-undistorted images: zero distortion).
+    Fr3,
+}
+
+impl TumCamera {
+    /// The published colour intrinsics (640×480).
+    pub fn camera(self) -> PinholeCamera {
+        let (fx, fy, cx, cy) = match self {
+            Self::Fr1 => (517.3, 516.5, 318.6, 255.3),
+            Self::Fr2 => (520.9, 521.0, 325.1, 249.7),
+            Self::Fr3 => (535.4, 539.2, 320.1, 247.6),
+        };
+        PinholeCamera { width: 640, height: 480, fx, fy, cx, cy }
+    }
+
+    /// The published distortion coefficients (d0..d4 = k1, k2, p1, p2, k3).
+    pub fn distortion(self) -> Distortion {
+        let [k1, k2, p1, p2, k3] = match self {
+            Self::Fr1 => [0.2624, -0.9531, -0.0054, 0.0026, 1.1633],
+            Self::Fr2 => [0.2312, -0.7849, -0.0033, -0.0001, 0.9172],
+            Self::Fr3 => [0.0; 5],
+        };
+        Distortion { k1, k2, p1, p2, k3 }
+    }
+
+    /// The camera named by a folder: a component containing `freiburgN` or equal to `frN` (or
+    /// starting with `frN_`/`frN-`), nearest component first.
+    pub fn from_path(path: &Path) -> Option<Self> {
+        let by_component = |c: &str| -> Option<Self> {
+            let c = c.to_ascii_lowercase();
+            [(1, Self::Fr1), (2, Self::Fr2), (3, Self::Fr3)].into_iter().find_map(|(n, cam)| {
+                let short = format!("fr{n}");
+                let tokens = c.split(|ch: char| !ch.is_ascii_alphanumeric());
+                (c.contains(&format!("freiburg{n}")) || tokens.into_iter().any(|t| t == short)).then_some(cam)
+            })
+        };
+        let components: Vec<String> = path.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+        components.iter().rev().find_map(|c| by_component(c))
+    }
+}
+
+impl std::str::FromStr for TumCamera {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "fr1" | "freiburg1" => Ok(Self::Fr1),
+            "fr2" | "freiburg2" => Ok(Self::Fr2),
+            "fr3" | "freiburg3" => Ok(Self::Fr3),
+            other => Err(format!("unknown TUM camera `{other}` (expected fr1, fr2 or fr3)")),
+        }
+    }
+}
+
+/// Pairs two timestamp lists like TUM's `associate.py`: every pair with |a − b| < `max_dt` is a
+/// candidate; candidates are taken by increasing difference (ties by a, then b), skipping any whose
+/// a or b is already used. Returns index pairs sorted by (a, b).
+pub fn associate(first: &[f64], second: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
+    let mut order: Vec<usize> = (0..second.len()).collect();
+    order.sort_by(|&i, &j| second[i].total_cmp(&second[j]));
+    let sorted: Vec<f64> = order.iter().map(|&j| second[j]).collect();
+    let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, &a) in first.iter().enumerate() {
+        let start = sorted.partition_point(|&b| b <= a - max_dt);
+        for (k, &b) in sorted.iter().enumerate().skip(start) {
+            if b >= a + max_dt {
+                break;
+            }
+            let diff = (a - b).abs();
+            if diff < max_dt {
+                candidates.push((diff, i, order[k]));
+            }
+        }
+    }
+    candidates.sort_by(|x, y| {
+        x.0.total_cmp(&y.0).then(first[x.1].total_cmp(&first[y.1])).then(second[x.2].total_cmp(&second[y.2]))
+    });
+    let (mut used_a, mut used_b) = (vec![false; first.len()], vec![false; second.len()]);
+    let mut matches = Vec::new();
+    for (_, i, j) in candidates {
+        if !used_a[i] && !used_b[j] {
+            used_a[i] = true;
+            used_b[j] = true;
+            matches.push((i, j));
+        }
+    }
+    matches.sort_by(|x, y| first[x.0].total_cmp(&first[y.0]).then(second[x.1].total_cmp(&second[y.1])));
+    matches
+}
+
+/// Index of the value in `sorted` nearest to `t`, if closer than `max_dt`.
+fn nearest_within(sorted: &[f64], t: f64, max_dt: f64) -> Option<usize> {
+    let k = sorted.partition_point(|&s| s < t);
+    [k.checked_sub(1), (k < sorted.len()).then_some(k)]
+        .into_iter()
+        .flatten()
+        .min_by(|&a, &b| (sorted[a] - t).abs().total_cmp(&(sorted[b] - t).abs()))
+        .filter(|&i| (sorted[i] - t).abs() < max_dt)
+}
+
+/// Meaningful lines of a TUM text file: (1-based line number, fields), skipping blanks and `#`.
+fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
+    text.lines().enumerate().filter_map(|(i, l)| {
+        let l = l.trim();
+        (!l.is_empty() && !l.starts_with('#')).then(|| (i + 1, l.split_whitespace().collect()))
+    })
+}
+
+fn parse_f64(path: &Path, line: usize, tok: &str, what: &str) -> Result<f64, IoError> {
+    match tok.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(IoError::Parse { path: path.to_path_buf(), line, msg: format!("{what} `{tok}` is not a finite number") }),
+    }
+}
+
+/// An image list: (timestamp, file, line) with files resolved against `dir`; each must exist.
+fn read_image_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf, usize)>, IoError> {
+    let path = dir.join(name);
+    let text = read_text(&path)?;
+    let mut out = Vec::new();
+    for (line, fields) in data_lines(&text) {
+        let [ts, file] = fields[..] else {
+            return Err(IoError::Parse { path, line, msg: format!("expected `timestamp filename`, found {} fields", fields.len()) });
+        };
+        let t = parse_f64(&path, line, ts, "timestamp")?;
+        let file = dir.join(file);
+        if !file.is_file() {
+            return Err(IoError::Layout { path: path.clone(), msg: format!("line {line}: {} does not exist", file.display()) });
+        }
+        out.push((t, file, line));
+    }
+    if out.is_empty() {
+        return Err(IoError::Empty { path, what: "no images listed".into() });
+    }
+    Ok(out)
+}
+
+/// Opens a TUM RGB-D sequence folder.
+pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoError> {
+    let tum_camera = match opts.tum_camera.or_else(|| TumCamera::from_path(dir)) {
+        Some(c) => c,
+        None => {
+            return Err(IoError::Layout {
+                path: dir.to_path_buf(),
+                msg: "cannot tell the TUM camera from the folder name (expected `freiburg1`/`fr1`, fr2 or fr3 in it); \
+                      set the reader option tum_camera"
+                    .into(),
+            });
+        }
+    };
+    let rgb = read_image_list(dir, "rgb.txt")?;
+    let depth = read_image_list(dir, "depth.txt")?;
+    let rgb_t: Vec<f64> = rgb.iter().map(|r| r.0).collect();
+    let depth_t: Vec<f64> = depth.iter().map(|d| d.0).collect();
+    let pairs = associate(&rgb_t, &depth_t, MAX_DEPTH_DT_S);
+    if pairs.is_empty() {
+        return Err(IoError::Empty {
+            path: dir.to_path_buf(),
+            what: format!("no colour/depth pair closer than {MAX_DEPTH_DT_S} s between rgb.txt and depth.txt"),
+        });
+    }
+    let mut notes = Vec::new();
+    if pairs.len() < rgb.len() {
+        notes.push(format!(
+            "{}: {} of {} colour frames have no depth within {MAX_DEPTH_DT_S} s and are skipped",
+            dir.join("rgb.txt").display(),
+            rgb.len() - pairs.len(),
+            rgb.len()
+        ));
+    }
+
+    let gt_path = dir.join("groundtruth.txt");
+    let mut gt: Vec<(f64, Se3)> = if gt_path.exists() {
+        read_tum(&gt_path)?.poses.into_iter().map(|p| (p.timestamp, p.world_from_cam)).collect()
+    } else {
+        Vec::new()
+    };
+    if gt.is_empty() {
+        notes.push(format!("{}: no ground truth; frames have no world_from_cam_gt", gt_path.display()));
+    }
+    gt.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let gt_t: Vec<f64> = gt.iter().map(|g| g.0).collect();
+
+    let frames: Vec<FrameFiles> = pairs
+        .iter()
+        .map(|&(i, j)| FrameFiles {
+            colour: rgb[i].1.clone(),
+            depth: depth[j].1.clone(),
+            timestamp: rgb[i].0,
+            world_from_cam_gt: nearest_within(&gt_t, rgb[i].0, MAX_POSE_DT_S).map(|k| gt[k].1),
+        })
+        .collect();
+    let without_pose = frames.iter().filter(|f| f.world_from_cam_gt.is_none()).count();
+    if !gt.is_empty() && without_pose > 0 {
+        notes.push(format!(
+            "{}: {without_pose} of {} frames have no pose within {MAX_POSE_DT_S} s",
+            gt_path.display(),
+            frames.len()
+        ));
+    }
+
+    let camera = tum_camera.camera();
+    let size = image_size(&frames[0].depth)?;
+    if size != (camera.width, camera.height) {
+        return Err(IoError::Image {
+            path: frames[0].depth.clone(),
+            msg: format!("{tum_camera:?} calibration is for {}x{}, image is {}x{}", camera.width, camera.height, size.0, size.1),
+        });
+    }
+    let distortion = tum_camera.distortion();
+    let colour_fix = if opts.undistort && !distortion.is_zero() {
+        ColourFix::Undistort(RemapTable::undistort(&camera, &distortion))
+    } else {
+        ColourFix::None
+    };
+    for note in &notes {
+        tracing::warn!("{note}");
+    }
+    Ok(FileSequence {
+        name: format!("tum-{tum_camera:?}:{}", dir.display()).to_lowercase(),
+        camera,
+        frames,
+        depth: DEPTH,
+        colour_fix,
+        crop_px: 0,
+        notes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn association_is_greedy_by_difference_and_unique() {
+        // rgb 1.000 is 0.008 from depth 1.008, but rgb 1.010 is 0.002 from it and wins, so rgb 1.000
+        // stays unpaired although a nearest-neighbour rule would pair it.
+        let rgb = [1.000, 1.010, 2.000, 3.000, 4.000];
+        let depth = [1.008, 1.984, 2.015, 3.030, 3.990, 4.005];
+        let m = associate(&rgb, &depth, 0.02);
+        // Hand: candidates (diff, a, b): (0.008,1.000,1.008) (0.002,1.010,1.008) (0.016,2.000,1.984)
+        // (0.015,2.000,2.015) (0.010,4.000,3.990) (0.005,4.000,4.005); 3.000–3.030 is 0.03 ≥ 0.02.
+        // Greedy: 1.010–1.008, 4.000–4.005, 2.000–2.015; then 1.000–1.008 and the rest are blocked.
+        assert_eq!(m, vec![(1, 0), (2, 2), (4, 5)]);
+    }
+
+    #[test]
+    fn association_excludes_the_threshold_and_breaks_ties_by_timestamp() {
+        // Exactly-representable times: 0.5 and 0.25 apart.
+        assert!(associate(&[1.0], &[1.5], 0.5).is_empty());
+        assert_eq!(associate(&[1.0], &[1.25], 0.5), vec![(0, 0)]);
+        // depth 2.0 is equally near rgb 1.75 and 2.25: the smaller rgb timestamp wins.
+        assert_eq!(associate(&[2.25, 1.75], &[2.0], 0.5), vec![(1, 0)]);
+    }
+
+    #[test]
+    fn nearest_pose_within_threshold() {
+        let t = [0.0, 0.1, 0.2, 0.5];
+        assert_eq!(nearest_within(&t, 0.14, 0.08), Some(1));
+        assert_eq!(nearest_within(&t, 0.16, 0.08), Some(2));
+        assert_eq!(nearest_within(&t, 0.35, 0.08), None);
+        assert_eq!(nearest_within(&t, -0.05, 0.08), Some(0));
+        assert_eq!(nearest_within(&t, 0.6, 0.08), None);
+        assert_eq!(nearest_within(&[], 0.6, 0.08), None);
+    }
+
+    #[test]
+    fn camera_from_folder_name() {
+        let p = |s: &str| TumCamera::from_path(Path::new(s));
+        assert_eq!(p("/data/rgbd_dataset_freiburg1_desk"), Some(TumCamera::Fr1));
+        assert_eq!(p("/data/fr2_xyz"), Some(TumCamera::Fr2));
+        assert_eq!(p("/data/tum-fr3/office"), Some(TumCamera::Fr3));
+        assert_eq!(p("/data/fr10/office"), None);
+        assert_eq!(p("/data/frame"), None);
+        assert_eq!("FR2".parse::<TumCamera>(), Ok(TumCamera::Fr2));
+        assert!("fr4".parse::<TumCamera>().is_err());
+    }
+}
