@@ -319,7 +319,7 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
         if let Some(index) = world_from_cam.iter().position(|p| !p.is_finite()) {
             return Err(RenderError::NonFinitePose { index });
         }
-        let (mut field_grads, mut pose_grads) = match mode {
+        let (field_grads, pose_grads) = match mode {
             Mode::LossOnly => (None, None),
             Mode::Tracking { pose_grads } => (None, Some(pose_grads)),
             Mode::Mapping { field_grads, pose_grads } => (Some(field_grads), pose_grads),
@@ -422,14 +422,14 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
                 return Err(RenderError::NonFiniteLoss { term, value });
             }
         }
-        if let Some(out) = pose_grads.as_deref_mut() {
+        if let Some(out) = pose_grads {
             for (o, t) in out.iter_mut().zip(self.pose_total.iter()) {
                 for (a, b) in o.iter_mut().zip(t.iter()) {
                     *a += *b;
                 }
             }
         }
-        if let Some(fg) = field_grads.as_deref_mut() {
+        if let Some(fg) = field_grads {
             for grp in self.groups.iter_mut() {
                 if let Some(g) = grp.grads.as_mut() {
                     field.merge_grads(fg, g)?;

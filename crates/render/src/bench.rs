@@ -219,6 +219,7 @@ pub fn bench_iteration(cfg: &BenchConfig) -> Result<BenchReport, RenderError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

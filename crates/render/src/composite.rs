@@ -226,28 +226,28 @@ pub fn composite_ray<T: Real>(
     };
     // g_i = ∂L/∂w_i; through the normalisation ∂L/∂w̃_j = (g_j − Σ w_i g_i)/(Σw̃ + ε).
     let mut g_mean = T::ZERO;
-    for i in 0..m {
+    for (i, (ds, dc)) in d_sdf.iter_mut().zip(d_rgb.iter_mut()).enumerate().take(m) {
         let w = work.w_raw[i] * inv;
         let g = g_c[0] * s.rgb[i][0] + g_c[1] * s.rgb[i][1] + g_c[2] * s.rgb[i][2] + g_d * s.t[i];
         g_mean += w * g;
-        d_rgb[i] = [w * g_c[0], w * g_c[1], w * g_c[2]];
-        d_sdf[i] = g; // temporarily ∂L/∂w_i
+        *dc = [w * g_c[0], w * g_c[1], w * g_c[2]];
+        *ds = g; // temporarily ∂L/∂w_i
     }
-    for i in 0..m {
-        d_sdf[i] = (d_sdf[i] - g_mean) * inv * work.dw_raw[i];
+    for (ds, &dw) in d_sdf.iter_mut().zip(work.dw_raw.iter()).take(m) {
+        *ds = (*ds - g_mean) * inv * dw;
     }
     if let Some(dgt) = target.depth_m {
         let k_band = if n_band > 0 { scale.sdf * two * p.trunc / T::from_f64(n_band as f64) } else { T::ZERO };
         let k_fs = if n_fs > 0 { scale.free_space * two * p.trunc / T::from_f64(n_fs as f64) } else { T::ZERO };
-        for i in 0..m {
+        for (i, ds) in d_sdf.iter_mut().enumerate().take(m) {
             if !s.inside[i] {
                 continue;
             }
             let ahead = dgt - s.t[i];
             if ahead.abs() <= p.trunc {
-                d_sdf[i] += k_band * (s.sdf[i] * p.trunc - ahead);
+                *ds += k_band * (s.sdf[i] * p.trunc - ahead);
             } else if ahead > p.trunc {
-                d_sdf[i] += k_fs * (s.sdf[i] - T::ONE) * p.trunc;
+                *ds += k_fs * (s.sdf[i] - T::ONE) * p.trunc;
             }
         }
     }
@@ -263,6 +263,7 @@ pub fn ray_loss<T: Real>(out: &RayOutput<T>, scale: &LossScale<T>) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

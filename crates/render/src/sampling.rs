@@ -90,6 +90,7 @@ pub fn sample_ray<T: Real>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -82,6 +82,7 @@ pub fn sphere_room(center: Vec3, radius_m: f64, box_side_m: f64) -> AnalyticFiel
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

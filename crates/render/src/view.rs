@@ -258,6 +258,7 @@ pub fn render_image<F: RenderField<f32>>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use crate::synthetic::{sphere_colour, sphere_depth, sphere_room};

@@ -2,6 +2,8 @@
 //! and field-parameter gradients (same samples at ±h via a fixed Rng), f32 vs f64, thread-count
 //! determinism, mode contract, and bad input.
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
 use s3slam_math::{PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::analytic::{AnalyticScratch, ANALYTIC_PARAMS};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};

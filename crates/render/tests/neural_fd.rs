@@ -3,6 +3,8 @@
 //! entries and decoder weights, perturbed through the checkpoint format since the field exposes no
 //! mutable parameters) and the pose gradient. The f32 fast path is then held to that reference.
 
+#![allow(clippy::unwrap_used)]
+
 use s3slam_field::{load_checkpoint, save_checkpoint, Field, FieldConfig, FieldGrads, RefGrads};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};
