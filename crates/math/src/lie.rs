@@ -10,6 +10,11 @@ use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector6};
 /// se(3) tangent vector [ρ (translation); φ (rotation)].
 pub type Tangent6 = Vector6<f64>;
 
+/// How far from orthonormal (max |RᵀR − I| entry, and |det − 1|) a stored rotation may be.
+/// Dataset pose files are printed with few digits: 7-Scenes' are off by ~1e-4, so 1e-4 is too strict;
+/// 1e-2 still rejects anything that is not meant to be a rotation.
+pub const ROTATION_TOLERANCE: f64 = 1e-2;
+
 /// Below this angle (rad) closed forms are replaced by Taylor series to avoid cancellation.
 const SMALL_ANGLE: f64 = 1e-2;
 
@@ -45,14 +50,15 @@ impl So3 {
         Self { mat: Mat3::identity() }
     }
 
-    /// Accepts `m` if it is a finite rotation to within 1e-4 (then re-orthonormalises it).
+    /// Accepts `m` if it is a finite rotation to within [`ROTATION_TOLERANCE`], then
+    /// re-orthonormalises it.
     pub fn from_matrix(m: &Mat3) -> Result<Self, MathError> {
         if m.iter().any(|x| !x.is_finite()) {
             return Err(MathError::NonFinite { what: "rotation matrix" });
         }
         let orthogonality_error = (m.transpose() * m - Mat3::identity()).abs().max();
         let det = m.determinant();
-        if orthogonality_error > 1e-4 || (det - 1.0).abs() > 1e-4 {
+        if orthogonality_error > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
             return Err(MathError::NotARotation { orthogonality_error, det });
         }
         Ok(Self::from_matrix_unchecked(m))

@@ -1,9 +1,79 @@
-//! `s3slam bench field|io|slam`: benchmarks that print numbers.
+//! `s3slam bench field|io|slam`: benchmarks that print numbers (DESIGN §3: performance claims are
+//! benchmarks, never timed unit tests). Each prints the machine's measured FMA peak alongside, so
+//! ratios survive noisy shared machines.
 
-use crate::cli::BenchCommand;
-use anyhow::Result;
+use crate::cli::{BenchArgs, BenchCommand, BenchIoArgs};
+use anyhow::{Context, Result};
+use serde::Serialize;
 
 pub fn run(cmd: BenchCommand, threads: Option<usize>) -> Result<()> {
-    let _ = (cmd, threads);
-    anyhow::bail!("bench: not wired yet")
+    match cmd {
+        BenchCommand::Field(args) => field(args, threads),
+        BenchCommand::Io(args) => io(args),
+        BenchCommand::Slam(args) => slam(args, threads),
+    }
+}
+
+/// Thread counts to measure: the one asked for, else 1 and 2 (one JSON object: the largest only).
+fn thread_counts(threads: Option<usize>, json: bool) -> Vec<usize> {
+    match threads {
+        Some(t) => vec![t],
+        None if json => vec![2],
+        None => vec![1, 2],
+    }
+}
+
+fn print_json<T: Serialize>(value: &T) -> Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}
+
+fn field(args: BenchArgs, threads: Option<usize>) -> Result<()> {
+    for t in thread_counts(threads, args.json) {
+        let r = s3slam_field::bench::bench_field(t);
+        if args.json {
+            print_json(&r)?;
+            continue;
+        }
+        println!("bench field: {} thread(s), isa {}, box {} m, {} samples/chunk", r.threads, r.isa, r.box_side_m, r.chunk_samples);
+        println!("  (a) forward              {:>8.3} M samples/s", r.forward_samples_per_s / 1e6);
+        println!("  (b) mapping (params)     {:>8.3} M samples/s", r.mapping_samples_per_s / 1e6);
+        println!("      mapping (+points)    {:>8.3} M samples/s", r.mapping_with_points_samples_per_s / 1e6);
+        println!("  (c) tracking (points)    {:>8.3} M samples/s  ({:.1} ms per 1024x64 iteration)", r.tracking_samples_per_s / 1e6, r.tracking_iteration_ms);
+        println!("  lazy Adam step           {:>8.3} ms  ({} entries touched; merge {:.3} ms)", r.adam_step_ms, r.adam_touched_entries, r.grad_merge_ms);
+        println!("  parameters               {:>8.3} M ({} bytes)", r.param_count as f64 / 1e6, r.param_bytes);
+        println!("  FMA peak                 {:>8.1} GFLOP/s; tracking MLP {:.1} GFLOP/s = {:.0}% of peak", r.fma_peak_gflops, r.tracking_mlp_gflops, 100.0 * r.tracking_peak_fraction);
+    }
+    Ok(())
+}
+
+fn io(args: BenchIoArgs) -> Result<()> {
+    let path = match args.dataset {
+        Some(p) => p,
+        None => s3slam_io::testdata::shared_data_dir().join("7scenes-redkitchen"),
+    };
+    let dataset = s3slam_io::open_dataset(&path, None, &s3slam_io::ReaderOptions::default())
+        .with_context(|| format!("opening {}", path.display()))?;
+    let r = s3slam_io::bench::bench_io(dataset.as_ref(), args.frames);
+    if args.json {
+        return print_json(&r);
+    }
+    println!("bench io: {} ({}x{}), {} frames, {} errors", r.dataset, r.width, r.height, r.frames, r.errors);
+    if let Some(e) = &r.first_error {
+        println!("  first error: {e}");
+    }
+    println!("  decode per frame (colour + depth): median {:.2} ms (min {:.2}, max {:.2})", r.decode_ms_median, r.decode_ms_min, r.decode_ms_max);
+    println!("  prefetched throughput: {:.1} frames/s (depth {})", r.prefetched_fps, r.prefetch_depth);
+    println!(
+        "  overlapped with {:.2} ms compute/frame: {:.2} ms per frame (serial would be {:.2})",
+        r.overlap_compute_ms,
+        r.overlap_ms_per_frame,
+        r.decode_ms_median + r.overlap_compute_ms
+    );
+    Ok(())
+}
+
+fn slam(args: BenchArgs, threads: Option<usize>) -> Result<()> {
+    let _ = (args, threads);
+    anyhow::bail!("bench slam: not wired yet")
 }
