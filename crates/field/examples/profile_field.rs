@@ -20,7 +20,14 @@ fn main() -> Result<(), s3slam_field::FieldError> {
         _ => BackwardNeeds::POINTS,
     };
     let b = Aabb::cube(Vec3::zeros(), side);
-    let field = Field::new(FieldConfig { log2_table_size: t, ..FieldConfig::default() }, b, 1)?;
+    let field = Field::new(
+        FieldConfig {
+            log2_table_size: t,
+            ..FieldConfig::default()
+        },
+        b,
+        1,
+    )?;
     let pts = ray_samples(&b, 1024, 7);
     let mut sc = FieldScratch::new();
     let mut grads = FieldGrads::new(&field);
@@ -41,6 +48,9 @@ fn main() -> Result<(), s3slam_field::FieldError> {
         n += pts.len();
         grads.clear();
     }
-    println!("{pass}: {:.0} samples/s", n as f64 / t0.elapsed().as_secs_f64());
+    println!(
+        "{pass}: {:.0} samples/s",
+        n as f64 / t0.elapsed().as_secs_f64()
+    );
     Ok(())
 }

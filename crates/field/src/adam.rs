@@ -7,12 +7,12 @@
 
 use rayon::prelude::*;
 
-use crate::encoding::{TriPlaneEncoding, BLOCK_ENTRIES};
+use crate::FieldError;
+use crate::encoding::{BLOCK_ENTRIES, TriPlaneEncoding};
 use crate::field::Field;
 use crate::grads::{FieldGrads, TableGrads};
 use crate::hugemem::huge_vec;
 use crate::mlp::Mlp;
-use crate::FieldError;
 
 /// How the tables are updated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -58,7 +58,12 @@ pub(crate) struct TableState {
 impl TableState {
     fn new(enc: &TriPlaneEncoding) -> Self {
         let n = enc.table.len();
-        Self { m: huge_vec(n, 0.0), v: huge_vec(n, 0.0), steps: huge_vec(enc.layout.total_entries, 0), global_step: 0 }
+        Self {
+            m: huge_vec(n, 0.0),
+            v: huge_vec(n, 0.0),
+            steps: huge_vec(enc.layout.total_entries, 0),
+            global_step: 0,
+        }
     }
 
     /// Entries per parallel work item: a whole number of mark words.
@@ -100,7 +105,14 @@ impl TableState {
             *s = self.global_step;
         }
         for i in 0..table.len() {
-            h.update(&mut table[i], &mut self.m[i], &mut self.v[i], grads.g[i], bc1, bc2);
+            h.update(
+                &mut table[i],
+                &mut self.m[i],
+                &mut self.v[i],
+                grads.g[i],
+                bc1,
+                bc2,
+            );
         }
     }
 }
@@ -115,14 +127,25 @@ pub(crate) struct DenseState {
 
 impl DenseState {
     fn new(mlp: &Mlp) -> Self {
-        Self { m: vec![0.0; mlp.param_count()], v: vec![0.0; mlp.param_count()], step: 0 }
+        Self {
+            m: vec![0.0; mlp.param_count()],
+            v: vec![0.0; mlp.param_count()],
+            step: 0,
+        }
     }
 
     fn step(&mut self, params: &mut [f32], g: &[f32], h: Hyper) {
         self.step += 1;
         let (bc1, bc2) = h.corrections(self.step);
         for i in 0..params.len() {
-            h.update(&mut params[i], &mut self.m[i], &mut self.v[i], g[i], bc1, bc2);
+            h.update(
+                &mut params[i],
+                &mut self.m[i],
+                &mut self.v[i],
+                g[i],
+                bc1,
+                bc2,
+            );
         }
     }
 }
@@ -155,7 +178,13 @@ impl FieldOptimizer {
             && self.col.m.len() == field.colour.table.len()
             && self.sdf.m.len() == field.sdf_mlp.param_count()
             && self.colour.m.len() == field.colour_mlp.param_count();
-        if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldOptimizer" }) }
+        if ok {
+            Ok(())
+        } else {
+            Err(FieldError::Incompatible {
+                what: "FieldOptimizer",
+            })
+        }
     }
 
     /// Steps taken.
@@ -170,8 +199,18 @@ impl FieldOptimizer {
         self.check_shape(field)?;
         grads.check_shape(field)?;
         let c = &field.cfg;
-        let enc = Hyper { lr: c.lr_encoding, beta1: c.beta1, beta2: c.beta2, eps: c.eps_encoding };
-        let dec = Hyper { lr: c.lr_decoder, beta1: c.beta1, beta2: c.beta2, eps: c.eps_decoder };
+        let enc = Hyper {
+            lr: c.lr_encoding,
+            beta1: c.beta1,
+            beta2: c.beta2,
+            eps: c.eps_encoding,
+        };
+        let dec = Hyper {
+            lr: c.lr_decoder,
+            beta1: c.beta1,
+            beta2: c.beta2,
+            eps: c.eps_decoder,
+        };
         for (state, table, g) in [
             (&mut self.geo, &mut field.geometry.table, &grads.geo),
             (&mut self.col, &mut field.colour.table, &grads.col),
@@ -181,8 +220,10 @@ impl FieldOptimizer {
                 TableAdamMode::Dense => state.step_dense(table, g, enc),
             }
         }
-        self.sdf.step(&mut field.sdf_mlp.params, &grads.sdf_mlp, dec);
-        self.colour.step(&mut field.colour_mlp.params, &grads.col_mlp, dec);
+        self.sdf
+            .step(&mut field.sdf_mlp.params, &grads.sdf_mlp, dec);
+        self.colour
+            .step(&mut field.colour_mlp.params, &grads.col_mlp, dec);
         Ok(())
     }
 }

@@ -6,10 +6,10 @@
 use std::time::Instant;
 
 use rayon::prelude::*;
-use serde::Serialize;
 use s3slam_math::{Aabb, Rng, Vec3};
+use serde::Serialize;
 
-use crate::simd::{fma_peak_loop, Isa};
+use crate::simd::{Isa, fma_peak_loop};
 use crate::{BackwardNeeds, Field, FieldConfig, FieldGrads, FieldOptimizer, FieldScratch};
 
 /// Rays per chunk of the benchmark's per-thread loop (8 × 64 = 512 samples).
@@ -75,7 +75,8 @@ pub fn ray_samples(scene_box: &Aabb, n_rays: usize, seed: u64) -> Vec<[f32; 3]> 
         let mut cam_rng = rng.fork((r / 256) as u64);
         let o = Vec3::from_fn(|i, _| c[i] + cam_rng.uniform_f64(-0.3, 0.3) * half[i]);
         let fwd = Vec3::new(cam_rng.normal(), cam_rng.normal(), cam_rng.normal()).normalize();
-        let dir = (fwd + 0.5 * Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5).normalize();
+        let dir =
+            (fwd + 0.5 * Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5).normalize();
         let depth = rng.uniform_f64(0.8, 3.5);
         for (k, t) in ts.iter_mut().enumerate() {
             *t = if k < m_surf {
@@ -137,7 +138,13 @@ fn chunk_pass(field: &Field, pts: &[[f32; 3]], st: &mut ThreadState, needs: Back
     }
 }
 
-fn time_pass(field: &Field, pts: &[[f32; 3]], states: &mut [ThreadState], needs: BackwardNeeds, reps: usize) -> f64 {
+fn time_pass(
+    field: &Field,
+    pts: &[[f32; 3]],
+    states: &mut [ThreadState],
+    needs: BackwardNeeds,
+    reps: usize,
+) -> f64 {
     run_parts(pts, states, |p, st| chunk_pass(field, p, st, needs)); // warm-up
     let t0 = Instant::now();
     for _ in 0..reps {
@@ -199,7 +206,9 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
     for _ in 0..3 {
         let mut f = field.clone();
         let mut opt = FieldOptimizer::new(&f);
-        run_parts(&map_pts, &mut states, |p, st| chunk_pass(&f, p, st, BackwardNeeds::PARAMS));
+        run_parts(&map_pts, &mut states, |p, st| {
+            chunk_pass(&f, p, st, BackwardNeeds::PARAMS)
+        });
         let t0 = Instant::now();
         let (first, rest) = states.split_at_mut(1);
         for st in rest.iter() {

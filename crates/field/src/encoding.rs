@@ -13,11 +13,11 @@
 
 use s3slam_math::Rng;
 
+use crate::FieldError;
 use crate::config::{EncodingLayout, FieldConfig, PLANE_AXES};
 use crate::grads::TableGrads;
 use crate::hugemem::{huge_copy, huge_vec};
 use crate::simd::{Isa, TILE};
-use crate::FieldError;
 
 /// Entries per accumulation block of the sparse table gradients (one 64-byte line for F = 2).
 pub(crate) const BLOCK_ENTRIES: usize = 8;
@@ -32,7 +32,10 @@ pub struct TriPlaneEncoding {
 
 impl Clone for TriPlaneEncoding {
     fn clone(&self) -> Self {
-        Self { layout: self.layout.clone(), table: huge_copy(&self.table) }
+        Self {
+            layout: self.layout.clone(),
+            table: huge_copy(&self.table),
+        }
     }
 }
 
@@ -129,7 +132,13 @@ impl TriPlaneEncoding {
     /// only; outside lanes must hold any in-box value, e.g. 0) into `feat` (D rows of TILE). With
     /// `dfeat` (2·D rows), also stores ∂feat_k/∂x_u and ∂feat_k/∂x_v (rows 2k, 2k+1): the derivatives
     /// with respect to the normalised coordinates of the plane's two axes, for the point gradient.
-    pub(crate) fn encode_tile(&self, isa: Isa, pts: &[f32], feat: &mut [f32], dfeat: Option<&mut [f32]>) {
+    pub(crate) fn encode_tile(
+        &self,
+        isa: Isa,
+        pts: &[f32],
+        feat: &mut [f32],
+        dfeat: Option<&mut [f32]>,
+    ) {
         let d = self.dim();
         // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
         assert!(pts.len() >= 3 * TILE && feat.len() >= d * TILE);
@@ -146,7 +155,12 @@ impl TriPlaneEncoding {
     }
 
     /// Portable tile encoding (any F); the reference of the SIMD kernel.
-    pub(crate) fn encode_tile_portable(&self, pts: &[f32], feat: &mut [f32], mut dfeat: Option<&mut [f32]>) {
+    pub(crate) fn encode_tile_portable(
+        &self,
+        pts: &[f32],
+        feat: &mut [f32],
+        mut dfeat: Option<&mut [f32]>,
+    ) {
         let f_n = self.layout.features;
         let table = &self.table[..];
         for (l, lv) in self.layout.levels.iter().enumerate() {
@@ -155,13 +169,17 @@ impl TriPlaneEncoding {
             for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
                 let k0 = (l * 3 + p) * f_n;
                 let plane_off = lv.offset + p * lv.entries_per_plane;
-                let (pu, pv) = (&pts[a * TILE..(a + 1) * TILE], &pts[b * TILE..(b + 1) * TILE]);
+                let (pu, pv) = (
+                    &pts[a * TILE..(a + 1) * TILE],
+                    &pts[b * TILE..(b + 1) * TILE],
+                );
                 for s in 0..TILE {
                     let (u, v) = (pu[s] * scale, pv[s] * scale);
                     let iu = (u as u32).min(max_cell);
                     let iv = (v as u32).min(max_cell);
                     let (fu, fv) = (u - iu as f32, v - iv as f32);
-                    let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
+                    let e =
+                        corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
                     for f in 0..f_n {
                         let c = e.map(|e| table[e * f_n + f]);
                         let lo = c[0] + fu * (c[1] - c[0]);
@@ -169,7 +187,8 @@ impl TriPlaneEncoding {
                         let k = k0 + f;
                         feat[k * TILE + s] = lo + fv * (hi - lo);
                         if let Some(df) = dfeat.as_deref_mut() {
-                            df[2 * k * TILE + s] = ((c[1] - c[0]) + fv * ((c[3] - c[2]) - (c[1] - c[0]))) * scale;
+                            df[2 * k * TILE + s] =
+                                ((c[1] - c[0]) + fv * ((c[3] - c[2]) - (c[1] - c[0]))) * scale;
                             df[(2 * k + 1) * TILE + s] = (hi - lo) * scale;
                         }
                     }
@@ -200,7 +219,11 @@ impl TriPlaneEncoding {
         self.cells(isa, 0, pts, &mut bufs[0], &grads.g);
         for lp in 0..n_lp {
             let (b0, b1) = bufs.split_at_mut(1);
-            let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+            let (cur, next) = if lp % 2 == 0 {
+                (&b0[0], &mut b1[0])
+            } else {
+                (&b1[0], &mut b0[0])
+            };
             if lp + 1 < n_lp {
                 self.cells(isa, lp + 1, pts, next, &grads.g);
             }
@@ -231,7 +254,17 @@ impl TriPlaneEncoding {
             // SAFETY: AVX-512F detected at runtime; `pts` holds 3 rows of TILE (checked by the caller's
             // encode path invariant, re-checked here), and prefetches never fault.
             assert!(pts.len() >= 3 * TILE);
-            unsafe { cells_avx512(&self.layout, l, plane_off, &pts[a * TILE..], &pts[b * TILE..], out, grad) };
+            unsafe {
+                cells_avx512(
+                    &self.layout,
+                    l,
+                    plane_off,
+                    &pts[a * TILE..],
+                    &pts[b * TILE..],
+                    out,
+                    grad,
+                )
+            };
             return;
         }
         let _ = (isa, grad);
@@ -243,7 +276,12 @@ impl TriPlaneEncoding {
             let iv = (v as u32).min(max_cell);
             let (fu, fv) = (u - iu as f32, v - iv as f32);
             let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
-            let w = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
+            let w = [
+                (1.0 - fu) * (1.0 - fv),
+                fu * (1.0 - fv),
+                (1.0 - fu) * fv,
+                fu * fv,
+            ];
             out.iu[s] = iu;
             out.iv[s] = iv;
             for c in 0..4 {
@@ -257,7 +295,13 @@ impl TriPlaneEncoding {
 /// Scalar stage of the table backward for one level-plane: combine runs of samples in the same cell,
 /// then one read-modify-write per corner and run.
 #[inline(always)]
-fn scatter_cells<const F: usize>(cur: &CellBatch, k0: usize, active: &[bool], d_feat: &[f32], grads: &mut TableGrads) {
+fn scatter_cells<const F: usize>(
+    cur: &CellBatch,
+    k0: usize,
+    active: &[bool],
+    d_feat: &[f32],
+    grads: &mut TableGrads,
+) {
     let mut cur_cell: Option<(u32, u32)> = None;
     let mut cur_e = [0usize; 4];
     let mut acc = [[0.0f32; F]; 4];
@@ -299,7 +343,12 @@ struct CellBatch {
 
 impl Default for CellBatch {
     fn default() -> Self {
-        Self { iu: [0; TILE], iv: [0; TILE], e: [[0; TILE]; 4], w: [[0.0; TILE]; 4] }
+        Self {
+            iu: [0; TILE],
+            iv: [0; TILE],
+            e: [[0; TILE]; 4],
+            w: [[0.0; TILE]; 4],
+        }
     }
 }
 
@@ -312,7 +361,13 @@ unsafe fn corners16(
     plane_off: usize,
     u: std::arch::x86_64::__m512,
     v: std::arch::x86_64::__m512,
-) -> ([std::arch::x86_64::__m512i; 4], std::arch::x86_64::__m512, std::arch::x86_64::__m512, std::arch::x86_64::__m512i, std::arch::x86_64::__m512i) {
+) -> (
+    [std::arch::x86_64::__m512i; 4],
+    std::arch::x86_64::__m512,
+    std::arch::x86_64::__m512,
+    std::arch::x86_64::__m512i,
+    std::arch::x86_64::__m512i,
+) {
     use std::arch::x86_64::*;
     unsafe {
         let one = _mm512_set1_epi32(1);
@@ -330,13 +385,20 @@ unsafe fn corners16(
             let mask = _mm512_set1_epi32(layout.hash_mask as i32);
             let h0 = _mm512_mullo_epi32(iv, prime);
             let h1 = _mm512_mullo_epi32(_mm512_add_epi32(iv, one), prime);
-            let h = |x: __m512i, y: __m512i| _mm512_add_epi32(_mm512_and_si512(_mm512_xor_si512(x, y), mask), off);
+            let h = |x: __m512i, y: __m512i| {
+                _mm512_add_epi32(_mm512_and_si512(_mm512_xor_si512(x, y), mask), off)
+            };
             [h(iu, h0), h(iu1, h0), h(iu, h1), h(iu1, h1)]
         } else {
             let n_i = _mm512_set1_epi32(lv.resolution as i32);
             let e00 = _mm512_add_epi32(off, _mm512_add_epi32(iu, _mm512_mullo_epi32(iv, n_i)));
             let e01 = _mm512_add_epi32(e00, n_i);
-            [e00, _mm512_add_epi32(e00, one), e01, _mm512_add_epi32(e01, one)]
+            [
+                e00,
+                _mm512_add_epi32(e00, one),
+                e01,
+                _mm512_add_epi32(e01, one),
+            ]
         };
         (e, fu, fv, iu, iv)
     }
@@ -363,7 +425,12 @@ unsafe fn cells_avx512(
             let v = _mm512_mul_ps(_mm512_loadu_ps(pv.as_ptr().add(v0)), scale);
             let (e, fu, fv, iu, iv) = corners16(layout, lv, plane_off, u, v);
             let (gu, gv) = (_mm512_sub_ps(one, fu), _mm512_sub_ps(one, fv));
-            let w = [_mm512_mul_ps(gu, gv), _mm512_mul_ps(fu, gv), _mm512_mul_ps(gu, fv), _mm512_mul_ps(fu, fv)];
+            let w = [
+                _mm512_mul_ps(gu, gv),
+                _mm512_mul_ps(fu, gv),
+                _mm512_mul_ps(gu, fv),
+                _mm512_mul_ps(fu, fv),
+            ];
             _mm512_storeu_si512(out.iu.as_mut_ptr().add(v0) as *mut __m512i, iu);
             _mm512_storeu_si512(out.iv.as_mut_ptr().add(v0) as *mut __m512i, iv);
             for c in 0..4 {
@@ -399,7 +466,10 @@ fn corner_entries(
     iv: u32,
 ) -> [usize; 4] {
     if hashed {
-        let h = |u: u32, v: u32| plane_off + ((u ^ v.wrapping_mul(crate::config::HASH_PRIME)) & layout.hash_mask) as usize;
+        let h = |u: u32, v: u32| {
+            plane_off
+                + ((u ^ v.wrapping_mul(crate::config::HASH_PRIME)) & layout.hash_mask) as usize
+        };
         [h(iu, iv), h(iu + 1, iv), h(iu, iv + 1), h(iu + 1, iv + 1)]
     } else {
         let e = plane_off + (iu + iv * n) as usize;
@@ -438,16 +508,32 @@ unsafe fn encode_tile_avx512_f2(
                 unsafe {
                     let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + v0)), scale);
                     let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
-                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
+                    let ([e00, e10, e01, e11], fu, fv, _, _) =
+                        corners16(layout, lv, plane_off, u, v);
                     let gather = |e: __m512i| -> (__m512, __m512) {
                         let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
-                        let hi = _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
+                        let hi =
+                            _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
                         (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
                     };
                     let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
                     let halves = [
-                        (c00.0, c10.0, c01.0, c11.0, _mm512_permutexvar_ps(dup_lo, fu), _mm512_permutexvar_ps(dup_lo, fv)),
-                        (c00.1, c10.1, c01.1, c11.1, _mm512_permutexvar_ps(dup_hi, fu), _mm512_permutexvar_ps(dup_hi, fv)),
+                        (
+                            c00.0,
+                            c10.0,
+                            c01.0,
+                            c11.0,
+                            _mm512_permutexvar_ps(dup_lo, fu),
+                            _mm512_permutexvar_ps(dup_lo, fv),
+                        ),
+                        (
+                            c00.1,
+                            c10.1,
+                            c01.1,
+                            c11.1,
+                            _mm512_permutexvar_ps(dup_hi, fu),
+                            _mm512_permutexvar_ps(dup_hi, fv),
+                        ),
                     ];
                     let mut f = [_mm512_setzero_ps(); 2];
                     let mut du = [_mm512_setzero_ps(); 2];
@@ -459,17 +545,38 @@ unsafe fn encode_tile_avx512_f2(
                         let hi = _mm512_fmadd_ps(wu, d_hi, a01);
                         let dlh = _mm512_sub_ps(hi, lo);
                         f[i] = _mm512_fmadd_ps(wv, dlh, lo);
-                        du[i] = _mm512_mul_ps(_mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo), scale);
+                        du[i] = _mm512_mul_ps(
+                            _mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo),
+                            scale,
+                        );
                         dv[i] = _mm512_mul_ps(dlh, scale);
                     }
-                    _mm512_storeu_ps(fp.add(k0 * TILE + v0), _mm512_permutex2var_ps(f[0], even, f[1]));
-                    _mm512_storeu_ps(fp.add((k0 + 1) * TILE + v0), _mm512_permutex2var_ps(f[0], odd, f[1]));
+                    _mm512_storeu_ps(
+                        fp.add(k0 * TILE + v0),
+                        _mm512_permutex2var_ps(f[0], even, f[1]),
+                    );
+                    _mm512_storeu_ps(
+                        fp.add((k0 + 1) * TILE + v0),
+                        _mm512_permutex2var_ps(f[0], odd, f[1]),
+                    );
                     if let Some(df) = dfeat.as_deref_mut() {
                         let dp = df.as_mut_ptr();
-                        _mm512_storeu_ps(dp.add(2 * k0 * TILE + v0), _mm512_permutex2var_ps(du[0], even, du[1]));
-                        _mm512_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), _mm512_permutex2var_ps(dv[0], even, dv[1]));
-                        _mm512_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), _mm512_permutex2var_ps(du[0], odd, du[1]));
-                        _mm512_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), _mm512_permutex2var_ps(dv[0], odd, dv[1]));
+                        _mm512_storeu_ps(
+                            dp.add(2 * k0 * TILE + v0),
+                            _mm512_permutex2var_ps(du[0], even, du[1]),
+                        );
+                        _mm512_storeu_ps(
+                            dp.add((2 * k0 + 1) * TILE + v0),
+                            _mm512_permutex2var_ps(dv[0], even, dv[1]),
+                        );
+                        _mm512_storeu_ps(
+                            dp.add((2 * k0 + 2) * TILE + v0),
+                            _mm512_permutex2var_ps(du[0], odd, du[1]),
+                        );
+                        _mm512_storeu_ps(
+                            dp.add((2 * k0 + 3) * TILE + v0),
+                            _mm512_permutex2var_ps(dv[0], odd, dv[1]),
+                        );
                     }
                 }
             }
@@ -478,6 +585,7 @@ unsafe fn encode_tile_avx512_f2(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use s3slam_math::Rng;
@@ -486,7 +594,13 @@ mod tests {
     /// and hashed levels, including points on the box faces and on cell vertices.
     #[test]
     fn simd_tile_encoding_matches_portable() {
-        let cfg = FieldConfig { levels: 8, log2_table_size: 12, base_resolution: 5, finest_cell_m: 0.01, ..FieldConfig::default() };
+        let cfg = FieldConfig {
+            levels: 8,
+            log2_table_size: 12,
+            base_resolution: 5,
+            finest_cell_m: 0.01,
+            ..FieldConfig::default()
+        };
         let enc = TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(1)).unwrap();
         assert!(enc.layout.levels.iter().any(|l| l.hashed));
         let mut rng = Rng::new(2);
@@ -509,7 +623,10 @@ mod tests {
                 assert!((a - r).abs() <= 1e-6, "{isa:?} feat {i}: {a} vs {r}");
             }
             for (i, (a, r)) in df.iter().zip(&df_ref).enumerate() {
-                assert!((a - r).abs() <= 1e-5 * (1.0 + r.abs()), "{isa:?} dfeat {i}: {a} vs {r}");
+                assert!(
+                    (a - r).abs() <= 1e-5 * (1.0 + r.abs()),
+                    "{isa:?} dfeat {i}: {a} vs {r}"
+                );
             }
             let mut f2 = vec![f32::NAN; d * TILE];
             enc.encode_tile(isa, &pts, &mut f2, None);

@@ -16,6 +16,9 @@
 //! ```
 //! Then merge the per-thread [`FieldGrads`] in a fixed order and call [`FieldOptimizer::step`].
 
+// Kernels index several parallel arrays by the same loop variable, by design.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
 pub mod adam;
 pub mod bench;
 pub mod checkpoint;
@@ -29,8 +32,8 @@ pub mod mlp;
 pub mod simd;
 
 pub use adam::{FieldOptimizer, TableAdamMode};
-pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint};
-pub use config::{EncodingLayout, FieldConfig, LevelInfo, HIDDEN};
+pub use checkpoint::{Checkpoint, load_checkpoint, save_checkpoint};
+pub use config::{EncodingLayout, FieldConfig, HIDDEN, LevelInfo};
 pub use encoding::TriPlaneEncoding;
 pub use error::FieldError;
 pub use field::{BackwardNeeds, Field, FieldScratch, RefGrads, RefSample};
@@ -39,4 +42,5 @@ pub use mlp::{Mlp, OutputActivation};
 pub use simd::{Isa, TILE};
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests;
