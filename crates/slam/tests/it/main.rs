@@ -3,5 +3,6 @@
 //! input"). They check the run folder's completeness and the defined behaviour on faults, not
 //! accuracy at paper settings (that is what the acceptance runs measure).
 
+mod box_room;
 mod configs;
 mod pipeline;

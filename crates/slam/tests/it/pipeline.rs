@@ -1,4 +1,4 @@
-//! End-to-end runs of the pipeline on a tiny synthetic room (80×60 pixels, reduced field and
+//! End-to-end runs of the pipeline on a tiny analytic room (80×60 pixels, reduced field and
 //! iteration counts so each run takes seconds): the run folder is complete and self-consistent,
 //! the same seed gives the same trajectory, and faults get their defined behaviour (leading frames
 //! without depth skipped, a depth dropout keeps the constant-velocity pose, a jump is flagged).
@@ -6,15 +6,16 @@
 use s3slam_io::{Dataset, Frame, IoError};
 use s3slam_math::{PinholeCamera, Se3, So3, Trajectory, Vec3};
 use s3slam_slam::{NullObserver, RunObserver, SlamConfig, run};
-use s3slam_synth::{SyntheticSequence, default_trajectory, procedural_room};
+use crate::box_room::BoxRoom;
+use s3slam_synth::default_trajectory;
 use std::path::{Path, PathBuf};
 
 fn tiny_camera() -> PinholeCamera {
     PinholeCamera { width: 80, height: 60, fx: 65.625, fy: 65.625, cx: 39.5, cy: 29.5 }
 }
 
-fn sequence(trajectory: Trajectory) -> SyntheticSequence {
-    SyntheticSequence::new("procedural room", &procedural_room(1), tiny_camera(), trajectory, None).unwrap()
+fn sequence(trajectory: Trajectory) -> BoxRoom {
+    BoxRoom { camera: tiny_camera(), trajectory }
 }
 
 /// Small enough to run in seconds, large enough to track a few frames.
