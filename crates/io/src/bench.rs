@@ -124,6 +124,7 @@ pub fn bench_io(dataset: &dyn Dataset, n: usize) -> IoBenchReport {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

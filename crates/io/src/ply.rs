@@ -497,6 +497,7 @@ pub fn write_ply(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use crate::testdata::shared_data_dir;

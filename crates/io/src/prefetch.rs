@@ -115,6 +115,7 @@ pub fn with_prefetch<R>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use s3slam_math::PinholeCamera;

@@ -172,6 +172,7 @@ pub fn crop<T: Copy>(src: &[T], width: u32, height: u32, border: u32) -> Vec<T> 
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
 

@@ -7,6 +7,7 @@ pub mod scannet;
 pub mod seven_scenes;
 pub mod tum;
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests;
 
 use crate::{Dataset, IoError};
@@ -115,8 +116,9 @@ pub fn detect_format(dir: &Path) -> Result<DatasetFormat, IoError> {
         [] => Err(IoError::Layout {
             path: dir.to_path_buf(),
             msg: format!(
-                "unknown dataset layout; expected one of: {}",
-                DatasetFormat::ALL.map(DatasetFormat::signature).join("; ")
+                "unknown dataset layout; expected one of: {}{}",
+                DatasetFormat::ALL.map(DatasetFormat::signature).join("; "),
+                subfolder_hint(dir)
             ),
         }),
         _ => Err(IoError::Layout {
@@ -127,6 +129,24 @@ pub fn detect_format(dir: &Path) -> Result<DatasetFormat, IoError> {
             ),
         }),
     }
+}
+
+/// Names the first subfolders that do have a known layout (a common mistake is to pass the parent
+/// of a sequence, like `replica-office0/` instead of `replica-office0/office0/`).
+fn subfolder_hint(dir: &Path) -> String {
+    let Ok(names) = common::list_names(dir) else { return String::new() };
+    let hits: Vec<String> = names
+        .iter()
+        .map(|n| dir.join(n))
+        .filter(|p| p.is_dir())
+        .take(64)
+        .filter_map(|p| {
+            let f = DatasetFormat::ALL.into_iter().find(|f| f.matches(&p))?;
+            Some(format!("{} looks like {}", p.display(), f.name()))
+        })
+        .take(3)
+        .collect();
+    if hits.is_empty() { String::new() } else { format!(" (but {})", hits.join(", ")) }
 }
 
 fn check_dir(dir: &Path) -> Result<(), IoError> {

@@ -19,13 +19,12 @@ const DEPTH: DepthCodec = DepthCodec { scale: 1000.0, max_is_invalid: false };
 fn numbered_files(dir: &Path, suffixes: &[&str]) -> Result<BTreeMap<u64, PathBuf>, IoError> {
     let mut out = BTreeMap::new();
     for name in list_names(dir)? {
-        if let Some(n) = suffixes.iter().find_map(|s| numbered(&name, "", s)) {
-            if let Some(prev) = out.insert(n, dir.join(&name)) {
-                return Err(IoError::Layout {
-                    path: dir.to_path_buf(),
-                    msg: format!("two files for frame {n}: {} and {name}", prev.display()),
-                });
-            }
+        let Some(n) = suffixes.iter().find_map(|s| numbered(&name, "", s)) else { continue };
+        if let Some(prev) = out.insert(n, dir.join(&name)) {
+            return Err(IoError::Layout {
+                path: dir.to_path_buf(),
+                msg: format!("two files for frame {n}: {} and {name}", prev.display()),
+            });
         }
     }
     Ok(out)

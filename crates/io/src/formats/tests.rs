@@ -269,6 +269,9 @@ fn missing_folder_and_unknown_layout_are_errors() {
     assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Replica), &ReaderOptions::default())), &["results"]);
     assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Scannet), &ReaderOptions::default())), &["color"]);
     assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Tum), &ReaderOptions::default())), &["TUM camera"]);
+    // The parent of a sequence gets a hint towards the sequence.
+    let parent = shared_data_dir().join("replica-office0");
+    assert_err_mentions(err_of(detect_format(&parent)), &["unknown dataset layout", "office0 looks like replica"]);
     let file = dir.join("readme.txt");
     assert_err_mentions(err_of(open_dataset(&file, None, &ReaderOptions::default())), &["readme.txt", "not a folder"]);
     // Two layouts at once.
