@@ -1,9 +1,113 @@
-//! `s3slam run`: SLAM on a dataset folder.
+//! `s3slam run`: SLAM on a dataset folder, with a progress bar, into a self-describing run folder.
 
 use crate::cli::RunArgs;
-use anyhow::Result;
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use s3slam_io::{DatasetFormat, ReaderOptions, open_dataset};
+use s3slam_slam::{FrameProgress, RunObserver, RunSummary, SlamConfig};
+use std::path::{Path, PathBuf};
+
+/// Draws frame, keyframe count, last tracking loss, per-frame time and ETA.
+pub struct ProgressObserver {
+    bar: ProgressBar,
+}
+
+impl ProgressObserver {
+    /// A bar on stderr, or a hidden one (`--no-progress`, or stderr is not a terminal).
+    pub fn new(enabled: bool) -> Self {
+        let bar = ProgressBar::with_draw_target(Some(0), if enabled { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() });
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {msg}  [{elapsed_precise} < {eta_precise}]")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        Self { bar }
+    }
+}
+
+impl RunObserver for ProgressObserver {
+    fn on_start(&mut self, total_frames: usize) {
+        self.bar.set_length(total_frames as u64);
+    }
+    fn on_frame(&mut self, p: &FrameProgress) {
+        self.bar.set_position(p.processed as u64);
+        let loss = p.tracking_loss.map_or("-".to_string(), |l| format!("{l:.4}"));
+        let flags = if p.flags.is_empty() { String::new() } else { format!("  flags {:?}", p.flags) };
+        self.bar.set_message(format!("kf {}  loss {loss}  {:.2} s/frame{flags}", p.keyframes, p.frame_time_s));
+    }
+    fn on_log(&mut self, line: &str) {
+        self.bar.suspend(|| tracing::debug!("{line}"));
+    }
+}
+
+impl Drop for ProgressObserver {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// Loads the config: defaults, then the preset (a path, or the name of a preset in `configs/`),
+/// then the overrides.
+pub fn load_config(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig> {
+    let resolved = preset.map(resolve_preset).transpose()?;
+    SlamConfig::load(resolved.as_deref(), overrides).context("loading the configuration")
+}
+
+/// A preset given by name (`replica`, `fast`, ...) is looked up in the workspace's `configs/`.
+fn resolve_preset(preset: &Path) -> Result<PathBuf> {
+    if preset.exists() {
+        return Ok(preset.to_path_buf());
+    }
+    let name = preset.to_string_lossy();
+    let candidate = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs").join(format!("{name}.toml"));
+    if candidate.exists() {
+        return Ok(candidate);
+    }
+    anyhow::bail!("config preset '{name}' is neither a file nor a preset in configs/ (replica, scannet, tum, 7scenes, fast)")
+}
+
+/// Prints the end-of-run summary.
+pub fn print_summary(summary: &RunSummary) {
+    println!("run folder      {}", summary.out_dir.display());
+    println!("frames          {} ({} keyframes, {} flagged)", summary.frames, summary.keyframes, summary.flagged_frames);
+    if let Some(ate) = summary.ate_rmse_m {
+        println!("ATE RMSE        {:.2} cm", ate * 100.0);
+    }
+    println!("time per frame  {:.3} s", summary.time_per_frame_s);
+    println!("parameters      {:.2} MB", summary.param_bytes as f64 / 1e6);
+    if let Some(rss) = summary.peak_rss_bytes {
+        println!("peak memory     {:.0} MiB", rss as f64 / (1024.0 * 1024.0));
+    }
+}
 
 pub fn run(args: RunArgs) -> Result<()> {
-    let _ = args;
-    anyhow::bail!("run: not wired yet")
+    let format = args
+        .format
+        .as_deref()
+        .map(|f| f.parse::<DatasetFormat>().map_err(|e| anyhow::anyhow!("--format {f}: {e}")))
+        .transpose()?;
+    let dataset = open_dataset(&args.dataset, format, &ReaderOptions::default())
+        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
+    let mut cfg = load_config(args.config.as_deref(), &args.overrides)?;
+    if args.gt_poses {
+        cfg.run.gt_poses = true;
+    }
+    if let Some(n) = args.max_frames {
+        cfg.run.max_frames = n;
+    }
+    let out = match args.out {
+        Some(o) => o,
+        None => default_out_dir(&args.dataset),
+    };
+    tracing::info!("{} frames from {} -> {}", dataset.len(), dataset.name(), out.display());
+    let mut observer = ProgressObserver::new(!args.no_progress);
+    let summary = s3slam_slam::run(dataset.as_ref(), &cfg, &out, &mut observer).context("SLAM run failed")?;
+    drop(observer);
+    print_summary(&summary);
+    Ok(())
+}
+
+fn default_out_dir(dataset: &Path) -> PathBuf {
+    let name = dataset.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from("runs").join(format!("{name}-{secs}"))
 }
