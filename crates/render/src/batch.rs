@@ -157,6 +157,8 @@ pub struct PhaseTimes {
     pub render_loss: Duration,
     /// Field backward and pose-gradient accumulation.
     pub field_backward: Duration,
+    /// Fixed-order reductions after the parallel part (loss, pose and field-gradient merges), wall.
+    pub reduce: Duration,
     /// Wall time of the `run` calls.
     pub wall: Duration,
     /// Number of `run` calls.
@@ -169,6 +171,7 @@ impl PhaseTimes {
         self.field_forward += o.field_forward;
         self.render_loss += o.render_loss;
         self.field_backward += o.field_backward;
+        self.reduce += o.reduce;
         self.wall += o.wall;
         self.calls += o.calls;
     }
@@ -373,6 +376,7 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
                 return Err(e);
             }
         }
+        let reduce_start = Instant::now();
         // Fixed-order reductions: groups hold contiguous chunk ranges, so this is chunk order.
         let mut sums = LossSums::default();
         self.pose_losses.clear();
@@ -436,7 +440,8 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
                 }
             }
         }
-        let mut times = PhaseTimes { wall: wall_start.elapsed(), calls: 1, ..PhaseTimes::default() };
+        let mut times =
+            PhaseTimes { wall: wall_start.elapsed(), reduce: reduce_start.elapsed(), calls: 1, ..PhaseTimes::default() };
         for grp in self.groups.iter_mut() {
             times.add(&grp.times);
             grp.times = PhaseTimes::default();

@@ -55,6 +55,8 @@ pub struct PhaseMs {
     pub render_loss: f64,
     /// Field backward and pose-gradient accumulation.
     pub field_backward: f64,
+    /// Fixed-order reductions, including the merge of the groups' field gradients (wall ms).
+    pub reduce: f64,
 }
 
 /// Timing of one kind of iteration.
@@ -124,6 +126,7 @@ fn summarise(rays: usize, m: usize, times: &[PhaseTimes], opt_ms: &mut [f64]) ->
             field_forward: pick(&|t| t.field_forward),
             render_loss: pick(&|t| t.render_loss),
             field_backward: pick(&|t| t.field_backward),
+            reduce: pick(&|t| t.reduce),
         },
         optimizer_ms: median(opt_ms),
         samples_per_s: (rays * m) as f64 / (median_ms * 1e-3),

@@ -51,10 +51,11 @@ pub struct RenderConfig {
     /// Rays per work chunk: each chunk runs sampling → field → render → loss → backward in cache
     /// (8 rays × 64 samples = 512 samples keeps the field's activations in L2).
     pub chunk_rays: usize,
-    /// Fixed number of parallel work groups (each owns scratch and a field-gradient accumulator,
-    /// about 18 MB at the paper's settings). Results are bit-identical for any thread count;
-    /// changing this changes the summation order of field gradients only. 4 keeps both cores of
-    /// the target machine busy with bounded memory; raise it on machines with more cores.
+    /// Fixed number of parallel work groups, each with its own scratch and field-gradient
+    /// accumulator (4 bytes per field parameter: 40 MB for a 12 m box at the paper's settings).
+    /// Results are bit-identical for any thread count; changing this changes the summation order
+    /// of field gradients only. 2 matches the 2-core target and measured faster than 4 for
+    /// mapping (less accumulator traffic); raise it on machines with more cores.
     pub parallel_groups: usize,
 }
 
@@ -71,7 +72,7 @@ impl Default for RenderConfig {
             first_surface_cut: true,
             loss_weights: LossWeights::default(),
             chunk_rays: 8,
-            parallel_groups: 4,
+            parallel_groups: 2,
         }
     }
 }
