@@ -2,7 +2,9 @@
 
 use crate::cli::{CullingArg, EvalAteArgs, EvalCommand, EvalMeshArgs};
 use anyhow::{Context, Result};
-use s3slam_eval::{RpeDelta, TrajectoryEvalOptions, eval_ate_files};
+use super::{parse_intrinsics, replica_camera};
+use s3slam_eval::mesh_eval::{MeshEvalFileOptions, eval_mesh_files};
+use s3slam_eval::{CullRule, RpeDelta, TrajectoryEvalOptions, eval_ate_files};
 
 pub fn run(cmd: EvalCommand) -> Result<()> {
     match cmd {
@@ -28,6 +30,35 @@ fn ate(args: EvalAteArgs) -> Result<()> {
 }
 
 fn mesh(args: EvalMeshArgs) -> Result<()> {
-    let _ = (args, CullingArg::None);
-    anyhow::bail!("eval mesh: not wired yet")
+    let culling = match (args.culling, &args.cull_traj) {
+        (Some(CullingArg::None), _) => CullRule::None,
+        (Some(CullingArg::Frustum), _) => CullRule::Frustum,
+        (Some(CullingArg::Occlusion), _) => CullRule::FrustumOcclusion,
+        (None, Some(_)) => CullRule::Frustum,
+        (None, None) => CullRule::None,
+    };
+    if culling != CullRule::None && args.cull_traj.is_none() {
+        anyhow::bail!("--culling {} needs --cull-traj", culling.as_str());
+    }
+    let camera = match &args.intrinsics {
+        Some(text) => parse_intrinsics(text)?,
+        None => replica_camera(),
+    };
+    let mut opts = MeshEvalFileOptions {
+        n_samples: args.samples,
+        seed: args.seed,
+        culling,
+        cull_trajectory: args.cull_traj.clone(),
+        camera: Some(camera),
+        ..MeshEvalFileOptions::default()
+    };
+    opts.depth.n_views = args.depth_views;
+    let report = eval_mesh_files(&args.gt, &args.rec, &opts)
+        .with_context(|| format!("evaluating {} against {}", args.rec.display(), args.gt.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+    } else {
+        println!("{}", report.to_table());
+    }
+    Ok(())
 }
