@@ -39,8 +39,9 @@ const LEAF: u32 = 1 << 31;
 const DEFAULT_GREY: [u8; 3] = [200, 200, 200];
 
 /// One inner node of the flattened tree: the boxes of both children, so a visit tests two
-/// boxes and descends into the nearer first.
+/// boxes and descends into the nearer first. One cache line per node.
 #[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
 struct FlatNode {
     /// Per child: min x, y, z, max x, y, z (padded outwards).
     bounds: [[f32; 6]; 2],
@@ -161,20 +162,41 @@ impl Best {
     }
 }
 
-/// Entry distance of a ray into a padded box, if it enters before `t_max` (f32 slab test).
-/// NaN from 0·∞ (origin on a slab plane, axis-parallel ray) is ignored by `min`/`max`,
-/// which keeps the test conservative.
-#[inline]
-fn slab(b: &[f32; 6], o: &[f32; 3], inv: &[f32; 3], t_max: f32) -> Option<f32> {
-    let mut t0 = 0.0f32;
-    let mut t1 = t_max;
-    for k in 0..3 {
-        let a = (b[k] - o[k]) * inv[k];
-        let c = (b[k + 3] - o[k]) * inv[k];
-        t0 = t0.max(a.min(c));
-        t1 = t1.min(a.max(c));
+/// Depth of the traversal stack; deeper trees fall back to an exhaustive subtree test.
+const STACK: usize = 64;
+
+/// A ray prepared for slab tests: `t = b · inv − o_inv` per axis. Zero direction components get
+/// a huge finite inverse instead of ∞, so no 0·∞ NaN can arise and plain comparisons suffice.
+struct SlabRay {
+    inv: [f32; 3],
+    o_inv: [f32; 3],
+}
+
+impl SlabRay {
+    fn new(origin: &Vec3, dir: &Vec3) -> Self {
+        let mut inv = [0.0f32; 3];
+        let mut o_inv = [0.0f32; 3];
+        for k in 0..3 {
+            let i = 1.0 / dir[k];
+            // ±1e30 keeps products with box offsets (< 1e8 m) finite in f32.
+            inv[k] = if i.is_finite() { i.clamp(-1e30, 1e30) as f32 } else { 1e30f32.copysign(i as f32) };
+            o_inv[k] = origin[k] as f32 * inv[k];
+        }
+        Self { inv, o_inv }
     }
-    (t0 <= t1).then_some(t0)
+
+    /// Entry distance into a padded box, or +∞ if the ray misses it within [0, `t_max`].
+    #[inline(always)]
+    fn enter(&self, b: &[f32; 6], t_max: f32) -> f32 {
+        let min = |a: f32, b: f32| if a < b { a } else { b };
+        let max = |a: f32, b: f32| if a > b { a } else { b };
+        let (x0, x1) = (b[0] * self.inv[0] - self.o_inv[0], b[3] * self.inv[0] - self.o_inv[0]);
+        let (y0, y1) = (b[1] * self.inv[1] - self.o_inv[1], b[4] * self.inv[1] - self.o_inv[1]);
+        let (z0, z1) = (b[2] * self.inv[2] - self.o_inv[2], b[5] * self.inv[2] - self.o_inv[2]);
+        let t_enter = max(max(min(x0, x1), min(y0, y1)), max(min(z0, z1), 0.0));
+        let t_exit = min(min(max(x0, x1), max(y0, y1)), min(max(z0, z1), t_max));
+        if t_enter <= t_exit { t_enter } else { f32::INFINITY }
+    }
 }
 
 impl MeshRaycaster {
@@ -230,61 +252,58 @@ impl MeshRaycaster {
             return None;
         }
         let mut best = Best::new(t_max);
-        let o = [origin_world.x as f32, origin_world.y as f32, origin_world.z as f32];
-        let inv = [1.0 / dir_world.x as f32, 1.0 / dir_world.y as f32, 1.0 / dir_world.z as f32];
+        let ray = SlabRay::new(&origin_world, &dir_world);
         // Slack on the pruning bound covers f32 rounding of origin, direction and slab products.
         let bound = |t: f64| (t as f32) * (1.0 + 1e-5) + 1e-5;
-        let mut stack: [u32; 64] = [0; 64];
+        // Pending subtrees with the entry distance of their box, so a subtree that starts beyond
+        // the best hit found since it was pushed is skipped without a visit.
+        let mut stack: [(u32, f32); STACK] = [(0, 0.0); STACK];
         let mut sp = 0usize;
         let mut node = 0u32;
         loop {
             let n = &self.nodes[node as usize];
             let t_bound = bound(best.t);
-            let h0 = slab(&n.bounds[0], &o, &inv, t_bound);
-            let h1 = slab(&n.bounds[1], &o, &inv, t_bound);
-            // Children to descend into, nearer first; leaves are tested on the spot.
-            let mut next: [Option<u32>; 2] = [None, None];
-            let order = match (h0, h1) {
-                (Some(a), Some(b)) if b < a => [1, 0],
-                _ => [0, 1],
-            };
-            let mut count = 0;
-            for &k in &order {
-                if [h0, h1][k].is_none() {
-                    continue;
-                }
-                let c = n.child[k];
-                if c & LEAF != 0 {
-                    best.offer(&self.tris[(c & !LEAF) as usize], &origin_world, &dir_world);
+            let d0 = ray.enter(&n.bounds[0], t_bound);
+            let d1 = ray.enter(&n.bounds[1], t_bound);
+            // Nearer child first.
+            let (near, far, d_near, d_far) =
+                if d1 < d0 { (n.child[1], n.child[0], d1, d0) } else { (n.child[0], n.child[1], d0, d1) };
+            let mut descend = None;
+            if d_near < f32::INFINITY && d_near <= t_bound {
+                if near & LEAF != 0 {
+                    best.offer(&self.tris[(near & !LEAF) as usize], &origin_world, &dir_world);
                 } else {
-                    next[count] = Some(c);
-                    count += 1;
+                    descend = Some(near);
                 }
             }
-            match next {
-                [Some(a), Some(b)] => {
-                    if sp < stack.len() {
-                        stack[sp] = b;
-                        sp += 1;
-                        node = a;
-                    } else {
-                        // A degenerate, very deep tree: finish this subtree recursively-free by
-                        // testing it exhaustively (never happens with SAH on real meshes).
-                        self.exhaustive(b, &origin_world, &dir_world, &mut best);
-                        node = a;
-                    }
+            if d_far < f32::INFINITY && d_far <= bound(best.t) {
+                if far & LEAF != 0 {
+                    best.offer(&self.tris[(far & !LEAF) as usize], &origin_world, &dir_world);
+                } else if descend.is_none() {
+                    descend = Some(far);
+                } else if sp < STACK {
+                    stack[sp] = (far, d_far);
+                    sp += 1;
+                } else {
+                    // Only a degenerate, very deep tree gets here: finish that subtree exhaustively.
+                    self.exhaustive(far, &origin_world, &dir_world, &mut best);
                 }
-                [Some(a), None] => node = a,
-                _ => {
+            }
+            match descend {
+                Some(c) => node = c,
+                None => loop {
                     if sp == 0 {
-                        break;
+                        return best.into_hit();
                     }
                     sp -= 1;
-                    node = stack[sp];
-                }
+                    let (c, d) = stack[sp];
+                    if d <= bound(best.t) {
+                        node = c;
+                        break;
+                    }
+                },
             }
         }
-        best.into_hit()
     }
 
     /// Tests every triangle under `node` (overflow fallback of the fixed traversal stack).
