@@ -1,5 +1,6 @@
 //! Runs one field pass in a loop on one thread, for `perf record`:
-//! `profile_field [forward|tracking|mapping|all] [seconds] [side_m] [log2_table_size]`.
+//! `profile_field [forward|tracking|mapping|all] [seconds] [side_m] [log2_table_size]`; prints samples
+//! per wall-clock second and per CPU-second of the thread (the latter is insensitive to machine load).
 
 use std::time::Instant;
 
@@ -35,6 +36,7 @@ fn main() -> Result<(), s3slam_field::FieldError> {
     let mut dp = vec![[0.0f32; 3]; chunk];
     let (d_sdf, d_rgb) = (vec![1e-3f32; chunk], vec![[1e-3f32; 3]; chunk]);
     let t0 = Instant::now();
+    let c0 = s3slam_field::bench::thread_cpu_seconds();
     let mut n = 0usize;
     while t0.elapsed().as_secs_f64() < seconds {
         for c in pts.chunks(chunk) {
@@ -48,9 +50,11 @@ fn main() -> Result<(), s3slam_field::FieldError> {
         n += pts.len();
         grads.clear();
     }
+    let cpu_s = s3slam_field::bench::thread_cpu_seconds() - c0;
     println!(
-        "{pass}: {:.0} samples/s",
-        n as f64 / t0.elapsed().as_secs_f64()
+        "{pass}: {:.0} samples/s wall, {:.0} samples per CPU-second",
+        n as f64 / t0.elapsed().as_secs_f64(),
+        n as f64 / cpu_s
     );
     Ok(())
 }

@@ -56,6 +56,70 @@ pub struct FieldBenchReport {
     pub tracking_peak_fraction: f64,
     /// `mapping_samples_per_s / fma_peak_gflops` (samples per peak MFLOP), comparable across runs.
     pub mapping_per_peak_mflop: f64,
+    /// Throughputs per CPU-second of the worker threads (`CLOCK_THREAD_CPUTIME_ID`), times the thread
+    /// count: what the pool would do with a core per thread. Insensitive to other processes' load.
+    pub cpu_time: CpuTimeRates,
+}
+
+/// Load-insensitive rates of [`FieldBenchReport`]: samples per CPU-second of the worker threads,
+/// multiplied by the thread count, and the FMA peak measured the same way.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CpuTimeRates {
+    /// (a) Forward.
+    pub forward_samples_per_s: f64,
+    /// (b) Mapping.
+    pub mapping_samples_per_s: f64,
+    /// Mapping with point gradients.
+    pub mapping_with_points_samples_per_s: f64,
+    /// (c) Tracking.
+    pub tracking_samples_per_s: f64,
+    /// Lazy Adam step, process CPU milliseconds (includes the pool's spin-waits on 2+ threads).
+    pub adam_step_ms: f64,
+    /// FMA peak per CPU-second × threads, GFLOP/s.
+    pub fma_peak_gflops: f64,
+}
+
+/// CPU seconds consumed by the calling thread (Linux `CLOCK_THREAD_CPUTIME_ID`; wall time elsewhere
+/// would be misleading, so other systems report 0 and the CPU-time rates read as 0).
+pub fn thread_cpu_seconds() -> f64 {
+    cpu_clock(3)
+}
+
+/// CPU seconds consumed by the whole process (`CLOCK_PROCESS_CPUTIME_ID`).
+pub fn process_cpu_seconds() -> f64 {
+    cpu_clock(2)
+}
+
+#[cfg(target_os = "linux")]
+fn cpu_clock(id: i32) -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clk: i32, tp: *mut Timespec) -> i32;
+    }
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec (x86_64/aarch64 Linux layout: two 64-bit fields).
+    let rc = unsafe { clock_gettime(id, &mut ts) };
+    if rc != 0 {
+        return 0.0;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+#[cfg(not(target_os = "linux"))]
+fn cpu_clock(_id: i32) -> f64 {
+    0.0
+}
+
+/// `work / cpu_s`, or 0 when the CPU clock is unavailable.
+fn per_cpu_s(work: f64, cpu_s: f64) -> f64 {
+    if cpu_s > 0.0 { work / cpu_s } else { 0.0 }
 }
 
 /// Depth-guided ray samples in a box (DESIGN §4.4): `n_rays` rays from cameras inside the box,
@@ -95,18 +159,25 @@ pub fn ray_samples(scene_box: &Aabb, n_rays: usize, seed: u64) -> Vec<[f32; 3]> 
     out
 }
 
-/// Runs `pass` over the chunks of `points` split into `parts` contiguous parts, one per thread.
+/// Runs `pass` over the chunks of `points` split into `parts` contiguous parts, one per thread;
+/// returns the CPU seconds the parts consumed (sum over threads).
 fn run_parts<S: Send>(
     points: &[[f32; 3]],
     states: &mut [S],
     pass: impl Fn(&[[f32; 3]], &mut S) + Sync,
-) {
+) -> f64 {
     let per = points.len().div_ceil(states.len());
-    states.par_iter_mut().enumerate().for_each(|(i, st)| {
-        let lo = (i * per).min(points.len());
-        let hi = ((i + 1) * per).min(points.len());
-        pass(&points[lo..hi], st);
-    });
+    states
+        .par_iter_mut()
+        .enumerate()
+        .map(|(i, st)| {
+            let lo = (i * per).min(points.len());
+            let hi = ((i + 1) * per).min(points.len());
+            let c0 = thread_cpu_seconds();
+            pass(&points[lo..hi], st);
+            thread_cpu_seconds() - c0
+        })
+        .sum()
 }
 
 struct ThreadState {
@@ -144,17 +215,19 @@ fn time_pass(
     states: &mut [ThreadState],
     needs: BackwardNeeds,
     reps: usize,
-) -> f64 {
+) -> (f64, f64) {
     run_parts(pts, states, |p, st| chunk_pass(field, p, st, needs)); // warm-up
     let t0 = Instant::now();
+    let mut cpu_s = 0.0;
     for _ in 0..reps {
-        run_parts(pts, states, |p, st| chunk_pass(field, p, st, needs));
+        cpu_s += run_parts(pts, states, |p, st| chunk_pass(field, p, st, needs));
     }
     let secs = t0.elapsed().as_secs_f64();
     for st in states.iter_mut() {
         st.grads.clear();
     }
-    (pts.len() * reps) as f64 / secs
+    let work = (pts.len() * reps) as f64;
+    (work / secs, per_cpu_s(work, cpu_s) * states.len() as f64)
 }
 
 /// Runs the benchmark on a local pool of `threads` threads (clamped to ≥ 1): paper configuration,
@@ -194,13 +267,16 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
     let track_pts = ray_samples(&scene_box, 1024, 7);
     let map_pts = ray_samples(&scene_box, 2048, 8);
 
-    let forward = time_pass(&field, &track_pts, &mut states, BackwardNeeds::NONE, 6);
-    let tracking = time_pass(&field, &track_pts, &mut states, BackwardNeeds::POINTS, 6);
-    let mapping = time_pass(&field, &map_pts, &mut states, BackwardNeeds::PARAMS, 3);
-    let mapping_pts = time_pass(&field, &map_pts, &mut states, BackwardNeeds::ALL, 3);
+    let (forward, forward_cpu) = time_pass(&field, &track_pts, &mut states, BackwardNeeds::NONE, 6);
+    let (tracking, tracking_cpu) =
+        time_pass(&field, &track_pts, &mut states, BackwardNeeds::POINTS, 6);
+    let (mapping, mapping_cpu) = time_pass(&field, &map_pts, &mut states, BackwardNeeds::PARAMS, 3);
+    let (mapping_pts, mapping_pts_cpu) =
+        time_pass(&field, &map_pts, &mut states, BackwardNeeds::ALL, 3);
 
     // One mapping batch, merge, lazy Adam step (median of 3 on fresh copies of the field).
     let mut adam_ms = Vec::new();
+    let mut adam_cpu_ms = Vec::new();
     let mut merge_ms = Vec::new();
     let mut touched = 0;
     for _ in 0..3 {
@@ -216,7 +292,9 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
         }
         merge_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         let t1 = Instant::now();
+        let c1 = process_cpu_seconds();
         let _ = opt.step(&mut f, &first[0].grads);
+        adam_cpu_ms.push((process_cpu_seconds() - c1) * 1e3);
         adam_ms.push(t1.elapsed().as_secs_f64() * 1e3);
         touched = first[0].grads.touched_entries();
         for st in states.iter_mut() {
@@ -228,7 +306,7 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
         v[v.len() / 2]
     };
 
-    let peak = fma_peak_gflops();
+    let (peak, peak_cpu) = fma_peak_gflops();
     let mlp_macs_fwd = (96 * 32 + 32 * 32 + 32) + (96 * 32 + 32 * 32 + 32 * 3);
     let tracking_gflops = tracking * (4 * mlp_macs_fwd) as f64 * 1e-9;
     FieldBenchReport {
@@ -250,21 +328,35 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
         tracking_mlp_gflops: tracking_gflops,
         tracking_peak_fraction: tracking_gflops / peak,
         mapping_per_peak_mflop: mapping / (peak * 1e3),
+        cpu_time: CpuTimeRates {
+            forward_samples_per_s: forward_cpu,
+            mapping_samples_per_s: mapping_cpu,
+            mapping_with_points_samples_per_s: mapping_pts_cpu,
+            tracking_samples_per_s: tracking_cpu,
+            adam_step_ms: median(&mut adam_cpu_ms),
+            fma_peak_gflops: peak_cpu,
+        },
     }
 }
 
-/// FMA throughput of the current pool: every thread runs the peak loop at once.
-fn fma_peak_gflops() -> f64 {
+/// FMA throughput of the current pool: every thread runs the peak loop at once. Returns (wall-clock
+/// GFLOP/s, GFLOP/s per CPU-second × threads).
+fn fma_peak_gflops() -> (f64, f64) {
     let isa = Isa::detect();
     let n = rayon::current_num_threads();
     let iters = 20_000_000;
     let _ = fma_peak_loop(isa, iters / 10); // warm-up (clock ramp)
     let t0 = Instant::now();
-    let (flops, _) = (0..n)
+    let (flops, _, cpu_s) = (0..n)
         .into_par_iter()
-        .map(|_| fma_peak_loop(isa, iters))
-        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-    flops / t0.elapsed().as_secs_f64() * 1e-9
+        .map(|_| {
+            let c0 = thread_cpu_seconds();
+            let (f, chk) = fma_peak_loop(isa, iters);
+            (f, chk, thread_cpu_seconds() - c0)
+        })
+        .reduce(|| (0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2));
+    let wall = flops / t0.elapsed().as_secs_f64() * 1e-9;
+    (wall, per_cpu_s(flops, cpu_s) * n as f64 * 1e-9)
 }
 
 fn empty_report(threads: usize) -> FieldBenchReport {
@@ -287,5 +379,6 @@ fn empty_report(threads: usize) -> FieldBenchReport {
         tracking_mlp_gflops: 0.0,
         tracking_peak_fraction: 0.0,
         mapping_per_peak_mflop: 0.0,
+        cpu_time: CpuTimeRates::default(),
     }
 }
