@@ -6,7 +6,7 @@
 use s3slam_math::PinholeCamera;
 
 /// Brown–Conrady (OpenCV order) distortion coefficients: radial k1, k2, k3, tangential p1, p2.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Distortion {
     /// Radial r² coefficient.
     pub k1: f64,

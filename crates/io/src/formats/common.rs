@@ -135,6 +135,40 @@ pub(crate) fn camera_from_k(path: &Path, k: &[f64], width: u32, height: u32) -> 
     PinholeCamera::new(width, height, k[0], k[4], k[2], k[5]).map_err(|e| layout(e.to_string()))
 }
 
+/// NICE-SLAM's camera file (Replica; the synthesiser also writes it next to TUM-layout output).
+pub(crate) const CAM_PARAMS_FILE: &str = "cam_params.json";
+
+#[derive(serde::Deserialize)]
+struct CamParamsFile {
+    camera: CamParams,
+}
+
+#[derive(serde::Deserialize)]
+struct CamParams {
+    w: u32,
+    h: u32,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    scale: Option<f64>,
+}
+
+/// Reads a NICE-SLAM `cam_params.json`: the camera and the depth scale (`default_scale` when the
+/// file has none).
+pub(crate) fn read_cam_params(path: &Path, default_scale: f64) -> Result<(PinholeCamera, f64), IoError> {
+    let text = read_text(path)?;
+    let parse = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
+    let p: CamParamsFile = serde_json::from_str(&text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
+    let c = p.camera;
+    let camera = PinholeCamera::new(c.w, c.h, c.fx, c.fy, c.cx, c.cy).map_err(|e| parse(e.to_string()))?;
+    let scale = c.scale.unwrap_or(default_scale);
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(parse(format!("depth scale must be positive, found {scale}")));
+    }
+    Ok((camera, scale))
+}
+
 /// The file names (not paths) in a folder.
 pub(crate) fn list_names(dir: &Path) -> Result<Vec<String>, IoError> {
     let mut names = Vec::new();

@@ -6,7 +6,8 @@
 //! A trajectory longer than the image list is normal (the shared office0 has 4 images and 2000
 //! poses): the extra poses are ignored and a note says so. An image without a pose is an error.
 
-use super::common::{image_size, list_names, numbered, read_text, ColourFix, DepthCodec, FileSequence, FrameFiles};
+use super::common::{image_size, list_names, numbered, read_cam_params, ColourFix, DepthCodec, FileSequence, FrameFiles};
+use super::common::CAM_PARAMS_FILE;
 use super::ReaderOptions;
 use crate::trajectory::read_replica_traj;
 use crate::IoError;
@@ -16,41 +17,10 @@ use std::path::{Path, PathBuf};
 
 /// NICE-SLAM's Replica depth scale (raw units per metre).
 pub const REPLICA_DEPTH_SCALE: f64 = 6553.5;
-const CAM_PARAMS_FILE: &str = "cam_params.json";
 
 /// The published Replica (NICE-SLAM) camera.
 pub fn replica_default_camera() -> PinholeCamera {
     PinholeCamera { width: 1200, height: 680, fx: 600.0, fy: 600.0, cx: 599.5, cy: 339.5 }
-}
-
-#[derive(serde::Deserialize)]
-struct CamParamsFile {
-    camera: CamParams,
-}
-
-#[derive(serde::Deserialize)]
-struct CamParams {
-    w: u32,
-    h: u32,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    scale: Option<f64>,
-}
-
-/// Reads `cam_params.json`: the camera and the depth scale.
-fn read_cam_params(path: &Path) -> Result<(PinholeCamera, f64), IoError> {
-    let text = read_text(path)?;
-    let parse = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
-    let p: CamParamsFile = serde_json::from_str(&text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
-    let c = p.camera;
-    let camera = PinholeCamera::new(c.w, c.h, c.fx, c.fy, c.cx, c.cy).map_err(|e| parse(e.to_string()))?;
-    let scale = c.scale.unwrap_or(REPLICA_DEPTH_SCALE);
-    if !(scale.is_finite() && scale > 0.0) {
-        return Err(parse(format!("depth scale must be positive, found {scale}")));
-    }
-    Ok((camera, scale))
 }
 
 /// Opens a NICE-SLAM Replica sequence folder (the one holding `results/` and `traj.txt`).
@@ -103,7 +73,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
 
     let params = [dir.join(CAM_PARAMS_FILE), dir.join("..").join(CAM_PARAMS_FILE)].into_iter().find(|p| p.is_file());
     let (camera, scale) = match &params {
-        Some(p) => read_cam_params(p)?,
+        Some(p) => read_cam_params(p, REPLICA_DEPTH_SCALE)?,
         None => {
             notes.push(format!("no {CAM_PARAMS_FILE} next to or above {}; using the published Replica camera", dir.display()));
             (replica_default_camera(), REPLICA_DEPTH_SCALE)

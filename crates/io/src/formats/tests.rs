@@ -457,6 +457,26 @@ fn tum_colour_is_undistorted_with_the_fr1_coefficients() {
 }
 
 #[test]
+fn tum_layout_with_cam_params_uses_that_camera_without_undistortion() {
+    // The synthesiser's TUM output: any size, a cam_params.json, no Freiburg name.
+    let dir = fresh_dir("tum-synth").join("sequence");
+    write_rgb(&dir.join("rgb/1.000000.png"), 32, 24, |_, _| [7, 8, 9]);
+    write_depth(&dir.join("depth/1.000000.png"), 32, 24, |x, _| 5000 + x as u16);
+    write(&dir.join("rgb.txt"), "1.000000 rgb/1.000000.png\n");
+    write(&dir.join("depth.txt"), "1.000000 depth/1.000000.png\n");
+    write(&dir.join("groundtruth.txt"), "1.0 0 0 0 0 0 0 1\n");
+    write(&dir.join("cam_params.json"), r#"{"camera": {"w": 32, "h": 24, "fx": 20.0, "fy": 21.0, "cx": 15.5, "cy": 11.5, "scale": 5000.0}}"#);
+    let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
+    assert_eq!(ds.camera(), s3slam_math::PinholeCamera::new(32, 24, 20.0, 21.0, 15.5, 11.5).unwrap());
+    let f = ds.frame(0).unwrap();
+    assert_eq!((f.rgb_at(0, 0), f.depth_at(3, 0)), ([7, 8, 9], 5003.0 / 5000.0));
+    assert_poses_close(&f.world_from_cam_gt.unwrap(), &Se3::identity());
+    // The explicit option still wins (and then the 32x24 images do not fit the Kinect).
+    let fr1 = ReaderOptions { tum_camera: Some(TumCamera::Fr1), ..Default::default() };
+    assert_err_mentions(err_of(open_dataset(&dir, None, &fr1)), &["fr1 calibration is for 640x480", "32x24"]);
+}
+
+#[test]
 fn tum_bad_input() {
     let dir = tum_fixture("tum-missing-file", &[1.0, 2.0], &[1.0, 2.0], &[1.0]);
     std::fs::remove_file(dir.join("depth/2.000000.png")).unwrap();

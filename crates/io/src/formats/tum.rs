@@ -5,8 +5,9 @@
 //! greedily by increasing time difference, each timestamp used once); each pair takes the nearest
 //! ground-truth pose within 0.08 s of its colour timestamp, or none. Depth is raw / 5000 m. The
 //! fr1/fr2/fr3 intrinsics and distortion are the published values, and colour is undistorted.
+//! A `cam_params.json` in the folder (as the synthesiser writes) gives a distortion-free camera instead.
 
-use super::common::{image_size, read_text, ColourFix, DepthCodec, FileSequence, FrameFiles};
+use super::common::{image_size, read_cam_params, read_text, ColourFix, DepthCodec, FileSequence, FrameFiles, CAM_PARAMS_FILE};
 use super::ReaderOptions;
 use crate::resample::{Distortion, RemapTable};
 use crate::trajectory::read_tum;
@@ -18,7 +19,8 @@ use std::path::{Path, PathBuf};
 pub const MAX_DEPTH_DT_S: f64 = 0.02;
 /// Maximum colour–ground-truth time difference, in seconds.
 pub const MAX_POSE_DT_S: f64 = 0.08;
-const DEPTH: DepthCodec = DepthCodec { scale: 5000.0, max_is_invalid: false };
+/// TUM depth units per metre.
+const DEPTH_SCALE: f32 = 5000.0;
 
 /// The three TUM RGB-D Kinects.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -164,19 +166,37 @@ fn read_image_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf, usize)>,
     Ok(out)
 }
 
+/// Where a TUM-layout folder's intrinsics come from.
+enum Intrinsics {
+    /// A Freiburg Kinect, with its distortion.
+    Published(TumCamera),
+    /// A NICE-SLAM `cam_params.json` in the folder (synthetic sequences): pinhole, no distortion.
+    File { camera: PinholeCamera, depth_scale: f64 },
+}
+
+/// The option first, then a `cam_params.json` in the folder, then the folder name.
+fn choose_intrinsics(dir: &Path, opts: &ReaderOptions) -> Result<Intrinsics, IoError> {
+    if let Some(c) = opts.tum_camera {
+        return Ok(Intrinsics::Published(c));
+    }
+    let params = dir.join(CAM_PARAMS_FILE);
+    if params.is_file() {
+        let (camera, depth_scale) = read_cam_params(&params, DEPTH_SCALE as f64)?;
+        return Ok(Intrinsics::File { camera, depth_scale });
+    }
+    TumCamera::from_path(dir).map(Intrinsics::Published).ok_or_else(|| IoError::Layout {
+        path: dir.to_path_buf(),
+        msg: format!(
+            "cannot tell the TUM camera: no {CAM_PARAMS_FILE} in the folder and no `freiburg1`/`fr1`, fr2 or fr3 \
+             in its name; set the reader option tum_camera"
+        ),
+    })
+}
+
 /// Opens a TUM RGB-D sequence folder.
 pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoError> {
-    let tum_camera = match opts.tum_camera.or_else(|| TumCamera::from_path(dir)) {
-        Some(c) => c,
-        None => {
-            return Err(IoError::Layout {
-                path: dir.to_path_buf(),
-                msg: "cannot tell the TUM camera from the folder name (expected `freiburg1`/`fr1`, fr2 or fr3 in it); \
-                      set the reader option tum_camera"
-                    .into(),
-            });
-        }
-    };
+    let mut notes = Vec::new();
+    let intrinsics = choose_intrinsics(dir, opts)?;
     let rgb = read_image_list(dir, "rgb.txt")?;
     let depth = read_image_list(dir, "depth.txt")?;
     let rgb_t: Vec<f64> = rgb.iter().map(|r| r.0).collect();
@@ -188,7 +208,6 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
             what: format!("no colour/depth pair closer than {MAX_DEPTH_DT_S} s between rgb.txt and depth.txt"),
         });
     }
-    let mut notes = Vec::new();
     if pairs.len() < rgb.len() {
         notes.push(format!(
             "{}: {} of {} colour frames have no depth within {MAX_DEPTH_DT_S} s and are skipped",
@@ -228,15 +247,17 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         ));
     }
 
-    let camera = tum_camera.camera();
+    let (camera, distortion, depth_scale, label) = match intrinsics {
+        Intrinsics::Published(c) => (c.camera(), c.distortion(), DEPTH_SCALE, format!("{c:?}").to_lowercase()),
+        Intrinsics::File { camera, depth_scale } => (camera, Distortion::default(), depth_scale as f32, "cam_params".into()),
+    };
     let size = image_size(&frames[0].depth)?;
     if size != (camera.width, camera.height) {
         return Err(IoError::Image {
             path: frames[0].depth.clone(),
-            msg: format!("{tum_camera:?} calibration is for {}x{}, image is {}x{}", camera.width, camera.height, size.0, size.1),
+            msg: format!("{label} calibration is for {}x{}, image is {}x{}", camera.width, camera.height, size.0, size.1),
         });
     }
-    let distortion = tum_camera.distortion();
     let colour_fix = if opts.undistort && !distortion.is_zero() {
         ColourFix::Undistort(RemapTable::undistort(&camera, &distortion))
     } else {
@@ -246,10 +267,10 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         tracing::warn!("{note}");
     }
     Ok(FileSequence {
-        name: format!("tum-{tum_camera:?}:{}", dir.display()).to_lowercase(),
+        name: format!("tum-{label}:{}", dir.display()),
         camera,
         frames,
-        depth: DEPTH,
+        depth: DepthCodec { scale: depth_scale, max_is_invalid: false },
         colour_fix,
         crop_px: 0,
         notes,
