@@ -24,13 +24,13 @@ pub struct ImageRenderConfig {
     pub coarse_samples: usize,
     /// Samples of the fine pass in [t₀ − 1.2·tr, t₀ + 1.2·tr] (32 → 7.5 mm spacing at tr = 10 cm).
     pub fine_samples: usize,
-    /// Pixels per parallel work item.
+    /// Pixels per parallel work item (8 × 128 coarse samples keeps the field scratch small).
     pub chunk_pixels: usize,
 }
 
 impl Default for ImageRenderConfig {
     fn default() -> Self {
-        Self { coarse_samples: 128, fine_samples: 32, chunk_pixels: 64 }
+        Self { coarse_samples: 128, fine_samples: 32, chunk_pixels: 8 }
     }
 }
 
