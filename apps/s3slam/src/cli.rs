@@ -73,11 +73,14 @@ pub struct DemoArgs {
     #[arg(long, default_value = "runs/demo")]
     pub out: PathBuf,
     /// Number of frames of the built-in sequence.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 60)]
     pub frames: usize,
-    /// Use the `fast` preset.
+    /// Use the paper's settings instead of the `fast` preset (several times slower).
     #[arg(long)]
-    pub fast: bool,
+    pub paper: bool,
+    /// Depth views for the Depth L1 metric (NICE-SLAM uses 1000; fewer keep the demo quick).
+    #[arg(long, default_value_t = 100)]
+    pub depth_views: usize,
     /// Override one config value (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,

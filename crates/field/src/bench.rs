@@ -340,8 +340,8 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
 }
 
 /// FMA throughput of the current pool: every thread runs the peak loop at once. Returns (wall-clock
-/// GFLOP/s, GFLOP/s per CPU-second × threads).
-fn fma_peak_gflops() -> (f64, f64) {
+/// GFLOP/s, GFLOP/s per CPU-second × threads). Public so other benchmarks print the same peak.
+pub fn fma_peak_gflops() -> (f64, f64) {
     let isa = Isa::detect();
     let n = rayon::current_num_threads();
     let iters = 20_000_000;

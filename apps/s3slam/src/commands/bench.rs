@@ -73,7 +73,55 @@ fn io(args: BenchIoArgs) -> Result<()> {
     Ok(())
 }
 
+/// The flat `bench slam --json` object. Key names are a contract with scripts: add, never rename.
+#[derive(Serialize)]
+struct SlamBenchJson {
+    threads: usize,
+    tracking_iter_ms: f64,
+    mapping_iter_ms: f64,
+    mapping_optimizer_ms: f64,
+    fma_peak_gflops: f64,
+    fma_peak_cpu_gflops: f64,
+    tracking_phases_cpu_ms: s3slam_render::bench::PhaseMs,
+    mapping_phases_cpu_ms: s3slam_render::bench::PhaseMs,
+    tracking_samples_per_s: f64,
+    mapping_samples_per_s: f64,
+    param_count: usize,
+}
+
 fn slam(args: BenchArgs, threads: Option<usize>) -> Result<()> {
-    let _ = (args, threads);
-    anyhow::bail!("bench slam: not wired yet")
+    for t in thread_counts(threads, args.json) {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().context("building the benchmark thread pool")?;
+        let (report, (peak, peak_cpu)) = pool.install(|| -> Result<_> {
+            let report = s3slam_render::bench::bench_iteration(&s3slam_render::bench::BenchConfig::default())
+                .context("slam benchmark")?;
+            Ok((report, s3slam_field::bench::fma_peak_gflops()))
+        })?;
+        let j = SlamBenchJson {
+            threads: t,
+            tracking_iter_ms: report.tracking.median_ms,
+            mapping_iter_ms: report.mapping.median_ms + report.mapping.optimizer_ms,
+            mapping_optimizer_ms: report.mapping.optimizer_ms,
+            fma_peak_gflops: peak,
+            fma_peak_cpu_gflops: peak_cpu,
+            tracking_phases_cpu_ms: report.tracking.phases_cpu_ms,
+            mapping_phases_cpu_ms: report.mapping.phases_cpu_ms,
+            tracking_samples_per_s: report.tracking.samples_per_s,
+            mapping_samples_per_s: report.mapping.samples_per_s,
+            param_count: report.param_count,
+        };
+        if args.json {
+            print_json(&j)?;
+            continue;
+        }
+        println!("bench slam: {t} thread(s), {} parameters, FMA peak {:.1} GFLOP/s", j.param_count, j.fma_peak_gflops);
+        for (name, it, ms) in [("tracking", &report.tracking, j.tracking_iter_ms), ("mapping", &report.mapping, j.mapping_iter_ms)] {
+            let p = &it.phases_cpu_ms;
+            println!(
+                "  {name:<8} {}x{}: median {ms:.1} ms/iteration (kernel {:.1}, optimiser {:.1}); CPU ms: sampling {:.1}, forward {:.1}, render+loss {:.1}, backward {:.1}, reduce {:.1}",
+                it.rays, it.samples_per_ray, it.median_ms, it.optimizer_ms, p.sampling, p.field_forward, p.render_loss, p.field_backward, p.reduce
+            );
+        }
+    }
+    Ok(())
 }
