@@ -1,1 +1,19 @@
-//! placeholder
+//! Synthetic RGB-D data (issue 2, part 4; DESIGN §2, §5): a procedural furnished room, a default
+//! camera path, a Kinect-like depth-noise model, a ray-cast `Dataset`, and writers for the
+//! Replica, TUM and 7-Scenes layouts, so the demo, the tests and the benchmarks need no data.
+
+pub mod error;
+pub mod from_mesh;
+pub mod noise;
+pub mod scene;
+pub mod sequence;
+pub mod trajectory;
+pub mod writer;
+
+pub use error::SynthError;
+pub use from_mesh::{DEFAULT_NUM_FRAMES, SynthOptions, load_trajectory, synth_from_mesh};
+pub use noise::{DepthNoise, Quantisation};
+pub use scene::procedural_room;
+pub use sequence::SyntheticSequence;
+pub use trajectory::{FPS, camera_preset, default_camera, default_pose, default_trajectory, look_rotation};
+pub use writer::{Layout, WriteOptions, WriteSummary, write_sequence, write_sequence_with_progress};

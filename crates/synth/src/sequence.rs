@@ -1,0 +1,168 @@
+//! A synthetic RGB-D sequence: a mesh ray cast along a trajectory, frame by frame on demand,
+//! behind the same `Dataset` interface as the file readers (DESIGN §1, §5), with ground-truth
+//! poses attached.
+
+use crate::{DepthNoise, SynthError, default_camera, default_trajectory, procedural_room};
+use s3slam_io::{Dataset, Frame, IoError};
+use s3slam_math::{PinholeCamera, Trajectory, TriMesh};
+use s3slam_mesh::MeshRaycaster;
+use std::path::PathBuf;
+
+/// Renders frame i as the mesh seen from `trajectory.poses[i]`.
+#[derive(Clone, Debug)]
+pub struct SyntheticSequence {
+    name: String,
+    raycaster: MeshRaycaster,
+    camera: PinholeCamera,
+    trajectory: Trajectory,
+    noise: Option<DepthNoise>,
+}
+
+impl SyntheticSequence {
+    /// A sequence of `mesh` along `trajectory`. `source` names the mesh in errors and logs.
+    /// `noise: None` renders exact depth.
+    pub fn new(
+        source: &str,
+        mesh: &TriMesh,
+        camera: PinholeCamera,
+        trajectory: Trajectory,
+        noise: Option<DepthNoise>,
+    ) -> Result<Self, SynthError> {
+        camera.validate().map_err(|e| SynthError::BadOptions(format!("camera: {e}")))?;
+        if let Some(n) = &noise {
+            n.validate()?;
+        }
+        if let Some(i) = trajectory.poses.iter().position(|p| !p.world_from_cam.is_finite() || !p.timestamp.is_finite()) {
+            return Err(SynthError::BadOptions(format!("{source}: trajectory pose {i} is not finite")));
+        }
+        let raycaster =
+            MeshRaycaster::new(mesh).map_err(|source_err| SynthError::Mesh { path: PathBuf::from(source), source: source_err })?;
+        Ok(Self { name: format!("synthetic:{source}"), raycaster, camera, trajectory, noise })
+    }
+
+    /// The built-in demo: the procedural room of `seed` along the default trajectory with the
+    /// default camera (320×240), exact depth.
+    pub fn procedural(seed: u64, n_frames: usize) -> Result<Self, SynthError> {
+        Self::new("<procedural>", &procedural_room(seed), default_camera(), default_trajectory(n_frames), None)
+    }
+
+    /// The ground-truth trajectory (one pose per frame).
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.trajectory
+    }
+
+    /// The ray caster of the scene (for callers that render extra views).
+    pub fn raycaster(&self) -> &MeshRaycaster {
+        &self.raycaster
+    }
+
+    /// The noise model, if any.
+    pub fn noise(&self) -> Option<&DepthNoise> {
+        self.noise.as_ref()
+    }
+}
+
+impl Dataset for SyntheticSequence {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn len(&self) -> usize {
+        self.trajectory.len()
+    }
+
+    fn camera(&self) -> PinholeCamera {
+        self.camera
+    }
+
+    fn frame(&self, index: usize) -> Result<Frame, IoError> {
+        let pose = self.trajectory.poses.get(index).ok_or(IoError::FrameOutOfRange { index, len: self.len() })?;
+        let rc = &self.raycaster;
+        // One pass gives colour, exact z-depth and the incidence cosine the noise model needs.
+        let pixels = rc.render_with(&self.camera, &pose.world_from_cam, |_, _, dir, hit| match hit {
+            Some(h) => {
+                let cos = rc.face_normal(h.face).dot(dir).abs() / dir.norm();
+                (rc.hit_color(&h), h.t as f32, cos as f32)
+            }
+            None => ([0u8; 3], 0.0f32, 0.0f32),
+        });
+        let rgb = pixels.iter().map(|p| p.0).collect();
+        let mut depth_m: Vec<f32> = pixels.iter().map(|p| p.1).collect();
+        if let Some(noise) = &self.noise {
+            let cos: Vec<f32> = pixels.iter().map(|p| p.2).collect();
+            noise.apply(&mut depth_m, &cos, self.camera.width as usize, index as u64);
+        }
+        Ok(Frame {
+            index,
+            timestamp: pose.timestamp,
+            width: self.camera.width,
+            height: self.camera.height,
+            rgb,
+            depth_m,
+            world_from_cam_gt: Some(pose.world_from_cam),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::Vec3;
+
+    #[test]
+    fn procedural_frames_are_complete_and_consistent_with_the_pose() {
+        let seq = SyntheticSequence::procedural(0, 5).unwrap();
+        assert_eq!(seq.len(), 5);
+        let cam = seq.camera();
+        let f = seq.frame(4).unwrap();
+        assert_eq!((f.width, f.height), (cam.width, cam.height));
+        assert_eq!(f.rgb.len(), cam.num_pixels());
+        assert!((f.timestamp - 4.0 / 30.0).abs() < 1e-12);
+        // Inside a closed room every ray hits something, at plausible depth.
+        assert_eq!(f.num_valid_depth(10.0), cam.num_pixels());
+        assert!(f.depth_m.iter().all(|&d| d > 0.3 && d < 8.0));
+        // Back-projected pixels land inside the room's box.
+        let pose = f.world_from_cam_gt.unwrap();
+        for i in (0..cam.num_pixels()).step_by(37) {
+            let (u, v) = ((i % cam.width as usize) as f64, (i / cam.width as usize) as f64);
+            let p = pose.transform_point(&cam.backproject(u, v, f.depth_m[i] as f64));
+            assert!(p.x.abs() < 3.001 && p.y.abs() < 2.501 && p.z > -0.001 && p.z < 3.001, "{p:?}");
+        }
+        assert!(matches!(seq.frame(5), Err(IoError::FrameOutOfRange { index: 5, len: 5 })));
+    }
+
+    #[test]
+    fn noise_changes_depth_but_not_colour_and_is_reproducible() {
+        let clean = SyntheticSequence::procedural(0, 2).unwrap();
+        let noisy = SyntheticSequence::new(
+            "<procedural>",
+            &procedural_room(0),
+            default_camera(),
+            default_trajectory(2),
+            Some(DepthNoise::default()),
+        )
+        .unwrap();
+        let (a, b) = (clean.frame(1).unwrap(), noisy.frame(1).unwrap());
+        assert_eq!(a.rgb, b.rgb);
+        assert_eq!(b, noisy.frame(1).unwrap());
+        let valid: Vec<(f32, f32)> =
+            a.depth_m.iter().zip(&b.depth_m).filter(|(_, n)| **n > 0.0).map(|(c, n)| (*c, *n)).collect();
+        let dropped = a.depth_m.len() - valid.len();
+        assert!(dropped > 0 && dropped < a.depth_m.len() / 5, "{dropped} dropped");
+        let mean_abs = valid.iter().map(|(c, n)| (c - n).abs() as f64).sum::<f64>() / valid.len() as f64;
+        assert!(mean_abs > 1e-3 && mean_abs < 0.03, "mean |noise| {mean_abs}");
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let room = procedural_room(0);
+        let mut traj = default_trajectory(2);
+        traj.poses[1].world_from_cam.translation = Vec3::new(f64::NAN, 0.0, 0.0);
+        assert!(SyntheticSequence::new("x", &room, default_camera(), traj, None).is_err());
+        let cam = PinholeCamera { fx: -1.0, ..default_camera() };
+        assert!(SyntheticSequence::new("x", &room, cam, default_trajectory(1), None).is_err());
+        let err = SyntheticSequence::new("empty.ply", &TriMesh::default(), default_camera(), default_trajectory(1), None)
+            .unwrap_err();
+        assert!(err.to_string().contains("empty.ply"), "{err}");
+    }
+}
