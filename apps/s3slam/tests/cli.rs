@@ -1,0 +1,122 @@
+//! End-to-end tests of the `s3slam` binary: the JSON contracts of `eval ate` and `eval mesh`, clear
+//! errors on bad input, and a tiny demo run that must produce a complete run folder. They do not
+//! check numerical quality (the library crates' tests do); they check the product's surface.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_s3slam"))
+}
+
+fn run(cmd: &mut Command) -> Output {
+    match cmd.output() {
+        Ok(o) => o,
+        Err(e) => panic!("could not start s3slam: {e}"),
+    }
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("s3slam-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+}
+
+/// Ground truth: 5 poses along x, 1 m apart, identity rotation. Estimate: the same, with frame 2
+/// displaced by 0.5 m along y. Horn alignment then shifts everything by 0.1 m along y
+/// (the mean), so the errors are 0.1, 0.1, 0.4, 0.1, 0.1 m: RMSE = sqrt((4·0.01 + 0.16)/5) = 0.2 m.
+#[test]
+fn eval_ate_json_has_the_contract_keys_and_hand_computed_rmse() {
+    let dir = tmp_dir("ate");
+    let gt: String = (0..5).map(|i| format!("{i}.0 {i}.0 0 0 0 0 0 1\n")).collect();
+    let est: String = (0..5).map(|i| format!("{i}.0 {i}.0 {} 0 0 0 0 1\n", if i == 2 { 0.5 } else { 0.0 })).collect();
+    write(&dir.join("gt.txt"), &gt);
+    write(&dir.join("est.txt"), &est);
+    let out = run(bin().args(["eval", "ate", "--json", "--gt"]).arg(dir.join("gt.txt")).arg("--est").arg(dir.join("est.txt")));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval ate --json prints one JSON object");
+    for key in ["ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m", "rpe_rot_deg", "n_matched"] {
+        assert!(v.get(key).is_some(), "missing key {key} in {v}");
+    }
+    assert_eq!(v["n_matched"], 5);
+    let rmse = v["ate_rmse_m"].as_f64().unwrap();
+    assert!((rmse - 0.2).abs() < 1e-9, "ATE RMSE {rmse}");
+    assert!((v["ate_max_m"].as_f64().unwrap() - 0.4).abs() < 1e-9);
+    assert!((v["ate_median_m"].as_f64().unwrap() - 0.1).abs() < 1e-9);
+}
+
+#[test]
+fn bad_input_names_the_file() {
+    let dir = tmp_dir("bad");
+    write(&dir.join("gt.txt"), "0 0 0 0 0 0 0 1\n1 nan 0 0 0 0 0 1\n");
+    let out = run(bin().args(["eval", "ate", "--gt"]).arg(dir.join("gt.txt")).arg("--est").arg(dir.join("gt.txt")));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("gt.txt") && err.contains(":2"), "stderr: {err}");
+
+    let out = run(bin().args(["run", "/definitely/not/here"]));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/definitely/not/here"));
+
+    let out = run(bin().args(["run", "."]).args(["--set", "tracking.no_such_key=1"]));
+    assert!(!out.status.success());
+}
+
+#[test]
+fn eval_mesh_json_has_the_contract_keys() {
+    let dir = tmp_dir("mesh");
+    // A unit square in z = 0 and the same square lifted by 3 cm: Acc = Comp = 3 cm.
+    let square = |z: f32| {
+        format!(
+            "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n0 0 {z}\n1 0 {z}\n1 1 {z}\n0 1 {z}\n3 0 1 2\n3 0 2 3\n"
+        )
+    };
+    write(&dir.join("a.ply"), &square(0.0));
+    write(&dir.join("b.ply"), &square(0.03));
+    let out = run(bin()
+        .args(["eval", "mesh", "--json", "--samples", "20000", "--depth-views", "0", "--gt"])
+        .arg(dir.join("a.ply"))
+        .arg("--rec")
+        .arg(dir.join("b.ply")));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in ["acc_cm", "comp_cm", "comp_ratio_pct", "fscore_1cm", "fscore_5cm", "culling", "n_samples"] {
+        assert!(v.get(key).is_some(), "missing key {key} in {v}");
+    }
+    assert_eq!(v["culling"], "none");
+    // Point-to-point between independent samples adds the sampling floor (about 0.4 cm here).
+    let acc = v["acc_cm"].as_f64().unwrap();
+    assert!((3.0..3.6).contains(&acc), "acc {acc}");
+}
+
+#[test]
+fn tiny_demo_writes_a_complete_run_folder() {
+    let dir = tmp_dir("demo");
+    let out = run(bin().args(["demo", "--no-progress", "--frames", "3", "--depth-views", "2", "--out"]).arg(&dir).args([
+        "--set",
+        "mapping.first_frame_iters=10",
+        "--set",
+        "mapping.iters=2",
+        "--set",
+        "tracking.iters=2",
+        "--set",
+        "mesh.voxel_m=0.1",
+    ]));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    for file in ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt", "demo_eval.json"] {
+        let p = dir.join(file);
+        assert!(p.exists(), "missing {}", p.display());
+    }
+    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    for key in ["frames", "keyframes", "param_bytes", "peak_rss_bytes", "time_per_frame_s", "ate_rmse_m"] {
+        assert!(metrics.get(key).is_some(), "metrics.json lacks {key}");
+    }
+    assert_eq!(metrics["frames"], 3);
+    let traj = std::fs::read_to_string(dir.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).count(), 3);
+}
