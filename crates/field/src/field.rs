@@ -400,6 +400,7 @@ impl Field {
     }
 
     /// Normalises the points of tile `t` into the scratch; returns whether any lane is inactive.
+    #[inline(always)]
     fn load_tile(
         &self,
         points: &[[f32; 3]],
@@ -446,7 +447,51 @@ impl Field {
         self.forward_impl(points_world, scratch, BackwardNeeds::NONE, true);
     }
 
+    /// Runs the chunk forward compiled for the field's instruction set, so the per-sample glue
+    /// (normalisation, masking, output copies, sigmoid) is vectorised for it, not for baseline SSE.
     fn forward_impl(
+        &self,
+        points: &[[f32; 3]],
+        sc: &mut FieldScratch,
+        needs: BackwardNeeds,
+        geometry_only: bool,
+    ) {
+        match self.isa {
+            // SAFETY: the ISA was detected at runtime (Isa::detect / set_isa check availability).
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.forward_avx512(points, sc, needs, geometry_only) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.forward_avx2(points, sc, needs, geometry_only) },
+            _ => self.forward_body(points, sc, needs, geometry_only),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn forward_avx512(
+        &self,
+        points: &[[f32; 3]],
+        sc: &mut FieldScratch,
+        needs: BackwardNeeds,
+        geometry_only: bool,
+    ) {
+        self.forward_body(points, sc, needs, geometry_only)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_avx2(
+        &self,
+        points: &[[f32; 3]],
+        sc: &mut FieldScratch,
+        needs: BackwardNeeds,
+        geometry_only: bool,
+    ) {
+        self.forward_body(points, sc, needs, geometry_only)
+    }
+
+    #[inline(always)]
+    fn forward_body(
         &self,
         points: &[[f32; 3]],
         sc: &mut FieldScratch,
@@ -525,8 +570,8 @@ impl Field {
         scratch: &mut FieldScratch,
         d_sdf: &[f32],
         d_rgb: &[[f32; 3]],
-        mut param_grads: Option<&mut FieldGrads>,
-        mut d_points: Option<&mut [[f32; 3]]>,
+        param_grads: Option<&mut FieldGrads>,
+        d_points: Option<&mut [[f32; 3]]>,
     ) -> Result<(), FieldError> {
         let sc = scratch;
         let n = sc.n;
@@ -567,11 +612,59 @@ impl Field {
             }
             g.check_shape(self)?;
         }
-        let want_params = param_grads.is_some();
-        let want_points = d_points.is_some();
-        if !want_params && !want_points {
+        if param_grads.is_none() && d_points.is_none() {
             return Ok(());
         }
+        match self.isa {
+            // SAFETY: the ISA was detected at runtime (Isa::detect / set_isa check availability).
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.backward_avx512(sc, d_sdf, d_rgb, param_grads, d_points) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.backward_avx2(sc, d_sdf, d_rgb, param_grads, d_points) },
+            _ => self.backward_body(sc, d_sdf, d_rgb, param_grads, d_points),
+        }
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn backward_avx512(
+        &self,
+        sc: &mut FieldScratch,
+        d_sdf: &[f32],
+        d_rgb: &[[f32; 3]],
+        param_grads: Option<&mut FieldGrads>,
+        d_points: Option<&mut [[f32; 3]]>,
+    ) {
+        self.backward_body(sc, d_sdf, d_rgb, param_grads, d_points)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn backward_avx2(
+        &self,
+        sc: &mut FieldScratch,
+        d_sdf: &[f32],
+        d_rgb: &[[f32; 3]],
+        param_grads: Option<&mut FieldGrads>,
+        d_points: Option<&mut [[f32; 3]]>,
+    ) {
+        self.backward_body(sc, d_sdf, d_rgb, param_grads, d_points)
+    }
+
+    /// The backward after its argument checks (compiled per ISA, see [`Field::forward_impl`]).
+    #[inline(always)]
+    fn backward_body(
+        &self,
+        sc: &mut FieldScratch,
+        d_sdf: &[f32],
+        d_rgb: &[[f32; 3]],
+        mut param_grads: Option<&mut FieldGrads>,
+        mut d_points: Option<&mut [[f32; 3]]>,
+    ) {
+        let n = sc.n;
+        let want_params = param_grads.is_some();
+        let want_points = d_points.is_some();
         let isa = self.isa;
         let d = self.cfg.encoding_dim();
         let (ds, hs, s_all) = (d * TILE, HIDDEN * TILE, sc.n_tiles * TILE);
@@ -697,7 +790,6 @@ impl Field {
                 &mut g.col_mlp,
             );
         }
-        Ok(())
     }
 
     /// SDF (truncation units) of many points, in parallel over fixed chunks on the current rayon pool
@@ -752,6 +844,7 @@ impl Field {
 }
 
 /// Encodes one tile and zeroes the features (and spatial derivatives) of inactive lanes.
+#[inline(always)]
 fn encode_masked(
     isa: Isa,
     enc: &TriPlaneEncoding,
@@ -771,6 +864,7 @@ fn encode_masked(
 }
 
 /// Zeroes the lanes of inactive samples in every row of a tile block.
+#[inline(always)]
 fn zero_inactive(rows: &mut [f32], active: &[bool]) {
     for row in rows.chunks_exact_mut(TILE) {
         for (v, &a) in row.iter_mut().zip(active) {
@@ -782,6 +876,7 @@ fn zero_inactive(rows: &mut [f32], active: &[bool]) {
 }
 
 /// `d_norm[axis][s] += Σ_k d_feat[k][s] · ∂feat_k/∂x_axis[s]` over the two axes of each plane.
+#[inline(always)]
 fn accumulate_point_grad(
     f_n: usize,
     levels: usize,

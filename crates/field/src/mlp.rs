@@ -42,9 +42,31 @@ pub(crate) struct MlpOffsets {
     pub total: usize,
 }
 
+/// Logistic sigmoid in f32 through [`exp_f32`], so tile loops over it vectorise.
 #[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp_f32(-x))
+}
+
+/// `e^x` for f32 in plain arithmetic (no libm call, so loops over it vectorise): `x = n·ln 2 + r`
+/// with `|r| ≤ ln 2 / 2` (Cody–Waite split of ln 2, so `r` is accurate for large `|x|`), `e^r` by its
+/// degree-7 Taylor polynomial (truncation < 1e-8), `2^n` through the exponent bits. `x` is clamped
+/// to [−87, 88] (no overflow, no subnormals); NaN stays NaN.
+#[inline(always)]
+pub(crate) fn exp_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4; // 0.693359375: few mantissa bits, so n·LN2_HI is exact
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    // e^r = Σ r^k / k!, Horner form.
+    let mut p = 1.0 / 5040.0;
+    for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        p = p * r + c;
+    }
+    // n ∈ [−126, 127] after the clamp; NaN casts to 0 and p is NaN already.
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    p * scale
 }
 
 impl Mlp {
@@ -166,6 +188,7 @@ impl Mlp {
 
     /// Tile forward: `x` (input rows × TILE) → `h1`, `h2` (32 × TILE, post-ReLU), `out` (O × TILE,
     /// post-activation).
+    #[inline(always)]
     pub(crate) fn forward_tile(
         &self,
         isa: Isa,
@@ -235,6 +258,7 @@ impl Mlp {
     /// pre-ReLU values) and, if given, `d_x` (input rows × TILE). `wt` comes from
     /// [`Mlp::transposed_weights`].
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub(crate) fn backward_tile(
         &self,
         isa: Isa,
@@ -267,6 +291,7 @@ impl Mlp {
     /// Parameter gradients over `n_tiles` tiles stored consecutively (per tile: `x` input rows, `h1`,
     /// `h2` 32 rows, `d_*` as produced by [`Mlp::backward_tile`]); adds into `d_params`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     pub(crate) fn param_grads_tiles(
         &self,
         isa: Isa,
@@ -323,7 +348,7 @@ impl Mlp {
 }
 
 /// `d[i] = 0` where the post-ReLU activation `h[i]` is 0 (the ReLU was inactive).
-#[inline]
+#[inline(always)]
 fn relu_mask(d: &mut [f32], h: &[f32]) {
     for (g, a) in d.iter_mut().zip(h) {
         if *a <= 0.0 {
@@ -381,6 +406,26 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The polynomial exp and sigmoid against f64 on a dense sweep of their useful range, the clamps,
+    /// and NaN.
+    #[test]
+    fn exp_f32_matches_f64() {
+        let mut worst = 0.0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 + 175.0 * i as f64 / 200_000.0;
+            let got = exp_f32(x as f32) as f64;
+            let want = (x as f32 as f64).exp();
+            worst = worst.max((got - want).abs() / want);
+            let s = sigmoid(x as f32) as f64;
+            let s_ref = 1.0 / (1.0 + (-(x as f32 as f64)).exp());
+            assert!((s - s_ref).abs() <= 3e-7 * s_ref.max(1e-30) + 1e-30, "sigmoid({x}): {s} vs {s_ref}");
+        }
+        assert!(worst < 3e-7, "exp_f32 relative error {worst}");
+        assert!(exp_f32(1000.0).is_finite() && exp_f32(-1000.0) > 0.0);
+        assert!(sigmoid(-1000.0) >= 0.0 && sigmoid(1000.0) == 1.0);
+        assert!(exp_f32(f32::NAN).is_nan() && sigmoid(f32::NAN).is_nan());
     }
 
     /// The tile path (every ISA) equals the f64 reference on forward, input and parameter gradients.
