@@ -10,6 +10,7 @@ use crate::{
     procedural_room, write_sequence_with_progress,
 };
 use s3slam_io::IoError;
+use s3slam_io::trajectory::{TrajectoryReadOptions, read_trajectory};
 use s3slam_math::{PinholeCamera, Se3, Trajectory};
 use std::path::{Path, PathBuf};
 
@@ -74,56 +75,14 @@ fn parse_numbers(path: &Path, line_no: usize, line: &str) -> Result<Vec<f64>, Io
         .collect()
 }
 
-fn pose_from_row_major(path: &Path, line: usize, v: &[f64]) -> Result<Se3, IoError> {
-    let mut a = [0.0; 16];
-    a.copy_from_slice(v);
-    Se3::from_row_major(&a).map_err(|e| IoError::BadPose { path: path.to_path_buf(), line, msg: e.to_string() })
-}
-
-/// Reads a Replica `traj.txt`, a TUM trajectory, or a 7-Scenes folder of pose files.
+/// Reads a Replica `traj.txt`, a TUM trajectory (both through the io crate's trajectory reader;
+/// matrix lines get `index / 30` s), or a 7-Scenes folder of `frame-%06d.pose.txt` files.
 pub fn load_trajectory(path: &Path) -> Result<Trajectory, IoError> {
     if path.is_dir() {
         return load_seven_scenes_poses(path);
     }
-    let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
-    let mut traj = Trajectory::default();
-    let mut columns = None;
-    for (k, line) in text.lines().enumerate() {
-        let line_no = k + 1;
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let v = parse_numbers(path, line_no, line)?;
-        if *columns.get_or_insert(v.len()) != v.len() {
-            return Err(IoError::Parse {
-                path: path.to_path_buf(),
-                line: line_no,
-                msg: format!("{} values, but earlier lines have {}", v.len(), columns.unwrap_or(0)),
-            });
-        }
-        match v.len() {
-            16 => {
-                let pose = pose_from_row_major(path, line_no, &v)?;
-                traj.push(traj.len() as f64 / crate::FPS, pose);
-            }
-            8 => {
-                let pose = Se3::from_tum([v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]])
-                    .map_err(|e| IoError::BadPose { path: path.to_path_buf(), line: line_no, msg: e.to_string() })?;
-                if !v[0].is_finite() {
-                    return Err(IoError::BadPose { path: path.to_path_buf(), line: line_no, msg: "non-finite timestamp".into() });
-                }
-                traj.push(v[0], pose);
-            }
-            n => {
-                return Err(IoError::Parse {
-                    path: path.to_path_buf(),
-                    line: line_no,
-                    msg: format!("{n} values: expected 16 (Replica traj.txt) or 8 (TUM: t tx ty tz qx qy qz qw)"),
-                });
-            }
-        }
-    }
+    let opts = TrajectoryReadOptions { fps: Some(crate::FPS), ..Default::default() };
+    let traj = read_trajectory(path, &opts)?.trajectory;
     if traj.is_empty() {
         return Err(IoError::Empty { path: path.to_path_buf(), what: "no poses".into() });
     }
@@ -155,7 +114,10 @@ fn load_seven_scenes_poses(dir: &Path) -> Result<Trajectory, IoError> {
         if v.len() != 16 {
             return Err(IoError::Parse { path: file, line: 0, msg: format!("{} values, expected a 4x4 matrix", v.len()) });
         }
-        traj.push(i as f64 / crate::FPS, pose_from_row_major(&file, 0, &v)?);
+        let mut m = [0.0; 16];
+        m.copy_from_slice(&v);
+        let pose = Se3::from_row_major(&m).map_err(|e| IoError::BadPose { path: file.clone(), line: 0, msg: e.to_string() })?;
+        traj.push(i as f64 / crate::FPS, pose);
     }
     Ok(traj)
 }
@@ -253,13 +215,14 @@ mod tests {
     #[test]
     fn bad_trajectories_name_file_and_line() {
         let dir = TempDir::new("bad");
+        // (file, content, a part of the message: the line it names, or what is missing)
         let cases = [
-            ("cols.txt", "1 2 3\n", "3 values"),
-            ("nan.txt", "0 1 2 3 0 0 0 nan\n", "bad pose"),
-            ("mixed.txt", "0 1 2 3 0 0 0 1\n1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n", "earlier lines"),
-            ("word.txt", "0 1 2 x 0 0 0 1\n", "'x' is not a number"),
-            ("scale.txt", "2 0 0 0 0 2 0 0 0 0 2 0 0 0 0 1\n", "bad pose"),
-            ("empty.txt", "# nothing\n", "no poses"),
+            ("cols.txt", "1 2 3\n", ":1"),
+            ("nan.txt", "0 1 2 3 0 0 0 nan\n", ":1"),
+            ("mixed.txt", "0 1 2 3 0 0 0 1\n1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n", ":2"),
+            ("word.txt", "# header\n0 1 2 x 0 0 0 1\n", ":2"),
+            ("scale.txt", "2 0 0 0 0 2 0 0 0 0 2 0 0 0 0 1\n", ":1"),
+            ("empty.txt", "# nothing\n", "pose"),
         ];
         for (name, text, want) in cases {
             let p = dir.0.join(name);
