@@ -1,7 +1,9 @@
-//! Manual end-to-end run on the built-in synthetic room: `cargo run --release -p s3slam-slam
-//! --example slam_run -- [FRAMES] [OUT_DIR] [--camera small|kinect|tiny] [--set key=value ...]`.
-//! Prints per-phase timings and the ATE; the run folder lands in OUT_DIR.
+//! Manual end-to-end run, on the built-in synthetic room or a dataset folder:
+//! `cargo run --release -p s3slam-slam --example slam_run -- [FRAMES] [OUT_DIR] [--data FOLDER]
+//! [--camera small|kinect|tiny] [--config PRESET.toml] [--set key=value ...]`.
+//! Prints per-frame progress, the summary and `metrics.json`; the run folder lands in OUT_DIR.
 
+use s3slam_io::Dataset;
 use s3slam_math::PinholeCamera;
 use s3slam_slam::{FrameProgress, RunObserver, SlamConfig, run};
 use s3slam_synth::{SyntheticSequence, camera_preset, default_trajectory, procedural_room};
@@ -29,6 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut overrides = Vec::new();
     let mut camera = "small".to_string();
     let mut preset = None;
+    let mut data = None;
     let mut i = 0;
     while i < args.len() {
         match args[i].as_str() {
@@ -38,6 +41,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             "--camera" => {
                 camera = args[i + 1].clone();
+                i += 1;
+            }
+            "--data" => {
+                data = Some(std::path::PathBuf::from(&args[i + 1]));
                 i += 1;
             }
             "--config" => {
@@ -55,12 +62,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         camera_preset(&camera).ok_or("unknown camera")?
     };
-    let cfg = SlamConfig::load(preset.as_deref(), &overrides)?;
+    let mut cfg = SlamConfig::load(preset.as_deref(), &overrides)?;
     let t = Instant::now();
-    let seq = SyntheticSequence::new("procedural room", &procedural_room(1), cam, default_trajectory(frames), None)?;
-    eprintln!("scene built in {:.2} s", t.elapsed().as_secs_f64());
+    let seq: Box<dyn Dataset> = match &data {
+        Some(folder) => {
+            cfg.run.max_frames = frames;
+            s3slam_io::open_dataset(folder, None, &s3slam_io::ReaderOptions::default())?
+        }
+        None => Box::new(SyntheticSequence::new("procedural room", &procedural_room(1), cam, default_trajectory(frames), None)?),
+    };
+    eprintln!("dataset opened in {:.2} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
-    let summary = run(&seq, &cfg, std::path::Path::new(&out), &mut Print)?;
+    let summary = run(seq.as_ref(), &cfg, std::path::Path::new(&out), &mut Print)?;
     eprintln!("run: {:.2} s total", t.elapsed().as_secs_f64());
     println!("{summary:#?}");
     println!("{}", std::fs::read_to_string(std::path::Path::new(&out).join("metrics.json"))?.lines().take(60).collect::<Vec<_>>().join("\n"));

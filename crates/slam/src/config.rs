@@ -138,7 +138,8 @@ pub struct TrackingConfig {
     pub max_step_deg: f64,
     /// Frames with a smaller fraction of valid depth keep the constant-velocity pose, unmapped.
     pub min_valid_depth_fraction: f64,
-    /// Do not map (no keyframe, no HBA) a frame flagged as a tracking failure.
+    /// Do not map (no keyframe, no HBA) a frame flagged as a tracking failure. Off by default: on
+    /// the sequences tried, skipping let one failure cascade (the map stopped growing).
     pub skip_mapping_on_failure: bool,
 }
 
@@ -156,7 +157,7 @@ impl Default for TrackingConfig {
             max_step_m: 0.5,
             max_step_deg: 30.0,
             min_valid_depth_fraction: 0.01,
-            skip_mapping_on_failure: true,
+            skip_mapping_on_failure: false,
         }
     }
 }

@@ -1,23 +1,115 @@
-//! The S3-SLAM scene model behind [`SceneModel`]: the sparse tri-plane field (DESIGN §4.2–§4.3) driven
-//! by the renderer's fused batch kernel (DESIGN §4.4–§4.5), with lazy Adam on the field (DESIGN §4.6).
-//! Tracking runs the kernel in its pose-only mode (no parameter-gradient work, DESIGN §4.7); mapping
-//! accumulates field and pose gradients, then steps the field.
+//! The scene model behind [`SceneModel`]: a field driven by the renderer's fused batch kernel
+//! (DESIGN §4.4–§4.5). Tracking runs the kernel in its pose-only mode (no parameter-gradient work,
+//! DESIGN §4.7); mapping accumulates field and pose gradients, then steps the field. The S3-SLAM
+//! model is [`NeuralModel`]: the sparse tri-plane field (DESIGN §4.2–§4.3) with lazy Adam
+//! (DESIGN §4.6). The same glue runs the renderer's analytic sphere field, which tests use to
+//! check tracking against a known scene.
 
 use crate::model::{PassLoss, PassMode, SceneModel, SlotLoss};
 use crate::sampler::RayBatchBuf;
 use crate::{SlamConfig, SlamError};
 use s3slam_field::{Field, FieldGrads, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Tangent6};
-use s3slam_render::{BatchKernel, Mode, RayBatch, RenderError};
+use s3slam_render::{AnalyticField, BatchKernel, Mode, RayBatch, RenderConfig, RenderError, RenderField};
 use std::path::Path;
 use std::time::Instant;
 
+/// What the kernel glue needs from a field beyond [`RenderField`]: its optimiser, checkpoint and
+/// batch queries.
+pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Sized {
+    /// Optimiser state.
+    type Optimizer: Send + Sync;
+    /// A fresh optimiser.
+    fn new_optimizer(&self) -> Self::Optimizer;
+    /// One step from `grads`.
+    fn step(&mut self, opt: &mut Self::Optimizer, grads: &Self::Grads) -> Result<(), SlamError>;
+    /// Zeroes `grads`.
+    fn clear_grads(grads: &mut Self::Grads);
+    /// Trainable parameters.
+    fn param_count(&self) -> usize;
+    /// Their bytes.
+    fn param_bytes(&self) -> usize;
+    /// Writes a checkpoint.
+    fn save(&self, opt: &Self::Optimizer, path: &Path) -> Result<(), SlamError>;
+    /// SDF in units of tr at world points.
+    fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
+    /// Colour at world points.
+    fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+}
+
+impl FieldBackend for Field {
+    type Optimizer = FieldOptimizer;
+    fn new_optimizer(&self) -> FieldOptimizer {
+        FieldOptimizer::new(self)
+    }
+    fn step(&mut self, opt: &mut FieldOptimizer, grads: &FieldGrads) -> Result<(), SlamError> {
+        opt.step(self, grads).map_err(|e| SlamError::model("field optimiser", e))
+    }
+    fn clear_grads(grads: &mut FieldGrads) {
+        grads.clear();
+    }
+    fn param_count(&self) -> usize {
+        Field::param_count(self)
+    }
+    fn param_bytes(&self) -> usize {
+        Field::param_bytes(self)
+    }
+    fn save(&self, opt: &FieldOptimizer, path: &Path) -> Result<(), SlamError> {
+        s3slam_field::save_checkpoint(path, self, Some(opt)).map_err(|e| SlamError::model("checkpoint", e))
+    }
+    fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
+        self.query_sdf_batch(points_world, out).map_err(|e| SlamError::model("SDF query", e))
+    }
+    fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
+        self.query_rgb_batch(points_world, out).map_err(|e| SlamError::model("colour query", e))
+    }
+}
+
+/// The analytic sphere field is frozen: it has no optimiser and writes no checkpoint.
+impl FieldBackend for AnalyticField {
+    type Optimizer = ();
+    fn new_optimizer(&self) {}
+    fn step(&mut self, _: &mut (), _: &Self::Grads) -> Result<(), SlamError> {
+        Ok(())
+    }
+    fn clear_grads(grads: &mut Self::Grads) {
+        grads.fill(0.0);
+    }
+    fn param_count(&self) -> usize {
+        self.params.len()
+    }
+    fn param_bytes(&self) -> usize {
+        self.params.len() * size_of::<f64>()
+    }
+    fn save(&self, _: &(), path: &Path) -> Result<(), SlamError> {
+        std::fs::write(path, format!("analytic field {:?}\n", self.params)).map_err(|e| SlamError::os(path, e))
+    }
+    fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
+        let mut samples = s3slam_render::FieldSamples::default();
+        samples.resize(points_world.len());
+        let mut scratch = RenderField::<f32>::new_scratch(self);
+        RenderField::<f32>::forward(self, points_world, &mut scratch, s3slam_render::GradNeeds::NONE, &mut samples)
+            .map_err(|e| SlamError::model("SDF query", e))?;
+        out.copy_from_slice(&samples.sdf);
+        Ok(())
+    }
+    fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
+        let mut samples = s3slam_render::FieldSamples::default();
+        samples.resize(points_world.len());
+        let mut scratch = RenderField::<f32>::new_scratch(self);
+        RenderField::<f32>::forward(self, points_world, &mut scratch, s3slam_render::GradNeeds::NONE, &mut samples)
+            .map_err(|e| SlamError::model("colour query", e))?;
+        out.copy_from_slice(&samples.rgb);
+        Ok(())
+    }
+}
+
 /// Field + kernel + optimiser, with reusable batch and gradient buffers.
-pub struct NeuralModel {
-    field: Field,
-    kernel: BatchKernel<f32, Field>,
-    optimizer: FieldOptimizer,
-    grads: FieldGrads,
+pub struct KernelModel<F: FieldBackend> {
+    field: F,
+    kernel: BatchKernel<f32, F>,
+    optimizer: F::Optimizer,
+    grads: F::Grads,
     cam: PinholeCamera,
     trunc_m: f64,
     batch: RayBatch,
@@ -27,35 +119,45 @@ pub struct NeuralModel {
     optimizer_s: f64,
 }
 
+/// The S3-SLAM scene model: the sparse tri-plane field.
+pub type NeuralModel = KernelModel<Field>;
+
 impl NeuralModel {
     /// A fresh field over `scene_box` for `cam`, configured and seeded by `cfg`.
     pub fn new(cfg: &SlamConfig, scene_box: &Aabb, cam: &PinholeCamera) -> Result<Self, SlamError> {
         let field = Field::new(cfg.field.clone(), *scene_box, cfg.seed).map_err(|e| SlamError::model("field", e))?;
-        let kernel = BatchKernel::new(cfg.render).map_err(|e| SlamError::model("renderer", e))?;
-        let optimizer = FieldOptimizer::new(&field);
-        let grads = FieldGrads::new(&field);
-        Ok(Self {
-            field,
-            kernel,
-            optimizer,
-            grads,
-            cam: *cam,
-            trunc_m: cfg.render.trunc_m,
-            batch: RayBatch::default(),
-            pose_grads: Vec::new(),
-            rng: Rng::new(cfg.seed).fork(0x5A3F),
-            passes: 0,
-            optimizer_s: 0.0,
-        })
+        KernelModel::with_field(field, cfg.render, cam, cfg.seed)
     }
 
     /// [`NeuralModel::new`], boxed for the pipeline's model factory.
     pub fn boxed(cfg: &SlamConfig, scene_box: &Aabb, cam: &PinholeCamera) -> Result<Box<dyn SceneModel>, SlamError> {
         Ok(Box::new(Self::new(cfg, scene_box, cam)?))
     }
+}
+
+impl<F: FieldBackend> KernelModel<F> {
+    /// Wraps `field` with a kernel for `render` and camera `cam`; `seed` drives the ray samples.
+    pub fn with_field(field: F, render: RenderConfig, cam: &PinholeCamera, seed: u64) -> Result<Self, SlamError> {
+        let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
+        let optimizer = field.new_optimizer();
+        let grads = field.new_grads();
+        Ok(Self {
+            field,
+            kernel,
+            optimizer,
+            grads,
+            cam: *cam,
+            trunc_m: render.trunc_m,
+            batch: RayBatch::default(),
+            pose_grads: Vec::new(),
+            rng: Rng::new(seed).fork(0x5A3F),
+            passes: 0,
+            optimizer_s: 0.0,
+        })
+    }
 
     /// The field.
-    pub fn field(&self) -> &Field {
+    pub fn field(&self) -> &F {
         &self.field
     }
 
@@ -70,7 +172,7 @@ impl NeuralModel {
     }
 }
 
-impl SceneModel for NeuralModel {
+impl<F: FieldBackend> SceneModel for KernelModel<F> {
     fn forward_backward(
         &mut self,
         rays: &RayBatchBuf,
@@ -98,7 +200,7 @@ impl SceneModel for NeuralModel {
             Ok(r) => r,
             // A non-finite loss is reported to the caller as such (it skips the step), not as an error.
             Err(RenderError::NonFiniteLoss { .. }) => {
-                self.grads.clear();
+                F::clear_grads(&mut self.grads);
                 return Ok(PassLoss { total: f64::NAN, ..PassLoss::default() });
             }
             Err(e) => return Err(SlamError::model(stage, e)),
@@ -121,8 +223,8 @@ impl SceneModel for NeuralModel {
 
     fn step_field(&mut self) -> Result<(), SlamError> {
         let t = Instant::now();
-        self.optimizer.step(&mut self.field, &self.grads).map_err(|e| SlamError::model("field optimiser", e))?;
-        self.grads.clear();
+        self.field.step(&mut self.optimizer, &self.grads)?;
+        F::clear_grads(&mut self.grads);
         self.optimizer_s += t.elapsed().as_secs_f64();
         Ok(())
     }
@@ -136,18 +238,18 @@ impl SceneModel for NeuralModel {
     }
 
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
-        s3slam_field::save_checkpoint(path, &self.field, Some(&self.optimizer)).map_err(|e| SlamError::model("checkpoint", e))
+        self.field.save(&self.optimizer, path)
     }
 
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
-        self.field.query_sdf_batch(points_world, out).map_err(|e| SlamError::model("SDF query", e))?;
+        self.field.sdf_batch(points_world, out)?;
         let tr = self.trunc_m as f32;
         out.iter_mut().for_each(|s| *s *= tr);
         Ok(())
     }
 
     fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
-        self.field.query_rgb_batch(points_world, out).map_err(|e| SlamError::model("colour query", e))
+        self.field.rgb_batch(points_world, out)
     }
 
     fn phase_times_s(&self) -> Vec<(&'static str, f64)> {

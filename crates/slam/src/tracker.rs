@@ -152,10 +152,9 @@ impl FailureDetector {
         self.running_mean
     }
 
-    /// Judges one tracked frame; flagged losses do not enter the running mean, so one failure does
-    /// not raise the bar for the next.
+    /// Judges one tracked frame. Every finite loss enters the running mean, flagged or not, so a
+    /// lasting change of loss level (a harder part of the scene) is flagged once, not forever.
     pub fn check(&mut self, best_loss: f64, prev: &Se3, pose: &Se3, flags: &mut Vec<FrameFlag>) {
-        let before = flags.len();
         let step = prev.inverse() * *pose;
         let (step_m, step_rad) = (step.translation.norm(), step.rotation.angle());
         if step_m > self.max_step_m || step_rad > self.max_step_rad {
@@ -168,7 +167,7 @@ impl FailureDetector {
                 flags.push(FrameFlag::LossJump { loss: best_loss, running_mean: mean });
             }
         }
-        if flags.len() == before {
+        if best_loss.is_finite() {
             self.frames_seen += 1;
             self.running_mean = Some(match self.running_mean {
                 None => best_loss,
@@ -294,7 +293,7 @@ mod tests {
         let mean = d.running_mean().unwrap();
         d.check(5.1 * mean, &id, &id, &mut flags);
         assert!(matches!(flags[..], [FrameFlag::LossJump { .. }]), "{flags:?}");
-        assert_eq!(d.running_mean().unwrap(), mean, "flagged loss is not averaged in");
+        assert!((d.running_mean().unwrap() - (0.9 * mean + 0.1 * 5.1 * mean)).abs() < 1e-12);
         flags.clear();
         let moved = Se3::new(So3::identity(), Vec3::new(0.6, 0.0, 0.0));
         d.check(1.0, &id, &moved, &mut flags);

@@ -6,3 +6,4 @@
 mod box_room;
 mod configs;
 mod pipeline;
+mod tracking;
