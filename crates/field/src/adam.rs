@@ -53,6 +53,10 @@ pub(crate) struct TableState {
     /// Per-entry step counts (lazy mode); the dense mode uses `global_step`.
     pub(crate) steps: Vec<u32>,
     pub(crate) global_step: u32,
+    /// Bias corrections by step count (index t), for the betas in `bc_betas`; extended as steps grow
+    /// and no longer once both corrections round to 1 (every later t reads as (1, 1)).
+    bc_table: Vec<(f32, f32)>,
+    bc_betas: (f32, f32),
 }
 
 impl TableState {
@@ -63,6 +67,27 @@ impl TableState {
             v: huge_vec(n, 0.0),
             steps: huge_vec(enc.layout.total_entries, 0),
             global_step: 0,
+            bc_table: Vec::new(),
+            bc_betas: (f32::NAN, f32::NAN),
+        }
+    }
+
+    /// Makes `bc_table` cover steps up to `global_step` (or up to saturation) for the betas of `h`:
+    /// per-entry `powi` calls were the lazy step's largest cost.
+    fn extend_corrections(&mut self, h: Hyper) {
+        if self.bc_betas != (h.beta1, h.beta2) {
+            self.bc_table.clear();
+            self.bc_betas = (h.beta1, h.beta2);
+        }
+        if self.bc_table.is_empty() {
+            self.bc_table.push((f32::NAN, f32::NAN)); // t = 0 is never used
+        }
+        while self.bc_table.len() <= self.global_step as usize {
+            if self.bc_table.last() == Some(&(1.0, 1.0)) {
+                break;
+            }
+            let t = self.bc_table.len() as u32;
+            self.bc_table.push(h.corrections(t));
         }
     }
 
@@ -74,6 +99,8 @@ impl TableState {
         let group = Self::GROUP_ENTRIES;
         let words = group / (64 * BLOCK_ENTRIES);
         self.global_step += 1;
+        self.extend_corrections(h);
+        let bc_table = &self.bc_table;
         table
             .par_chunks_mut(group * f_n)
             .zip(self.m.par_chunks_mut(group * f_n))
@@ -89,7 +116,8 @@ impl TableState {
                             continue;
                         }
                         steps[e] += 1;
-                        let (bc1, bc2) = h.corrections(steps[e]);
+                        let (bc1, bc2) =
+                            bc_table.get(steps[e] as usize).copied().unwrap_or((1.0, 1.0));
                         for i in r {
                             h.update(&mut p[i], &mut m[i], &mut v[i], g[i], bc1, bc2);
                         }
@@ -225,5 +253,44 @@ impl FieldOptimizer {
         self.colour
             .step(&mut field.colour_mlp.params, &grads.col_mlp, dec);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The cached bias corrections equal the direct ones, saturate at exactly (1, 1), and follow a
+    /// change of betas.
+    #[test]
+    fn correction_table_matches_direct_formula() {
+        let cfg = crate::FieldConfig::default();
+        let h = Hyper {
+            lr: 1e-2,
+            beta1: cfg.beta1,
+            beta2: cfg.beta2,
+            eps: 1e-15,
+        };
+        let mut st = TableState {
+            m: Vec::new(),
+            v: Vec::new(),
+            steps: Vec::new(),
+            global_step: 100_000,
+            bc_table: Vec::new(),
+            bc_betas: (f32::NAN, f32::NAN),
+        };
+        st.extend_corrections(h);
+        assert!(st.bc_table.len() < 100_000, "saturates early");
+        assert_eq!(st.bc_table.last(), Some(&(1.0, 1.0)));
+        for t in 1..100_000u32 {
+            let cached = st.bc_table.get(t as usize).copied().unwrap_or((1.0, 1.0));
+            // black_box: a constant-folded powi may round differently from the runtime one.
+            assert_eq!(cached, h.corrections(std::hint::black_box(t)), "t = {t}");
+        }
+        let h2 = Hyper { beta2: 0.999, ..h };
+        st.global_step = 10;
+        st.extend_corrections(h2);
+        assert_eq!(st.bc_table.len(), 11);
+        assert_eq!(st.bc_table[10], h2.corrections(std::hint::black_box(10)));
     }
 }
