@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Everything a run needs to know, grouped by pipeline stage.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SlamConfig {
     /// Seed of the one RNG passed down through the pipeline (DESIGN §3).
@@ -31,22 +31,6 @@ pub struct SlamConfig {
     pub mesh: MeshConfig,
     /// Which frames to process and in which mode.
     pub run: RunConfig,
-}
-
-impl Default for SlamConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            scene: SceneConfig::default(),
-            field: FieldConfig::default(),
-            render: RenderConfig::default(),
-            tracking: TrackingConfig::default(),
-            mapping: MappingConfig::default(),
-            keyframes: KeyframeConfig::default(),
-            mesh: MeshConfig::default(),
-            run: RunConfig::default(),
-        }
-    }
 }
 
 /// The axis-aligned box the tri-plane covers (DESIGN §4.1).
@@ -313,10 +297,10 @@ impl SlamConfig {
             if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be positive and finite")) }
         };
         positive("scene.min_side_m", self.scene.min_side_m)?;
-        if let SceneBounds::Fixed { min, max } = &self.scene.bounds {
-            if !(0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i]) {
-                return Err(bad("scene.bounds", format!("{min:?}..{max:?}"), "needs finite min < max on every axis"));
-            }
+        if let SceneBounds::Fixed { min, max } = &self.scene.bounds
+            && !(0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i])
+        {
+            return Err(bad("scene.bounds", format!("{min:?}..{max:?}"), "needs finite min < max on every axis"));
         }
         self.field.validate().map_err(|e| SlamError::Config { source_name: "[field]".into(), msg: e.to_string() })?;
         self.render.validate().map_err(|e| SlamError::Config { source_name: "[render]".into(), msg: e.to_string() })?;

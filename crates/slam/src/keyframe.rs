@@ -33,10 +33,10 @@ pub fn reprojection_overlap(
             valid += 1;
             let p_cur = cam.backproject(col as f64, row as f64, d as f64);
             let p_ref = ref_from_cur.transform_point(&p_cur);
-            if let Some((u, v)) = cam.project(&p_ref) {
-                if cam.contains(u, v) {
-                    inside += 1;
-                }
+            if let Some((u, v)) = cam.project(&p_ref)
+                && cam.contains(u, v)
+            {
+                inside += 1;
             }
         }
     }

@@ -416,10 +416,10 @@ impl Pipeline<'_> {
             .map_err(|e| SlamError::model("mesh observed mask", e))?;
         let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
         let keep = |r: Result<(), SlamError>| {
-            if let Err(e) = r {
-                if let Ok(mut slot) = first_error.lock() {
-                    slot.get_or_insert(e);
-                }
+            if let Err(e) = r
+                && let Ok(mut slot) = first_error.lock()
+            {
+                let _ = slot.get_or_insert(e);
             }
         };
         let model = self.model.as_ref();

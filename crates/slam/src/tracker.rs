@@ -162,10 +162,11 @@ impl FailureDetector {
         }
         if !best_loss.is_finite() {
             flags.push(FrameFlag::NonFiniteLoss);
-        } else if let Some(mean) = self.running_mean {
-            if self.frames_seen >= LOSS_WARMUP_FRAMES && best_loss > self.factor * mean {
-                flags.push(FrameFlag::LossJump { loss: best_loss, running_mean: mean });
-            }
+        } else if let Some(mean) = self.running_mean
+            && self.frames_seen >= LOSS_WARMUP_FRAMES
+            && best_loss > self.factor * mean
+        {
+            flags.push(FrameFlag::LossJump { loss: best_loss, running_mean: mean });
         }
         if best_loss.is_finite() {
             self.frames_seen += 1;

@@ -3,6 +3,8 @@
 //! input"). They check the run folder's completeness and the defined behaviour on faults, not
 //! accuracy at paper settings (that is what the acceptance runs measure).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod box_room;
 mod configs;
 mod pipeline;
