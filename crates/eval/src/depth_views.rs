@@ -48,7 +48,8 @@ pub struct DepthViewOptions {
     pub box_raise_m: f64,
     /// The world up axis. Default +z (Replica, ScanNet).
     pub world_up: [f64; 3],
-    /// Draws allowed per view before giving up on finding views that avoid unseen regions.
+    /// Draws allowed per view (on average) before giving up on finding views that avoid unseen
+    /// regions; NICE-SLAM draws without limit. Default 10 000 (a rejected draw is cheap).
     pub max_draws_per_view: usize,
 }
 
@@ -62,7 +63,7 @@ impl Default for DepthViewOptions {
             box_scale: [0.3, 0.7, 0.7],
             box_raise_m: 0.4,
             world_up: [0.0, 0.0, 1.0],
-            max_draws_per_view: 200,
+            max_draws_per_view: 10_000,
         }
     }
 }

@@ -5,6 +5,7 @@
 use crate::associate::{associate, DEFAULT_MAX_DIFF_S};
 use crate::{compute_ate, compute_rpe, AteReport, EvalError, RpeDelta, RpeReport};
 use s3slam_io::trajectory::{read_trajectory, MissingPoses, TrajectoryReadOptions};
+use s3slam_io::ReaderOptions;
 use s3slam_math::{Se3, Trajectory};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -21,13 +22,14 @@ pub struct TrajectoryEvalOptions {
     /// Align with scale (Umeyama similarity) instead of rigidly; for monocular estimates only.
     pub with_scale: bool,
     /// Frame rate for matrix-line files (Replica `traj.txt`), which carry no clock: line k gets
-    /// the timestamp k / fps, or k when `None`. Give it when the other file is timed in seconds.
+    /// the timestamp k / fps, or k when `None`. Default: the dataset readers' frame rate (30), so
+    /// the `trajectory.txt` of a run on a Replica folder associates with the folder's `traj.txt`.
     pub matrix_fps: Option<f64>,
 }
 
 impl Default for TrajectoryEvalOptions {
     fn default() -> Self {
-        Self { max_diff_s: DEFAULT_MAX_DIFF_S, offset_s: 0.0, rpe_delta: RpeDelta::Frames(1), with_scale: false, matrix_fps: None }
+        Self { max_diff_s: DEFAULT_MAX_DIFF_S, offset_s: 0.0, rpe_delta: RpeDelta::Frames(1), with_scale: false, matrix_fps: Some(ReaderOptions::default().fps) }
     }
 }
 
@@ -246,6 +248,32 @@ mod tests {
         // Too far apart in time: a clear error, not a zero.
         let opts = TrajectoryEvalOptions { offset_s: 100.0, ..Default::default() };
         assert!(matches!(eval_ate_files(&g, &e, &opts), Err(EvalError::TooFewMatches { matched: 0, .. })));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn replica_matrix_file_against_a_run_trajectory() {
+        // traj.txt-style ground truth (16 floats, no clock) and a TUM estimate timed n / 30 s, as
+        // a run on a Replica folder writes it: every pose associates with the default options.
+        let gt = gt_traj();
+        let dir = std::env::temp_dir().join(format!("s3slam-eval-replica-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut text = String::new();
+        for p in &gt.poses {
+            let m = p.world_from_cam.to_matrix4();
+            let row: Vec<String> = (0..16).map(|k| m[(k / 4, k % 4)].to_string()).collect();
+            text += &(row.join(" ") + "\n");
+        }
+        let (g, e) = (dir.join("traj.txt"), dir.join("trajectory.txt"));
+        std::fs::write(&g, text).unwrap();
+        let est = Trajectory::new(gt.poses.iter().enumerate().map(|(k, p)| s3slam_math::StampedPose { timestamp: k as f64 / 30.0, ..*p }).collect());
+        write_tum(&e, &est).unwrap();
+        let r = eval_ate_files(&g, &e, &TrajectoryEvalOptions::default()).unwrap();
+        assert_eq!(r.n_matched, 50);
+        assert!(r.ate.rmse_m < 1e-9 && r.rpe.trans_m.max < 1e-9);
+        // Index timestamps for the matrix file associate only where k/30 is near an integer.
+        let raw = TrajectoryEvalOptions { matrix_fps: None, ..Default::default() };
+        assert!(eval_ate_files(&g, &e, &raw).map_or(true, |r| r.n_matched < 5));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
