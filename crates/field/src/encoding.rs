@@ -292,6 +292,196 @@ impl TriPlaneEncoding {
     }
 }
 
+/// Table backward of one tile for two encodings with the same layout (geometry and colour: same
+/// points, hence same cells, corners and weights; only the tables differ). With AVX-512 and F = 2 the
+/// fused kernel computes cells once for both; otherwise each encoding runs
+/// [`TriPlaneEncoding::backward_tile_table`] (the reference of the fused kernel).
+pub(crate) fn backward_tile_tables_pair(
+    isa: Isa,
+    encs: [&TriPlaneEncoding; 2],
+    pts: &[f32],
+    active: &[bool],
+    d_feats: [&[f32]; 2],
+    grads: [&mut TableGrads; 2],
+) {
+    let [ga, gb] = grads;
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
+        let d = encs[0].dim();
+        // Soundness guards of the unchecked SIMD loads (internal invariants, not user input).
+        assert!(pts.len() >= 3 * TILE && active.len() >= TILE);
+        assert!(d_feats.iter().all(|df| df.len() >= d * TILE));
+        assert!(ga.g.len() == encs[0].table.len() && gb.g.len() == encs[1].table.len());
+        let mut act = 0u64;
+        for (s, &a) in active[..TILE].iter().enumerate() {
+            act |= (a as u64) << s;
+        }
+        // SAFETY: AVX-512F detected at runtime; buffer sizes checked above; corner entries are in
+        // range by construction (clamped cells) and the gradient stores are bounds-checked.
+        unsafe { scatter_pair_avx512_f2(&encs[0].layout, pts, act, d_feats, [ga, gb]) };
+        return;
+    }
+    encs[0].backward_tile_table(isa, pts, active, d_feats[0], ga);
+    encs[1].backward_tile_table(isa, pts, active, d_feats[1], gb);
+}
+
+/// Runs of equal cells of one level-plane of a tile, compacted: corner entries and, per encoding,
+/// the run's summed weighted gradients (index `enc·8 + corner·2 + feature`).
+struct RunBatch {
+    n: usize,
+    e: [[u32; TILE]; 4],
+    sum: [[f32; TILE]; 16],
+}
+
+impl Default for RunBatch {
+    fn default() -> Self {
+        Self {
+            n: 0,
+            e: [[0; TILE]; 4],
+            sum: [[0.0; TILE]; 16],
+        }
+    }
+}
+
+/// Fused AVX-512 table backward (F = 2) of two encodings for one tile. Per level-plane and 16 samples:
+/// cells and corner weights once; a head flag where the cell changes (or a lane is inactive); a
+/// segmented inclusive scan (4 shift-and-masked-add steps) of the 16 weighted-gradient vectors sums
+/// each run into its last lane; compress-stores keep one record per run. Then one read-modify-write
+/// per run and corner, branch-free apart from the loop. Level-plane lp+1 is summarised (and its
+/// lines prefetched) before lp is written back, as in the portable path.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn scatter_pair_avx512_f2(
+    layout: &EncodingLayout,
+    pts: &[f32],
+    act: u64,
+    d_feats: [&[f32]; 2],
+    grads: [&mut TableGrads; 2],
+) {
+    let n_lp = layout.levels.len() * 3;
+    let mut bufs = [RunBatch::default(), RunBatch::default()];
+    let [ga, gb] = grads;
+    unsafe {
+        runs_avx512_f2(layout, 0, pts, act, d_feats, &mut bufs[0], [&ga.g, &gb.g]);
+    }
+    for lp in 0..n_lp {
+        let (b0, b1) = bufs.split_at_mut(1);
+        let (cur, next) = if lp % 2 == 0 {
+            (&b0[0], &mut b1[0])
+        } else {
+            (&b1[0], &mut b0[0])
+        };
+        if lp + 1 < n_lp {
+            unsafe { runs_avx512_f2(layout, lp + 1, pts, act, d_feats, next, [&ga.g, &gb.g]) };
+        }
+        for r in 0..cur.n {
+            for c in 0..4 {
+                let e = cur.e[c][r] as usize;
+                ga.g[2 * e] += cur.sum[2 * c][r];
+                ga.g[2 * e + 1] += cur.sum[2 * c + 1][r];
+                gb.g[2 * e] += cur.sum[8 + 2 * c][r];
+                gb.g[2 * e + 1] += cur.sum[8 + 2 * c + 1][r];
+                let b = e / BLOCK_ENTRIES;
+                ga.marks[b >> 6] |= 1u64 << (b & 63);
+                gb.marks[b >> 6] |= 1u64 << (b & 63);
+            }
+        }
+    }
+}
+
+/// Run records of level-plane `lp` (see [`scatter_pair_avx512_f2`]), with prefetches of their
+/// gradient lines in both accumulators.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn runs_avx512_f2(
+    layout: &EncodingLayout,
+    lp: usize,
+    pts: &[f32],
+    act: u64,
+    d_feats: [&[f32]; 2],
+    out: &mut RunBatch,
+    grads: [&[f32]; 2],
+) {
+    use std::arch::x86_64::*;
+    let (l, p) = (lp / 3, lp % 3);
+    let lv = &layout.levels[l];
+    let (a, b) = PLANE_AXES[p];
+    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let scale = _mm512_set1_ps((lv.resolution - 1) as f32);
+    let one = _mm512_set1_ps(1.0);
+    // Lane i takes lane i − 1 (lane 0 is always a head, so its own value is never used).
+    let prev_idx = _mm512_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14);
+    let shift_idx = [1, 2, 4, 8].map(|d: i32| {
+        let mut ix = [0i32; 16];
+        for (i, v) in ix.iter_mut().enumerate() {
+            *v = (i as i32 - d).max(0);
+        }
+        // SAFETY: 16 i32 read from a 16-element array.
+        unsafe { _mm512_loadu_si512(ix.as_ptr() as *const __m512i) }
+    });
+    let pp = pts.as_ptr();
+    let mut n = 0usize;
+    for v0 in (0..TILE).step_by(16) {
+        unsafe {
+            let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + v0)), scale);
+            let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
+            let (e, fu, fv, iu, iv) = corners16(layout, lv, plane_off, u, v);
+            let (gu, gv) = (_mm512_sub_ps(one, fu), _mm512_sub_ps(one, fv));
+            let w = [
+                _mm512_mul_ps(gu, gv),
+                _mm512_mul_ps(fu, gv),
+                _mm512_mul_ps(gu, fv),
+                _mm512_mul_ps(fu, fv),
+            ];
+            let act16 = ((act >> v0) & 0xFFFF) as u32;
+            let changed = _mm512_cmpneq_epi32_mask(iu, _mm512_permutexvar_epi32(prev_idx, iu))
+                | _mm512_cmpneq_epi32_mask(iv, _mm512_permutexvar_epi32(prev_idx, iv));
+            // Heads: lane 0, a cell change, an inactive lane or the lane after one.
+            let heads = (changed as u32 | 1 | !act16 | (!act16 << 1)) & 0xFFFF;
+            let ends = ((heads >> 1) | 0x8000) & act16;
+            if ends == 0 {
+                continue;
+            }
+            let mut vals = [_mm512_setzero_ps(); 16];
+            for (k, df) in d_feats.iter().enumerate() {
+                for f in 0..2 {
+                    let g = _mm512_loadu_ps(df.as_ptr().add((2 * lp + f) * TILE + v0));
+                    for c in 0..4 {
+                        vals[8 * k + 2 * c + f] = _mm512_mul_ps(w[c], g);
+                    }
+                }
+            }
+            let mut flags = heads;
+            for (step, &d) in [1u32, 2, 4, 8].iter().enumerate() {
+                let add = (!flags & (0xFFFF << d) & 0xFFFF) as __mmask16;
+                for x in vals.iter_mut() {
+                    let sh = _mm512_permutexvar_ps(shift_idx[step], *x);
+                    *x = _mm512_mask_add_ps(*x, add, *x, sh);
+                }
+                flags |= (flags << d) & 0xFFFF;
+            }
+            let m = ends as __mmask16;
+            for c in 0..4 {
+                _mm512_mask_compressstoreu_epi32(out.e[c].as_mut_ptr().add(n) as *mut _, m, e[c]);
+            }
+            for (k, x) in vals.iter().enumerate() {
+                _mm512_mask_compressstoreu_ps(out.sum[k].as_mut_ptr().add(n) as *mut _, m, *x);
+            }
+            n += ends.count_ones() as usize;
+        }
+    }
+    out.n = n;
+    for g in grads {
+        let gp = g.as_ptr();
+        for r in 0..n {
+            for c in 0..4 {
+                // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
+                _mm_prefetch::<_MM_HINT_T0>(gp.wrapping_add(out.e[c][r] as usize * 2) as *const i8);
+            }
+        }
+    }
+}
+
 /// Scalar stage of the table backward for one level-plane: combine runs of samples in the same cell,
 /// then one read-modify-write per corner and run.
 #[inline(always)]
@@ -631,6 +821,82 @@ mod tests {
             let mut f2 = vec![f32::NAN; d * TILE];
             enc.encode_tile(isa, &pts, &mut f2, None);
             assert_eq!(f, f2);
+        }
+    }
+
+    /// The fused two-encoding table backward (every ISA) equals each encoding's portable backward:
+    /// random points, ray-like runs of samples in the same cell, inactive lanes between and inside
+    /// runs, dense and hashed levels. Gradients agree to rounding, the touched blocks exactly.
+    #[test]
+    fn fused_pair_table_backward_matches_portable() {
+        let cfg = FieldConfig {
+            levels: 8,
+            log2_table_size: 12,
+            base_resolution: 5,
+            finest_cell_m: 0.01,
+            ..FieldConfig::default()
+        };
+        let ea = TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(1)).unwrap();
+        let eb = TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(7)).unwrap();
+        let d = ea.dim();
+        let mut rng = Rng::new(3);
+        for case in 0..3 {
+            let mut pts = vec![0.0f32; 3 * TILE];
+            let o = [0, 1, 2].map(|_| rng.uniform_f32(0.2, 0.8));
+            let dir = [0, 1, 2].map(|_| rng.uniform_f32(-1.0, 1.0));
+            for s in 0..TILE {
+                for a in 0..3 {
+                    pts[a * TILE + s] = if case == 0 {
+                        rng.next_f32()
+                    } else {
+                        // Steps of 2 mm along a ray: long runs at coarse levels, short at fine ones.
+                        (o[a] + dir[a] * 0.002 * s as f32).clamp(0.0, 1.0)
+                    };
+                }
+            }
+            let active: Vec<bool> = (0..TILE)
+                .map(|s| case != 2 || !(s % 7 == 3 || (20..23).contains(&s) || s == 63))
+                .collect();
+            for s in 0..TILE {
+                if !active[s] {
+                    for a in 0..3 {
+                        pts[a * TILE + s] = 0.0;
+                    }
+                }
+            }
+            let df: [Vec<f32>; 2] = [0, 1].map(|_| {
+                (0..d * TILE)
+                    .map(|k| if active[k % TILE] { rng.uniform_f32(-1.0, 1.0) } else { 0.0 })
+                    .collect()
+            });
+            let entries = ea.layout.total_entries;
+            let mut want = [TableGrads::new(entries, 2), TableGrads::new(entries, 2)];
+            ea.backward_tile_table(Isa::Scalar, &pts, &active, &df[0], &mut want[0]);
+            eb.backward_tile_table(Isa::Scalar, &pts, &active, &df[1], &mut want[1]);
+            for isa in Isa::available() {
+                let mut got = [TableGrads::new(entries, 2), TableGrads::new(entries, 2)];
+                let [g0, g1] = &mut got;
+                // Twice: accumulation adds onto existing gradients.
+                for _ in 0..2 {
+                    backward_tile_tables_pair(
+                        isa,
+                        [&ea, &eb],
+                        &pts,
+                        &active,
+                        [&df[0], &df[1]],
+                        [&mut *g0, &mut *g1],
+                    );
+                }
+                for k in 0..2 {
+                    assert_eq!(got[k].marks, want[k].marks, "{isa:?} case {case} marks");
+                    for (i, (a, w)) in got[k].g.iter().zip(&want[k].g).enumerate() {
+                        assert!(
+                            (a - 2.0 * w).abs() <= 1e-5 * (1.0 + w.abs()),
+                            "{isa:?} case {case} enc {k} entry value {i}: {a} vs 2 x {w}"
+                        );
+                    }
+                }
+            }
         }
     }
 }

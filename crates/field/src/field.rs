@@ -11,7 +11,7 @@ use s3slam_math::{Aabb, Rng};
 
 use crate::FieldError;
 use crate::config::{FieldConfig, HIDDEN, PLANE_AXES};
-use crate::encoding::TriPlaneEncoding;
+use crate::encoding::{TriPlaneEncoding, backward_tile_tables_pair};
 use crate::grads::FieldGrads;
 use crate::mlp::{Mlp, OutputActivation};
 use crate::simd::{Isa, TILE};
@@ -682,7 +682,7 @@ impl Field {
         ] {
             grow(v, dh_len);
         }
-        grow(&mut sc.d_feat, ds);
+        grow(&mut sc.d_feat, 2 * ds);
         grow(&mut sc.d_norm, 3 * TILE);
         for t in 0..sc.n_tiles {
             let active = &sc.active[t * TILE..(t + 1) * TILE];
@@ -731,7 +731,7 @@ impl Field {
             for (pi, (enc, mlp, wt, n_o, dfeat, h1, h2, out, d_out, d_h1, d_h2)) in
                 parts.into_iter().enumerate()
             {
-                let d_feat = &mut sc.d_feat[..ds];
+                let d_feat = &mut sc.d_feat[pi * ds..(pi + 1) * ds];
                 mlp.backward_tile(
                     isa,
                     wt,
@@ -743,11 +743,7 @@ impl Field {
                     &mut d_h1[th * hs..(th + 1) * hs],
                     Some(d_feat),
                 );
-                let d_feat = &sc.d_feat[..ds];
-                if let Some(g) = param_grads.as_deref_mut() {
-                    let tg = if pi == 0 { &mut g.geo } else { &mut g.col };
-                    enc.backward_tile_table(isa, pts, active, d_feat, tg);
-                }
+                let d_feat = &sc.d_feat[pi * ds..(pi + 1) * ds];
                 if want_points {
                     let dfeat = &dfeat[2 * t * ds..2 * (t + 1) * ds];
                     accumulate_point_grad(
@@ -758,6 +754,17 @@ impl Field {
                         d_norm,
                     );
                 }
+            }
+            if let Some(g) = param_grads.as_deref_mut() {
+                let (dg, dc) = sc.d_feat[..2 * ds].split_at(ds);
+                backward_tile_tables_pair(
+                    isa,
+                    [&self.geometry, &self.colour],
+                    pts,
+                    active,
+                    [dg, dc],
+                    [&mut g.geo, &mut g.col],
+                );
             }
             if let Some(dp) = d_points.as_deref_mut() {
                 for s in 0..TILE.min(n - t * TILE) {
