@@ -147,11 +147,52 @@ impl TriPlaneEncoding {
         if isa == Isa::Avx512 && self.layout.features == 2 {
             // SAFETY: AVX-512F was detected at runtime (Isa); buffer sizes checked above; every
             // gathered index is clamped into the table inside the kernel.
-            unsafe { encode_tile_avx512_f2(&self.layout, &self.table, pts, feat, dfeat) };
+            unsafe {
+                encode_tiles_avx512_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d]))
+            };
             return;
         }
         let _ = isa;
         self.encode_tile_portable(pts, feat, dfeat);
+    }
+
+    /// Encodes one tile with two encodings of the same layout (geometry and colour): with AVX-512 and
+    /// F = 2 the corners and weights are computed once and both tables gathered; otherwise
+    /// [`TriPlaneEncoding::encode_tile`] per encoding. Arguments as there, one per encoding.
+    pub(crate) fn encode_tile_pair(
+        isa: Isa,
+        encs: [&TriPlaneEncoding; 2],
+        pts: &[f32],
+        feats: [&mut [f32]; 2],
+        dfeats: Option<[&mut [f32]; 2]>,
+    ) {
+        let d = encs[0].dim();
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
+            // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
+            assert!(pts.len() >= 3 * TILE && feats.iter().all(|f| f.len() >= d * TILE));
+            assert!(dfeats.as_ref().is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE)));
+            // SAFETY: AVX-512F detected at runtime; sizes checked above; gathered indices are
+            // clamped into the (equal-sized) tables inside the kernel.
+            unsafe {
+                encode_tiles_avx512_f2::<2>(
+                    &encs[0].layout,
+                    [&encs[0].table, &encs[1].table],
+                    pts,
+                    feats,
+                    dfeats,
+                )
+            };
+            return;
+        }
+        let _ = d;
+        let [fa, fb] = feats;
+        let (da, db) = match dfeats {
+            Some([a, b]) => (Some(a), Some(b)),
+            None => (None, None),
+        };
+        encs[0].encode_tile(isa, pts, fa, da);
+        encs[1].encode_tile(isa, pts, fb, db);
     }
 
     /// Portable tile encoding (any F); the reference of the SIMD kernel.
@@ -673,21 +714,22 @@ fn corner_entries(
 /// interpolation in the interleaved (f0, f1) layout, one deinterleave per output pair.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn encode_tile_avx512_f2(
+unsafe fn encode_tiles_avx512_f2<const N: usize>(
     layout: &EncodingLayout,
-    table: &[f32],
+    tables: [&[f32]; N],
     pts: &[f32],
-    feat: &mut [f32],
-    mut dfeat: Option<&mut [f32]>,
+    feats: [&mut [f32]; N],
+    dfeats: Option<[&mut [f32]; N]>,
 ) {
     use std::arch::x86_64::*;
-    let base = table.as_ptr() as *const i64;
+    let bases = tables.map(|t| t.as_ptr() as *const i64);
+    let fps = feats.map(|f| f.as_mut_ptr());
+    let dps = dfeats.map(|d| d.map(|x| x.as_mut_ptr()));
     let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
     let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     let dup_lo = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
     let dup_hi = _mm512_setr_epi32(8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13, 14, 14, 15, 15);
     let pp = pts.as_ptr();
-    let fp = feat.as_mut_ptr();
     for (l, lv) in layout.levels.iter().enumerate() {
         let scale_f = (lv.resolution - 1) as f32;
         let scale = _mm512_set1_ps(scale_f);
@@ -700,6 +742,18 @@ unsafe fn encode_tile_avx512_f2(
                     let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
                     let ([e00, e10, e01, e11], fu, fv, _, _) =
                         corners16(layout, lv, plane_off, u, v);
+                    let wus = [
+                        _mm512_permutexvar_ps(dup_lo, fu),
+                        _mm512_permutexvar_ps(dup_hi, fu),
+                    ];
+                    let wvs = [
+                        _mm512_permutexvar_ps(dup_lo, fv),
+                        _mm512_permutexvar_ps(dup_hi, fv),
+                    ];
+                    // Same corners and weights for every table: only the gathers differ.
+                    for t in 0..N {
+                    let base = bases[t];
+                    let fp = fps[t];
                     let gather = |e: __m512i| -> (__m512, __m512) {
                         let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
                         let hi =
@@ -708,22 +762,8 @@ unsafe fn encode_tile_avx512_f2(
                     };
                     let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
                     let halves = [
-                        (
-                            c00.0,
-                            c10.0,
-                            c01.0,
-                            c11.0,
-                            _mm512_permutexvar_ps(dup_lo, fu),
-                            _mm512_permutexvar_ps(dup_lo, fv),
-                        ),
-                        (
-                            c00.1,
-                            c10.1,
-                            c01.1,
-                            c11.1,
-                            _mm512_permutexvar_ps(dup_hi, fu),
-                            _mm512_permutexvar_ps(dup_hi, fv),
-                        ),
+                        (c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]),
+                        (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1]),
                     ];
                     let mut f = [_mm512_setzero_ps(); 2];
                     let mut du = [_mm512_setzero_ps(); 2];
@@ -749,8 +789,8 @@ unsafe fn encode_tile_avx512_f2(
                         fp.add((k0 + 1) * TILE + v0),
                         _mm512_permutex2var_ps(f[0], odd, f[1]),
                     );
-                    if let Some(df) = dfeat.as_deref_mut() {
-                        let dp = df.as_mut_ptr();
+                    if let Some(dps) = dps {
+                        let dp = dps[t];
                         _mm512_storeu_ps(
                             dp.add(2 * k0 * TILE + v0),
                             _mm512_permutex2var_ps(du[0], even, du[1]),
@@ -767,6 +807,7 @@ unsafe fn encode_tile_avx512_f2(
                             dp.add((2 * k0 + 3) * TILE + v0),
                             _mm512_permutex2var_ps(dv[0], odd, dv[1]),
                         );
+                    }
                     }
                 }
             }
@@ -821,6 +862,39 @@ mod tests {
             let mut f2 = vec![f32::NAN; d * TILE];
             enc.encode_tile(isa, &pts, &mut f2, None);
             assert_eq!(f, f2);
+        }
+        // The two-encoding kernel: each output equals that encoding's own tile encoding.
+        let enc_b = TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(5)).unwrap();
+        let mut fb_ref = vec![0.0; d * TILE];
+        let mut dfb_ref = vec![0.0; 2 * d * TILE];
+        enc_b.encode_tile_portable(&pts, &mut fb_ref, Some(&mut dfb_ref));
+        for isa in Isa::available() {
+            for with_df in [false, true] {
+                let mut f = [vec![f32::NAN; d * TILE], vec![f32::NAN; d * TILE]];
+                let mut df = [vec![0.0; 2 * d * TILE], vec![0.0; 2 * d * TILE]];
+                let [fa, fb] = &mut f;
+                let [da, db] = &mut df;
+                TriPlaneEncoding::encode_tile_pair(
+                    isa,
+                    [&enc, &enc_b],
+                    &pts,
+                    [&mut fa[..], &mut fb[..]],
+                    with_df.then_some([&mut da[..], &mut db[..]]),
+                );
+                for (k, (fr, dr)) in [(&f_ref, &df_ref), (&fb_ref, &dfb_ref)].into_iter().enumerate() {
+                    for (i, (a, r)) in f[k].iter().zip(fr).enumerate() {
+                        assert!((a - r).abs() <= 1e-6, "{isa:?} pair {k} feat {i}: {a} vs {r}");
+                    }
+                    if with_df {
+                        for (i, (a, r)) in df[k].iter().zip(dr).enumerate() {
+                            assert!(
+                                (a - r).abs() <= 1e-5 * (1.0 + r.abs()),
+                                "{isa:?} pair {k} dfeat {i}: {a} vs {r}"
+                            );
+                        }
+                    }
+                }
+            }
         }
     }
 

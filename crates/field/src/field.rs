@@ -506,31 +506,40 @@ impl Field {
             let pts = &mut sc.pts[t * 3 * TILE..(t + 1) * 3 * TILE];
             let active = &mut sc.active[t * TILE..(t + 1) * TILE];
             let any_inactive = self.load_tile(points, t, pts, active);
-            let geo_df = needs
-                .points
-                .then(|| &mut sc.geo_dfeat[2 * t * ds..2 * (t + 1) * ds]);
-            encode_masked(
-                isa,
-                &self.geometry,
-                pts,
-                active,
-                any_inactive,
-                &mut sc.geo_feat[t * ds..(t + 1) * ds],
-                geo_df,
-            );
-            if !geometry_only {
-                let col_df = needs
-                    .points
-                    .then(|| &mut sc.col_dfeat[2 * t * ds..2 * (t + 1) * ds]);
-                encode_masked(
+            let pts = &*pts;
+            let geo_feat = &mut sc.geo_feat[t * ds..(t + 1) * ds];
+            let dfs = 2 * t * ds..2 * (t + 1) * ds;
+            if geometry_only {
+                let geo_df = needs.points.then(|| &mut sc.geo_dfeat[dfs.clone()]);
+                self.geometry.encode_tile(isa, pts, geo_feat, geo_df);
+            } else {
+                let col_feat = &mut sc.col_feat[t * ds..(t + 1) * ds];
+                let dfeats = needs.points.then(|| {
+                    [
+                        &mut sc.geo_dfeat[dfs.clone()],
+                        &mut sc.col_dfeat[dfs.clone()],
+                    ]
+                });
+                TriPlaneEncoding::encode_tile_pair(
                     isa,
-                    &self.colour,
+                    [&self.geometry, &self.colour],
                     pts,
-                    active,
-                    any_inactive,
-                    &mut sc.col_feat[t * ds..(t + 1) * ds],
-                    col_df,
+                    [geo_feat, col_feat],
+                    dfeats,
                 );
+            }
+            if any_inactive {
+                // Outside lanes were encoded at x = 0: zero their features and derivatives.
+                zero_inactive(&mut sc.geo_feat[t * ds..(t + 1) * ds], active);
+                if !geometry_only {
+                    zero_inactive(&mut sc.col_feat[t * ds..(t + 1) * ds], active);
+                }
+                if needs.points {
+                    zero_inactive(&mut sc.geo_dfeat[dfs.clone()], active);
+                    if !geometry_only {
+                        zero_inactive(&mut sc.col_dfeat[dfs.clone()], active);
+                    }
+                }
             }
             self.sdf_mlp.forward_tile(
                 isa,
@@ -847,26 +856,6 @@ impl Field {
                 o.copy_from_slice(sc.rgb());
             });
         Ok(())
-    }
-}
-
-/// Encodes one tile and zeroes the features (and spatial derivatives) of inactive lanes.
-#[inline(always)]
-fn encode_masked(
-    isa: Isa,
-    enc: &TriPlaneEncoding,
-    pts: &[f32],
-    active: &[bool],
-    any_inactive: bool,
-    feat: &mut [f32],
-    mut dfeat: Option<&mut [f32]>,
-) {
-    enc.encode_tile(isa, pts, feat, dfeat.as_deref_mut());
-    if any_inactive {
-        zero_inactive(feat, active);
-        if let Some(df) = dfeat {
-            zero_inactive(df, active);
-        }
     }
 }
 
