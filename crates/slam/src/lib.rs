@@ -12,6 +12,7 @@ pub mod pipeline;
 pub mod pose_adam;
 pub mod report;
 pub mod sampler;
+pub mod saved;
 pub mod scene;
 pub mod tracker;
 

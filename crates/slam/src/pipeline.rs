@@ -26,7 +26,6 @@ use crate::SlamError;
 use s3slam_io::{Dataset, Frame};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
 use std::path::Path;
-use std::sync::Mutex;
 use std::time::Instant;
 
 /// Builds the scene model once the scene box and camera are known.
@@ -405,40 +404,18 @@ impl Pipeline<'_> {
         t
     }
 
-    fn extract_mesh(&self, scene_box: &Aabb) -> Result<TriMesh, SlamError> {
-        let cfg = self.cfg;
-        let pad = 2.0 * cfg.render.trunc_m + cfg.mesh.voxel_m;
-        let Some(bounds) = observed_bounds(&self.store, &self.cam, scene_box, pad, self.depth_max_m) else {
+    /// The box around what the keyframes observed (padded by 2·tr and a voxel), clipped to the scene box.
+    fn mesh_bounds(&self, scene_box: &Aabb) -> Option<Aabb> {
+        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
+        observed_bounds(&self.store, &self.cam, scene_box, pad, self.depth_max_m)
+    }
+
+    fn extract_mesh(&self, bounds: Option<&Aabb>) -> Result<TriMesh, SlamError> {
+        let Some(bounds) = bounds else {
             return Ok(TriMesh::default());
         };
-        let cameras: Vec<(PinholeCamera, Se3)> = self.store.keyframes().iter().map(|k| (self.cam, k.world_from_cam)).collect();
-        let observed = s3slam_mesh::ObservedGrid::from_frusta(&bounds, cfg.mesh.voxel_m, &cameras, cfg.render.depth_max_m)
-            .map_err(|e| SlamError::model("mesh observed mask", e))?;
-        let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
-        let keep = |r: Result<(), SlamError>| {
-            if let Err(e) = r
-                && let Ok(mut slot) = first_error.lock()
-            {
-                let _ = slot.get_or_insert(e);
-            }
-        };
-        let model = self.model.as_ref();
-        let sdf = |pts: &[[f32; 3]], out: &mut [f32]| keep(model.query_sdf_m(pts, out));
-        let color = |pts: &[[f32; 3]], out: &mut [[u8; 3]]| {
-            let mut rgb = vec![[0.0f32; 3]; pts.len()];
-            keep(model.query_rgb(pts, &mut rgb));
-            for (o, c) in out.iter_mut().zip(&rgb) {
-                *o = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
-            }
-        };
-        let observed_fn = |p: [f32; 3]| observed.contains(p);
-        let mesh_cfg = s3slam_mesh::MeshingConfig { voxel_size_m: cfg.mesh.voxel_m, ..Default::default() };
-        let mesh = s3slam_mesh::extract_mesh(&bounds, &mesh_cfg, &sdf, Some(&observed_fn), Some(&color))
-            .map_err(|e| SlamError::model("mesh extraction", e))?;
-        if let Some(e) = first_error.into_inner().ok().flatten() {
-            return Err(e);
-        }
-        Ok(mesh)
+        let poses: Vec<Se3> = self.store.keyframes().iter().map(|k| k.world_from_cam).collect();
+        crate::saved::mesh_scene(self.model.as_ref(), bounds, &self.cam, &poses, self.cfg.mesh.voxel_m, self.cfg.render.depth_max_m)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -455,13 +432,15 @@ impl Pipeline<'_> {
     ) -> Result<RunSummary, SlamError> {
         let trajectory = self.trajectory();
         let t = Instant::now();
-        let mesh = self.extract_mesh(scene_box)?;
+        let mesh_bounds = self.mesh_bounds(scene_box);
+        let mesh = self.extract_mesh(mesh_bounds.as_ref())?;
         self.timings.mesh_s = t.elapsed().as_secs_f64();
         log.info(hooks, &format!("mesh: {} vertices, {} faces ({:.2} s)", mesh.num_vertices(), mesh.num_faces(), self.timings.mesh_s))?;
 
         let t = Instant::now();
         s3slam_io::trajectory::write_tum(&out_dir.join("trajectory.txt"), &trajectory)?;
         write_keyframes(&out_dir.join("keyframes.txt"), &self.store)?;
+        crate::saved::write_run_info(out_dir, &self.cam, mesh_bounds.as_ref(), scene_box)?;
         s3slam_io::write_ply(&out_dir.join("mesh.ply"), &mesh)?;
         self.model.save_checkpoint(&out_dir.join("field.safetensors"))?;
         self.timings.write_s = t.elapsed().as_secs_f64();

@@ -1,0 +1,175 @@
+//! A finished run folder read back (DESIGN §5): the resolved config, the camera, the keyframe poses
+//! and the field checkpoint, so that a run can be re-meshed (`s3slam mesh`, DESIGN §4.10) or
+//! rendered (`s3slam render`) later at any resolution. Also the meshing step itself, shared by the
+//! pipeline's end of run and re-meshing.
+
+use crate::model::SceneModel;
+use crate::{SlamConfig, SlamError};
+use s3slam_field::Field;
+use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// `run_info.json`: what a run folder needs besides the config to be meshed or rendered again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunInfo {
+    /// Camera of the sequence (after any reader resize or crop).
+    pub camera: CameraInfo,
+    /// Box around what the keyframes observed, where the mesh is extracted; `None` if nothing was.
+    pub mesh_bounds: Option<[[f64; 3]; 2]>,
+    /// The scene box of the field.
+    pub scene_box: [[f64; 3]; 2],
+}
+
+/// Pinhole intrinsics as written to `run_info.json`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraInfo {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+}
+
+impl From<&PinholeCamera> for CameraInfo {
+    fn from(c: &PinholeCamera) -> Self {
+        Self { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy }
+    }
+}
+
+fn box_to_array(b: &Aabb) -> [[f64; 3]; 2] {
+    [[b.min.x, b.min.y, b.min.z], [b.max.x, b.max.y, b.max.z]]
+}
+
+fn array_to_box(a: &[[f64; 3]; 2]) -> Aabb {
+    Aabb::new(Vec3::new(a[0][0], a[0][1], a[0][2]), Vec3::new(a[1][0], a[1][1], a[1][2]))
+}
+
+/// Writes `run_info.json` into `out_dir`.
+pub fn write_run_info(out_dir: &Path, cam: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb) -> Result<(), SlamError> {
+    let info = RunInfo { camera: cam.into(), mesh_bounds: mesh_bounds.map(box_to_array), scene_box: box_to_array(scene_box) };
+    let path = out_dir.join("run_info.json");
+    let text = serde_json::to_string_pretty(&info).map_err(|e| SlamError::model("run_info.json", e))?;
+    std::fs::write(&path, text).map_err(|e| SlamError::os(&path, e))
+}
+
+/// Marching cubes over `bounds` on the model's SDF, visiting only cells inside some keyframe
+/// frustum (closer than `depth_max_m`), with vertex colours from the colour decoder.
+pub fn mesh_scene(
+    model: &dyn SceneModel,
+    bounds: &Aabb,
+    cam: &PinholeCamera,
+    keyframe_poses: &[Se3],
+    voxel_m: f64,
+    depth_max_m: f64,
+) -> Result<TriMesh, SlamError> {
+    let cameras: Vec<(PinholeCamera, Se3)> = keyframe_poses.iter().map(|p| (*cam, *p)).collect();
+    let observed = s3slam_mesh::ObservedGrid::from_frusta(bounds, voxel_m, &cameras, depth_max_m)
+        .map_err(|e| SlamError::model("mesh observed mask", e))?;
+    // The closures cannot return errors: keep the first one and report it after extraction.
+    let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
+    let keep = |r: Result<(), SlamError>| {
+        if let Err(e) = r {
+            if let Ok(mut slot) = first_error.lock() {
+                slot.get_or_insert(e);
+            }
+        }
+    };
+    let sdf = |pts: &[[f32; 3]], out: &mut [f32]| keep(model.query_sdf_m(pts, out));
+    let color = |pts: &[[f32; 3]], out: &mut [[u8; 3]]| {
+        let mut rgb = vec![[0.0f32; 3]; pts.len()];
+        keep(model.query_rgb(pts, &mut rgb));
+        for (o, c) in out.iter_mut().zip(&rgb) {
+            *o = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
+        }
+    };
+    let observed_fn = |p: [f32; 3]| observed.contains(p);
+    let mesh_cfg = s3slam_mesh::MeshingConfig { voxel_size_m: voxel_m, ..Default::default() };
+    let mesh = s3slam_mesh::extract_mesh(bounds, &mesh_cfg, &sdf, Some(&observed_fn), Some(&color))
+        .map_err(|e| SlamError::model("mesh extraction", e))?;
+    if let Some(e) = first_error.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    Ok(mesh)
+}
+
+/// A run folder loaded back.
+pub struct SavedRun {
+    /// The folder.
+    pub dir: PathBuf,
+    /// The resolved config of the run.
+    pub config: SlamConfig,
+    /// The camera and boxes.
+    pub info: RunInfo,
+    /// Keyframe poses (`world_from_cam`), in keyframe order.
+    pub keyframe_poses: Vec<Se3>,
+    /// The trained field.
+    pub field: Field,
+}
+
+impl SavedRun {
+    /// Reads `config.toml`, `run_info.json`, `keyframes.txt` and `checkpoint` (default
+    /// `field.safetensors`) from `dir`.
+    pub fn load(dir: &Path, checkpoint: Option<&Path>) -> Result<Self, SlamError> {
+        let config_path = dir.join("config.toml");
+        let text = std::fs::read_to_string(&config_path).map_err(|e| SlamError::os(&config_path, e))?;
+        let config = SlamConfig::from_toml_str(&text, &config_path.display().to_string())?;
+        let info_path = dir.join("run_info.json");
+        let text = std::fs::read_to_string(&info_path).map_err(|e| SlamError::os(&info_path, e))?;
+        let info: RunInfo = serde_json::from_str(&text)
+            .map_err(|e| SlamError::Config { source_name: info_path.display().to_string(), msg: e.to_string() })?;
+        let keyframe_poses = read_keyframe_poses(&dir.join("keyframes.txt"))?;
+        let ckpt_path = checkpoint.map_or_else(|| dir.join("field.safetensors"), Path::to_path_buf);
+        let ckpt = s3slam_field::load_checkpoint(&ckpt_path, Some(&config.field))
+            .map_err(|e| SlamError::model("checkpoint", format!("{}: {e}", ckpt_path.display())))?;
+        Ok(Self { dir: dir.to_path_buf(), config, info, keyframe_poses, field: ckpt.field })
+    }
+
+    /// The camera of the run.
+    pub fn camera(&self) -> PinholeCamera {
+        let c = self.info.camera;
+        PinholeCamera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy }
+    }
+
+    /// The box the run meshed (falls back to the field's scene box).
+    pub fn mesh_bounds(&self) -> Aabb {
+        self.info.mesh_bounds.as_ref().map_or(array_to_box(&self.info.scene_box), array_to_box)
+    }
+}
+
+/// Reads the poses of `keyframes.txt` (`frame timestamp tx ty tz qx qy qz qw ...`).
+pub fn read_keyframe_poses(path: &Path) -> Result<Vec<Se3>, SlamError> {
+    let text = std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?;
+    let mut poses = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let bad = |msg: String| SlamError::Config { source_name: format!("{}:{}", path.display(), k + 1), msg };
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .take(9)
+            .map(|t| t.parse::<f64>().map_err(|_| bad(format!("'{t}' is not a number"))))
+            .collect::<Result<_, _>>()?;
+        if v.len() < 9 {
+            return Err(bad(format!("{} values, expected at least 9 (frame timestamp tx ty tz qx qy qz qw)", v.len())));
+        }
+        let pose = Se3::from_tum([v[2], v[3], v[4]], [v[5], v[6], v[7], v[8]]).map_err(|e| bad(e.to_string()))?;
+        poses.push(pose);
+    }
+    if poses.is_empty() {
+        return Err(SlamError::Config { source_name: path.display().to_string(), msg: "no keyframes".into() });
+    }
+    Ok(poses)
+}
