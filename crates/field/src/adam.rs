@@ -116,8 +116,10 @@ impl TableState {
                             continue;
                         }
                         steps[e] += 1;
-                        let (bc1, bc2) =
-                            bc_table.get(steps[e] as usize).copied().unwrap_or((1.0, 1.0));
+                        let (bc1, bc2) = bc_table
+                            .get(steps[e] as usize)
+                            .copied()
+                            .unwrap_or((1.0, 1.0));
                         for i in r {
                             h.update(&mut p[i], &mut m[i], &mut v[i], g[i], bc1, bc2);
                         }

@@ -148,7 +148,13 @@ impl TriPlaneEncoding {
             // SAFETY: AVX-512F was detected at runtime (Isa); buffer sizes checked above; every
             // gathered index is clamped into the table inside the kernel.
             unsafe {
-                encode_tiles_avx512_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d]))
+                encode_tiles_avx512_f2::<1>(
+                    &self.layout,
+                    [&self.table],
+                    pts,
+                    [feat],
+                    dfeat.map(|d| [d]),
+                )
             };
             return;
         }
@@ -171,7 +177,11 @@ impl TriPlaneEncoding {
         if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
             // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
             assert!(pts.len() >= 3 * TILE && feats.iter().all(|f| f.len() >= d * TILE));
-            assert!(dfeats.as_ref().is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE)));
+            assert!(
+                dfeats
+                    .as_ref()
+                    .is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE))
+            );
             // SAFETY: AVX-512F detected at runtime; sizes checked above; gathered indices are
             // clamped into the (equal-sized) tables inside the kernel.
             unsafe {
@@ -752,62 +762,65 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
                     ];
                     // Same corners and weights for every table: only the gathers differ.
                     for t in 0..N {
-                    let base = bases[t];
-                    let fp = fps[t];
-                    let gather = |e: __m512i| -> (__m512, __m512) {
-                        let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
-                        let hi =
-                            _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
-                        (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
-                    };
-                    let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
-                    let halves = [
-                        (c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]),
-                        (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1]),
-                    ];
-                    let mut f = [_mm512_setzero_ps(); 2];
-                    let mut du = [_mm512_setzero_ps(); 2];
-                    let mut dv = [_mm512_setzero_ps(); 2];
-                    for (i, &(a00, a10, a01, a11, wu, wv)) in halves.iter().enumerate() {
-                        let d_lo = _mm512_sub_ps(a10, a00);
-                        let d_hi = _mm512_sub_ps(a11, a01);
-                        let lo = _mm512_fmadd_ps(wu, d_lo, a00);
-                        let hi = _mm512_fmadd_ps(wu, d_hi, a01);
-                        let dlh = _mm512_sub_ps(hi, lo);
-                        f[i] = _mm512_fmadd_ps(wv, dlh, lo);
-                        du[i] = _mm512_mul_ps(
-                            _mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo),
-                            scale,
-                        );
-                        dv[i] = _mm512_mul_ps(dlh, scale);
-                    }
-                    _mm512_storeu_ps(
-                        fp.add(k0 * TILE + v0),
-                        _mm512_permutex2var_ps(f[0], even, f[1]),
-                    );
-                    _mm512_storeu_ps(
-                        fp.add((k0 + 1) * TILE + v0),
-                        _mm512_permutex2var_ps(f[0], odd, f[1]),
-                    );
-                    if let Some(dps) = dps {
-                        let dp = dps[t];
+                        let base = bases[t];
+                        let fp = fps[t];
+                        let gather = |e: __m512i| -> (__m512, __m512) {
+                            let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
+                            let hi = _mm512_i32gather_epi64::<8>(
+                                _mm512_extracti64x4_epi64::<1>(e),
+                                base,
+                            );
+                            (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
+                        };
+                        let (c00, c10, c01, c11) =
+                            (gather(e00), gather(e10), gather(e01), gather(e11));
+                        let halves = [
+                            (c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]),
+                            (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1]),
+                        ];
+                        let mut f = [_mm512_setzero_ps(); 2];
+                        let mut du = [_mm512_setzero_ps(); 2];
+                        let mut dv = [_mm512_setzero_ps(); 2];
+                        for (i, &(a00, a10, a01, a11, wu, wv)) in halves.iter().enumerate() {
+                            let d_lo = _mm512_sub_ps(a10, a00);
+                            let d_hi = _mm512_sub_ps(a11, a01);
+                            let lo = _mm512_fmadd_ps(wu, d_lo, a00);
+                            let hi = _mm512_fmadd_ps(wu, d_hi, a01);
+                            let dlh = _mm512_sub_ps(hi, lo);
+                            f[i] = _mm512_fmadd_ps(wv, dlh, lo);
+                            du[i] = _mm512_mul_ps(
+                                _mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo),
+                                scale,
+                            );
+                            dv[i] = _mm512_mul_ps(dlh, scale);
+                        }
                         _mm512_storeu_ps(
-                            dp.add(2 * k0 * TILE + v0),
-                            _mm512_permutex2var_ps(du[0], even, du[1]),
+                            fp.add(k0 * TILE + v0),
+                            _mm512_permutex2var_ps(f[0], even, f[1]),
                         );
                         _mm512_storeu_ps(
-                            dp.add((2 * k0 + 1) * TILE + v0),
-                            _mm512_permutex2var_ps(dv[0], even, dv[1]),
+                            fp.add((k0 + 1) * TILE + v0),
+                            _mm512_permutex2var_ps(f[0], odd, f[1]),
                         );
-                        _mm512_storeu_ps(
-                            dp.add((2 * k0 + 2) * TILE + v0),
-                            _mm512_permutex2var_ps(du[0], odd, du[1]),
-                        );
-                        _mm512_storeu_ps(
-                            dp.add((2 * k0 + 3) * TILE + v0),
-                            _mm512_permutex2var_ps(dv[0], odd, dv[1]),
-                        );
-                    }
+                        if let Some(dps) = dps {
+                            let dp = dps[t];
+                            _mm512_storeu_ps(
+                                dp.add(2 * k0 * TILE + v0),
+                                _mm512_permutex2var_ps(du[0], even, du[1]),
+                            );
+                            _mm512_storeu_ps(
+                                dp.add((2 * k0 + 1) * TILE + v0),
+                                _mm512_permutex2var_ps(dv[0], even, dv[1]),
+                            );
+                            _mm512_storeu_ps(
+                                dp.add((2 * k0 + 2) * TILE + v0),
+                                _mm512_permutex2var_ps(du[0], odd, du[1]),
+                            );
+                            _mm512_storeu_ps(
+                                dp.add((2 * k0 + 3) * TILE + v0),
+                                _mm512_permutex2var_ps(dv[0], odd, dv[1]),
+                            );
+                        }
                     }
                 }
             }
@@ -881,9 +894,15 @@ mod tests {
                     [&mut fa[..], &mut fb[..]],
                     with_df.then_some([&mut da[..], &mut db[..]]),
                 );
-                for (k, (fr, dr)) in [(&f_ref, &df_ref), (&fb_ref, &dfb_ref)].into_iter().enumerate() {
+                for (k, (fr, dr)) in [(&f_ref, &df_ref), (&fb_ref, &dfb_ref)]
+                    .into_iter()
+                    .enumerate()
+                {
                     for (i, (a, r)) in f[k].iter().zip(fr).enumerate() {
-                        assert!((a - r).abs() <= 1e-6, "{isa:?} pair {k} feat {i}: {a} vs {r}");
+                        assert!(
+                            (a - r).abs() <= 1e-6,
+                            "{isa:?} pair {k} feat {i}: {a} vs {r}"
+                        );
                     }
                     if with_df {
                         for (i, (a, r)) in df[k].iter().zip(dr).enumerate() {
@@ -940,7 +959,13 @@ mod tests {
             }
             let df: [Vec<f32>; 2] = [0, 1].map(|_| {
                 (0..d * TILE)
-                    .map(|k| if active[k % TILE] { rng.uniform_f32(-1.0, 1.0) } else { 0.0 })
+                    .map(|k| {
+                        if active[k % TILE] {
+                            rng.uniform_f32(-1.0, 1.0)
+                        } else {
+                            0.0
+                        }
+                    })
                     .collect()
             });
             let entries = ea.layout.total_entries;

@@ -61,7 +61,15 @@ pub(crate) fn exp_f32(x: f32) -> f32 {
     let r = (x - n * LN2_HI) - n * LN2_LO;
     // e^r = Σ r^k / k!, Horner form.
     let mut p = 1.0 / 5040.0;
-    for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
         p = p * r + c;
     }
     // n ∈ [−126, 127] after the clamp; NaN casts to 0 and p is NaN already.
@@ -420,7 +428,10 @@ mod tests {
             worst = worst.max((got - want).abs() / want);
             let s = sigmoid(x as f32) as f64;
             let s_ref = 1.0 / (1.0 + (-(x as f32 as f64)).exp());
-            assert!((s - s_ref).abs() <= 3e-7 * s_ref.max(1e-30) + 1e-30, "sigmoid({x}): {s} vs {s_ref}");
+            assert!(
+                (s - s_ref).abs() <= 3e-7 * s_ref.max(1e-30) + 1e-30,
+                "sigmoid({x}): {s} vs {s_ref}"
+            );
         }
         assert!(worst < 3e-7, "exp_f32 relative error {worst}");
         assert!(exp_f32(1000.0).is_finite() && exp_f32(-1000.0) > 0.0);
