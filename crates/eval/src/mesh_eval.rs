@@ -77,7 +77,7 @@ pub struct MeshEvalReport {
     pub acc_floor_cm: f64,
     /// Expected Comp of a perfect reconstruction at this sampling density (noise floor), cm.
     pub comp_floor_cm: f64,
-    /// Ground-truth faces before / after culling.
+    /// Ground-truth faces before culling.
     pub gt_faces: usize,
     /// Ground-truth faces kept by culling.
     pub gt_faces_kept: usize,

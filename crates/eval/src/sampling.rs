@@ -97,8 +97,8 @@ pub(crate) mod tests {
         // Uniform inside the rectangle: mean x 0.5 on the first, 1.5 on the second.
         let mean_x_low = s.iter().filter(|p| p.z == 0.0).map(|p| p.x).sum::<f64>() / low as f64;
         assert!((mean_x_low - 0.5).abs() < 0.01);
-        // Within a triangle: fraction below the diagonal y < x of the unit square is the area of
-        // face 0's half... both faces have the same area, so half the low samples have y < x.
+        // The unit square's faces are the halves y < x and y > x, of equal area: half the low
+        // samples fall in each.
         let below = s.iter().filter(|p| p.z == 0.0 && p.y < p.x).count();
         assert!((below as f64 / low as f64 - 0.5).abs() < 0.02);
         assert!(s.iter().all(|p| (0.0..=3.0).contains(&p.x) && (0.0..=1.0).contains(&p.y)));
