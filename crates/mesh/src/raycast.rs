@@ -161,10 +161,10 @@ impl Best {
 
     #[inline]
     fn offer(&mut self, tri: &Tri, origin: &Vec3, dir: &Vec3) {
-        if let Some((t, u, v)) = intersect_tri(tri, origin, dir, self.t) {
-            if !self.found || t < self.t || (t == self.t && tri.face < self.face) {
-                *self = Self { t, face: tri.face, u, v, found: true };
-            }
+        if let Some((t, u, v)) = intersect_tri(tri, origin, dir, self.t)
+            && (!self.found || t < self.t || (t == self.t && tri.face < self.face))
+        {
+            *self = Self { t, face: tri.face, u, v, found: true };
         }
     }
 
@@ -297,14 +297,14 @@ impl MeshRaycaster {
             // Children whose boxes the ray enters, sorted near to far (insertion sort of ≤ 4).
             let mut hits = [(0.0f32, 0u32); 4];
             let mut count = 0;
-            for k in 0..4 {
-                if d[k] < f32::INFINITY && d[k] <= t_bound {
+            for (&dk, &child) in d.iter().zip(&n.child) {
+                if dk < f32::INFINITY && dk <= t_bound {
                     let mut j = count;
-                    while j > 0 && hits[j - 1].0 > d[k] {
+                    while j > 0 && hits[j - 1].0 > dk {
                         hits[j] = hits[j - 1];
                         j -= 1;
                     }
-                    hits[j] = (d[k], n.child[k]);
+                    hits[j] = (dk, child);
                     count += 1;
                 }
             }

@@ -94,10 +94,10 @@ fn load_seven_scenes_poses(dir: &Path) -> Result<Trajectory, IoError> {
     for entry in std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))? {
         let entry = entry.map_err(|e| IoError::os(dir, e))?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if let Some(num) = name.strip_prefix("frame-").and_then(|s| s.strip_suffix(".pose.txt")) {
-            if let Ok(i) = num.parse::<usize>() {
-                files.push((i, entry.path()));
-            }
+        if let Some(num) = name.strip_prefix("frame-").and_then(|s| s.strip_suffix(".pose.txt"))
+            && let Ok(i) = num.parse::<usize>()
+        {
+            files.push((i, entry.path()));
         }
     }
     files.sort();

@@ -117,10 +117,10 @@ impl DepthNoise {
         if !(0.0 <= self.min_depth_m && self.min_depth_m < self.max_depth_m) {
             return bad("need 0 <= min_depth_m < max_depth_m");
         }
-        if let Quantisation::Disparity { baseline_m, focal_px, subpixel } = self.quantisation {
-            if !(baseline_m > 0.0 && focal_px > 0.0 && subpixel > 0.0) || !(baseline_m * focal_px * subpixel).is_finite() {
-                return bad("disparity quantisation needs positive, finite baseline, focal and subpixel");
-            }
+        if let Quantisation::Disparity { baseline_m, focal_px, subpixel } = self.quantisation
+            && !(baseline_m > 0.0 && focal_px > 0.0 && subpixel > 0.0 && (baseline_m * focal_px * subpixel).is_finite())
+        {
+            return bad("disparity quantisation needs positive, finite baseline, focal and subpixel");
         }
         Ok(())
     }

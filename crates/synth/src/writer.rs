@@ -106,7 +106,8 @@ fn write_depth_png(path: &Path, frame: &Frame, scale: f64) -> Result<usize, Synt
         .iter()
         .map(|&d| {
             let v = (d as f64 * scale).round();
-            if !(v > 0.0) {
+            // NaN and non-positive depth are "no measurement".
+            if v.is_nan() || v <= 0.0 {
                 0
             } else if v >= 65535.0 {
                 // 65535 is "invalid" in 7-Scenes; never write it as a depth.
@@ -277,7 +278,7 @@ pub fn write_sequence_with_progress(
             write_text(&out_dir.join("cam_params.json"), &cam_params_json(&cam, REPLICA_DEPTH_SCALE))?;
         }
         Layout::Tum => {
-            if let Some(k) = written.windows(2).position(|w| !(w[1].timestamp > w[0].timestamp)) {
+            if let Some(k) = written.windows(2).position(|w| w[1].timestamp <= w[0].timestamp) {
                 return Err(SynthError::BadOptions(format!(
                     "{}: TUM needs increasing timestamps, frame {} has {} after {}",
                     dataset.name(),

@@ -6,6 +6,8 @@
 //! cy = 339.0), which is how Replica's renderer placed its rays. The residual is the mesh
 //! decimation (25k vertices); the PNG's 1/6553.5 m steps add < 0.1 mm. Bounds leave 2× margin.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
+
 use s3slam_io::testdata::shared_data_dir;
 use s3slam_io::Dataset;
 use s3slam_math::PinholeCamera;

@@ -1,6 +1,8 @@
 //! The writers' folders through the io crate's readers (format auto-detection included): frames,
 //! depth (to the layout's quantisation), colour, camera and ground-truth poses come back.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
+
 use s3slam_io::{Dataset, DatasetFormat, ReaderOptions, detect_format, open_dataset};
 use s3slam_math::PinholeCamera;
 use s3slam_synth::{Layout, SyntheticSequence, WriteOptions, default_trajectory, procedural_room, write_sequence};
