@@ -42,6 +42,12 @@ pub struct RenderConfig {
     pub near_m: f64,
     /// End of the uniform samples along camera z, metres (covers `depth_max_m` by default).
     pub far_m: f64,
+    /// For rays with valid depth D, end the uniform samples at min(far, D + band half-width)
+    /// instead of `far_m`. Samples past the band carry no loss and no weight (first-surface cut),
+    /// so clipping moves them into free space, where the free-space loss uses them.
+    /// Off by default: on the 20-frame demo it doubled Accuracy (16.9 vs 8.1 cm) and Depth L1
+    /// (31 vs 15 cm); see ARCHITECTURE.md.
+    pub clip_uniform_to_depth: bool,
     /// Depths at or beyond this are invalid (DESIGN §4.5, default 10 m).
     pub depth_max_m: f64,
     /// Zero the weights beyond the first surface crossing + tr (DESIGN §4.4).
@@ -68,6 +74,7 @@ impl Default for RenderConfig {
             band_half_width_tr: 1.2,
             near_m: 0.0,
             far_m: 10.0,
+            clip_uniform_to_depth: false,
             depth_max_m: 10.0,
             first_surface_cut: true,
             loss_weights: LossWeights::default(),

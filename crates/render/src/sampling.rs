@@ -18,6 +18,8 @@ pub struct SamplingParams<T> {
     pub samples: usize,
     /// ⌈2M/3⌉.
     pub band_samples: usize,
+    /// End the uniform range of valid-depth rays at the band's far edge (when nearer than `far`).
+    pub clip_uniform_to_depth: bool,
 }
 
 impl<T: Real> SamplingParams<T> {
@@ -29,6 +31,7 @@ impl<T: Real> SamplingParams<T> {
             band_half: T::from_f64(cfg.band_half_width_tr * cfg.trunc_m),
             samples: cfg.samples_per_ray,
             band_samples: cfg.band_samples(),
+            clip_uniform_to_depth: cfg.clip_uniform_to_depth,
         }
     }
 }
@@ -83,7 +86,8 @@ pub fn sample_ray<T: Real>(
             let lo = if d - p.band_half > p.near { d - p.band_half } else { p.near };
             let hi = if d + p.band_half > lo { d + p.band_half } else { lo };
             stratified(lo, hi, band, Some(&mut *rng));
-            stratified(p.near, p.far, uni, Some(rng));
+            let uni_far = if p.clip_uniform_to_depth && hi < p.far { hi } else { p.far };
+            stratified(p.near, uni_far, uni, Some(rng));
             merge_sorted(uni, band, out);
         }
     }
@@ -131,6 +135,25 @@ mod tests {
         for (k, &t) in out.iter().enumerate() {
             assert!(t >= 0.1 + k as f64 * w && t < 0.1 + (k + 1) as f64 * w);
         }
+    }
+
+    #[test]
+    fn clipped_uniform_samples_stay_in_front_of_the_band_end() {
+        let cfg = RenderConfig { samples_per_ray: 30, near_m: 0.1, far_m: 6.0, clip_uniform_to_depth: true, ..RenderConfig::default() };
+        let p = SamplingParams::<f64>::new(&cfg);
+        let mut rng = Rng::new(4);
+        let (mut tmp, mut out) = (vec![0.0; 30], vec![0.0; 30]);
+        let d = 2.0;
+        sample_ray(&p, Some(d), &mut rng, &mut tmp, &mut out);
+        assert!(out.iter().all(|&t| (0.1..=d + 0.12).contains(&t)), "{out:?}");
+        // The 10 uniform samples are stratified over [0.1, 2.12]: one per bin of 0.202 m.
+        let w = (d + 0.12 - 0.1) / 10.0;
+        for (k, &t) in tmp[20..30].iter().enumerate() {
+            assert!(t >= 0.1 + k as f64 * w && t < 0.1 + (k + 1) as f64 * w);
+        }
+        // A ray without depth still spans [near, far].
+        sample_ray(&p, None, &mut rng, &mut tmp, &mut out);
+        assert!(out[29] > 5.0);
     }
 
     #[test]
