@@ -119,4 +119,20 @@ fn tiny_demo_writes_a_complete_run_folder() {
     assert_eq!(metrics["frames"], 3);
     let traj = std::fs::read_to_string(dir.join("trajectory.txt")).unwrap();
     assert_eq!(traj.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).count(), 3);
+
+    // The saved run can be re-meshed at another resolution and rendered at its poses.
+    let ckpt = dir.join("field.safetensors");
+    let coarse = dir.join("coarse.ply");
+    let out = run(bin().args(["mesh", "--voxel", "0.2", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&coarse));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&coarse).unwrap().len() > 100);
+    let views = dir.join("views");
+    let out = run(bin().args(["render", "--frame", "0,2", "--intrinsics", "40,30,30,30,19.5,14.5", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&views));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    for f in ["rgb_000000.png", "depth_000000.png", "rgb_000002.png", "depth_000002.png"] {
+        let img = image::open(views.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert_eq!((img.width(), img.height()), (40, 30));
+    }
+    let out = run(bin().args(["render", "--frame", "7", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&views));
+    assert!(!out.status.success(), "frame 7 of a 3-frame run must be an error");
 }

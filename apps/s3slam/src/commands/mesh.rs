@@ -1,9 +1,34 @@
-//! `s3slam mesh`: re-meshes a saved field.
+//! `s3slam mesh`: re-meshes a saved run's field at any voxel size (DESIGN §4.10), over the box its
+//! keyframes observed and only in cells some keyframe frustum saw.
 
 use crate::cli::MeshArgs;
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
+use s3slam_slam::NeuralModel;
+use s3slam_slam::saved::{SavedRun, mesh_scene};
+use std::time::Instant;
 
 pub fn run(args: MeshArgs) -> Result<()> {
-    let _ = args;
-    anyhow::bail!("mesh: not wired yet")
+    if !(args.voxel.is_finite() && args.voxel > 0.0) {
+        bail!("--voxel must be a positive size in metres, got {}", args.voxel);
+    }
+    let dir = args.checkpoint.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
+    let run = SavedRun::load(&dir, Some(&args.checkpoint)).with_context(|| format!("loading the run in {}", dir.display()))?;
+    let cam = run.camera();
+    let bounds = run.mesh_bounds();
+    let cfg = run.config.clone();
+    let poses = run.keyframe_poses.clone();
+    let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
+    let t = Instant::now();
+    let mesh = mesh_scene(&model, &bounds, &cam, &poses, args.voxel, cfg.render.depth_max_m)?;
+    let out = args.out.unwrap_or_else(|| dir.join("mesh.ply"));
+    s3slam_io::ply::write_ply(&out, &mesh)?;
+    println!(
+        "mesh: {} vertices, {} faces at {} m voxels in {:.2} s -> {}",
+        mesh.num_vertices(),
+        mesh.num_faces(),
+        args.voxel,
+        t.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
 }
