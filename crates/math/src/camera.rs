@@ -8,7 +8,8 @@
 use crate::{MathError, Vec3};
 
 /// Intrinsics and image size of a pinhole camera.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PinholeCamera {
     /// Image width in pixels.
     pub width: u32,

@@ -16,35 +16,11 @@ use std::sync::Mutex;
 #[serde(deny_unknown_fields)]
 pub struct RunInfo {
     /// Camera of the sequence (after any reader resize or crop).
-    pub camera: CameraInfo,
+    pub camera: PinholeCamera,
     /// Box around what the keyframes observed, where the mesh is extracted; `None` if nothing was.
     pub mesh_bounds: Option<[[f64; 3]; 2]>,
     /// The scene box of the field.
     pub scene_box: [[f64; 3]; 2],
-}
-
-/// Pinhole intrinsics as written to `run_info.json`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraInfo {
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
-    /// Focal length x, pixels.
-    pub fx: f64,
-    /// Focal length y, pixels.
-    pub fy: f64,
-    /// Principal point x, pixels.
-    pub cx: f64,
-    /// Principal point y, pixels.
-    pub cy: f64,
-}
-
-impl From<&PinholeCamera> for CameraInfo {
-    fn from(c: &PinholeCamera) -> Self {
-        Self { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy }
-    }
 }
 
 fn box_to_array(b: &Aabb) -> [[f64; 3]; 2] {
@@ -57,7 +33,7 @@ fn array_to_box(a: &[[f64; 3]; 2]) -> Aabb {
 
 /// Writes `run_info.json` into `out_dir`.
 pub fn write_run_info(out_dir: &Path, cam: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb) -> Result<(), SlamError> {
-    let info = RunInfo { camera: cam.into(), mesh_bounds: mesh_bounds.map(box_to_array), scene_box: box_to_array(scene_box) };
+    let info = RunInfo { camera: *cam, mesh_bounds: mesh_bounds.map(box_to_array), scene_box: box_to_array(scene_box) };
     let path = out_dir.join("run_info.json");
     let text = serde_json::to_string_pretty(&info).map_err(|e| SlamError::model("run_info.json", e))?;
     std::fs::write(&path, text).map_err(|e| SlamError::os(&path, e))
@@ -128,6 +104,9 @@ impl SavedRun {
         let text = std::fs::read_to_string(&info_path).map_err(|e| SlamError::os(&info_path, e))?;
         let info: RunInfo = serde_json::from_str(&text)
             .map_err(|e| SlamError::Config { source_name: info_path.display().to_string(), msg: e.to_string() })?;
+        info.camera
+            .validate()
+            .map_err(|e| SlamError::Config { source_name: info_path.display().to_string(), msg: e.to_string() })?;
         let keyframe_poses = read_keyframe_poses(&dir.join("keyframes.txt"))?;
         let ckpt_path = checkpoint.map_or_else(|| dir.join("field.safetensors"), Path::to_path_buf);
         let ckpt = s3slam_field::load_checkpoint(&ckpt_path, Some(&config.field))
@@ -137,8 +116,7 @@ impl SavedRun {
 
     /// The camera of the run.
     pub fn camera(&self) -> PinholeCamera {
-        let c = self.info.camera;
-        PinholeCamera { width: c.width, height: c.height, fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy }
+        self.info.camera
     }
 
     /// The box the run meshed (falls back to the field's scene box).
