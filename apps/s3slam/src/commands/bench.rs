@@ -43,6 +43,17 @@ fn field(args: BenchArgs, threads: Option<usize>) -> Result<()> {
         println!("  lazy Adam step           {:>8.3} ms  ({} entries touched; merge {:.3} ms)", r.adam_step_ms, r.adam_touched_entries, r.grad_merge_ms);
         println!("  parameters               {:>8.3} M ({} bytes)", r.param_count as f64 / 1e6, r.param_bytes);
         println!("  FMA peak                 {:>8.1} GFLOP/s; tracking MLP {:.1} GFLOP/s = {:.0}% of peak", r.fma_peak_gflops, r.tracking_mlp_gflops, 100.0 * r.tracking_peak_fraction);
+        // On a shared machine the wall clock undercounts what the code does per core; the thread
+        // CPU clocks do not (compare the two FMA peaks to see how much of the cores we got).
+        let c = &r.cpu_time;
+        println!(
+            "  per CPU-second x threads: forward {:.3}, mapping {:.3}, tracking {:.3} M samples/s; Adam {:.2} ms; FMA peak {:.1} GFLOP/s",
+            c.forward_samples_per_s / 1e6,
+            c.mapping_samples_per_s / 1e6,
+            c.tracking_samples_per_s / 1e6,
+            c.adam_step_ms,
+            c.fma_peak_gflops
+        );
     }
     Ok(())
 }
