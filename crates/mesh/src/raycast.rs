@@ -98,7 +98,7 @@ impl BHShape<f32, 3> for BuildShape {
 }
 
 /// A triangle mesh prepared for fast nearest-hit ray queries.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct MeshRaycaster {
     nodes: Vec<Node4>,
     tris: Vec<Tri>,
@@ -106,6 +106,16 @@ pub struct MeshRaycaster {
     slots: Vec<u32>,
     faces: Vec<[u32; 3]>,
     colors: Vec<[u8; 3]>,
+}
+
+impl std::fmt::Debug for MeshRaycaster {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MeshRaycaster")
+            .field("faces", &self.faces.len())
+            .field("nodes", &self.nodes.len())
+            .field("colored", &!self.colors.is_empty())
+            .finish()
+    }
 }
 
 /// Pads a box outwards so f32 slab tests never reject a ray the f64 triangle test would accept

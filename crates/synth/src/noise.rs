@@ -155,11 +155,16 @@ impl DepthNoise {
 
     /// Turns exact z-depth into measured depth, in place. `cos_incidence[i]` is |cos| of the
     /// angle between pixel i's ray and the surface normal (ignored where depth is 0). Row-major,
-    /// `width` pixels per row; `frame` selects the frame's noise stream.
-    pub fn apply(&self, depth_m: &mut [f32], cos_incidence: &[f32], width: usize, frame: u64) {
+    /// `width` pixels per row; `frame` selects the frame's noise stream. Buffers whose sizes
+    /// disagree are an error.
+    pub fn apply(&self, depth_m: &mut [f32], cos_incidence: &[f32], width: usize, frame: u64) -> Result<(), SynthError> {
         use rayon::prelude::*;
-        if width == 0 || depth_m.len() != cos_incidence.len() {
-            return;
+        if width == 0 || depth_m.len() != cos_incidence.len() || !depth_m.len().is_multiple_of(width) {
+            return Err(SynthError::BadOptions(format!(
+                "depth noise: {} depth values, {} incidence values, width {width}",
+                depth_m.len(),
+                cos_incidence.len()
+            )));
         }
         let exact = depth_m.to_vec();
         let height = exact.len() / width;
@@ -194,6 +199,7 @@ impl DepthNoise {
                 };
             }
         });
+        Ok(())
     }
 }
 
@@ -220,7 +226,7 @@ mod tests {
         let noise = DepthNoise { quantisation: Quantisation::None, ..no_dropouts() };
         let (w, h) = (100, 100);
         let mut d = vec![3.0f32; w * h];
-        noise.apply(&mut d, &vec![1.0; w * h], w, 0);
+        noise.apply(&mut d, &vec![1.0; w * h], w, 0).unwrap();
         let mean = d.iter().map(|&x| x as f64).sum::<f64>() / d.len() as f64;
         let var = d.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / d.len() as f64;
         let want = noise.sigma_m(3.0);
@@ -250,7 +256,9 @@ mod tests {
         let mut d: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 1.0 } else { 3.0 }).collect();
         let cos: Vec<f32> = (0..w * h).map(|i| if i % w < w / 2 { 1.0 } else { 88f32.to_radians().cos() }).collect();
         d[0] = 0.2; // too close
-        n.apply(&mut d, &cos, w, 7);
+        n.apply(&mut d, &cos, w, 7).unwrap();
+        assert!(n.apply(&mut d, &cos[1..], w, 7).is_err());
+        assert!(n.apply(&mut d, &cos, 0, 7).is_err());
         assert_eq!(d[0], 0.0);
         assert!((0..h).all(|r| d[r * w + w / 2 + 1] == 0.0), "grazing pixels are dropped");
         let edge_col = w / 2 - 1;
@@ -265,7 +273,7 @@ mod tests {
         let n = DepthNoise::default();
         let run = |noise: &DepthNoise, frame| {
             let mut d = vec![2.0f32; 32 * 8];
-            noise.apply(&mut d, &vec![1.0; 32 * 8], 32, frame);
+            noise.apply(&mut d, &vec![1.0; 32 * 8], 32, frame).unwrap();
             d
         };
         assert_eq!(run(&n, 3), run(&n, 3));

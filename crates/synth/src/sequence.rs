@@ -90,7 +90,9 @@ impl Dataset for SyntheticSequence {
         let mut depth_m: Vec<f32> = pixels.iter().map(|p| p.1).collect();
         if let Some(noise) = &self.noise {
             let cos: Vec<f32> = pixels.iter().map(|p| p.2).collect();
-            noise.apply(&mut depth_m, &cos, self.camera.width as usize, index as u64);
+            noise
+                .apply(&mut depth_m, &cos, self.camera.width as usize, index as u64)
+                .map_err(|e| IoError::Image { path: PathBuf::from(&self.name), msg: e.to_string() })?;
         }
         Ok(Frame {
             index,
