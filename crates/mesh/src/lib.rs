@@ -13,5 +13,5 @@ pub use grid::MeshGrid;
 pub use marching_cubes::{
     extract_mesh, extract_mesh_with_stats, ColorBatchFn, MeshingConfig, MeshingStats, ObservedFn, SdfBatchFn,
 };
-pub use observed::{observed_by_frusta, ObservedGrid};
+pub use observed::{observed_by_frusta, observed_by_views, DepthLimit, ObservedGrid, ObservedView};
 pub use raycast::{MeshRaycaster, RayHit};

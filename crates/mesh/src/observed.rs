@@ -7,6 +7,11 @@
 //! meshing grid as a bitmap, testing whole 8³-cell blocks against each frustum's planes first, so
 //! only blocks cut by a frustum boundary are tested cell by cell; marching cubes then asks one bit
 //! per cell. It gives exactly the direct test's answers at cell centres (tested).
+//!
+//! A view may also carry a [`DepthLimit`]: then a point counts as seen only if it is no deeper than
+//! what that keyframe's depth image measured there plus a margin, as NICE-SLAM's mesher does. Space
+//! behind observed surfaces is never constrained by the losses, so without this test it can hold
+//! spurious zero crossings that become floaters inside the frusta.
 
 use crate::grid::MeshGrid;
 use crate::MeshError;
@@ -16,13 +21,80 @@ use s3slam_math::{Aabb, Mat3, PinholeCamera, Se3, Vec3};
 /// Cells per side of the blocks classified against a frustum at once.
 const BLOCK: usize = 8;
 
+/// A coarse map of how deep a keyframe saw: per block of `block_px`² pixels, the largest valid
+/// depth in it (0 where the block has none). Taking the maximum keeps surfaces at depth edges.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthLimit {
+    /// Pixels per block side.
+    pub block_px: u32,
+    /// Blocks per row.
+    pub cols: u32,
+    /// Block rows.
+    pub rows: u32,
+    /// Row-major maximum depth per block, metres (0: nothing valid seen there).
+    pub max_depth_m: Vec<f32>,
+}
+
+impl DepthLimit {
+    /// From a row-major depth image; depths that are not > 0, finite and < `depth_max_m` are ignored.
+    pub fn from_depth(depth_m: &[f32], width: u32, height: u32, block_px: u32, depth_max_m: f32) -> Result<Self, MeshError> {
+        if block_px == 0 || depth_m.len() != width as usize * height as usize {
+            return Err(MeshError::InvalidMeshing(format!(
+                "depth limit: {} depths for a {width}x{height} image with {block_px} px blocks",
+                depth_m.len()
+            )));
+        }
+        let cols = width.div_ceil(block_px);
+        let rows = height.div_ceil(block_px);
+        let mut max_depth_m = vec![0.0f32; cols as usize * rows as usize];
+        for (i, &d) in depth_m.iter().enumerate() {
+            if d > 0.0 && d.is_finite() && d < depth_max_m {
+                let (col, row) = (i as u32 % width, i as u32 / width);
+                let b = &mut max_depth_m[((row / block_px) * cols + col / block_px) as usize];
+                *b = b.max(d);
+            }
+        }
+        Ok(Self { block_px, cols, rows, max_depth_m })
+    }
+
+    /// The limit at image coordinates (u, v) (pixel centres at integers), 0 outside.
+    fn at(&self, u: f64, v: f64) -> f32 {
+        let (col, row) = (u.round(), v.round());
+        if col < 0.0 || row < 0.0 {
+            return 0.0;
+        }
+        let (bc, br) = (col as u32 / self.block_px, row as u32 / self.block_px);
+        if bc >= self.cols || br >= self.rows {
+            return 0.0;
+        }
+        self.max_depth_m[(br * self.cols + bc) as usize]
+    }
+}
+
+/// A keyframe as the observed-cell test sees it.
+#[derive(Clone, Debug)]
+pub struct ObservedView<'a> {
+    /// Its camera.
+    pub camera: PinholeCamera,
+    /// Its pose.
+    pub world_from_cam: Se3,
+    /// What it measured, with the margin (metres) allowed behind it; `None`: the whole frustum.
+    pub depth_limit: Option<(&'a DepthLimit, f64)>,
+}
+
+/// Views without depth limits.
+fn plain_views(cameras: &[(PinholeCamera, Se3)]) -> Vec<ObservedView<'static>> {
+    cameras.iter().map(|(camera, pose)| ObservedView { camera: *camera, world_from_cam: *pose, depth_limit: None }).collect()
+}
+
 /// One keyframe's viewing volume, with the world-to-camera transform precomputed.
 #[derive(Clone, Copy, Debug)]
-struct Frustum {
+struct Frustum<'a> {
     camera: PinholeCamera,
     cam_from_world_r: Mat3,
     cam_from_world_t: Vec3,
     max_depth_m: f64,
+    depth_limit: Option<(&'a DepthLimit, f64)>,
 }
 
 /// Where a block of points lies relative to a frustum.
@@ -33,14 +105,15 @@ enum Side {
     Straddles,
 }
 
-impl Frustum {
-    fn new(camera: &PinholeCamera, world_from_cam: &Se3, max_depth_m: f64) -> Self {
+impl<'a> Frustum<'a> {
+    fn new(camera: &PinholeCamera, world_from_cam: &Se3, max_depth_m: f64, depth_limit: Option<(&'a DepthLimit, f64)>) -> Self {
         let cam_from_world = world_from_cam.inverse();
         Self {
             camera: *camera,
             cam_from_world_r: *cam_from_world.rotation.matrix(),
             cam_from_world_t: cam_from_world.translation,
             max_depth_m,
+            depth_limit,
         }
     }
 
@@ -54,7 +127,19 @@ impl Frustum {
         if !(p_cam.z > 0.0 && p_cam.z <= self.max_depth_m) {
             return false;
         }
-        self.camera.project(&p_cam).is_some_and(|(u, v)| self.camera.contains(u, v))
+        let Some((u, v)) = self.camera.project(&p_cam) else {
+            return false;
+        };
+        if !self.camera.contains(u, v) {
+            return false;
+        }
+        match self.depth_limit {
+            None => true,
+            Some((limit, margin_m)) => {
+                let d = limit.at(u, v);
+                d > 0.0 && p_cam.z <= d as f64 + margin_m
+            }
+        }
     }
 
     /// Classifies the convex hull of `corners` (camera-frame points) against the frustum's six
@@ -92,25 +177,35 @@ impl Frustum {
                 return Side::Outside;
             }
         }
-        if all_inside { Side::Inside } else { Side::Straddles }
+        // With a depth limit, "inside the frustum" is not enough: every cell is tested.
+        if all_inside && self.depth_limit.is_none() { Side::Inside } else { Side::Straddles }
     }
 }
 
-fn build_frusta(cameras: &[(PinholeCamera, Se3)], max_depth_m: f64) -> Result<Vec<Frustum>, MeshError> {
+fn build_frusta<'a>(views: &[ObservedView<'a>], max_depth_m: f64) -> Result<Vec<Frustum<'a>>, MeshError> {
     if !(max_depth_m.is_finite() && max_depth_m > 0.0) {
         return Err(MeshError::InvalidMeshing(format!("max_depth_m = {max_depth_m} must be finite and > 0")));
     }
-    cameras
+    views
         .iter()
         .enumerate()
-        .map(|(i, (camera, world_from_cam))| {
+        .map(|(i, view)| {
+            let (camera, world_from_cam) = (&view.camera, &view.world_from_cam);
+            if let Some((limit, margin_m)) = view.depth_limit {
+                if !(margin_m.is_finite() && margin_m >= 0.0) {
+                    return Err(MeshError::InvalidMeshing(format!("keyframe {i}: depth margin {margin_m} must be finite and >= 0")));
+                }
+                if limit.cols != camera.width.div_ceil(limit.block_px) || limit.rows != camera.height.div_ceil(limit.block_px) {
+                    return Err(MeshError::InvalidMeshing(format!("keyframe {i}: depth limit does not fit its camera")));
+                }
+            }
             camera
                 .validate()
                 .map_err(|e| MeshError::InvalidMeshing(format!("keyframe camera {i}: {e}")))?;
             if !world_from_cam.is_finite() {
                 return Err(MeshError::InvalidMeshing(format!("keyframe pose {i} is not finite")));
             }
-            Ok(Frustum::new(camera, world_from_cam, max_depth_m))
+            Ok(Frustum::new(camera, world_from_cam, max_depth_m, view.depth_limit))
         })
         .collect()
 }
@@ -121,7 +216,15 @@ pub fn observed_by_frusta(
     cameras: &[(PinholeCamera, Se3)],
     max_depth_m: f64,
 ) -> Result<impl Fn([f32; 3]) -> bool + Sync + use<>, MeshError> {
-    let frusta = build_frusta(cameras, max_depth_m)?;
+    observed_by_views(&plain_views(cameras), max_depth_m)
+}
+
+/// [`observed_by_frusta`] with optional per-view depth limits.
+pub fn observed_by_views<'a>(
+    views: &[ObservedView<'a>],
+    max_depth_m: f64,
+) -> Result<impl Fn([f32; 3]) -> bool + Sync + use<'a>, MeshError> {
+    let frusta = build_frusta(views, max_depth_m)?;
     Ok(move |p: [f32; 3]| {
         let p = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
         frusta.iter().any(|f| f.sees(&p))
@@ -147,8 +250,13 @@ impl ObservedGrid {
         cameras: &[(PinholeCamera, Se3)],
         max_depth_m: f64,
     ) -> Result<Self, MeshError> {
+        Self::from_views(bounds, voxel_size_m, &plain_views(cameras), max_depth_m)
+    }
+
+    /// [`ObservedGrid::from_frusta`] with optional per-view depth limits.
+    pub fn from_views(bounds: &Aabb, voxel_size_m: f64, views: &[ObservedView<'_>], max_depth_m: f64) -> Result<Self, MeshError> {
         let grid = MeshGrid::new(bounds, voxel_size_m)?;
-        let frusta = build_frusta(cameras, max_depth_m)?;
+        let frusta = build_frusta(views, max_depth_m)?;
         let [nx, ny, _] = grid.cells;
         let words_per_layer = (nx * ny).div_ceil(64);
         let mut bits = vec![0u64; words_per_layer * grid.cells[2]];
@@ -273,7 +381,7 @@ mod tests {
             .collect();
         let grid = ObservedGrid::from_frusta(&bounds, voxel, &cams, 1.5).unwrap();
         let direct = observed_by_frusta(&cams, 1.5).unwrap();
-        let frusta = build_frusta(&cams, 1.5).unwrap();
+        let frusta = build_frusta(&plain_views(&cams), 1.5).unwrap();
         let [nx, ny, nz] = grid.grid().cells;
         let mut n_seen = 0;
         for z in 0..nz {
@@ -295,7 +403,7 @@ mod tests {
 
     #[test]
     fn block_classification_by_hand() {
-        let f = Frustum::new(&camera(), &Se3::identity(), 2.0);
+        let f = Frustum::new(&camera(), &Se3::identity(), 2.0, None);
         let cube = |c: Vec3, s: f64| -> [Vec3; 8] {
             std::array::from_fn(|i| c + Vec3::new((i & 1) as f64 - 0.5, ((i >> 1) & 1) as f64 - 0.5, ((i >> 2) & 1) as f64 - 0.5) * s)
         };
@@ -317,5 +425,40 @@ mod tests {
         assert!(observed_by_frusta(&bad_cam, 1.0).is_err());
         // No keyframes: nothing observed.
         assert_eq!(ObservedGrid::from_frusta(&b, 0.1, &[], 1.0).unwrap().count_observed(), 0);
+    }
+
+    #[test]
+    fn depth_limit_hides_space_behind_the_observed_surface() {
+        // A camera at the origin looking along +z at a wall 2 m away (left half) and nothing valid
+        // on the right half. With a 0.1 m margin: seen up to 2.1 m on the left, nowhere on the right.
+        let cam = PinholeCamera::new(40, 30, 30.0, 30.0, 19.5, 14.5).unwrap();
+        let depth: Vec<f32> = (0..1200).map(|i| if i % 40 < 20 { 2.0 } else { 0.0 }).collect();
+        let limit = DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap();
+        assert_eq!((limit.cols, limit.rows), (5, 4));
+        let views = [ObservedView { camera: cam, world_from_cam: Se3::identity(), depth_limit: Some((&limit, 0.1)) }];
+        let seen = observed_by_views(&views, 10.0).unwrap();
+        // Left of centre (u = 9.5 at z = 1 → x = −10/30).
+        let left = |z: f32| [-(10.0 / 30.0) * z, 0.0, z];
+        assert!(seen(left(1.0)) && seen(left(2.05)));
+        assert!(!seen(left(2.2)), "behind the wall");
+        let right = |z: f32| [(10.0 / 30.0) * z, 0.0, z];
+        assert!(!seen(right(1.0)), "no valid depth there");
+        // The bitmap agrees with the direct test at cell centres.
+        let bounds = Aabb::new(Vec3::new(-1.5, -1.0, 0.5), Vec3::new(1.5, 1.0, 3.0));
+        let grid = ObservedGrid::from_views(&bounds, 0.1, &views, 10.0).unwrap();
+        let g = grid.grid().clone();
+        let mut n = 0;
+        for z in 0..g.cells[2] {
+            for y in 0..g.cells[1] {
+                for x in 0..g.cells[0] {
+                    let c = g.cell_center_m([x, y, z]);
+                    let p = [c[0] as f32, c[1] as f32, c[2] as f32];
+                    assert_eq!(grid.cell_observed([x, y, z]), seen(p), "cell {x} {y} {z}");
+                    n += usize::from(seen(p));
+                }
+            }
+        }
+        assert!(n > 0);
+        assert!(DepthLimit::from_depth(&depth, 40, 31, 8, 10.0).is_err());
     }
 }

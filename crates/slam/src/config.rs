@@ -219,11 +219,15 @@ impl Default for KeyframeConfig {
 pub struct MeshConfig {
     /// Marching-cubes cell size, metres.
     pub voxel_m: f64,
+    /// A cell counts as observed only if it is no deeper than a keyframe measured there plus this
+    /// margin (metres; NICE-SLAM's mesher rule). Negative: frustum test only.
+    pub depth_margin_m: f64,
 }
 
 impl Default for MeshConfig {
     fn default() -> Self {
-        Self { voxel_m: 0.02 }
+        // One truncation behind the surface: the SDF is trained there (band of ±1.2·tr).
+        Self { voxel_m: 0.02, depth_margin_m: 0.1 }
     }
 }
 
@@ -339,6 +343,9 @@ impl SlamConfig {
             return Err(bad("keyframes.ray_fraction", self.keyframes.ray_fraction, "must lie in (0, 1]"));
         }
         positive("mesh.voxel_m", self.mesh.voxel_m)?;
+        if !self.mesh.depth_margin_m.is_finite() {
+            return Err(bad("mesh.depth_margin_m", self.mesh.depth_margin_m, "must be finite"));
+        }
         Ok(())
     }
 }

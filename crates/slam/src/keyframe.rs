@@ -71,7 +71,13 @@ pub struct Keyframe {
     pub loss_ema: f64,
     /// The stored pixels (a seeded random fraction of the image).
     pub rays: Vec<StoredRay>,
+    /// How deep the keyframe saw, per block of pixels: meshing skips space behind it (DESIGN §4.10).
+    pub depth_limit: s3slam_mesh::DepthLimit,
 }
+
+/// Pixels per side of the blocks of a keyframe's [`s3slam_mesh::DepthLimit`] (8: 1/64 of the
+/// depth image, about 19 KB per 640×480 keyframe).
+pub const DEPTH_LIMIT_BLOCK_PX: u32 = 8;
 
 /// All keyframes, oldest first, with prefix sums of their ray counts for global sampling.
 #[derive(Clone, Debug, Default)]
@@ -128,7 +134,11 @@ impl KeyframeStore {
 
     /// Bytes held by the store: the stored rays plus the per-keyframe records.
     pub fn memory_bytes(&self) -> usize {
-        let rays: usize = self.keyframes.iter().map(|k| k.rays.capacity() * size_of::<StoredRay>()).sum();
+        let rays: usize = self
+            .keyframes
+            .iter()
+            .map(|k| k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.max_depth_m.capacity() * size_of::<f32>())
+            .sum();
         rays + self.keyframes.capacity() * size_of::<Keyframe>()
             + self.ray_prefix.capacity() * size_of::<usize>()
             + self.pick_scratch.capacity() * size_of::<u32>()
@@ -174,8 +184,12 @@ impl KeyframeStore {
                 }
             })
             .collect();
+        let depth_limit =
+            s3slam_mesh::DepthLimit::from_depth(&frame.depth_m, frame.width, frame.height, DEPTH_LIMIT_BLOCK_PX, f32::INFINITY)
+                .map_err(|e| SlamError::model("keyframe depth limit", e))?;
         let total = self.total_rays() + rays.len();
         self.keyframes.push(Keyframe {
+            depth_limit,
             frame_index: frame.index,
             timestamp: frame.timestamp,
             world_from_cam,

@@ -137,7 +137,8 @@ pub fn run_with_model(
             msg: format!("none of frames {start}..{end} has valid depth{}", if cfg.run.gt_poses { " and a ground-truth pose" } else { "" }),
         });
     };
-    let pose0 = first.world_from_cam_gt.unwrap_or_else(Se3::identity);
+    // Ground-truth files can be off SO(3) by 1e-4 (7-Scenes): project before anything builds on it.
+    let pose0 = crate::pose_adam::reorthonormalize(&first.world_from_cam_gt.unwrap_or_else(Se3::identity));
     let scene_box = match &cfg.scene.bounds {
         SceneBounds::Fixed { min, max } => Aabb::new(Vec3::from(*min), Vec3::from(*max)),
         SceneBounds::Auto => auto_scene_box(&first, &cam, &pose0, cfg.scene.min_side_m, depth_max_m).ok_or_else(|| {
@@ -414,8 +415,11 @@ impl Pipeline<'_> {
         let Some(bounds) = bounds else {
             return Ok(TriMesh::default());
         };
-        let poses: Vec<Se3> = self.store.keyframes().iter().map(|k| k.world_from_cam).collect();
-        crate::saved::mesh_scene(self.model.as_ref(), bounds, &self.cam, &poses, self.cfg.mesh.voxel_m, self.cfg.render.depth_max_m)
+        let kfs = self.store.keyframes();
+        let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
+        let limits: Vec<s3slam_mesh::DepthLimit> = kfs.iter().map(|k| k.depth_limit.clone()).collect();
+        let views = crate::saved::observed_views(&self.cam, &poses, Some(&limits), self.cfg.mesh.depth_margin_m);
+        crate::saved::mesh_scene(self.model.as_ref(), bounds, &views, self.cfg.mesh.voxel_m, self.cfg.render.depth_max_m)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -441,6 +445,8 @@ impl Pipeline<'_> {
         s3slam_io::trajectory::write_tum(&out_dir.join("trajectory.txt"), &trajectory)?;
         write_keyframes(&out_dir.join("keyframes.txt"), &self.store)?;
         crate::saved::write_run_info(out_dir, &self.cam, mesh_bounds.as_ref(), scene_box)?;
+        let limits: Vec<&s3slam_mesh::DepthLimit> = self.store.keyframes().iter().map(|k| &k.depth_limit).collect();
+        crate::saved::write_depth_limits(&out_dir.join(crate::saved::KEYFRAME_DEPTH_FILE), &limits)?;
         s3slam_io::write_ply(&out_dir.join("mesh.ply"), &mesh)?;
         self.model.save_checkpoint(&out_dir.join("field.safetensors"))?;
         self.timings.write_s = t.elapsed().as_secs_f64();

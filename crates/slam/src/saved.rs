@@ -7,6 +7,8 @@ use crate::model::SceneModel;
 use crate::{SlamConfig, SlamError};
 use s3slam_field::Field;
 use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
+use s3slam_mesh::{DepthLimit, ObservedView};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -39,18 +41,35 @@ pub fn write_run_info(out_dir: &Path, cam: &PinholeCamera, mesh_bounds: Option<&
     std::fs::write(&path, text).map_err(|e| SlamError::os(&path, e))
 }
 
-/// Marching cubes over `bounds` on the model's SDF, visiting only cells inside some keyframe
-/// frustum (closer than `depth_max_m`), with vertex colours from the colour decoder.
+/// The keyframes as the meshing's observed-cell test sees them: frusta, limited by what each
+/// keyframe measured plus `depth_margin_m` when its depth limit is known and the margin is ≥ 0.
+pub fn observed_views<'a>(
+    cam: &PinholeCamera,
+    keyframe_poses: &[Se3],
+    depth_limits: Option<&'a [DepthLimit]>,
+    depth_margin_m: f64,
+) -> Vec<ObservedView<'a>> {
+    keyframe_poses
+        .iter()
+        .enumerate()
+        .map(|(k, pose)| ObservedView {
+            camera: *cam,
+            world_from_cam: *pose,
+            depth_limit: depth_limits.and_then(|d| d.get(k)).filter(|_| depth_margin_m >= 0.0).map(|d| (d, depth_margin_m)),
+        })
+        .collect()
+}
+
+/// Marching cubes over `bounds` on the model's SDF, visiting only cells that some keyframe saw
+/// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder.
 pub fn mesh_scene(
     model: &dyn SceneModel,
     bounds: &Aabb,
-    cam: &PinholeCamera,
-    keyframe_poses: &[Se3],
+    views: &[ObservedView<'_>],
     voxel_m: f64,
     depth_max_m: f64,
 ) -> Result<TriMesh, SlamError> {
-    let cameras: Vec<(PinholeCamera, Se3)> = keyframe_poses.iter().map(|p| (*cam, *p)).collect();
-    let observed = s3slam_mesh::ObservedGrid::from_frusta(bounds, voxel_m, &cameras, depth_max_m)
+    let observed = s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, views, depth_max_m)
         .map_err(|e| SlamError::model("mesh observed mask", e))?;
     // The closures cannot return errors: keep the first one and report it after extraction.
     let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
@@ -89,6 +108,8 @@ pub struct SavedRun {
     pub info: RunInfo,
     /// Keyframe poses (`world_from_cam`), in keyframe order.
     pub keyframe_poses: Vec<Se3>,
+    /// Keyframe depth limits (`keyframe_depth.safetensors`), when the run wrote them.
+    pub depth_limits: Option<Vec<DepthLimit>>,
     /// The trained field.
     pub field: Field,
 }
@@ -108,10 +129,20 @@ impl SavedRun {
             .validate()
             .map_err(|e| SlamError::Config { source_name: info_path.display().to_string(), msg: e.to_string() })?;
         let keyframe_poses = read_keyframe_poses(&dir.join("keyframes.txt"))?;
+        let depth_path = dir.join(KEYFRAME_DEPTH_FILE);
+        let depth_limits = if depth_path.exists() { Some(read_depth_limits(&depth_path)?) } else { None };
+        if let Some(d) = &depth_limits {
+            if d.len() != keyframe_poses.len() {
+                return Err(SlamError::Config {
+                    source_name: depth_path.display().to_string(),
+                    msg: format!("{} depth limits for {} keyframes", d.len(), keyframe_poses.len()),
+                });
+            }
+        }
         let ckpt_path = checkpoint.map_or_else(|| dir.join("field.safetensors"), Path::to_path_buf);
         let ckpt = s3slam_field::load_checkpoint(&ckpt_path, Some(&config.field))
             .map_err(|e| SlamError::model("checkpoint", format!("{}: {e}", ckpt_path.display())))?;
-        Ok(Self { dir: dir.to_path_buf(), config, info, keyframe_poses, field: ckpt.field })
+        Ok(Self { dir: dir.to_path_buf(), config, info, keyframe_poses, depth_limits, field: ckpt.field })
     }
 
     /// The camera of the run.
@@ -150,4 +181,48 @@ pub fn read_keyframe_poses(path: &Path) -> Result<Vec<Se3>, SlamError> {
         return Err(SlamError::Config { source_name: path.display().to_string(), msg: "no keyframes".into() });
     }
     Ok(poses)
+}
+
+/// The run folder's file of keyframe depth limits.
+pub const KEYFRAME_DEPTH_FILE: &str = "keyframe_depth.safetensors";
+
+/// Writes the keyframes' depth limits (one f32 tensor `[rows, cols]` per keyframe, `kf.N`).
+pub fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), SlamError> {
+    let bytes: Vec<Vec<u8>> = limits.iter().map(|l| l.max_depth_m.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
+    let views = limits
+        .iter()
+        .zip(&bytes)
+        .enumerate()
+        .map(|(k, (l, b))| {
+            TensorView::new(Dtype::F32, vec![l.rows as usize, l.cols as usize], b).map(|v| (format!("kf.{k:06}"), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| SlamError::model("keyframe depth file", e))?;
+    let block = limits.first().map_or(0, |l| l.block_px);
+    let meta = std::collections::HashMap::from([("block_px".to_string(), block.to_string()), ("count".to_string(), limits.len().to_string())]);
+    let data = safetensors::serialize(views, Some(meta)).map_err(|e| SlamError::model("keyframe depth file", e))?;
+    std::fs::write(path, data).map_err(|e| SlamError::os(path, e))
+}
+
+/// Reads [`write_depth_limits`]' file.
+pub fn read_depth_limits(path: &Path) -> Result<Vec<DepthLimit>, SlamError> {
+    let bad = |msg: String| SlamError::Config { source_name: path.display().to_string(), msg };
+    let bytes = std::fs::read(path).map_err(|e| SlamError::os(path, e))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    let block_px: u32 = meta.get("block_px").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata block_px missing".into()))?;
+    let count: usize = meta.get("count").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata count missing".into()))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    (0..count)
+        .map(|k| {
+            let name = format!("kf.{k:06}");
+            let t = st.tensor(&name).map_err(|e| bad(format!("{name}: {e}")))?;
+            let shape = t.shape();
+            if t.dtype() != Dtype::F32 || shape.len() != 2 || t.data().len() != shape[0] * shape[1] * 4 || block_px == 0 {
+                return Err(bad(format!("{name}: expected an f32 [rows, cols] tensor")));
+            }
+            let max_depth_m = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            Ok(DepthLimit { block_px, cols: shape[1] as u32, rows: shape[0] as u32, max_depth_m })
+        })
+        .collect()
 }

@@ -4,7 +4,7 @@
 use crate::cli::MeshArgs;
 use anyhow::{Context, Result, bail};
 use s3slam_slam::NeuralModel;
-use s3slam_slam::saved::{SavedRun, mesh_scene};
+use s3slam_slam::saved::{SavedRun, mesh_scene, observed_views};
 use std::time::Instant;
 
 pub fn run(args: MeshArgs) -> Result<()> {
@@ -16,10 +16,13 @@ pub fn run(args: MeshArgs) -> Result<()> {
     let cam = run.camera();
     let bounds = run.mesh_bounds();
     let cfg = run.config.clone();
-    let poses = run.keyframe_poses.clone();
+    if run.depth_limits.is_none() {
+        tracing::warn!("{} has no keyframe depth limits: meshing whole keyframe frusta", dir.display());
+    }
+    let views = observed_views(&cam, &run.keyframe_poses, run.depth_limits.as_deref(), cfg.mesh.depth_margin_m);
     let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
     let t = Instant::now();
-    let mesh = mesh_scene(&model, &bounds, &cam, &poses, args.voxel, cfg.render.depth_max_m)?;
+    let mesh = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m)?;
     let out = args.out.unwrap_or_else(|| dir.join("mesh.ply"));
     s3slam_io::ply::write_ply(&out, &mesh)?;
     println!(
