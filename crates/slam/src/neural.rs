@@ -156,6 +156,19 @@ impl<F: FieldBackend> KernelModel<F> {
         })
     }
 
+    /// Replaces the renderer settings (loss weights, samples, β) for the following passes; the
+    /// field and its optimiser are kept. Used to track with other loss weights than mapping.
+    pub fn set_render_config(&mut self, render: RenderConfig) -> Result<(), SlamError> {
+        self.kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
+        self.trunc_m = render.trunc_m;
+        Ok(())
+    }
+
+    /// The renderer settings in use.
+    pub fn render_config(&self) -> &RenderConfig {
+        self.kernel.config()
+    }
+
     /// The field.
     pub fn field(&self) -> &F {
         &self.field

@@ -4,7 +4,31 @@
 //! The renderer returns g = ∂L/∂δ for a right perturbation of the pose it was given,
 //! T·exp(δ). Since T₀·exp(ξ + dξ) ≈ T₀·exp(ξ)·exp(Jr(ξ)·dξ), the gradient in ξ is Jr(ξ)ᵀ·g.
 
-use s3slam_math::{Se3, Tangent6};
+use s3slam_math::{Mat3, Se3, So3, Tangent6};
+
+/// `pose` with its rotation projected onto SO(3) (the orthonormal polar factor, by Newton steps
+/// R ← (R + R⁻ᵀ)/2, which converge quadratically). Pose products in f64 leave SO(3) by rounding,
+/// ground-truth files can be off by 1e-4 (7-Scenes), and the constant-velocity product
+/// T₁·T₀⁻¹·T₁ — whose inverse is a transpose — multiplies the scale error by about 1 + √2 per
+/// frame: unprojected, a 7-Scenes run's rotations shrank by 2 % within 7 frames, and tracking
+/// compensated the shrunken scene by pushing the camera forward. A degenerate (non-invertible)
+/// matrix, possible only from non-finite input, is returned unchanged for the caller's finiteness check.
+pub fn reorthonormalize(pose: &Se3) -> Se3 {
+    let mut r: Mat3 = *pose.rotation.matrix();
+    for _ in 0..8 {
+        if (r.transpose() * r - Mat3::identity()).abs().max() < 1e-15 {
+            break;
+        }
+        let Some(inv) = r.try_inverse() else {
+            return *pose;
+        };
+        r = 0.5 * (r + inv.transpose());
+    }
+    match So3::from_matrix(&r) {
+        Ok(rotation) => Se3::new(rotation, pose.translation),
+        Err(_) => *pose,
+    }
+}
 
 /// Adam hyper-parameters for a pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -39,9 +63,9 @@ pub struct PoseAdam {
 }
 
 impl PoseAdam {
-    /// Starts at `anchor` with ξ = 0 and fresh moments.
+    /// Starts at `anchor` (re-orthonormalised) with ξ = 0 and fresh moments.
     pub fn new(anchor: Se3) -> Self {
-        Self { anchor, xi: Tangent6::zeros(), m: Tangent6::zeros(), v: Tangent6::zeros(), steps: 0 }
+        Self { anchor: reorthonormalize(&anchor), xi: Tangent6::zeros(), m: Tangent6::zeros(), v: Tangent6::zeros(), steps: 0 }
     }
 
     /// The current pose T₀·exp(ξ).
@@ -78,7 +102,7 @@ impl PoseAdam {
 
     /// Sets the increment directly (used to restore the best pose seen).
     pub fn set_pose(&mut self, pose: Se3) {
-        self.anchor = pose;
+        self.anchor = reorthonormalize(&pose);
         self.xi = Tangent6::zeros();
     }
 
@@ -110,6 +134,34 @@ mod tests {
             g[i] = (lp - lm) / (2.0 * h);
         }
         g
+    }
+
+    fn orthonormality_error(p: &Se3) -> f64 {
+        let r = *p.rotation.matrix();
+        (r.transpose() * r - Mat3::identity()).abs().max()
+    }
+
+    #[test]
+    fn reorthonormalize_projects_a_scaled_rotation_and_keeps_a_proper_one() {
+        let rot = So3::exp(&Vec3::new(0.3, -0.2, 0.5));
+        let proper = Se3::new(rot, Vec3::new(1.0, 2.0, 3.0));
+        let same = reorthonormalize(&proper);
+        assert!((same.rotation.matrix() - rot.matrix()).abs().max() < 1e-15);
+        assert_eq!(same.translation, proper.translation);
+        // Matrices off SO(3) by 2 % (what the unprojected constant velocity produced) and by 1e-4
+        // (a 7-Scenes pose file; the math crate's quaternion round trip keeps such errors): the
+        // projection is orthonormal and no farther from the input than the true rotation (the
+        // polar factor is the nearest rotation in the Frobenius norm).
+        for scale in [0.98, 1.0 + 1e-4] {
+            let off = So3::from_matrix_unchecked(&(*rot.matrix() * scale));
+            assert!(orthonormality_error(&Se3::new(off, Vec3::zeros())) > 1e-5, "{scale}: the input is off SO(3)");
+            let fixed = reorthonormalize(&Se3::new(off, proper.translation));
+            assert!(orthonormality_error(&fixed) < 1e-14, "{scale}: {:e}", orthonormality_error(&fixed));
+            let d_fixed = (fixed.rotation.matrix() - off.matrix()).norm();
+            let d_true = (rot.matrix() - off.matrix()).norm();
+            assert!(d_fixed <= d_true + 1e-15, "{scale}: {d_fixed} vs {d_true}");
+            assert!((fixed.rotation.matrix() - rot.matrix()).abs().max() < 2.0 * (1.0 - scale).abs(), "{scale}");
+        }
     }
 
     #[test]

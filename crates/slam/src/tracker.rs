@@ -6,15 +6,16 @@
 
 use crate::SlamError;
 use crate::model::{PassMode, SceneModel, SlotLoss};
-use crate::pose_adam::{PoseAdam, PoseAdamParams};
+use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
 use crate::sampler::{RayBatchBuf, sample_frame_pixels};
 use s3slam_io::Frame;
 use s3slam_math::{Rng, Se3, Tangent6};
 use serde::Serialize;
 
-/// The constant-velocity prediction `prev · (prev2⁻¹ · prev)`.
+/// The constant-velocity prediction `prev · (prev2⁻¹ · prev)`, re-orthonormalised (the product
+/// amplifies any departure of the rotations from SO(3); see [`reorthonormalize`]).
 pub fn constant_velocity(prev2: &Se3, prev: &Se3) -> Se3 {
-    *prev * (prev2.inverse() * *prev)
+    reorthonormalize(&(*prev * (prev2.inverse() * *prev)))
 }
 
 /// Tracking settings for one frame.
@@ -257,6 +258,23 @@ mod tests {
         let expected = t1 * step;
         assert!((pred.translation - expected.translation).norm() < 1e-12);
         assert!((pred.rotation.matrix() - expected.rotation.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn constant_velocity_stays_a_rotation_over_a_long_sequence() {
+        // A start pose whose matrix is off SO(3) by 1e-4, as 7-Scenes pose files are: without the
+        // projection the error grew ~2.4x per frame (a 2 % scale error after 7 frames).
+        let rot = So3::exp(&Vec3::new(0.2, -0.3, 0.1));
+        let off = So3::from_matrix_unchecked(&(*rot.matrix() * (1.0 + 1e-4)));
+        let step = Se3::new(So3::exp(&Vec3::new(0.001, 0.002, -0.001)), Vec3::new(0.002, 0.0, 0.001));
+        let t0 = Se3::new(off, Vec3::new(0.5, 0.1, 0.3));
+        let (mut a, mut b) = (t0, t0 * step);
+        for _ in 0..300 {
+            let c = constant_velocity(&a, &b);
+            (a, b) = (b, c);
+            let r = *b.rotation.matrix();
+            assert!((r.transpose() * r - s3slam_math::Mat3::identity()).abs().max() < 1e-12);
+        }
     }
 
     #[test]
