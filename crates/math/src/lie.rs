@@ -64,10 +64,21 @@ impl So3 {
         Ok(Self::from_matrix_unchecked(m))
     }
 
-    /// Re-orthonormalises `m` (nearest rotation via its quaternion); `m` must be close to a rotation.
+    /// The nearest rotation to `m` (polar factor U·Vᵀ of its SVD, det +1); `m` must be close to a
+    /// rotation. Pose files print few digits (7-Scenes' are off by ~1e-4): without this the error
+    /// survives and compounds under composition (a constant-velocity product amplified it ~2.4× per frame).
     pub fn from_matrix_unchecked(m: &Mat3) -> Self {
+        let svd = m.svd(true, true);
+        if let (Some(u), Some(v_t)) = (svd.u, svd.v_t) {
+            let mut d = Mat3::identity();
+            if (u * v_t).determinant() < 0.0 {
+                d[(2, 2)] = -1.0;
+            }
+            return Self { mat: u * d * v_t };
+        }
+        // SVD cannot fail on a finite 3×3 matrix; keep a defined answer anyway.
         let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*m));
-        Self { mat: *q.to_rotation_matrix().matrix() }
+        Self { mat: *UnitQuaternion::new_normalize(*q.quaternion()).to_rotation_matrix().matrix() }
     }
 
     /// From a unit quaternion.
@@ -461,6 +472,24 @@ mod tests {
         let xi_a = Tangent6::new(1.0, 2.0, 3.0, 0.0, 0.0, SMALL_ANGLE * 0.999999);
         let xi_b = Tangent6::new(1.0, 2.0, 3.0, 0.0, 0.0, SMALL_ANGLE * 1.000001);
         assert_relative_eq!(Se3::left_jacobian(&xi_a), Se3::left_jacobian(&xi_b), epsilon = 1e-7);
+    }
+
+    #[test]
+    fn near_rotations_are_made_orthonormal() {
+        // A rotation scaled by 1 + 1e-4 (as in 7-Scenes pose files) comes out exactly orthonormal.
+        let r = So3::exp(&Vec3::new(0.3, -0.2, 0.5));
+        let m = r.matrix() * (1.0 + 1e-4);
+        let fixed = So3::from_matrix(&m).unwrap();
+        let f = fixed.matrix();
+        assert!((f.transpose() * f - Mat3::identity()).abs().max() < 1e-12);
+        assert!((f - r.matrix()).abs().max() < 1e-9);
+        // Composition does not amplify the error.
+        let mut acc = fixed;
+        for _ in 0..100 {
+            acc = acc * fixed;
+        }
+        let a = acc.matrix();
+        assert!((a.transpose() * a - Mat3::identity()).abs().max() < 1e-10);
     }
 
     #[test]
