@@ -125,6 +125,36 @@ fn track(model: &mut NeuralModel, frame: &Frame, init: Se3, v: &Variant, rays: u
     (if v.last { opt.pose() } else { best.1 }, path)
 }
 
+/// Distribution of the per-ray squared depth error at `pose` (one ray per kernel call).
+fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, pose: Se3, rc: &s3slam_render::RenderConfig) -> Result<(), Box<dyn std::error::Error>> {
+    use s3slam_render::{BatchKernel, Mode, RayBatch};
+    let mut rays = RayBatchBuf::default();
+    sample_frame_pixels(frame, 20, 1500, 0, &mut Rng::new(79), &mut rays);
+    let mut k = BatchKernel::<f32, s3slam_field::Field>::new(*rc)?;
+    let rng = Rng::new(7);
+    let mut errs = Vec::new();
+    for i in 0..rays.len() {
+        if !(rays.depth_m[i] > 0.0 && rays.depth_m[i] < rc.depth_max_m as f32) {
+            continue;
+        }
+        let [u, v] = rays.pixel[i];
+        let mut batch = RayBatch::default();
+        batch.push([((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0], rays.depth_m[i], rays.rgb[i], 0);
+        let r = k.run(model.field(), &batch, &[pose], &rng, Mode::LossOnly)?;
+        errs.push((r.depth.sqrt(), rays.depth_m[i], u, v));
+    }
+    errs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let n = errs.len();
+    let q = |f: f64| errs[((n - 1) as f64 * f) as usize].0;
+    let mean_sq: f64 = errs.iter().map(|e| e.0 * e.0).sum::<f64>() / n as f64;
+    let big = errs.iter().filter(|e| e.0 > 0.1).count();
+    println!("{n} valid rays: |D_r - D| median {:.4} m, p90 {:.4}, p99 {:.4}, max {:.3}; mean square {:.4} m²; {big} rays > 10 cm", q(0.5), q(0.9), q(0.99), q(1.0), mean_sq);
+    for e in errs.iter().rev().take(8) {
+        println!("  err {:.3} m at depth {:.3} m, pixel ({}, {})", e.0, e.1, e.2, e.3);
+    }
+    Ok(())
+}
+
 /// Loss (and its terms) along each camera translation axis around `pose`, on fixed rays and samples.
 fn scan(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, pose: Se3, rc: &s3slam_render::RenderConfig) -> Result<(), Box<dyn std::error::Error>> {
     use s3slam_render::{BatchKernel, Mode, RayBatch};
@@ -252,6 +282,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
     eprintln!("first frame: {} iters in {:.1} s, loss {:.4e} -> {:.4e}", m.first_frame_iters, t.elapsed().as_secs_f64(), stats.first_loss.total, stats.last_loss.total);
     let delta = Tangent6::new(0.006, -0.004, 0.003, 0.004, -0.003, 0.002);
+    if init_kind == "depth" {
+        depth_errors(&model, &f0, &cam, gt0, &map_render)?;
+        return Ok(());
+    }
     if init_kind == "fd" {
         fd_check(&model, &f0, &cam, gt0 * Se3::exp(&delta), &map_render)?;
         fd_check(&model, &f0, &cam, gt0, &map_render)?;
