@@ -226,8 +226,10 @@ pub struct MeshConfig {
 
 impl Default for MeshConfig {
     fn default() -> Self {
-        // One truncation behind the surface: the SDF is trained there (band of ±1.2·tr).
-        Self { voxel_m: 0.02, depth_margin_m: 0.1 }
+        // Off by default: on the 20-frame demo it cut Completion from 1.39 to 3.87 cm (ratio 95 → 84 %)
+        // and left Accuracy as it was (8.07 → 8.02 cm): surfaces seen only by non-keyframes are lost,
+        // while the floaters are in front of surfaces, not behind. 0.1 (= tr) is the value to try.
+        Self { voxel_m: 0.02, depth_margin_m: -1.0 }
     }
 }
 
