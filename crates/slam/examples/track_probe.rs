@@ -152,6 +152,14 @@ fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCa
     for e in errs.iter().rev().take(8) {
         println!("  err {:.3} m at depth {:.3} m, pixel ({}, {})", e.0, e.1, e.2, e.3);
     }
+    // The metric SDF along the worst ray, every 5 cm up to the measured depth + 20 cm.
+    let (_, d, u, v) = errs[n - 1];
+    let dir = cam.ray_dir(u as f64, v as f64);
+    let ts: Vec<f64> = (0..).map(|i| i as f64 * 0.05).take_while(|&t| t < d as f64 + 0.2).collect();
+    let pts: Vec<[f32; 3]> = ts.iter().map(|&t| { let p = pose.transform_point(&(dir * t)); [p.x as f32, p.y as f32, p.z as f32] }).collect();
+    let mut sdf = vec![0.0f32; pts.len()];
+    model.query_sdf_m(&pts, &mut sdf)?;
+    println!("  SDF (m) along the worst ray (t: sdf): {}", ts.iter().zip(&sdf).map(|(t, s)| format!("{t:.2}:{s:+.3}")).collect::<Vec<_>>().join(" "));
     Ok(())
 }
 
