@@ -136,3 +136,28 @@ fn tiny_demo_writes_a_complete_run_folder() {
     let out = run(bin().args(["render", "--frame", "7", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&views));
     assert!(!out.status.success(), "frame 7 of a 3-frame run must be an error");
 }
+
+/// DESIGN §3: the same seed gives the same output whatever the thread count.
+#[test]
+fn demo_is_bit_identical_on_one_and_two_threads() {
+    let mut outputs = Vec::new();
+    for threads in ["1", "2"] {
+        let dir = tmp_dir(&format!("det{threads}"));
+        let out = run(bin().args(["--threads", threads, "demo", "--no-progress", "--frames", "3", "--depth-views", "0", "--out"]).arg(&dir).args([
+            "--set",
+            "mapping.first_frame_iters=10",
+            "--set",
+            "mapping.iters=2",
+            "--set",
+            "tracking.iters=3",
+            "--set",
+            "mesh.voxel_m=0.1",
+        ]));
+        assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+        let read = |f: &str| std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        outputs.push((read("trajectory.txt"), read("mesh.ply"), read("keyframes.txt")));
+    }
+    assert!(outputs[0].0 == outputs[1].0, "trajectories differ between 1 and 2 threads");
+    assert!(outputs[0].2 == outputs[1].2, "keyframes differ between 1 and 2 threads");
+    assert!(outputs[0].1 == outputs[1].1, "meshes differ between 1 and 2 threads");
+}
