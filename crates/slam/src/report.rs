@@ -75,7 +75,8 @@ impl RunLog {
     fn line(&mut self, hooks: &mut dyn RunObserver, level: &str, msg: &str) -> Result<(), SlamError> {
         let line = format!("[{:10.3}s] {level} {msg}", self.start.elapsed().as_secs_f64());
         hooks.on_log(&line);
-        writeln!(self.file, "{line}").map_err(|e| SlamError::os(&self.path, e))
+        // Flushed per line: a long run's log must be readable while it runs (and after a crash).
+        writeln!(self.file, "{line}").and_then(|()| self.file.flush()).map_err(|e| SlamError::os(&self.path, e))
     }
 
     /// Flushes the file.
