@@ -21,12 +21,7 @@ fn ate(args: EvalAteArgs) -> Result<()> {
     };
     let report = eval_ate_files(&args.gt, &args.est, &opts)
         .with_context(|| format!("evaluating {} against {}", args.est.display(), args.gt.display()))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report.to_json())?);
-    } else {
-        println!("{}", report.to_table());
-    }
-    Ok(())
+    print_report(args.json, &report.to_json(), &report.to_table())
 }
 
 fn mesh(args: EvalMeshArgs) -> Result<()> {
@@ -55,10 +50,15 @@ fn mesh(args: EvalMeshArgs) -> Result<()> {
     opts.depth.n_views = args.depth_views;
     let report = eval_mesh_files(&args.gt, &args.rec, &opts)
         .with_context(|| format!("evaluating {} against {}", args.rec.display(), args.gt.display()))?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report.to_json())?);
+    print_report(args.json, &report.to_json(), &report.to_table())
+}
+
+/// One JSON object on stdout (`--json`), else the human-readable table.
+fn print_report(json: bool, value: &serde_json::Value, table: &str) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(value)?);
     } else {
-        println!("{}", report.to_table());
+        println!("{table}");
     }
     Ok(())
 }
