@@ -108,7 +108,7 @@ fn tiny_demo_writes_a_complete_run_folder() {
         "mesh.voxel_m=0.1",
     ]));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
-    for file in ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt", "demo_eval.json"] {
+    for file in ["config.toml", "trajectory.txt", "gt_trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt", "demo_eval.json", "run_info.json"] {
         let p = dir.join(file);
         assert!(p.exists(), "missing {}", p.display());
     }
@@ -119,6 +119,13 @@ fn tiny_demo_writes_a_complete_run_folder() {
     assert_eq!(metrics["frames"], 3);
     let traj = std::fs::read_to_string(dir.join("trajectory.txt")).unwrap();
     assert_eq!(traj.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).count(), 3);
+
+    // The run folder alone is enough to evaluate the trajectory.
+    let out = run(bin().args(["eval", "ate", "--json", "--gt"]).arg(dir.join("gt_trajectory.txt")).arg("--est").arg(dir.join("trajectory.txt")));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["n_matched"], 3);
+    assert!((v["ate_rmse_m"].as_f64().unwrap() - metrics["ate_rmse_m"].as_f64().unwrap()).abs() < 1e-6);
 
     // The saved run can be re-meshed at another resolution and rendered at its poses.
     let ckpt = dir.join("field.safetensors");

@@ -249,14 +249,21 @@ impl SlamConfig {
     /// Defaults, then the preset file (if any), then each `KEY=VALUE` override in order; unknown
     /// keys are errors naming the file (or override) and the valid keys; the result is validated.
     pub fn load(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig, SlamError> {
+        let preset = match preset {
+            Some(path) => Some((path.display().to_string(), std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?)),
+            None => None,
+        };
+        Self::load_text(preset.as_ref().map(|(name, text)| (name.as_str(), text.as_str())), overrides)
+    }
+
+    /// [`SlamConfig::load`] with the preset given as `(name, TOML text)` (built-in presets).
+    pub fn load_text(preset: Option<(&str, &str)>, overrides: &[String]) -> Result<SlamConfig, SlamError> {
         let mut table = toml::Table::new();
         let defaults = default_table()?;
-        if let Some(path) = preset {
-            let source_name = path.display().to_string();
-            let text = std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?;
-            let preset_table: toml::Table = toml::from_str(&text)
-                .map_err(|e| SlamError::Config { source_name: source_name.clone(), msg: e.to_string() })?;
-            check_known_keys(&preset_table, &defaults, "", &source_name)?;
+        if let Some((source_name, text)) = preset {
+            let preset_table: toml::Table =
+                toml::from_str(text).map_err(|e| SlamError::Config { source_name: source_name.into(), msg: e.to_string() })?;
+            check_known_keys(&preset_table, &defaults, "", source_name)?;
             merge_into(&mut table, preset_table);
         }
         for ov in overrides {
@@ -267,7 +274,7 @@ impl SlamConfig {
             merge_into(&mut table, single);
         }
         let cfg: SlamConfig = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
-            SlamError::Config { source_name: describe_sources(preset, overrides), msg: e.to_string() }
+            SlamError::Config { source_name: describe_sources(preset.map(|p| p.0), overrides), msg: e.to_string() }
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -352,8 +359,8 @@ impl SlamConfig {
     }
 }
 
-fn describe_sources(preset: Option<&Path>, overrides: &[String]) -> String {
-    let mut parts: Vec<String> = preset.map(|p| p.display().to_string()).into_iter().collect();
+fn describe_sources(preset: Option<&str>, overrides: &[String]) -> String {
+    let mut parts: Vec<String> = preset.map(str::to_string).into_iter().collect();
     parts.extend(overrides.iter().map(|o| format!("--set {o}")));
     if parts.is_empty() { "default config".into() } else { parts.join(" + ") }
 }
@@ -498,5 +505,37 @@ mod tests {
         }
         let err = SlamConfig::load(None, &["tracking.iters=\"ten\"".to_string()]).unwrap_err();
         assert!(err.to_string().contains("--set tracking.iters"), "{err}");
+    }
+}
+
+/// The presets of `configs/`, built into the binary so it works outside the source tree.
+pub const BUILTIN_PRESETS: [(&str, &str); 5] = [
+    ("replica", include_str!("../../../configs/replica.toml")),
+    ("scannet", include_str!("../../../configs/scannet.toml")),
+    ("tum", include_str!("../../../configs/tum.toml")),
+    ("7scenes", include_str!("../../../configs/7scenes.toml")),
+    ("fast", include_str!("../../../configs/fast.toml")),
+];
+
+/// The built-in preset called `name`, if any.
+pub fn builtin_preset(name: &str) -> Option<&'static str> {
+    BUILTIN_PRESETS.iter().find(|(n, _)| *n == name).map(|(_, text)| *text)
+}
+
+#[cfg(test)]
+mod builtin_preset_tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_preset_loads_and_scannet_overrides_samples() {
+        for (name, text) in BUILTIN_PRESETS {
+            let cfg = SlamConfig::load_text(Some((name, text)), &[]);
+            assert!(cfg.is_ok(), "{name}: {:?}", cfg.err());
+        }
+        let scannet = SlamConfig::load_text(builtin_preset("scannet").map(|t| ("scannet", t)), &[]).unwrap_or_default();
+        assert_eq!(scannet.render.samples_per_ray, 128);
+        assert!(builtin_preset("nope").is_none());
+        let err = SlamConfig::load_text(Some(("inline", "[tracking]\nitres = 3\n")), &[]);
+        assert!(matches!(err, Err(SlamError::UnknownKey { .. })));
     }
 }

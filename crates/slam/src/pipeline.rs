@@ -443,6 +443,16 @@ impl Pipeline<'_> {
 
         let t = Instant::now();
         s3slam_io::trajectory::write_tum(&out_dir.join("trajectory.txt"), &trajectory)?;
+        // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
+        let mut gt_trajectory = Trajectory::default();
+        for fp in &self.poses {
+            if let Some(gt) = fp.gt {
+                gt_trajectory.push(fp.timestamp, gt);
+            }
+        }
+        if !gt_trajectory.is_empty() {
+            s3slam_io::trajectory::write_tum(&out_dir.join("gt_trajectory.txt"), &gt_trajectory)?;
+        }
         write_keyframes(&out_dir.join("keyframes.txt"), &self.store)?;
         crate::saved::write_run_info(out_dir, &self.cam, mesh_bounds.as_ref(), scene_box)?;
         let limits: Vec<&s3slam_mesh::DepthLimit> = self.store.keyframes().iter().map(|k| &k.depth_limit).collect();

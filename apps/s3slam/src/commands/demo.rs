@@ -25,8 +25,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let sequence = SyntheticSequence::procedural(SCENE_SEED, args.frames).context("building the synthetic sequence")?;
     let gt_mesh_path = out.join("gt_mesh.ply");
     s3slam_io::ply::write_ply(&gt_mesh_path, &gt_mesh)?;
+    // The run writes gt_trajectory.txt itself (the ground truth of the frames it processed).
     let gt_traj_path = out.join("gt_trajectory.txt");
-    s3slam_io::trajectory::write_tum(&gt_traj_path, sequence.trajectory())?;
 
     let mut observer = ProgressObserver::new(!args.no_progress);
     let summary = s3slam_slam::run(&sequence, &cfg, out, &mut observer).context("SLAM run on the synthetic scene failed")?;

@@ -3,7 +3,7 @@
 use crate::cli::RunArgs;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use s3slam_io::{DatasetFormat, ReaderOptions, open_dataset};
+use s3slam_io::{DatasetFormat, ReaderOptions, detect_format, open_dataset};
 use s3slam_slam::{FrameProgress, RunObserver, RunSummary, SlamConfig};
 use std::path::{Path, PathBuf};
 
@@ -45,24 +45,30 @@ impl Drop for ProgressObserver {
     }
 }
 
-/// Loads the config: defaults, then the preset (a path, or the name of a preset in `configs/`),
-/// then the overrides.
+/// Loads the config: defaults, then the preset (a TOML file, or the name of a built-in preset:
+/// replica, scannet, tum, 7scenes, fast), then the overrides.
 pub fn load_config(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig> {
-    let resolved = preset.map(resolve_preset).transpose()?;
-    SlamConfig::load(resolved.as_deref(), overrides).context("loading the configuration")
-}
-
-/// A preset given by name (`replica`, `fast`, ...) is looked up in the workspace's `configs/`.
-fn resolve_preset(preset: &Path) -> Result<PathBuf> {
-    if preset.exists() {
-        return Ok(preset.to_path_buf());
+    let Some(preset) = preset else {
+        return SlamConfig::load(None, overrides).context("loading the configuration");
+    };
+    if preset.is_file() {
+        return SlamConfig::load(Some(preset), overrides).context("loading the configuration");
     }
     let name = preset.to_string_lossy();
-    let candidate = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs").join(format!("{name}.toml"));
-    if candidate.exists() {
-        return Ok(candidate);
+    match s3slam_slam::config::builtin_preset(&name) {
+        Some(text) => SlamConfig::load_text(Some((&format!("preset {name}"), text)), overrides).context("loading the configuration"),
+        None => anyhow::bail!("config preset '{name}' is neither a file nor a built-in preset (replica, scannet, tum, 7scenes, fast)"),
     }
-    anyhow::bail!("config preset '{name}' is neither a file nor a preset in configs/ (replica, scannet, tum, 7scenes, fast)")
+}
+
+/// The built-in preset for a dataset format (the paper's per-dataset settings).
+fn preset_for(format: DatasetFormat) -> &'static str {
+    match format {
+        DatasetFormat::Tum => "tum",
+        DatasetFormat::Replica => "replica",
+        DatasetFormat::Scannet => "scannet",
+        DatasetFormat::SevenScenes => "7scenes",
+    }
 }
 
 /// Prints the end-of-run summary.
@@ -87,7 +93,20 @@ pub fn run(args: RunArgs) -> Result<()> {
         .transpose()?;
     let dataset = open_dataset(&args.dataset, format, &ReaderOptions::default())
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
-    let mut cfg = load_config(args.config.as_deref(), &args.overrides)?;
+    // Without --config, the detected format's preset applies (ScanNet: 128 samples, 15 iterations).
+    let preset = match &args.config {
+        Some(p) => p.clone(),
+        None => {
+            let detected = match format {
+                Some(f) => f,
+                None => detect_format(&args.dataset)?,
+            };
+            let name = preset_for(detected);
+            tracing::info!("format {detected}: using the built-in '{name}' preset (--config to choose another)");
+            PathBuf::from(name)
+        }
+    };
+    let mut cfg = load_config(Some(&preset), &args.overrides)?;
     if args.gt_poses {
         cfg.run.gt_poses = true;
     }
