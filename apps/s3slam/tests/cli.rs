@@ -37,7 +37,11 @@ fn eval_ate_json_has_the_contract_keys_and_hand_computed_rmse() {
     let est: String = (0..5).map(|i| format!("{i}.0 {i}.0 {} 0 0 0 0 1\n", if i == 2 { 0.5 } else { 0.0 })).collect();
     write(&dir.join("gt.txt"), &gt);
     write(&dir.join("est.txt"), &est);
-    let out = run(bin().args(["eval", "ate", "--json", "--gt"]).arg(dir.join("gt.txt")).arg("--est").arg(dir.join("est.txt")));
+    let out = run(bin()
+        .args(["eval", "ate", "--json", "--gt"])
+        .arg(dir.join("gt.txt"))
+        .arg("--est")
+        .arg(dir.join("est.txt")));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval ate --json prints one JSON object");
     for key in ["ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m", "rpe_rot_deg", "n_matched"] {
@@ -97,22 +101,35 @@ fn eval_mesh_json_has_the_contract_keys() {
 #[test]
 fn tiny_demo_writes_a_complete_run_folder() {
     let dir = tmp_dir("demo");
-    let out = run(bin().args(["demo", "--no-progress", "--frames", "3", "--depth-views", "2", "--out"]).arg(&dir).args([
-        "--set",
-        "mapping.first_frame_iters=10",
-        "--set",
-        "mapping.iters=2",
-        "--set",
-        "tracking.iters=2",
-        "--set",
-        "mesh.voxel_m=0.1",
-    ]));
+    let out =
+        run(bin().args(["demo", "--no-progress", "--frames", "3", "--depth-views", "2", "--out"]).arg(&dir).args([
+            "--set",
+            "mapping.first_frame_iters=10",
+            "--set",
+            "mapping.iters=2",
+            "--set",
+            "tracking.iters=2",
+            "--set",
+            "mesh.voxel_m=0.1",
+        ]));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
-    for file in ["config.toml", "trajectory.txt", "gt_trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt", "demo_eval.json", "run_info.json"] {
+    for file in [
+        "config.toml",
+        "trajectory.txt",
+        "gt_trajectory.txt",
+        "keyframes.txt",
+        "mesh.ply",
+        "field.safetensors",
+        "metrics.json",
+        "log.txt",
+        "demo_eval.json",
+        "run_info.json",
+    ] {
         let p = dir.join(file);
         assert!(p.exists(), "missing {}", p.display());
     }
-    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     for key in ["frames", "keyframes", "param_bytes", "peak_rss_bytes", "time_per_frame_s", "ate_rmse_m"] {
         assert!(metrics.get(key).is_some(), "metrics.json lacks {key}");
     }
@@ -121,7 +138,11 @@ fn tiny_demo_writes_a_complete_run_folder() {
     assert_eq!(traj.lines().filter(|l| !l.starts_with('#') && !l.trim().is_empty()).count(), 3);
 
     // The run folder alone is enough to evaluate the trajectory.
-    let out = run(bin().args(["eval", "ate", "--json", "--gt"]).arg(dir.join("gt_trajectory.txt")).arg("--est").arg(dir.join("trajectory.txt")));
+    let out = run(bin()
+        .args(["eval", "ate", "--json", "--gt"])
+        .arg(dir.join("gt_trajectory.txt"))
+        .arg("--est")
+        .arg(dir.join("trajectory.txt")));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["n_matched"], 3);
@@ -134,7 +155,11 @@ fn tiny_demo_writes_a_complete_run_folder() {
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     assert!(std::fs::metadata(&coarse).unwrap().len() > 100);
     let views = dir.join("views");
-    let out = run(bin().args(["render", "--frame", "0,2", "--intrinsics", "40,30,30,30,19.5,14.5", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&views));
+    let out = run(bin()
+        .args(["render", "--frame", "0,2", "--intrinsics", "40,30,30,30,19.5,14.5", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--out")
+        .arg(&views));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     for f in ["rgb_000000.png", "depth_000000.png", "rgb_000002.png", "depth_000002.png"] {
         let img = image::open(views.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
@@ -150,16 +175,19 @@ fn demo_is_bit_identical_on_one_and_two_threads() {
     let mut outputs = Vec::new();
     for threads in ["1", "2"] {
         let dir = tmp_dir(&format!("det{threads}"));
-        let out = run(bin().args(["--threads", threads, "demo", "--no-progress", "--frames", "3", "--depth-views", "0", "--out"]).arg(&dir).args([
-            "--set",
-            "mapping.first_frame_iters=10",
-            "--set",
-            "mapping.iters=2",
-            "--set",
-            "tracking.iters=3",
-            "--set",
-            "mesh.voxel_m=0.1",
-        ]));
+        let out = run(bin()
+            .args(["--threads", threads, "demo", "--no-progress", "--frames", "3", "--depth-views", "0", "--out"])
+            .arg(&dir)
+            .args([
+                "--set",
+                "mapping.first_frame_iters=10",
+                "--set",
+                "mapping.iters=2",
+                "--set",
+                "tracking.iters=3",
+                "--set",
+                "mesh.voxel_m=0.1",
+            ]));
         assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
         let read = |f: &str| std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         outputs.push((read("trajectory.txt"), read("mesh.ply"), read("keyframes.txt")));

@@ -2,7 +2,7 @@
 //! [--cull frustum|frustum+occlusion --traj T [--stride N] [--first N]] [--views N] [--samples N] [--json]`.
 //! The culling camera is Replica's (1200×680, f = 600, c = (599.5, 339.5)).
 
-use s3slam_eval::{eval_mesh_files, CullRule, MeshEvalFileOptions};
+use s3slam_eval::{CullRule, MeshEvalFileOptions, eval_mesh_files};
 use s3slam_io::trajectory::{format_tum, read_trajectory_auto};
 use s3slam_math::{PinholeCamera, Trajectory};
 use std::path::{Path, PathBuf};
@@ -10,10 +10,15 @@ use std::path::{Path, PathBuf};
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 3 {
-        eprintln!("usage: eval_mesh GT.ply REC.ply [--cull RULE --traj T [--stride N] [--first N]] [--views N] [--samples N] [--json]");
+        eprintln!(
+            "usage: eval_mesh GT.ply REC.ply [--cull RULE --traj T [--stride N] [--first N]] [--views N] [--samples N] [--json]"
+        );
         std::process::exit(2);
     }
-    let mut o = MeshEvalFileOptions { camera: PinholeCamera::new(1200, 680, 600.0, 600.0, 599.5, 339.5).ok(), ..Default::default() };
+    let mut o = MeshEvalFileOptions {
+        camera: PinholeCamera::new(1200, 680, 600.0, 600.0, 599.5, 339.5).ok(),
+        ..Default::default()
+    };
     let (mut json, mut first) = (false, None::<usize>);
     let mut k = 3;
     while k < args.len() {

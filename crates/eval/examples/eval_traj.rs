@@ -1,7 +1,7 @@
 //! Manual run: `cargo run --release -p s3slam-eval --example eval_traj -- GT EST [--json] [--delta-m D]`
 //! prints the ATE/RPE table (or JSON) of two trajectory files.
 
-use s3slam_eval::{eval_ate_files, RpeDelta, TrajectoryEvalOptions};
+use s3slam_eval::{RpeDelta, TrajectoryEvalOptions, eval_ate_files};
 use std::path::Path;
 
 fn main() {
@@ -18,7 +18,8 @@ fn main() {
             "--json" => json = true,
             "--delta-m" | "--delta-f" if k + 1 < args.len() => {
                 let v: f64 = args[k + 1].parse().unwrap_or(1.0);
-                opts.rpe_delta = if args[k] == "--delta-m" { RpeDelta::Metres(v) } else { RpeDelta::Frames(v as usize) };
+                opts.rpe_delta =
+                    if args[k] == "--delta-m" { RpeDelta::Metres(v) } else { RpeDelta::Frames(v as usize) };
                 k += 1;
             }
             other => eprintln!("ignoring {other}"),

@@ -109,7 +109,10 @@ mod tests {
 
     #[test]
     fn rejects_unusable_input() {
-        assert!(matches!(associate(&traj(&[1.0, 1.0]), &traj(&[1.0]), 0.02, 0.0), Err(EvalError::BadTrajectory { .. })));
+        assert!(matches!(
+            associate(&traj(&[1.0, 1.0]), &traj(&[1.0]), 0.02, 0.0),
+            Err(EvalError::BadTrajectory { .. })
+        ));
         assert!(associate(&traj(&[f64::NAN]), &traj(&[1.0]), 0.02, 0.0).is_err());
         assert!(associate(&traj(&[]), &traj(&[1.0]), 0.02, 0.0).is_err());
         assert!(associate(&traj(&[1.0]), &traj(&[1.0]), 0.0, 0.0).is_err());

@@ -4,7 +4,7 @@
 //! its aligned estimated position and its ground-truth position. Only positions enter ATE.
 
 use crate::{ErrorStats, EvalError};
-use s3slam_math::{align_rigid, Se3, Vec3};
+use s3slam_math::{Se3, Vec3, align_rigid};
 use serde::{Deserialize, Serialize};
 
 /// ATE statistics in metres and the alignment that produced them.
@@ -35,11 +35,16 @@ pub struct AteReport {
 /// Also returns the per-pose errors in metres, in input order.
 pub fn compute_ate(gt: &[Se3], est: &[Se3], with_scale: bool) -> Result<(AteReport, Vec<f64>), EvalError> {
     if gt.len() != est.len() {
-        return Err(EvalError::SizeMismatch { what: "matched ground-truth and estimated poses".into(), a: gt.len(), b: est.len() });
+        return Err(EvalError::SizeMismatch {
+            what: "matched ground-truth and estimated poses".into(),
+            a: gt.len(),
+            b: est.len(),
+        });
     }
     let p_gt: Vec<Vec3> = gt.iter().map(|p| p.translation).collect();
     let p_est: Vec<Vec3> = est.iter().map(|p| p.translation).collect();
-    let align = align_rigid(&p_est, &p_gt, with_scale).map_err(|e| EvalError::math("ATE alignment of the matched positions", e))?;
+    let align = align_rigid(&p_est, &p_gt, with_scale)
+        .map_err(|e| EvalError::math("ATE alignment of the matched positions", e))?;
     let errors: Vec<f64> = p_est.iter().zip(&p_gt).map(|(e, g)| (align.apply(e) - g).norm()).collect();
     let s = ErrorStats::from_errors(&errors, "ATE")?;
     let m = align.target_from_source.to_matrix4();
@@ -76,7 +81,8 @@ mod tests {
     fn constant_offset_and_rotated_copy_align_to_zero() {
         let gt = square();
         // Every estimate shifted by (0.3, −2, 5): the alignment absorbs it.
-        let shifted: Vec<Se3> = gt.iter().map(|p| Se3::new(p.rotation, p.translation + Vec3::new(0.3, -2.0, 5.0))).collect();
+        let shifted: Vec<Se3> =
+            gt.iter().map(|p| Se3::new(p.rotation, p.translation + Vec3::new(0.3, -2.0, 5.0))).collect();
         let (r, _) = compute_ate(&gt, &shifted, false).unwrap();
         assert!(r.rmse_m < 1e-12 && r.max_m < 1e-12);
         // A rigidly moved copy (rotation and translation of the whole trajectory) aligns to zero too.
@@ -116,7 +122,8 @@ mod tests {
     fn scale_alignment_only_when_asked() {
         // An estimate at half scale: rigid alignment leaves an error, similarity removes it.
         let gt = vec![at(0.0, 0.0, 0.0), at(2.0, 0.0, 0.0), at(2.0, 2.0, 0.0), at(0.0, 2.0, 1.0)];
-        let est: Vec<Se3> = gt.iter().map(|p| at(p.translation.x * 0.5, p.translation.y * 0.5, p.translation.z * 0.5)).collect();
+        let est: Vec<Se3> =
+            gt.iter().map(|p| at(p.translation.x * 0.5, p.translation.y * 0.5, p.translation.z * 0.5)).collect();
         let (rigid, _) = compute_ate(&gt, &est, false).unwrap();
         let (sim, _) = compute_ate(&gt, &est, true).unwrap();
         assert!(rigid.rmse_m > 0.5);

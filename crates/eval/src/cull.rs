@@ -12,8 +12,8 @@
 //! face uses are dropped. The rendered depth is only computed at the pixels that vertices project
 //! to (a subset of the full image render, tested equal to it).
 
-use crate::sampling::check_mesh;
 use crate::EvalError;
+use crate::sampling::check_mesh;
 use rayon::prelude::*;
 use s3slam_math::{PinholeCamera, Se3, TriMesh, Vec3};
 use s3slam_mesh::MeshRaycaster;
@@ -97,7 +97,12 @@ pub struct CulledMesh {
 }
 
 /// Pixel (u, v) and depth z of a world point, if it projects inside the image under `rule`.
-pub(crate) fn project(rule: CullRule, camera: &PinholeCamera, cam_from_world: &Se3, p_world: &Vec3) -> Option<(f64, f64, f64)> {
+pub(crate) fn project(
+    rule: CullRule,
+    camera: &PinholeCamera,
+    cam_from_world: &Se3,
+    p_world: &Vec3,
+) -> Option<(f64, f64, f64)> {
     let p = cam_from_world.transform_point(p_world);
     let (u, v) = camera.project(&p)?;
     let (w, h) = (camera.width as f64, camera.height as f64);
@@ -112,7 +117,13 @@ pub(crate) fn project(rule: CullRule, camera: &PinholeCamera, cam_from_world: &S
 /// `world_from_cam`, clipped to [near, far] like a rasteriser: 0 when nothing is hit in range.
 /// The ray is the one `MeshRaycaster::render_depth` casts for that pixel, started at the near
 /// plane (so geometry nearer than it is not seen).
-pub fn clipped_pixel_depth(rc: &MeshRaycaster, camera: &PinholeCamera, world_from_cam: &Se3, col: u32, row: u32) -> f64 {
+pub fn clipped_pixel_depth(
+    rc: &MeshRaycaster,
+    camera: &PinholeCamera,
+    world_from_cam: &Se3,
+    col: u32,
+    row: u32,
+) -> f64 {
     let dir_world = world_from_cam.transform_vector(&camera.ray_dir(col as f64, row as f64));
     let origin = world_from_cam.translation + dir_world * RENDER_NEAR_M;
     rc.cast(origin, dir_world, RENDER_FAR_M - RENDER_NEAR_M).map_or(0.0, |h| h.t + RENDER_NEAR_M)
@@ -139,9 +150,9 @@ pub fn cull_mesh(mesh: &TriMesh, opts: &CullOptions, what: &str) -> Result<Culle
                 return Err(EvalError::BadOption(format!("culling pose {i} is not finite")));
             }
             let rc = match rule {
-                CullRule::FrustumOcclusion => {
-                    Some(MeshRaycaster::new(mesh).map_err(|source| EvalError::Raycast { what: what.to_string(), source })?)
-                }
+                CullRule::FrustumOcclusion => Some(
+                    MeshRaycaster::new(mesh).map_err(|source| EvalError::Raycast { what: what.to_string(), source })?,
+                ),
                 _ => None,
             };
             seen_vertices(mesh, opts, rc.as_ref())
@@ -234,7 +245,11 @@ mod tests {
 
     fn tri(center: [f32; 3], s: f32) -> TriMesh {
         let [x, y, z] = center;
-        TriMesh { positions: vec![[x - s, y - s, z], [x + s, y - s, z], [x, y + s, z]], colors: vec![], faces: vec![[0, 1, 2]] }
+        TriMesh {
+            positions: vec![[x - s, y - s, z], [x + s, y - s, z], [x, y + s, z]],
+            colors: vec![],
+            faces: vec![[0, 1, 2]],
+        }
     }
 
     #[test]
@@ -256,7 +271,11 @@ mod tests {
         let opts2 = CullOptions::new(CullRule::Frustum, cam(), vec![Se3::identity(), back]);
         assert_eq!(cull_mesh(&m, &opts2, "t").unwrap().mesh.num_faces(), 2);
         // One seen vertex keeps a face: a big triangle with one corner in view.
-        let big = TriMesh { positions: vec![[0.0, 0.0, 2.0], [50.0, 0.0, 2.0], [0.0, 50.0, 2.0]], colors: vec![], faces: vec![[0, 1, 2]] };
+        let big = TriMesh {
+            positions: vec![[0.0, 0.0, 2.0], [50.0, 0.0, 2.0], [0.0, 50.0, 2.0]],
+            colors: vec![],
+            faces: vec![[0, 1, 2]],
+        };
         assert_eq!(cull_mesh(&big, &opts, "t").unwrap().mesh.num_faces(), 1);
         // Rule "none" keeps everything; a rule without cameras is an error.
         let none = CullOptions::new(CullRule::None, cam(), vec![]);

@@ -16,11 +16,11 @@
 //! (searched in 0.25° steps): trimesh's `oriented_bounds` searches all 3-D orientations, which
 //! gives the same box for gravity-aligned rooms.
 
-use crate::cull::{project, CullRule};
-use crate::image_metrics::{depth_abs_sum, DepthL1Pixels};
 use crate::EvalError;
+use crate::cull::{CullRule, project};
+use crate::image_metrics::{DepthL1Pixels, depth_abs_sum};
 use rayon::prelude::*;
-use s3slam_math::{PinholeCamera, Rng, Se3, So3, TriMesh, Vec3, Mat3};
+use s3slam_math::{Mat3, PinholeCamera, Rng, Se3, So3, TriMesh, Vec3};
 use s3slam_mesh::MeshRaycaster;
 use serde::{Deserialize, Serialize};
 
@@ -163,7 +163,12 @@ fn look_along(origin: Vec3, dir: Vec3, up: &Vec3) -> Option<Se3> {
 
 /// Draws `opts.n_views` virtual views inside the box of `gt_points`, rejecting any in which an
 /// `unseen` point projects. Returns the views and the number of rejected draws.
-pub fn sample_views(gt_points: &[Vec3], unseen: &[Vec3], opts: &DepthViewOptions, seed: u64) -> Result<(Vec<Se3>, usize), EvalError> {
+pub fn sample_views(
+    gt_points: &[Vec3],
+    unseen: &[Vec3],
+    opts: &DepthViewOptions,
+    seed: u64,
+) -> Result<(Vec<Se3>, usize), EvalError> {
     let camera = opts.camera()?;
     let up = Vec3::from(opts.world_up);
     let bbox = oriented_bounds_about_up(gt_points, &up)?;
@@ -220,8 +225,10 @@ pub fn depth_l1_views(
     let camera = opts.camera()?;
     let gt_points: Vec<Vec3> = (0..gt.num_vertices()).map(|i| gt.vertex(i)).collect();
     let (views, n_draws_rejected) = sample_views(&gt_points, unseen_gt, opts, seed)?;
-    let rc_gt = MeshRaycaster::new(gt).map_err(|source| EvalError::Raycast { what: "ground-truth mesh".into(), source })?;
-    let rc_rec = MeshRaycaster::new(rec).map_err(|source| EvalError::Raycast { what: "reconstructed mesh".into(), source })?;
+    let rc_gt =
+        MeshRaycaster::new(gt).map_err(|source| EvalError::Raycast { what: "ground-truth mesh".into(), source })?;
+    let rc_rec =
+        MeshRaycaster::new(rec).map_err(|source| EvalError::Raycast { what: "reconstructed mesh".into(), source })?;
     let mut per_view = Vec::with_capacity(views.len());
     let mut skipped = 0;
     for v in &views {
@@ -284,7 +291,12 @@ pub(crate) mod tests {
         // Box: height 2.5·0.3 around z = 1.25 + 0.4; x in 2 ± 0.7·4/2, y in 1.5 ± 0.7·3/2.
         for v in &views {
             let o = v.translation;
-            assert!((o.z - 1.65).abs() <= 0.375 + 1e-9 && (o.x - 2.0).abs() <= 1.4 + 1e-9 && (o.y - 1.5).abs() <= 1.05 + 1e-9, "{o}");
+            assert!(
+                (o.z - 1.65).abs() <= 0.375 + 1e-9
+                    && (o.x - 2.0).abs() <= 1.4 + 1e-9
+                    && (o.y - 1.5).abs() <= 1.05 + 1e-9,
+                "{o}"
+            );
             // Image x axis is horizontal, image down has no upward component.
             let r = v.rotation.matrix();
             assert!(r.column(0).z.abs() < 1e-12 && r.column(1).z <= 1e-12);

@@ -29,7 +29,9 @@ pub enum EvalError {
         source: MeshError,
     },
     /// Too few pose pairs survive timestamp association.
-    #[error("only {matched} of {n_est} estimated poses match a ground-truth pose within {max_diff_s} s (need at least {needed}); check the files, the clocks and the offset")]
+    #[error(
+        "only {matched} of {n_est} estimated poses match a ground-truth pose within {max_diff_s} s (need at least {needed}); check the files, the clocks and the offset"
+    )]
     TooFewMatches {
         /// Matched pairs.
         matched: usize,

@@ -74,7 +74,12 @@ pub(crate) fn depth_abs_sum(
 /// Mean absolute depth error between a ground-truth and an estimated depth image (metres, 0 = no
 /// depth). With [`DepthL1Pixels::GtValid`] pixels with gt outside (0, gt_max_m) are ignored; it is
 /// an error if none is left.
-pub fn depth_l1(gt_depth_m: &[f32], est_depth_m: &[f32], pixels: DepthL1Pixels, gt_max_m: f32) -> Result<DepthL1, EvalError> {
+pub fn depth_l1(
+    gt_depth_m: &[f32],
+    est_depth_m: &[f32],
+    pixels: DepthL1Pixels,
+    gt_max_m: f32,
+) -> Result<DepthL1, EvalError> {
     let (sum, n) = depth_abs_sum(gt_depth_m, est_depth_m, pixels, gt_max_m)?;
     if n == 0 {
         return Err(EvalError::Nothing("depth L1: no pixel with ground-truth depth".into()));
@@ -91,11 +96,8 @@ fn psnr_from_mse(mse: f64, peak: f64) -> f64 {
 /// +∞ (which JSON writes as null).
 pub fn psnr(a_rgb: &[[u8; 3]], b_rgb: &[[u8; 3]]) -> Result<f64, EvalError> {
     same_len("PSNR", a_rgb.len(), b_rgb.len())?;
-    let se: f64 = a_rgb
-        .iter()
-        .zip(b_rgb)
-        .flat_map(|(a, b)| (0..3).map(move |k| (a[k] as f64 - b[k] as f64).powi(2)))
-        .sum();
+    let se: f64 =
+        a_rgb.iter().zip(b_rgb).flat_map(|(a, b)| (0..3).map(move |k| (a[k] as f64 - b[k] as f64).powi(2))).sum();
     Ok(psnr_from_mse(se / (3 * a_rgb.len()) as f64, 255.0))
 }
 
@@ -105,11 +107,8 @@ pub fn psnr_f32(a_rgb: &[[f32; 3]], b_rgb: &[[f32; 3]]) -> Result<f64, EvalError
     if let Some(i) = a_rgb.iter().chain(b_rgb).position(|c| c.iter().any(|x| !x.is_finite())) {
         return Err(EvalError::Nothing(format!("PSNR: non-finite colour at pixel {}", i % a_rgb.len())));
     }
-    let se: f64 = a_rgb
-        .iter()
-        .zip(b_rgb)
-        .flat_map(|(a, b)| (0..3).map(move |k| (a[k] as f64 - b[k] as f64).powi(2)))
-        .sum();
+    let se: f64 =
+        a_rgb.iter().zip(b_rgb).flat_map(|(a, b)| (0..3).map(move |k| (a[k] as f64 - b[k] as f64).powi(2))).sum();
     Ok(psnr_from_mse(se / (3 * a_rgb.len()) as f64, 1.0))
 }
 

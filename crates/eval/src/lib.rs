@@ -17,14 +17,16 @@ pub mod stats;
 pub mod trajectory_eval;
 
 pub use associate::associate;
-pub use ate::{compute_ate, AteReport};
+pub use ate::{AteReport, compute_ate};
+pub use cull::{CullOptions, CullRule, CulledMesh, cull_mesh};
+pub use depth_views::{DepthViewOptions, DepthViewsResult, depth_l1_views};
 pub use error::EvalError;
-pub use rpe::{compute_rpe, RpeDelta, RpeReport};
-pub use stats::ErrorStats;
-pub use trajectory_eval::{eval_ate_files, evaluate_trajectories, TrajectoryEvalOptions, TrajectoryEvalReport, TrajectoryEvalSummary};
-pub use cull::{cull_mesh, CullOptions, CullRule, CulledMesh};
-pub use point_metrics::{point_metrics, FScore, PointMetrics};
+pub use image_metrics::{DepthL1, DepthL1Pixels, depth_l1, psnr, psnr_f32};
+pub use mesh_eval::{MeshEvalFileOptions, MeshEvalOptions, MeshEvalReport, eval_mesh_files, evaluate_meshes};
+pub use point_metrics::{FScore, PointMetrics, point_metrics};
+pub use rpe::{RpeDelta, RpeReport, compute_rpe};
 pub use sampling::sample_surface;
-pub use depth_views::{depth_l1_views, DepthViewOptions, DepthViewsResult};
-pub use image_metrics::{depth_l1, psnr, psnr_f32, DepthL1, DepthL1Pixels};
-pub use mesh_eval::{eval_mesh_files, evaluate_meshes, MeshEvalFileOptions, MeshEvalOptions, MeshEvalReport};
+pub use stats::ErrorStats;
+pub use trajectory_eval::{
+    TrajectoryEvalOptions, TrajectoryEvalReport, TrajectoryEvalSummary, eval_ate_files, evaluate_trajectories,
+};

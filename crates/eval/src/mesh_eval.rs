@@ -2,13 +2,13 @@
 //! meshes against a trajectory, 200 000 area-uniform samples per mesh, Acc / Comp / Comp ratio /
 //! F-score with a kd-tree, and Depth L1 over virtual views. Seeded: a rerun gives the same numbers.
 
-use crate::cull::{cull_mesh, CullOptions, CullRule};
-use crate::depth_views::{depth_l1_views, DepthViewOptions};
+use crate::EvalError;
+use crate::cull::{CullOptions, CullRule, cull_mesh};
+use crate::depth_views::{DepthViewOptions, depth_l1_views};
 use crate::point_metrics::point_metrics;
 use crate::sampling::{check_mesh, sample_surface, sampling_floor_m};
-use crate::EvalError;
 use s3slam_io::read_ply;
-use s3slam_io::trajectory::{read_trajectory, MissingPoses, TrajectoryReadOptions};
+use s3slam_io::trajectory::{MissingPoses, TrajectoryReadOptions, read_trajectory};
 use s3slam_math::{PinholeCamera, Rng, TriMesh};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -106,7 +106,10 @@ pub fn evaluate_meshes(gt: &TriMesh, rec: &TriMesh, opts: &MeshEvalOptions) -> R
     };
     let after = |m: &TriMesh, what: &str| {
         if m.faces.is_empty() {
-            Err(EvalError::bad_mesh(what, format!("no face is left after '{}' culling: the trajectory never sees it", rule.as_str())))
+            Err(EvalError::bad_mesh(
+                what,
+                format!("no face is left after '{}' culling: the trajectory never sees it", rule.as_str()),
+            ))
         } else {
             check_mesh(m, what)
         }
@@ -118,7 +121,11 @@ pub fn evaluate_meshes(gt: &TriMesh, rec: &TriMesh, opts: &MeshEvalOptions) -> R
     let s_gt = sample_surface(&gt_c, opts.n_samples, seed_of(1), "ground-truth mesh")?;
     let s_rec = sample_surface(&rec_c, opts.n_samples, seed_of(2), "reconstructed mesh")?;
     let pm = point_metrics(&s_rec, &s_gt)?;
-    let depth = if opts.depth.n_views > 0 { Some(depth_l1_views(&gt_c, &rec_c, &unseen, &opts.depth, seed_of(3))?) } else { None };
+    let depth = if opts.depth.n_views > 0 {
+        Some(depth_l1_views(&gt_c, &rec_c, &unseen, &opts.depth, seed_of(3))?)
+    } else {
+        None
+    };
     Ok(MeshEvalReport {
         acc_cm: pm.acc_cm,
         comp_cm: pm.comp_cm,
@@ -195,7 +202,8 @@ pub fn eval_mesh_files(gt_ply: &Path, rec_ply: &Path, opts: &MeshEvalFileOptions
             )));
         }
         (rule, Some(traj), Some(camera)) => {
-            let t = read_trajectory(traj, &TrajectoryReadOptions { missing: MissingPoses::Skip, ..Default::default() })?;
+            let t =
+                read_trajectory(traj, &TrajectoryReadOptions { missing: MissingPoses::Skip, ..Default::default() })?;
             let poses = t.trajectory.poses.iter().map(|p| p.world_from_cam).collect();
             Some(CullOptions {
                 rule,
@@ -219,8 +227,12 @@ pub fn eval_mesh_files(gt_ply: &Path, rec_ply: &Path, opts: &MeshEvalFileOptions
     check_mesh(&rec, &name(rec_ply, "reconstructed mesh"))?;
     let o = MeshEvalOptions { n_samples: opts.n_samples, seed: opts.seed, culling, depth: opts.depth };
     evaluate_meshes(&gt, &rec, &o).map_err(|e| match e {
-        EvalError::BadMesh { what, msg } if what.starts_with("ground-truth") => EvalError::BadMesh { what: name(gt_ply, &what), msg },
-        EvalError::BadMesh { what, msg } if what.starts_with("reconstructed") => EvalError::BadMesh { what: name(rec_ply, &what), msg },
+        EvalError::BadMesh { what, msg } if what.starts_with("ground-truth") => {
+            EvalError::BadMesh { what: name(gt_ply, &what), msg }
+        }
+        EvalError::BadMesh { what, msg } if what.starts_with("reconstructed") => {
+            EvalError::BadMesh { what: name(rec_ply, &what), msg }
+        }
         other => other,
     })
 }
@@ -237,17 +249,45 @@ impl MeshEvalReport {
     pub fn to_table(&self) -> String {
         let mut out = String::new();
         let mut line = |k: &str, v: String| out.push_str(&format!("{k:<22}{v}\n"));
-        line("culling", format!("{} (gt faces {} of {}, rec faces {} of {}, {} cameras)", self.culling, self.gt_faces_kept, self.gt_faces, self.rec_faces_kept, self.rec_faces, self.cull_cameras));
-        line("samples per mesh", format!("{} (seed {}; noise floor: acc {:.3} cm, comp {:.3} cm)", self.n_samples, self.seed, self.acc_floor_cm, self.comp_floor_cm));
+        line(
+            "culling",
+            format!(
+                "{} (gt faces {} of {}, rec faces {} of {}, {} cameras)",
+                self.culling, self.gt_faces_kept, self.gt_faces, self.rec_faces_kept, self.rec_faces, self.cull_cameras
+            ),
+        );
+        line(
+            "samples per mesh",
+            format!(
+                "{} (seed {}; noise floor: acc {:.3} cm, comp {:.3} cm)",
+                self.n_samples, self.seed, self.acc_floor_cm, self.comp_floor_cm
+            ),
+        );
         line("Accuracy", format!("{:.3} cm", self.acc_cm));
         line("Completion", format!("{:.3} cm", self.comp_cm));
         line("Completion ratio", format!("{:.2} % (< 5 cm)", self.comp_ratio_pct));
-        line("F-score @1cm", format!("{:.2} % (P {:.2} %, R {:.2} %)", self.fscore_1cm, self.precision_1cm_pct, self.recall_1cm_pct));
-        line("F-score @5cm", format!("{:.2} % (P {:.2} %, R {:.2} %)", self.fscore_5cm, self.precision_5cm_pct, self.recall_5cm_pct));
+        line(
+            "F-score @1cm",
+            format!("{:.2} % (P {:.2} %, R {:.2} %)", self.fscore_1cm, self.precision_1cm_pct, self.recall_1cm_pct),
+        );
+        line(
+            "F-score @5cm",
+            format!("{:.2} % (P {:.2} %, R {:.2} %)", self.fscore_5cm, self.precision_5cm_pct, self.recall_5cm_pct),
+        );
         let d = match self.depth_l1_cm {
-            Some(v) => format!("{v:.3} cm ({} of {} views, pixels {}, {} skipped, {} draws rejected)", self.depth_views, self.depth_views_requested, self.depth_l1_pixels, self.depth_views_skipped, self.depth_draws_rejected),
+            Some(v) => format!(
+                "{v:.3} cm ({} of {} views, pixels {}, {} skipped, {} draws rejected)",
+                self.depth_views,
+                self.depth_views_requested,
+                self.depth_l1_pixels,
+                self.depth_views_skipped,
+                self.depth_draws_rejected
+            ),
             None if self.depth_views_requested == 0 => "not computed".to_string(),
-            None => format!("no usable view ({} requested, {} draws rejected: unseen ground truth everywhere?)", self.depth_views_requested, self.depth_draws_rejected),
+            None => format!(
+                "no usable view ({} requested, {} draws rejected: unseen ground truth everywhere?)",
+                self.depth_views_requested, self.depth_draws_rejected
+            ),
         };
         line("Depth L1", d);
         out
@@ -262,7 +302,12 @@ mod tests {
     use s3slam_math::Se3;
 
     fn opts(n: usize) -> MeshEvalOptions {
-        MeshEvalOptions { n_samples: n, seed: 11, culling: None, depth: DepthViewOptions { n_views: 0, ..Default::default() } }
+        MeshEvalOptions {
+            n_samples: n,
+            seed: 11,
+            culling: None,
+            depth: DepthViewOptions { n_views: 0, ..Default::default() },
+        }
     }
 
     #[test]
@@ -287,7 +332,8 @@ mod tests {
         // distance: ≥ 3 cm, and ≤ sqrt(0.03² + E[r²]) = sqrt(9e-4 + 1/(π·2e4)) = 3.0264 cm (Jensen)
         // for an unbounded plane; the square's border raises E[r²] by a few %, so allow 5 %:
         // sqrt(9e-4 + 1.05/(π·2e4)) = 3.0277 cm.
-        let r = evaluate_meshes(&rect(0.0, 1.0, 0.0, 1.0, 0.0), &rect(0.0, 1.0, 0.0, 1.0, 0.03), &opts(20_000)).unwrap();
+        let r =
+            evaluate_meshes(&rect(0.0, 1.0, 0.0, 1.0, 0.0), &rect(0.0, 1.0, 0.0, 1.0, 0.03), &opts(20_000)).unwrap();
         for v in [r.acc_cm, r.comp_cm] {
             assert!((3.0..3.0277).contains(&v), "{v}");
         }
@@ -329,7 +375,10 @@ mod tests {
         let rec = rect(-0.2, 0.2, -0.2, 0.2, 2.0);
         let whole = evaluate_meshes(&gt, &rec, &opts(4000)).unwrap();
         assert!(whole.comp_ratio_pct < 55.0);
-        let culled = MeshEvalOptions { culling: Some(CullOptions::new(CullRule::Frustum, cam, vec![Se3::identity()])), ..opts(4000) };
+        let culled = MeshEvalOptions {
+            culling: Some(CullOptions::new(CullRule::Frustum, cam, vec![Se3::identity()])),
+            ..opts(4000)
+        };
         let r = evaluate_meshes(&gt, &rec, &culled).unwrap();
         assert_eq!((r.culling.as_str(), r.gt_faces, r.gt_faces_kept, r.cull_cameras), ("frustum", 4, 2, 1));
         assert_eq!(r.comp_ratio_pct, 100.0);
@@ -347,11 +396,17 @@ mod tests {
         let (g, r) = (dir.join("gt.ply"), dir.join("rec.ply"));
         s3slam_io::write_ply(&g, &room).unwrap();
         s3slam_io::write_ply(&r, &room).unwrap();
-        let o = MeshEvalFileOptions { n_samples: 3000, depth: DepthViewOptions { n_views: 5, size_px: 32, focal_px: 20.0, ..Default::default() }, ..Default::default() };
+        let o = MeshEvalFileOptions {
+            n_samples: 3000,
+            depth: DepthViewOptions { n_views: 5, size_px: 32, focal_px: 20.0, ..Default::default() },
+            ..Default::default()
+        };
         let rep = eval_mesh_files(&g, &r, &o).unwrap();
         assert_eq!(rep.depth_l1_cm, Some(0.0));
         let json = rep.to_json();
-        for key in ["acc_cm", "comp_cm", "comp_ratio_pct", "fscore_1cm", "fscore_5cm", "depth_l1_cm", "culling", "n_samples"] {
+        for key in
+            ["acc_cm", "comp_cm", "comp_ratio_pct", "fscore_1cm", "fscore_5cm", "depth_l1_cm", "culling", "n_samples"]
+        {
             assert!(json.get(key).is_some_and(|v| !v.is_null()), "missing {key}");
         }
         assert_eq!(json["culling"], "none");
@@ -361,7 +416,11 @@ mod tests {
         nan.positions[3][1] = f32::NAN;
         let bad = dir.join("nan.ply");
         // The writer refuses invalid meshes, so write the NaN by hand as ASCII PLY.
-        let mut text = format!("ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n", nan.positions.len(), nan.faces.len());
+        let mut text = format!(
+            "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+            nan.positions.len(),
+            nan.faces.len()
+        );
         nan.positions.iter().for_each(|p| text += &format!("{} {} {}\n", p[0], p[1], p[2]));
         nan.faces.iter().for_each(|f| text += &format!("3 {} {} {}\n", f[0], f[1], f[2]));
         std::fs::write(&bad, text).unwrap();

@@ -18,8 +18,8 @@ pub fn nearest_distances(from: &[Vec3], to: &[Vec3]) -> Result<Vec<f64>, EvalErr
         return Err(EvalError::Nothing("nearest-neighbour distances need two non-empty point sets".into()));
     }
     let points: Vec<[f64; 3]> = to.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let tree: ImmutableKdTree<f64, 3> =
-        ImmutableKdTree::new_from_slice(&points).map_err(|e| EvalError::Nothing(format!("kd-tree construction failed: {e}")))?;
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&points)
+        .map_err(|e| EvalError::Nothing(format!("kd-tree construction failed: {e}")))?;
     let queries: Vec<[f64; 3]> = from.iter().map(|p| [p.x, p.y, p.z]).collect();
     // Exact search: each result is indexed by its query, so the order is fixed.
     let found = tree.query_batch(&queries).nearest_one::<SquaredEuclidean<f64>>().execute();

@@ -84,7 +84,11 @@ fn pairs(gt: &[Se3], delta: RpeDelta) -> Result<Vec<(usize, usize)>, EvalError> 
 /// RPE of matched pose lists (`gt[k]` and `est[k]` at the same time, in time order).
 pub fn compute_rpe(gt: &[Se3], est: &[Se3], delta: RpeDelta) -> Result<RpeReport, EvalError> {
     if gt.len() != est.len() {
-        return Err(EvalError::SizeMismatch { what: "matched ground-truth and estimated poses".into(), a: gt.len(), b: est.len() });
+        return Err(EvalError::SizeMismatch {
+            what: "matched ground-truth and estimated poses".into(),
+            a: gt.len(),
+            b: est.len(),
+        });
     }
     let pairs = pairs(gt, delta)?;
     if pairs.is_empty() {
@@ -140,7 +144,9 @@ mod tests {
         // that minus (0.1, 0, 0): |E_t| = 0.1·|R(−k°)x − x| = 0.2·sin(k°/2) for the pair (k, k+1).
         let gt = line(4);
         let est: Vec<Se3> = (0..4)
-            .map(|k| Se3::new(So3::exp(&Vec3::new(0.0, 0.0, (k as f64).to_radians())), Vec3::new(0.1 * k as f64, 0.0, 0.0)))
+            .map(|k| {
+                Se3::new(So3::exp(&Vec3::new(0.0, 0.0, (k as f64).to_radians())), Vec3::new(0.1 * k as f64, 0.0, 0.0))
+            })
             .collect();
         let r = compute_rpe(&gt, &est, RpeDelta::Frames(1)).unwrap();
         assert!((r.rot_deg.rmse - 1.0).abs() < 1e-9 && (r.rot_deg.min - 1.0).abs() < 1e-9);
@@ -151,8 +157,11 @@ mod tests {
 
     #[test]
     fn invariant_to_a_rigid_motion_of_the_estimate() {
-        let gt: Vec<Se3> = (0..10).map(|k| Se3::exp(&Tangent6::new(0.1 * k as f64, 0.02 * k as f64, 0.0, 0.0, 0.05 * k as f64, 0.01))).collect();
-        let noisy: Vec<Se3> = gt.iter().enumerate().map(|(k, p)| *p * Se3::exp(&(Tangent6::repeat(0.003) * (k % 3) as f64))).collect();
+        let gt: Vec<Se3> = (0..10)
+            .map(|k| Se3::exp(&Tangent6::new(0.1 * k as f64, 0.02 * k as f64, 0.0, 0.0, 0.05 * k as f64, 0.01)))
+            .collect();
+        let noisy: Vec<Se3> =
+            gt.iter().enumerate().map(|(k, p)| *p * Se3::exp(&(Tangent6::repeat(0.003) * (k % 3) as f64))).collect();
         let t = Se3::exp(&Tangent6::new(3.0, -1.0, 2.0, 0.5, 1.0, -0.3));
         let moved: Vec<Se3> = noisy.iter().map(|p| t * *p).collect();
         let a = compute_rpe(&gt, &noisy, RpeDelta::Frames(1)).unwrap();

@@ -2,10 +2,10 @@
 //! associate them by timestamp, compute ATE (Horn alignment without scale) and RPE, and present
 //! the result as a report, a flat JSON object with stable keys, or a text table.
 
-use crate::associate::{associate, DEFAULT_MAX_DIFF_S};
-use crate::{compute_ate, compute_rpe, AteReport, EvalError, RpeDelta, RpeReport};
-use s3slam_io::trajectory::{read_trajectory, MissingPoses, TrajectoryReadOptions};
+use crate::associate::{DEFAULT_MAX_DIFF_S, associate};
+use crate::{AteReport, EvalError, RpeDelta, RpeReport, compute_ate, compute_rpe};
 use s3slam_io::ReaderOptions;
+use s3slam_io::trajectory::{MissingPoses, TrajectoryReadOptions, read_trajectory};
 use s3slam_math::{Se3, Trajectory};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -29,7 +29,13 @@ pub struct TrajectoryEvalOptions {
 
 impl Default for TrajectoryEvalOptions {
     fn default() -> Self {
-        Self { max_diff_s: DEFAULT_MAX_DIFF_S, offset_s: 0.0, rpe_delta: RpeDelta::Frames(1), with_scale: false, matrix_fps: Some(ReaderOptions::default().fps) }
+        Self {
+            max_diff_s: DEFAULT_MAX_DIFF_S,
+            offset_s: 0.0,
+            rpe_delta: RpeDelta::Frames(1),
+            with_scale: false,
+            matrix_fps: Some(ReaderOptions::default().fps),
+        }
     }
 }
 
@@ -100,7 +106,12 @@ pub fn evaluate_trajectories(
     let matches = associate(gt, est, opts.max_diff_s, opts.offset_s)?;
     const NEEDED: usize = 3;
     if matches.len() < NEEDED {
-        return Err(EvalError::TooFewMatches { matched: matches.len(), n_est: est.len(), max_diff_s: opts.max_diff_s, needed: NEEDED });
+        return Err(EvalError::TooFewMatches {
+            matched: matches.len(),
+            n_est: est.len(),
+            max_diff_s: opts.max_diff_s,
+            needed: NEEDED,
+        });
     }
     let g: Vec<Se3> = matches.iter().map(|&(i, _)| gt.poses[i].world_from_cam).collect();
     let e: Vec<Se3> = matches.iter().map(|&(_, j)| est.poses[j].world_from_cam).collect();
@@ -121,7 +132,11 @@ pub fn evaluate_trajectories(
 /// Reads and evaluates two trajectory files (TUM, or 16/12-float matrix lines; detected). The
 /// ground truth may contain `-inf` rows (ScanNet), which are skipped and counted; the estimate
 /// must be complete.
-pub fn eval_ate_files(gt_path: &Path, est_path: &Path, opts: &TrajectoryEvalOptions) -> Result<TrajectoryEvalReport, EvalError> {
+pub fn eval_ate_files(
+    gt_path: &Path,
+    est_path: &Path,
+    opts: &TrajectoryEvalOptions,
+) -> Result<TrajectoryEvalReport, EvalError> {
     let read = |path: &Path, missing| {
         read_trajectory(path, &TrajectoryReadOptions { format: None, fps: opts.matrix_fps, missing })
     };
@@ -175,14 +190,25 @@ impl TrajectoryEvalReport {
         };
         let a = &self.ate;
         let (t, r) = (&self.rpe.trans_m, &self.rpe.rot_deg);
-        let mut out = format!("{:<14}{:>11}{:>11}{:>11}{:>11}{:>11}{:>11}\n", "metric", "rmse", "mean", "median", "std", "min", "max");
+        let mut out = format!(
+            "{:<14}{:>11}{:>11}{:>11}{:>11}{:>11}{:>11}\n",
+            "metric", "rmse", "mean", "median", "std", "min", "max"
+        );
         out += &row("ATE (m)", [a.rmse_m, a.mean_m, a.median_m, a.std_m, a.min_m, a.max_m]);
         out += &row("RPE trans (m)", [t.rmse, t.mean, t.median, t.std, t.min, t.max]);
         out += &row("RPE rot (deg)", [r.rmse, r.mean, r.median, r.std, r.min, r.max]);
-        let align = if a.scale == 1.0 { "rigid (no scale)".to_string() } else { format!("similarity, scale {:.6}", a.scale) };
+        let align =
+            if a.scale == 1.0 { "rigid (no scale)".to_string() } else { format!("similarity, scale {:.6}", a.scale) };
         out += &format!(
             "matched {} of {} estimated poses to {} ground-truth poses (|dt| < {} s, offset {} s); alignment {}; RPE over {} pairs, delta {}\n",
-            self.n_matched, self.n_est, self.n_gt, self.max_diff_s, self.offset_s, align, self.rpe.n_pairs, self.rpe.delta
+            self.n_matched,
+            self.n_est,
+            self.n_gt,
+            self.max_diff_s,
+            self.offset_s,
+            align,
+            self.rpe.n_pairs,
+            self.rpe.delta
         );
         if self.n_gt_missing > 0 {
             out += &format!("{} ground-truth poses were missing (-inf) and skipped\n", self.n_gt_missing);
@@ -202,7 +228,10 @@ mod tests {
         let mut t = Trajectory::default();
         for k in 0..50 {
             let s = k as f64;
-            t.push(10.0 + s / 30.0, Se3::exp(&Tangent6::new((0.1 * s).sin(), 0.02 * s, (0.05 * s).cos(), 0.01 * s, 0.2, -0.005 * s)));
+            t.push(
+                10.0 + s / 30.0,
+                Se3::exp(&Tangent6::new((0.1 * s).sin(), 0.02 * s, (0.05 * s).cos(), 0.01 * s, 0.2, -0.005 * s)),
+            );
         }
         t
     }
@@ -233,13 +262,18 @@ mod tests {
         // (shift by d/n) leaves errors d(n−1)/n once and d/n n−1 times, RMSE = d·sqrt(n−1)/n =
         // 0.07. The rigid fit may also rotate, so it can only do better (this trajectory is not
         // symmetric; the exact symmetric case is in the ate module's tests).
-        assert!(r.ate.rmse_m > 0.05 && r.ate.rmse_m <= 0.5 * (49.0f64 / 50.0).sqrt() / 50f64.sqrt() + 1e-12, "{}", r.ate.rmse_m);
+        assert!(
+            r.ate.rmse_m > 0.05 && r.ate.rmse_m <= 0.5 * (49.0f64 / 50.0).sqrt() / 50f64.sqrt() + 1e-12,
+            "{}",
+            r.ate.rmse_m
+        );
         // RPE: only the two pairs touching pose 20 have error; each has |E_t| = 0.5 (rotated),
         // so RMSE = sqrt(2·0.25/49).
         assert!((r.rpe.trans_m.rmse - (0.5f64 / 49.0).sqrt()).abs() < 1e-9, "{}", r.rpe.trans_m.rmse);
         assert!(r.rpe.rot_deg.max < 1e-6);
         let json = r.to_json();
-        for key in ["ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m", "rpe_rot_deg", "n_matched"] {
+        for key in ["ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m", "rpe_rot_deg", "n_matched"]
+        {
             assert!(json.get(key).is_some_and(|v| !v.is_null()), "missing {key}");
         }
         assert_eq!(json["n_matched"], 50);
@@ -266,7 +300,13 @@ mod tests {
         }
         let (g, e) = (dir.join("traj.txt"), dir.join("trajectory.txt"));
         std::fs::write(&g, text).unwrap();
-        let est = Trajectory::new(gt.poses.iter().enumerate().map(|(k, p)| s3slam_math::StampedPose { timestamp: k as f64 / 30.0, ..*p }).collect());
+        let est = Trajectory::new(
+            gt.poses
+                .iter()
+                .enumerate()
+                .map(|(k, p)| s3slam_math::StampedPose { timestamp: k as f64 / 30.0, ..*p })
+                .collect(),
+        );
         write_tum(&e, &est).unwrap();
         let r = eval_ate_files(&g, &e, &TrajectoryEvalOptions::default()).unwrap();
         assert_eq!(r.n_matched, 50);

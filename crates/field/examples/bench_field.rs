@@ -4,11 +4,7 @@
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let threads: Vec<usize> = match args.iter().position(|a| a == "--threads") {
-        Some(i) => args
-            .get(i + 1)
-            .and_then(|s| s.parse().ok())
-            .into_iter()
-            .collect(),
+        Some(i) => args.get(i + 1).and_then(|s| s.parse().ok()).into_iter().collect(),
         None => vec![1, 2],
     };
     let side: f64 = args

@@ -21,14 +21,7 @@ fn main() -> Result<(), s3slam_field::FieldError> {
         _ => BackwardNeeds::POINTS,
     };
     let b = Aabb::cube(Vec3::zeros(), side);
-    let field = Field::new(
-        FieldConfig {
-            log2_table_size: t,
-            ..FieldConfig::default()
-        },
-        b,
-        1,
-    )?;
+    let field = Field::new(FieldConfig { log2_table_size: t, ..FieldConfig::default() }, b, 1)?;
     let pts = ray_samples(&b, 1024, 7);
     let mut sc = FieldScratch::new();
     let mut grads = FieldGrads::new(&field);

@@ -116,10 +116,7 @@ impl TableState {
                             continue;
                         }
                         steps[e] += 1;
-                        let (bc1, bc2) = bc_table
-                            .get(steps[e] as usize)
-                            .copied()
-                            .unwrap_or((1.0, 1.0));
+                        let (bc1, bc2) = bc_table.get(steps[e] as usize).copied().unwrap_or((1.0, 1.0));
                         for i in r {
                             h.update(&mut p[i], &mut m[i], &mut v[i], g[i], bc1, bc2);
                         }
@@ -135,14 +132,7 @@ impl TableState {
             *s = self.global_step;
         }
         for i in 0..table.len() {
-            h.update(
-                &mut table[i],
-                &mut self.m[i],
-                &mut self.v[i],
-                grads.g[i],
-                bc1,
-                bc2,
-            );
+            h.update(&mut table[i], &mut self.m[i], &mut self.v[i], grads.g[i], bc1, bc2);
         }
     }
 }
@@ -157,25 +147,14 @@ pub(crate) struct DenseState {
 
 impl DenseState {
     fn new(mlp: &Mlp) -> Self {
-        Self {
-            m: vec![0.0; mlp.param_count()],
-            v: vec![0.0; mlp.param_count()],
-            step: 0,
-        }
+        Self { m: vec![0.0; mlp.param_count()], v: vec![0.0; mlp.param_count()], step: 0 }
     }
 
     fn step(&mut self, params: &mut [f32], g: &[f32], h: Hyper) {
         self.step += 1;
         let (bc1, bc2) = h.corrections(self.step);
         for i in 0..params.len() {
-            h.update(
-                &mut params[i],
-                &mut self.m[i],
-                &mut self.v[i],
-                g[i],
-                bc1,
-                bc2,
-            );
+            h.update(&mut params[i], &mut self.m[i], &mut self.v[i], g[i], bc1, bc2);
         }
     }
 }
@@ -208,13 +187,7 @@ impl FieldOptimizer {
             && self.col.m.len() == field.colour.table.len()
             && self.sdf.m.len() == field.sdf_mlp.param_count()
             && self.colour.m.len() == field.colour_mlp.param_count();
-        if ok {
-            Ok(())
-        } else {
-            Err(FieldError::Incompatible {
-                what: "FieldOptimizer",
-            })
-        }
+        if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldOptimizer" }) }
     }
 
     /// Steps taken.
@@ -229,18 +202,8 @@ impl FieldOptimizer {
         self.check_shape(field)?;
         grads.check_shape(field)?;
         let c = &field.cfg;
-        let enc = Hyper {
-            lr: c.lr_encoding,
-            beta1: c.beta1,
-            beta2: c.beta2,
-            eps: c.eps_encoding,
-        };
-        let dec = Hyper {
-            lr: c.lr_decoder,
-            beta1: c.beta1,
-            beta2: c.beta2,
-            eps: c.eps_decoder,
-        };
+        let enc = Hyper { lr: c.lr_encoding, beta1: c.beta1, beta2: c.beta2, eps: c.eps_encoding };
+        let dec = Hyper { lr: c.lr_decoder, beta1: c.beta1, beta2: c.beta2, eps: c.eps_decoder };
         for (state, table, g) in [
             (&mut self.geo, &mut field.geometry.table, &grads.geo),
             (&mut self.col, &mut field.colour.table, &grads.col),
@@ -250,10 +213,8 @@ impl FieldOptimizer {
                 TableAdamMode::Dense => state.step_dense(table, g, enc),
             }
         }
-        self.sdf
-            .step(&mut field.sdf_mlp.params, &grads.sdf_mlp, dec);
-        self.colour
-            .step(&mut field.colour_mlp.params, &grads.col_mlp, dec);
+        self.sdf.step(&mut field.sdf_mlp.params, &grads.sdf_mlp, dec);
+        self.colour.step(&mut field.colour_mlp.params, &grads.col_mlp, dec);
         Ok(())
     }
 }
@@ -267,12 +228,7 @@ mod tests {
     #[test]
     fn correction_table_matches_direct_formula() {
         let cfg = crate::FieldConfig::default();
-        let h = Hyper {
-            lr: 1e-2,
-            beta1: cfg.beta1,
-            beta2: cfg.beta2,
-            eps: 1e-15,
-        };
+        let h = Hyper { lr: 1e-2, beta1: cfg.beta1, beta2: cfg.beta2, eps: 1e-15 };
         let mut st = TableState {
             m: Vec::new(),
             v: Vec::new(),

@@ -100,10 +100,7 @@ fn cpu_clock(id: i32) -> f64 {
     unsafe extern "C" {
         fn clock_gettime(clk: i32, tp: *mut Timespec) -> i32;
     }
-    let mut ts = Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: `ts` is a valid, writable timespec (x86_64/aarch64 Linux layout: two 64-bit fields).
     let rc = unsafe { clock_gettime(id, &mut ts) };
     if rc != 0 {
@@ -139,8 +136,7 @@ pub fn ray_samples(scene_box: &Aabb, n_rays: usize, seed: u64) -> Vec<[f32; 3]> 
         let mut cam_rng = rng.fork((r / 256) as u64);
         let o = Vec3::from_fn(|i, _| c[i] + cam_rng.uniform_f64(-0.3, 0.3) * half[i]);
         let fwd = Vec3::new(cam_rng.normal(), cam_rng.normal(), cam_rng.normal()).normalize();
-        let dir =
-            (fwd + 0.5 * Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5).normalize();
+        let dir = (fwd + 0.5 * Vec3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5).normalize();
         let depth = rng.uniform_f64(0.8, 3.5);
         for (k, t) in ts.iter_mut().enumerate() {
             *t = if k < m_surf {
@@ -161,11 +157,7 @@ pub fn ray_samples(scene_box: &Aabb, n_rays: usize, seed: u64) -> Vec<[f32; 3]> 
 
 /// Runs `pass` over the chunks of `points` split into `parts` contiguous parts, one per thread;
 /// returns the CPU seconds the parts consumed (sum over threads).
-fn run_parts<S: Send>(
-    points: &[[f32; 3]],
-    states: &mut [S],
-    pass: impl Fn(&[[f32; 3]], &mut S) + Sync,
-) -> f64 {
+fn run_parts<S: Send>(points: &[[f32; 3]], states: &mut [S], pass: impl Fn(&[[f32; 3]], &mut S) + Sync) -> f64 {
     let per = points.len().div_ceil(states.len());
     states
         .par_iter_mut()
@@ -268,11 +260,9 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
     let map_pts = ray_samples(&scene_box, 2048, 8);
 
     let (forward, forward_cpu) = time_pass(&field, &track_pts, &mut states, BackwardNeeds::NONE, 6);
-    let (tracking, tracking_cpu) =
-        time_pass(&field, &track_pts, &mut states, BackwardNeeds::POINTS, 6);
+    let (tracking, tracking_cpu) = time_pass(&field, &track_pts, &mut states, BackwardNeeds::POINTS, 6);
     let (mapping, mapping_cpu) = time_pass(&field, &map_pts, &mut states, BackwardNeeds::PARAMS, 3);
-    let (mapping_pts, mapping_pts_cpu) =
-        time_pass(&field, &map_pts, &mut states, BackwardNeeds::ALL, 3);
+    let (mapping_pts, mapping_pts_cpu) = time_pass(&field, &map_pts, &mut states, BackwardNeeds::ALL, 3);
 
     // One mapping batch, merge, lazy Adam step (median of 3 on fresh copies of the field).
     let mut adam_ms = Vec::new();
@@ -282,9 +272,7 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
     for _ in 0..3 {
         let mut f = field.clone();
         let mut opt = FieldOptimizer::new(&f);
-        run_parts(&map_pts, &mut states, |p, st| {
-            chunk_pass(&f, p, st, BackwardNeeds::PARAMS)
-        });
+        run_parts(&map_pts, &mut states, |p, st| chunk_pass(&f, p, st, BackwardNeeds::PARAMS));
         let t0 = Instant::now();
         let (first, rest) = states.split_at_mut(1);
         for st in rest.iter() {

@@ -52,15 +52,8 @@ fn mlp_pieces(mlp: &Mlp) -> Vec<(&'static str, std::ops::Range<usize>, Vec<usize
 }
 
 /// Writes `field` (and `optimizer`, if given) to `path`.
-pub fn save_checkpoint(
-    path: &Path,
-    field: &Field,
-    optimizer: Option<&FieldOptimizer>,
-) -> Result<(), FieldError> {
-    let ck_err = |problem: String| FieldError::Checkpoint {
-        path: path.to_path_buf(),
-        problem,
-    };
+pub fn save_checkpoint(path: &Path, field: &Field, optimizer: Option<&FieldOptimizer>) -> Result<(), FieldError> {
+    let ck_err = |problem: String| FieldError::Checkpoint { path: path.to_path_buf(), problem };
     if let Some(opt) = optimizer {
         opt.check_shape(field)?;
     }
@@ -68,91 +61,40 @@ pub fn save_checkpoint(
     // (name, dtype, shape, bytes)
     let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
     for (name, enc) in [("geometry", &field.geometry), ("colour", &field.colour)] {
-        tensors.push((
-            format!("{name}.table"),
-            Dtype::F32,
-            vec![enc.layout.total_entries, f_n],
-            f32_bytes(&enc.table),
-        ));
+        tensors.push((format!("{name}.table"), Dtype::F32, vec![enc.layout.total_entries, f_n], f32_bytes(&enc.table)));
     }
-    for (name, mlp) in [
-        ("sdf_decoder", &field.sdf_mlp),
-        ("colour_decoder", &field.colour_mlp),
-    ] {
+    for (name, mlp) in [("sdf_decoder", &field.sdf_mlp), ("colour_decoder", &field.colour_mlp)] {
         for (piece, range, shape) in mlp_pieces(mlp) {
-            tensors.push((
-                format!("{name}.{piece}"),
-                Dtype::F32,
-                shape,
-                f32_bytes(&mlp.params[range]),
-            ));
+            tensors.push((format!("{name}.{piece}"), Dtype::F32, shape, f32_bytes(&mlp.params[range])));
         }
     }
     let mut meta = HashMap::new();
     meta.insert("format".to_string(), FORMAT.to_string());
-    let cfg_json =
-        serde_json::to_string(&field.cfg).map_err(|e| ck_err(format!("config to JSON: {e}")))?;
+    let cfg_json = serde_json::to_string(&field.cfg).map_err(|e| ck_err(format!("config to JSON: {e}")))?;
     meta.insert("config".to_string(), cfg_json);
     let b = &field.scene_box;
-    meta.insert(
-        "scene_box".to_string(),
-        format!(
-            "{:?}",
-            [b.min[0], b.min[1], b.min[2], b.max[0], b.max[1], b.max[2]]
-        ),
-    );
+    meta.insert("scene_box".to_string(), format!("{:?}", [b.min[0], b.min[1], b.min[2], b.max[0], b.max[1], b.max[2]]));
     if let Some(opt) = optimizer {
         for (name, st) in [("geometry", &opt.geo), ("colour", &opt.col)] {
             let entries = st.steps.len();
-            tensors.push((
-                format!("adam.{name}.m"),
-                Dtype::F32,
-                vec![entries, f_n],
-                f32_bytes(&st.m),
-            ));
-            tensors.push((
-                format!("adam.{name}.v"),
-                Dtype::F32,
-                vec![entries, f_n],
-                f32_bytes(&st.v),
-            ));
-            tensors.push((
-                format!("adam.{name}.steps"),
-                Dtype::U32,
-                vec![entries],
-                u32_bytes(&st.steps),
-            ));
+            tensors.push((format!("adam.{name}.m"), Dtype::F32, vec![entries, f_n], f32_bytes(&st.m)));
+            tensors.push((format!("adam.{name}.v"), Dtype::F32, vec![entries, f_n], f32_bytes(&st.v)));
+            tensors.push((format!("adam.{name}.steps"), Dtype::U32, vec![entries], u32_bytes(&st.steps)));
             meta.insert(format!("adam.{name}.step"), st.global_step.to_string());
         }
         for (name, st) in [("sdf_decoder", &opt.sdf), ("colour_decoder", &opt.colour)] {
-            tensors.push((
-                format!("adam.{name}.m"),
-                Dtype::F32,
-                vec![st.m.len()],
-                f32_bytes(&st.m),
-            ));
-            tensors.push((
-                format!("adam.{name}.v"),
-                Dtype::F32,
-                vec![st.v.len()],
-                f32_bytes(&st.v),
-            ));
+            tensors.push((format!("adam.{name}.m"), Dtype::F32, vec![st.m.len()], f32_bytes(&st.m)));
+            tensors.push((format!("adam.{name}.v"), Dtype::F32, vec![st.v.len()], f32_bytes(&st.v)));
             meta.insert(format!("adam.{name}.step"), st.step.to_string());
         }
     }
     let views = tensors
         .iter()
-        .map(|(n, dt, shape, bytes)| {
-            TensorView::new(*dt, shape.clone(), bytes).map(|v| (n.clone(), v))
-        })
+        .map(|(n, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (n.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| ck_err(format!("building tensors: {e}")))?;
-    let bytes = safetensors::serialize(views, Some(meta))
-        .map_err(|e| ck_err(format!("serialising: {e}")))?;
-    std::fs::write(path, bytes).map_err(|source| FieldError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| ck_err(format!("serialising: {e}")))?;
+    std::fs::write(path, bytes).map_err(|source| FieldError::Io { path: path.to_path_buf(), source })
 }
 
 struct Reader<'a> {
@@ -162,17 +104,11 @@ struct Reader<'a> {
 
 impl Reader<'_> {
     fn err(&self, problem: String) -> FieldError {
-        FieldError::Checkpoint {
-            path: self.path.clone(),
-            problem,
-        }
+        FieldError::Checkpoint { path: self.path.clone(), problem }
     }
 
     fn raw(&self, name: &str, dtype: Dtype, shape: &[usize]) -> Result<&[u8], FieldError> {
-        let t = self
-            .st
-            .tensor(name)
-            .map_err(|e| self.err(format!("tensor `{name}`: {e}")))?;
+        let t = self.st.tensor(name).map_err(|e| self.err(format!("tensor `{name}`: {e}")))?;
         if t.dtype() != dtype || t.shape() != shape {
             return Err(self.err(format!(
                 "tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?} for this config",
@@ -204,41 +140,20 @@ impl Reader<'_> {
 }
 
 /// Reads a checkpoint. With `expected`, refuses one whose config differs, naming the differing keys.
-pub fn load_checkpoint(
-    path: &Path,
-    expected: Option<&FieldConfig>,
-) -> Result<Checkpoint, FieldError> {
-    let ck_err = |problem: String| FieldError::Checkpoint {
-        path: path.to_path_buf(),
-        problem,
-    };
-    let bytes = std::fs::read(path).map_err(|source| FieldError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
-        ck_err(format!(
-            "not a readable safetensors file (truncated or corrupt?): {e}"
-        ))
-    })?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| {
-        ck_err(format!(
-            "not a readable safetensors file (truncated or corrupt?): {e}"
-        ))
-    })?;
+pub fn load_checkpoint(path: &Path, expected: Option<&FieldConfig>) -> Result<Checkpoint, FieldError> {
+    let ck_err = |problem: String| FieldError::Checkpoint { path: path.to_path_buf(), problem };
+    let bytes = std::fs::read(path).map_err(|source| FieldError::Io { path: path.to_path_buf(), source })?;
+    let (_, header) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| ck_err(format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| ck_err(format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
     let meta = header.metadata().clone().unwrap_or_default();
-    let get = |k: &str| {
-        meta.get(k)
-            .ok_or_else(|| ck_err(format!("metadata `{k}` missing")))
-    };
+    let get = |k: &str| meta.get(k).ok_or_else(|| ck_err(format!("metadata `{k}` missing")));
     if get("format")? != FORMAT {
-        return Err(ck_err(format!(
-            "format `{}`, expected `{FORMAT}`",
-            get("format")?
-        )));
+        return Err(ck_err(format!("format `{}`, expected `{FORMAT}`", get("format")?)));
     }
-    let cfg: FieldConfig = serde_json::from_str(get("config")?)
-        .map_err(|e| ck_err(format!("metadata `config`: {e}")))?;
+    let cfg: FieldConfig =
+        serde_json::from_str(get("config")?).map_err(|e| ck_err(format!("metadata `config`: {e}")))?;
     if let Some(exp) = expected
         && exp != &cfg
     {
@@ -248,49 +163,27 @@ pub fn load_checkpoint(
                 .iter()
                 .filter(|(k, v)| b.get(*k) != Some(*v))
                 .map(|(k, v)| {
-                    format!(
-                        "{k}: checkpoint {v}, expected {}",
-                        b.get(k).map_or("-".into(), |x| x.to_string())
-                    )
+                    format!("{k}: checkpoint {v}, expected {}", b.get(k).map_or("-".into(), |x| x.to_string()))
                 })
                 .collect(),
             _ => vec!["(unprintable)".into()],
         };
-        return Err(ck_err(format!(
-            "config differs from the expected one: {}",
-            diff.join("; ")
-        )));
+        return Err(ck_err(format!("config differs from the expected one: {}", diff.join("; "))));
     }
-    let bx: Vec<f64> = serde_json::from_str(get("scene_box")?)
-        .map_err(|e| ck_err(format!("metadata `scene_box`: {e}")))?;
+    let bx: Vec<f64> =
+        serde_json::from_str(get("scene_box")?).map_err(|e| ck_err(format!("metadata `scene_box`: {e}")))?;
     if bx.len() != 6 {
-        return Err(ck_err(format!(
-            "metadata `scene_box` has {} numbers, expected 6",
-            bx.len()
-        )));
+        return Err(ck_err(format!("metadata `scene_box` has {} numbers, expected 6", bx.len())));
     }
-    let scene_box = Aabb::new(
-        Vec3::new(bx[0], bx[1], bx[2]),
-        Vec3::new(bx[3], bx[4], bx[5]),
-    );
-    let mut field =
-        Field::new(cfg, scene_box, 0).map_err(|e| ck_err(format!("config or box: {e}")))?;
-    let rd = Reader {
-        path: path.to_path_buf(),
-        st,
-    };
+    let scene_box = Aabb::new(Vec3::new(bx[0], bx[1], bx[2]), Vec3::new(bx[3], bx[4], bx[5]));
+    let mut field = Field::new(cfg, scene_box, 0).map_err(|e| ck_err(format!("config or box: {e}")))?;
+    let rd = Reader { path: path.to_path_buf(), st };
     let f_n = field.cfg.features_per_level;
-    for (name, enc) in [
-        ("geometry", &mut field.geometry),
-        ("colour", &mut field.colour),
-    ] {
+    for (name, enc) in [("geometry", &mut field.geometry), ("colour", &mut field.colour)] {
         let shape = [enc.layout.total_entries, f_n];
         rd.f32s(&format!("{name}.table"), &shape, &mut enc.table)?;
     }
-    for (name, mlp) in [
-        ("sdf_decoder", &mut field.sdf_mlp),
-        ("colour_decoder", &mut field.colour_mlp),
-    ] {
+    for (name, mlp) in [("sdf_decoder", &mut field.sdf_mlp), ("colour_decoder", &mut field.colour_mlp)] {
         for (piece, range, shape) in mlp_pieces(mlp) {
             rd.f32s(&format!("{name}.{piece}"), &shape, &mut mlp.params[range])?;
         }
@@ -298,9 +191,7 @@ pub fn load_checkpoint(
     let optimizer = if meta.contains_key("adam.sdf_decoder.step") {
         let mut opt = FieldOptimizer::new(&field);
         let step = |k: &str| -> Result<u32, FieldError> {
-            get(k)?
-                .parse()
-                .map_err(|e| ck_err(format!("metadata `{k}`: {e}")))
+            get(k)?.parse().map_err(|e| ck_err(format!("metadata `{k}`: {e}")))
         };
         for (name, st) in [("geometry", &mut opt.geo), ("colour", &mut opt.col)] {
             let entries = st.steps.len();
@@ -309,10 +200,7 @@ pub fn load_checkpoint(
             rd.u32s(&format!("adam.{name}.steps"), &[entries], &mut st.steps)?;
             st.global_step = step(&format!("adam.{name}.step"))?;
         }
-        for (name, st) in [
-            ("sdf_decoder", &mut opt.sdf),
-            ("colour_decoder", &mut opt.colour),
-        ] {
+        for (name, st) in [("sdf_decoder", &mut opt.sdf), ("colour_decoder", &mut opt.colour)] {
             let n = st.m.len();
             rd.f32s(&format!("adam.{name}.m"), &[n], &mut st.m)?;
             rd.f32s(&format!("adam.{name}.v"), &[n], &mut st.v)?;

@@ -66,36 +66,21 @@ impl FieldConfig {
             return bad(format!("levels = {} (must be 1..=32)", self.levels));
         }
         if !(1..=8).contains(&self.features_per_level) {
-            return bad(format!(
-                "features_per_level = {} (must be 1..=8)",
-                self.features_per_level
-            ));
+            return bad(format!("features_per_level = {} (must be 1..=8)", self.features_per_level));
         }
         if !(4..=26).contains(&self.log2_table_size) {
-            return bad(format!(
-                "log2_table_size = {} (must be 4..=26)",
-                self.log2_table_size
-            ));
+            return bad(format!("log2_table_size = {} (must be 4..=26)", self.log2_table_size));
         }
         if !(2..=1 << 20).contains(&self.base_resolution) {
-            return bad(format!(
-                "base_resolution = {} (must be >= 2)",
-                self.base_resolution
-            ));
+            return bad(format!("base_resolution = {} (must be >= 2)", self.base_resolution));
         }
         if !(self.finest_cell_m.is_finite() && self.finest_cell_m > 0.0) {
-            return bad(format!(
-                "finest_cell_m = {} (must be > 0)",
-                self.finest_cell_m
-            ));
+            return bad(format!("finest_cell_m = {} (must be > 0)", self.finest_cell_m));
         }
         if !(self.init_scale.is_finite() && self.init_scale >= 0.0) {
             return bad(format!("init_scale = {} (must be >= 0)", self.init_scale));
         }
-        for (name, v) in [
-            ("lr_decoder", self.lr_decoder),
-            ("lr_encoding", self.lr_encoding),
-        ] {
+        for (name, v) in [("lr_decoder", self.lr_decoder), ("lr_encoding", self.lr_encoding)] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(format!("{name} = {v} (must be >= 0)"));
             }
@@ -105,10 +90,7 @@ impl FieldConfig {
                 return bad(format!("{name} = {v} (must be in [0, 1))"));
             }
         }
-        for (name, v) in [
-            ("eps_encoding", self.eps_encoding),
-            ("eps_decoder", self.eps_decoder),
-        ] {
+        for (name, v) in [("eps_encoding", self.eps_encoding), ("eps_decoder", self.eps_decoder)] {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("{name} = {v} (must be > 0)"));
             }
@@ -172,15 +154,9 @@ impl EncodingLayout {
             )));
         }
         if n_max > (1u64 << 24) as f64 {
-            return Err(FieldError::BadConfig(format!(
-                "finest resolution {n_max:.0} exceeds 2^24"
-            )));
+            return Err(FieldError::BadConfig(format!("finest resolution {n_max:.0} exceeds 2^24")));
         }
-        let b = if cfg.levels > 1 {
-            (n_max / n_min).powf(1.0 / (cfg.levels - 1) as f64)
-        } else {
-            1.0
-        };
+        let b = if cfg.levels > 1 { (n_max / n_min).powf(1.0 / (cfg.levels - 1) as f64) } else { 1.0 };
         let table = 1usize << cfg.log2_table_size;
         let mut levels = Vec::with_capacity(cfg.levels);
         let mut offset = 0usize;
@@ -190,31 +166,17 @@ impl EncodingLayout {
             let dense = (resolution as usize) * (resolution as usize);
             let hashed = dense > table;
             let entries_per_plane = if hashed { table } else { dense };
-            levels.push(LevelInfo {
-                resolution,
-                hashed,
-                entries_per_plane,
-                offset,
-            });
+            levels.push(LevelInfo { resolution, hashed, entries_per_plane, offset });
             offset += 3 * entries_per_plane;
         }
-        Ok(Self {
-            levels,
-            features: cfg.features_per_level,
-            total_entries: offset,
-            hash_mask: (table - 1) as u32,
-        })
+        Ok(Self { levels, features: cfg.features_per_level, total_entries: offset, hash_mask: (table - 1) as u32 })
     }
 
     /// Table entry of vertex (u, v) of plane `plane` (0 = xy, 1 = xz, 2 = yz) at level `l`.
     #[inline(always)]
     pub fn entry(&self, l: usize, plane: usize, u: u32, v: u32) -> usize {
         let lv = &self.levels[l];
-        let local = if lv.hashed {
-            (u ^ v.wrapping_mul(HASH_PRIME)) & self.hash_mask
-        } else {
-            u + v * lv.resolution
-        };
+        let local = if lv.hashed { (u ^ v.wrapping_mul(HASH_PRIME)) & self.hash_mask } else { u + v * lv.resolution };
         lv.offset + plane * lv.entries_per_plane + local as usize
     }
 
@@ -243,10 +205,7 @@ mod tests {
         assert_eq!(partial.levels, 8);
         assert_eq!(partial.finest_cell_m, 0.02);
         assert!(serde_json::from_str::<FieldConfig>(r#"{"levelz": 8}"#).is_err());
-        let bad = FieldConfig {
-            beta2: 1.0,
-            ..FieldConfig::default()
-        };
+        let bad = FieldConfig { beta2: 1.0, ..FieldConfig::default() };
         assert!(matches!(bad.validate(), Err(FieldError::BadConfig(m)) if m.contains("beta2")));
     }
 }

@@ -32,10 +32,7 @@ pub struct TriPlaneEncoding {
 
 impl Clone for TriPlaneEncoding {
     fn clone(&self) -> Self {
-        Self {
-            layout: self.layout.clone(),
-            table: huge_copy(&self.table),
-        }
+        Self { layout: self.layout.clone(), table: huge_copy(&self.table) }
     }
 }
 
@@ -132,13 +129,7 @@ impl TriPlaneEncoding {
     /// only; outside lanes must hold any in-box value, e.g. 0) into `feat` (D rows of TILE). With
     /// `dfeat` (2·D rows), also stores ∂feat_k/∂x_u and ∂feat_k/∂x_v (rows 2k, 2k+1): the derivatives
     /// with respect to the normalised coordinates of the plane's two axes, for the point gradient.
-    pub(crate) fn encode_tile(
-        &self,
-        isa: Isa,
-        pts: &[f32],
-        feat: &mut [f32],
-        dfeat: Option<&mut [f32]>,
-    ) {
+    pub(crate) fn encode_tile(&self, isa: Isa, pts: &[f32], feat: &mut [f32], dfeat: Option<&mut [f32]>) {
         let d = self.dim();
         // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
         assert!(pts.len() >= 3 * TILE && feat.len() >= d * TILE);
@@ -147,15 +138,7 @@ impl TriPlaneEncoding {
         if isa == Isa::Avx512 && self.layout.features == 2 {
             // SAFETY: AVX-512F was detected at runtime (Isa); buffer sizes checked above; every
             // gathered index is clamped into the table inside the kernel.
-            unsafe {
-                encode_tiles_avx512_f2::<1>(
-                    &self.layout,
-                    [&self.table],
-                    pts,
-                    [feat],
-                    dfeat.map(|d| [d]),
-                )
-            };
+            unsafe { encode_tiles_avx512_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d])) };
             return;
         }
         let _ = isa;
@@ -177,21 +160,11 @@ impl TriPlaneEncoding {
         if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
             // Soundness guards of the unchecked SIMD stores (internal invariants, not user input).
             assert!(pts.len() >= 3 * TILE && feats.iter().all(|f| f.len() >= d * TILE));
-            assert!(
-                dfeats
-                    .as_ref()
-                    .is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE))
-            );
+            assert!(dfeats.as_ref().is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE)));
             // SAFETY: AVX-512F detected at runtime; sizes checked above; gathered indices are
             // clamped into the (equal-sized) tables inside the kernel.
             unsafe {
-                encode_tiles_avx512_f2::<2>(
-                    &encs[0].layout,
-                    [&encs[0].table, &encs[1].table],
-                    pts,
-                    feats,
-                    dfeats,
-                )
+                encode_tiles_avx512_f2::<2>(&encs[0].layout, [&encs[0].table, &encs[1].table], pts, feats, dfeats)
             };
             return;
         }
@@ -206,12 +179,7 @@ impl TriPlaneEncoding {
     }
 
     /// Portable tile encoding (any F); the reference of the SIMD kernel.
-    pub(crate) fn encode_tile_portable(
-        &self,
-        pts: &[f32],
-        feat: &mut [f32],
-        mut dfeat: Option<&mut [f32]>,
-    ) {
+    pub(crate) fn encode_tile_portable(&self, pts: &[f32], feat: &mut [f32], mut dfeat: Option<&mut [f32]>) {
         let f_n = self.layout.features;
         let table = &self.table[..];
         for (l, lv) in self.layout.levels.iter().enumerate() {
@@ -220,17 +188,13 @@ impl TriPlaneEncoding {
             for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
                 let k0 = (l * 3 + p) * f_n;
                 let plane_off = lv.offset + p * lv.entries_per_plane;
-                let (pu, pv) = (
-                    &pts[a * TILE..(a + 1) * TILE],
-                    &pts[b * TILE..(b + 1) * TILE],
-                );
+                let (pu, pv) = (&pts[a * TILE..(a + 1) * TILE], &pts[b * TILE..(b + 1) * TILE]);
                 for s in 0..TILE {
                     let (u, v) = (pu[s] * scale, pv[s] * scale);
                     let iu = (u as u32).min(max_cell);
                     let iv = (v as u32).min(max_cell);
                     let (fu, fv) = (u - iu as f32, v - iv as f32);
-                    let e =
-                        corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
+                    let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
                     for f in 0..f_n {
                         let c = e.map(|e| table[e * f_n + f]);
                         let lo = c[0] + fu * (c[1] - c[0]);
@@ -238,8 +202,7 @@ impl TriPlaneEncoding {
                         let k = k0 + f;
                         feat[k * TILE + s] = lo + fv * (hi - lo);
                         if let Some(df) = dfeat.as_deref_mut() {
-                            df[2 * k * TILE + s] =
-                                ((c[1] - c[0]) + fv * ((c[3] - c[2]) - (c[1] - c[0]))) * scale;
+                            df[2 * k * TILE + s] = ((c[1] - c[0]) + fv * ((c[3] - c[2]) - (c[1] - c[0]))) * scale;
                             df[(2 * k + 1) * TILE + s] = (hi - lo) * scale;
                         }
                     }
@@ -270,11 +233,7 @@ impl TriPlaneEncoding {
         self.cells(isa, 0, pts, &mut bufs[0], &grads.g);
         for lp in 0..n_lp {
             let (b0, b1) = bufs.split_at_mut(1);
-            let (cur, next) = if lp % 2 == 0 {
-                (&b0[0], &mut b1[0])
-            } else {
-                (&b1[0], &mut b0[0])
-            };
+            let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
             if lp + 1 < n_lp {
                 self.cells(isa, lp + 1, pts, next, &grads.g);
             }
@@ -305,17 +264,7 @@ impl TriPlaneEncoding {
             // SAFETY: AVX-512F detected at runtime; `pts` holds 3 rows of TILE (checked by the caller's
             // encode path invariant, re-checked here), and prefetches never fault.
             assert!(pts.len() >= 3 * TILE);
-            unsafe {
-                cells_avx512(
-                    &self.layout,
-                    l,
-                    plane_off,
-                    &pts[a * TILE..],
-                    &pts[b * TILE..],
-                    out,
-                    grad,
-                )
-            };
+            unsafe { cells_avx512(&self.layout, l, plane_off, &pts[a * TILE..], &pts[b * TILE..], out, grad) };
             return;
         }
         let _ = (isa, grad);
@@ -327,12 +276,7 @@ impl TriPlaneEncoding {
             let iv = (v as u32).min(max_cell);
             let (fu, fv) = (u - iu as f32, v - iv as f32);
             let e = corner_entries(&self.layout, lv.hashed, lv.resolution, plane_off, iu, iv);
-            let w = [
-                (1.0 - fu) * (1.0 - fv),
-                fu * (1.0 - fv),
-                (1.0 - fu) * fv,
-                fu * fv,
-            ];
+            let w = [(1.0 - fu) * (1.0 - fv), fu * (1.0 - fv), (1.0 - fu) * fv, fu * fv];
             out.iu[s] = iu;
             out.iv[s] = iv;
             for c in 0..4 {
@@ -386,11 +330,7 @@ struct RunBatch {
 
 impl Default for RunBatch {
     fn default() -> Self {
-        Self {
-            n: 0,
-            e: [[0; TILE]; 4],
-            sum: [[0.0; TILE]; 16],
-        }
+        Self { n: 0, e: [[0; TILE]; 4], sum: [[0.0; TILE]; 16] }
     }
 }
 
@@ -417,11 +357,7 @@ unsafe fn scatter_pair_avx512_f2(
     }
     for lp in 0..n_lp {
         let (b0, b1) = bufs.split_at_mut(1);
-        let (cur, next) = if lp % 2 == 0 {
-            (&b0[0], &mut b1[0])
-        } else {
-            (&b1[0], &mut b0[0])
-        };
+        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
         if lp + 1 < n_lp {
             unsafe { runs_avx512_f2(layout, lp + 1, pts, act, d_feats, next, [&ga.g, &gb.g]) };
         }
@@ -478,12 +414,7 @@ unsafe fn runs_avx512_f2(
             let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
             let (e, fu, fv, iu, iv) = corners16(layout, lv, plane_off, u, v);
             let (gu, gv) = (_mm512_sub_ps(one, fu), _mm512_sub_ps(one, fv));
-            let w = [
-                _mm512_mul_ps(gu, gv),
-                _mm512_mul_ps(fu, gv),
-                _mm512_mul_ps(gu, fv),
-                _mm512_mul_ps(fu, fv),
-            ];
+            let w = [_mm512_mul_ps(gu, gv), _mm512_mul_ps(fu, gv), _mm512_mul_ps(gu, fv), _mm512_mul_ps(fu, fv)];
             let act16 = ((act >> v0) & 0xFFFF) as u32;
             let changed = _mm512_cmpneq_epi32_mask(iu, _mm512_permutexvar_epi32(prev_idx, iu))
                 | _mm512_cmpneq_epi32_mask(iv, _mm512_permutexvar_epi32(prev_idx, iv));
@@ -536,13 +467,7 @@ unsafe fn runs_avx512_f2(
 /// Scalar stage of the table backward for one level-plane: combine runs of samples in the same cell,
 /// then one read-modify-write per corner and run.
 #[inline(always)]
-fn scatter_cells<const F: usize>(
-    cur: &CellBatch,
-    k0: usize,
-    active: &[bool],
-    d_feat: &[f32],
-    grads: &mut TableGrads,
-) {
+fn scatter_cells<const F: usize>(cur: &CellBatch, k0: usize, active: &[bool], d_feat: &[f32], grads: &mut TableGrads) {
     let mut cur_cell: Option<(u32, u32)> = None;
     let mut cur_e = [0usize; 4];
     let mut acc = [[0.0f32; F]; 4];
@@ -584,12 +509,7 @@ struct CellBatch {
 
 impl Default for CellBatch {
     fn default() -> Self {
-        Self {
-            iu: [0; TILE],
-            iv: [0; TILE],
-            e: [[0; TILE]; 4],
-            w: [[0.0; TILE]; 4],
-        }
+        Self { iu: [0; TILE], iv: [0; TILE], e: [[0; TILE]; 4], w: [[0.0; TILE]; 4] }
     }
 }
 
@@ -626,20 +546,13 @@ unsafe fn corners16(
             let mask = _mm512_set1_epi32(layout.hash_mask as i32);
             let h0 = _mm512_mullo_epi32(iv, prime);
             let h1 = _mm512_mullo_epi32(_mm512_add_epi32(iv, one), prime);
-            let h = |x: __m512i, y: __m512i| {
-                _mm512_add_epi32(_mm512_and_si512(_mm512_xor_si512(x, y), mask), off)
-            };
+            let h = |x: __m512i, y: __m512i| _mm512_add_epi32(_mm512_and_si512(_mm512_xor_si512(x, y), mask), off);
             [h(iu, h0), h(iu1, h0), h(iu, h1), h(iu1, h1)]
         } else {
             let n_i = _mm512_set1_epi32(lv.resolution as i32);
             let e00 = _mm512_add_epi32(off, _mm512_add_epi32(iu, _mm512_mullo_epi32(iv, n_i)));
             let e01 = _mm512_add_epi32(e00, n_i);
-            [
-                e00,
-                _mm512_add_epi32(e00, one),
-                e01,
-                _mm512_add_epi32(e01, one),
-            ]
+            [e00, _mm512_add_epi32(e00, one), e01, _mm512_add_epi32(e01, one)]
         };
         (e, fu, fv, iu, iv)
     }
@@ -666,12 +579,7 @@ unsafe fn cells_avx512(
             let v = _mm512_mul_ps(_mm512_loadu_ps(pv.as_ptr().add(v0)), scale);
             let (e, fu, fv, iu, iv) = corners16(layout, lv, plane_off, u, v);
             let (gu, gv) = (_mm512_sub_ps(one, fu), _mm512_sub_ps(one, fv));
-            let w = [
-                _mm512_mul_ps(gu, gv),
-                _mm512_mul_ps(fu, gv),
-                _mm512_mul_ps(gu, fv),
-                _mm512_mul_ps(fu, fv),
-            ];
+            let w = [_mm512_mul_ps(gu, gv), _mm512_mul_ps(fu, gv), _mm512_mul_ps(gu, fv), _mm512_mul_ps(fu, fv)];
             _mm512_storeu_si512(out.iu.as_mut_ptr().add(v0) as *mut __m512i, iu);
             _mm512_storeu_si512(out.iv.as_mut_ptr().add(v0) as *mut __m512i, iv);
             for c in 0..4 {
@@ -698,19 +606,10 @@ unsafe fn cells_avx512(
 
 /// Table entries of the 4 corners (00, 10, 01, 11) of cell (iu, iv) of one plane.
 #[inline(always)]
-fn corner_entries(
-    layout: &EncodingLayout,
-    hashed: bool,
-    n: u32,
-    plane_off: usize,
-    iu: u32,
-    iv: u32,
-) -> [usize; 4] {
+fn corner_entries(layout: &EncodingLayout, hashed: bool, n: u32, plane_off: usize, iu: u32, iv: u32) -> [usize; 4] {
     if hashed {
-        let h = |u: u32, v: u32| {
-            plane_off
-                + ((u ^ v.wrapping_mul(crate::config::HASH_PRIME)) & layout.hash_mask) as usize
-        };
+        let h =
+            |u: u32, v: u32| plane_off + ((u ^ v.wrapping_mul(crate::config::HASH_PRIME)) & layout.hash_mask) as usize;
         [h(iu, iv), h(iu + 1, iv), h(iu, iv + 1), h(iu + 1, iv + 1)]
     } else {
         let e = plane_off + (iu + iv * n) as usize;
@@ -750,30 +649,19 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
                 unsafe {
                     let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + v0)), scale);
                     let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
-                    let ([e00, e10, e01, e11], fu, fv, _, _) =
-                        corners16(layout, lv, plane_off, u, v);
-                    let wus = [
-                        _mm512_permutexvar_ps(dup_lo, fu),
-                        _mm512_permutexvar_ps(dup_hi, fu),
-                    ];
-                    let wvs = [
-                        _mm512_permutexvar_ps(dup_lo, fv),
-                        _mm512_permutexvar_ps(dup_hi, fv),
-                    ];
+                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
+                    let wus = [_mm512_permutexvar_ps(dup_lo, fu), _mm512_permutexvar_ps(dup_hi, fu)];
+                    let wvs = [_mm512_permutexvar_ps(dup_lo, fv), _mm512_permutexvar_ps(dup_hi, fv)];
                     // Same corners and weights for every table: only the gathers differ.
                     for t in 0..N {
                         let base = bases[t];
                         let fp = fps[t];
                         let gather = |e: __m512i| -> (__m512, __m512) {
                             let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
-                            let hi = _mm512_i32gather_epi64::<8>(
-                                _mm512_extracti64x4_epi64::<1>(e),
-                                base,
-                            );
+                            let hi = _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
                             (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
                         };
-                        let (c00, c10, c01, c11) =
-                            (gather(e00), gather(e10), gather(e01), gather(e11));
+                        let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
                         let halves = [
                             (c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]),
                             (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1]),
@@ -788,26 +676,14 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
                             let hi = _mm512_fmadd_ps(wu, d_hi, a01);
                             let dlh = _mm512_sub_ps(hi, lo);
                             f[i] = _mm512_fmadd_ps(wv, dlh, lo);
-                            du[i] = _mm512_mul_ps(
-                                _mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo),
-                                scale,
-                            );
+                            du[i] = _mm512_mul_ps(_mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo), scale);
                             dv[i] = _mm512_mul_ps(dlh, scale);
                         }
-                        _mm512_storeu_ps(
-                            fp.add(k0 * TILE + v0),
-                            _mm512_permutex2var_ps(f[0], even, f[1]),
-                        );
-                        _mm512_storeu_ps(
-                            fp.add((k0 + 1) * TILE + v0),
-                            _mm512_permutex2var_ps(f[0], odd, f[1]),
-                        );
+                        _mm512_storeu_ps(fp.add(k0 * TILE + v0), _mm512_permutex2var_ps(f[0], even, f[1]));
+                        _mm512_storeu_ps(fp.add((k0 + 1) * TILE + v0), _mm512_permutex2var_ps(f[0], odd, f[1]));
                         if let Some(dps) = dps {
                             let dp = dps[t];
-                            _mm512_storeu_ps(
-                                dp.add(2 * k0 * TILE + v0),
-                                _mm512_permutex2var_ps(du[0], even, du[1]),
-                            );
+                            _mm512_storeu_ps(dp.add(2 * k0 * TILE + v0), _mm512_permutex2var_ps(du[0], even, du[1]));
                             _mm512_storeu_ps(
                                 dp.add((2 * k0 + 1) * TILE + v0),
                                 _mm512_permutex2var_ps(dv[0], even, dv[1]),
@@ -867,10 +743,7 @@ mod tests {
                 assert!((a - r).abs() <= 1e-6, "{isa:?} feat {i}: {a} vs {r}");
             }
             for (i, (a, r)) in df.iter().zip(&df_ref).enumerate() {
-                assert!(
-                    (a - r).abs() <= 1e-5 * (1.0 + r.abs()),
-                    "{isa:?} dfeat {i}: {a} vs {r}"
-                );
+                assert!((a - r).abs() <= 1e-5 * (1.0 + r.abs()), "{isa:?} dfeat {i}: {a} vs {r}");
             }
             let mut f2 = vec![f32::NAN; d * TILE];
             enc.encode_tile(isa, &pts, &mut f2, None);
@@ -894,22 +767,13 @@ mod tests {
                     [&mut fa[..], &mut fb[..]],
                     with_df.then_some([&mut da[..], &mut db[..]]),
                 );
-                for (k, (fr, dr)) in [(&f_ref, &df_ref), (&fb_ref, &dfb_ref)]
-                    .into_iter()
-                    .enumerate()
-                {
+                for (k, (fr, dr)) in [(&f_ref, &df_ref), (&fb_ref, &dfb_ref)].into_iter().enumerate() {
                     for (i, (a, r)) in f[k].iter().zip(fr).enumerate() {
-                        assert!(
-                            (a - r).abs() <= 1e-6,
-                            "{isa:?} pair {k} feat {i}: {a} vs {r}"
-                        );
+                        assert!((a - r).abs() <= 1e-6, "{isa:?} pair {k} feat {i}: {a} vs {r}");
                     }
                     if with_df {
                         for (i, (a, r)) in df[k].iter().zip(dr).enumerate() {
-                            assert!(
-                                (a - r).abs() <= 1e-5 * (1.0 + r.abs()),
-                                "{isa:?} pair {k} dfeat {i}: {a} vs {r}"
-                            );
+                            assert!((a - r).abs() <= 1e-5 * (1.0 + r.abs()), "{isa:?} pair {k} dfeat {i}: {a} vs {r}");
                         }
                     }
                 }
@@ -947,9 +811,8 @@ mod tests {
                     };
                 }
             }
-            let active: Vec<bool> = (0..TILE)
-                .map(|s| case != 2 || !(s % 7 == 3 || (20..23).contains(&s) || s == 63))
-                .collect();
+            let active: Vec<bool> =
+                (0..TILE).map(|s| case != 2 || !(s % 7 == 3 || (20..23).contains(&s) || s == 63)).collect();
             for s in 0..TILE {
                 if !active[s] {
                     for a in 0..3 {
@@ -958,15 +821,7 @@ mod tests {
                 }
             }
             let df: [Vec<f32>; 2] = [0, 1].map(|_| {
-                (0..d * TILE)
-                    .map(|k| {
-                        if active[k % TILE] {
-                            rng.uniform_f32(-1.0, 1.0)
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect()
+                (0..d * TILE).map(|k| if active[k % TILE] { rng.uniform_f32(-1.0, 1.0) } else { 0.0 }).collect()
             });
             let entries = ea.layout.total_entries;
             let mut want = [TableGrads::new(entries, 2), TableGrads::new(entries, 2)];
@@ -977,14 +832,7 @@ mod tests {
                 let [g0, g1] = &mut got;
                 // Twice: accumulation adds onto existing gradients.
                 for _ in 0..2 {
-                    backward_tile_tables_pair(
-                        isa,
-                        [&ea, &eb],
-                        &pts,
-                        &active,
-                        [&df[0], &df[1]],
-                        [&mut *g0, &mut *g1],
-                    );
+                    backward_tile_tables_pair(isa, [&ea, &eb], &pts, &active, [&df[0], &df[1]], [&mut *g0, &mut *g1]);
                 }
                 for k in 0..2 {
                     assert_eq!(got[k].marks, want[k].marks, "{isa:?} case {case} marks");

@@ -13,25 +13,16 @@ pub enum FieldError {
     BadSceneBox(String),
     /// Slices passed to a kernel disagree in length with the forward pass they refer to.
     #[error("length mismatch in {what}: expected {expected}, got {got}")]
-    LengthMismatch {
-        what: &'static str,
-        expected: usize,
-        got: usize,
-    },
+    LengthMismatch { what: &'static str, expected: usize, got: usize },
     /// `backward` asked for a gradient the preceding `forward` did not prepare.
-    #[error(
-        "backward asked for {0} gradients, but forward was not run with them in `BackwardNeeds`"
-    )]
+    #[error("backward asked for {0} gradients, but forward was not run with them in `BackwardNeeds`")]
     NotPrepared(&'static str),
     /// Gradients or optimiser state built for a different field layout.
     #[error("incompatible {what}: built for a field with a different layout")]
     Incompatible { what: &'static str },
     /// File system error while reading or writing a checkpoint.
     #[error("checkpoint {path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     /// A checkpoint that is truncated, malformed, or from a different configuration.
     #[error("checkpoint {path}: {problem}")]
     Checkpoint { path: PathBuf, problem: String },

@@ -28,25 +28,13 @@ pub struct BackwardNeeds {
 
 impl BackwardNeeds {
     /// Inference only.
-    pub const NONE: Self = Self {
-        params: false,
-        points: false,
-    };
+    pub const NONE: Self = Self { params: false, points: false };
     /// Tracking: point gradients only; all parameter-gradient work is skipped.
-    pub const POINTS: Self = Self {
-        params: false,
-        points: true,
-    };
+    pub const POINTS: Self = Self { params: false, points: true };
     /// Mapping with fixed poses: parameter gradients only.
-    pub const PARAMS: Self = Self {
-        params: true,
-        points: false,
-    };
+    pub const PARAMS: Self = Self { params: true, points: false };
     /// Mapping with pose refinement (HBA): both.
-    pub const ALL: Self = Self {
-        params: true,
-        points: true,
-    };
+    pub const ALL: Self = Self { params: true, points: true };
 }
 
 /// Reusable per-thread buffers of one chunk's forward (and backward). Grows to the largest chunk seen;
@@ -116,11 +104,7 @@ impl FieldScratch {
 
     /// Colour of each sample in [0, 1] (empty after [`Field::forward_sdf`]).
     pub fn rgb(&self) -> &[[f32; 3]] {
-        if self.geometry_only {
-            &[]
-        } else {
-            &self.rgb[..self.n]
-        }
+        if self.geometry_only { &[] } else { &self.rgb[..self.n] }
     }
 
     /// Whether each sample was a finite point inside the scene box. Samples outside have zero
@@ -130,14 +114,7 @@ impl FieldScratch {
         &self.inside[..self.n]
     }
 
-    fn prepare(
-        &mut self,
-        n: usize,
-        d: usize,
-        needs: BackwardNeeds,
-        geometry_only: bool,
-        field_id: u64,
-    ) {
+    fn prepare(&mut self, n: usize, d: usize, needs: BackwardNeeds, geometry_only: bool, field_id: u64) {
         let t = n.div_ceil(TILE);
         self.n = n;
         self.n_tiles = t;
@@ -252,9 +229,7 @@ impl Field {
     /// A hash of the config and box: scratch buffers remember it to catch cross-field backward calls.
     fn layout_id(&self) -> u64 {
         let text = format!("{:?}{:?}", self.cfg, self.scene_box);
-        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-        })
+        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
     }
 
     /// The configuration.
@@ -295,9 +270,7 @@ impl Field {
     /// Forces an instruction set (tests, benchmarks); refused if this CPU lacks it.
     pub fn set_isa(&mut self, isa: Isa) -> Result<(), FieldError> {
         if !Isa::available().contains(&isa) {
-            return Err(FieldError::BadConfig(format!(
-                "instruction set {isa:?} is not available on this CPU"
-            )));
+            return Err(FieldError::BadConfig(format!("instruction set {isa:?} is not available on this CPU")));
         }
         self.isa = isa;
         Ok(())
@@ -343,11 +316,7 @@ impl Field {
         }
         let sdf = self.sdf_mlp.forward_ref(&gf).2[0];
         let c = self.colour_mlp.forward_ref(&cf).2;
-        RefSample {
-            sdf,
-            rgb: [c[0], c[1], c[2]],
-            inside: x.is_some(),
-        }
+        RefSample { sdf, rgb: [c[0], c[1], c[2]], inside: x.is_some() }
     }
 
     /// Zero reference gradients shaped for this field.
@@ -362,23 +331,14 @@ impl Field {
 
     /// Reference backward of one point in f64: adds parameter gradients into `grads` and returns
     /// dL/dp_world. Points outside the box get no gradient at all.
-    pub fn backward_ref(
-        &self,
-        p_world: [f64; 3],
-        d_sdf: f64,
-        d_rgb: [f64; 3],
-        grads: &mut RefGrads,
-    ) -> [f64; 3] {
+    pub fn backward_ref(&self, p_world: [f64; 3], d_sdf: f64, d_rgb: [f64; 3], grads: &mut RefGrads) -> [f64; 3] {
         let Some(x) = self.normalise(p_world) else {
             return [0.0; 3];
         };
         let d = self.cfg.encoding_dim();
         let side = self.scene_box.largest_side();
         let mut d_point = [0.0; 3];
-        let parts = [
-            (&self.geometry, &self.sdf_mlp, vec![d_sdf]),
-            (&self.colour, &self.colour_mlp, d_rgb.to_vec()),
-        ];
+        let parts = [(&self.geometry, &self.sdf_mlp, vec![d_sdf]), (&self.colour, &self.colour_mlp, d_rgb.to_vec())];
         for (i, (enc, mlp, d_out)) in parts.into_iter().enumerate() {
             let mut feat = vec![0.0; d];
             let mut jac = vec![[0.0; 3]; d];
@@ -401,13 +361,7 @@ impl Field {
 
     /// Normalises the points of tile `t` into the scratch; returns whether any lane is inactive.
     #[inline(always)]
-    fn load_tile(
-        &self,
-        points: &[[f32; 3]],
-        t: usize,
-        pts: &mut [f32],
-        active: &mut [bool],
-    ) -> bool {
+    fn load_tile(&self, points: &[[f32; 3]], t: usize, pts: &mut [f32], active: &mut [bool]) -> bool {
         let mut any_inactive = false;
         for s in 0..TILE {
             let i = t * TILE + s;
@@ -433,12 +387,7 @@ impl Field {
     /// Chunk forward of both encodings and decoders for `points_world`. Results: [`FieldScratch::sdf`],
     /// [`FieldScratch::rgb`], [`FieldScratch::inside`]. `needs` says what [`Field::backward`] will be
     /// asked for afterwards.
-    pub fn forward(
-        &self,
-        points_world: &[[f32; 3]],
-        scratch: &mut FieldScratch,
-        needs: BackwardNeeds,
-    ) {
+    pub fn forward(&self, points_world: &[[f32; 3]], scratch: &mut FieldScratch, needs: BackwardNeeds) {
         self.forward_impl(points_world, scratch, needs, false);
     }
 
@@ -449,13 +398,7 @@ impl Field {
 
     /// Runs the chunk forward compiled for the field's instruction set, so the per-sample glue
     /// (normalisation, masking, output copies, sigmoid) is vectorised for it, not for baseline SSE.
-    fn forward_impl(
-        &self,
-        points: &[[f32; 3]],
-        sc: &mut FieldScratch,
-        needs: BackwardNeeds,
-        geometry_only: bool,
-    ) {
+    fn forward_impl(&self, points: &[[f32; 3]], sc: &mut FieldScratch, needs: BackwardNeeds, geometry_only: bool) {
         match self.isa {
             // SAFETY: the ISA was detected at runtime (Isa::detect / set_isa check availability).
             #[cfg(target_arch = "x86_64")]
@@ -491,13 +434,7 @@ impl Field {
     }
 
     #[inline(always)]
-    fn forward_body(
-        &self,
-        points: &[[f32; 3]],
-        sc: &mut FieldScratch,
-        needs: BackwardNeeds,
-        geometry_only: bool,
-    ) {
+    fn forward_body(&self, points: &[[f32; 3]], sc: &mut FieldScratch, needs: BackwardNeeds, geometry_only: bool) {
         let d = self.cfg.encoding_dim();
         sc.prepare(points.len(), d, needs, geometry_only, self.id);
         let isa = self.isa;
@@ -514,12 +451,7 @@ impl Field {
                 self.geometry.encode_tile(isa, pts, geo_feat, geo_df);
             } else {
                 let col_feat = &mut sc.col_feat[t * ds..(t + 1) * ds];
-                let dfeats = needs.points.then(|| {
-                    [
-                        &mut sc.geo_dfeat[dfs.clone()],
-                        &mut sc.col_dfeat[dfs.clone()],
-                    ]
-                });
+                let dfeats = needs.points.then(|| [&mut sc.geo_dfeat[dfs.clone()], &mut sc.col_dfeat[dfs.clone()]]);
                 TriPlaneEncoding::encode_tile_pair(
                     isa,
                     [&self.geometry, &self.colour],
@@ -585,31 +517,19 @@ impl Field {
         let sc = scratch;
         let n = sc.n;
         if sc.field_id != self.id {
-            return Err(FieldError::Incompatible {
-                what: "FieldScratch (forward ran on another field)",
-            });
+            return Err(FieldError::Incompatible { what: "FieldScratch (forward ran on another field)" });
         }
         if sc.geometry_only {
-            return Err(FieldError::NotPrepared(
-                "any (forward_sdf has no backward):",
-            ));
+            return Err(FieldError::NotPrepared("any (forward_sdf has no backward):"));
         }
         for (what, got) in [("d_sdf", d_sdf.len()), ("d_rgb", d_rgb.len())] {
             if got != n {
-                return Err(FieldError::LengthMismatch {
-                    what,
-                    expected: n,
-                    got,
-                });
+                return Err(FieldError::LengthMismatch { what, expected: n, got });
             }
         }
         if let Some(dp) = d_points.as_deref() {
             if dp.len() != n {
-                return Err(FieldError::LengthMismatch {
-                    what: "d_points",
-                    expected: n,
-                    got: dp.len(),
-                });
+                return Err(FieldError::LengthMismatch { what: "d_points", expected: n, got: dp.len() });
             }
             if !sc.needs.points {
                 return Err(FieldError::NotPrepared("point"));
@@ -683,12 +603,7 @@ impl Field {
         grow(&mut sc.d_col_out, 3 * s_all);
         // Hidden gradients persist over the chunk only when the weight gradients need them.
         let dh_len = if want_params { HIDDEN * s_all } else { hs };
-        for v in [
-            &mut sc.d_sdf_h1,
-            &mut sc.d_sdf_h2,
-            &mut sc.d_col_h1,
-            &mut sc.d_col_h2,
-        ] {
+        for v in [&mut sc.d_sdf_h1, &mut sc.d_sdf_h2, &mut sc.d_col_h1, &mut sc.d_col_h2] {
             grow(v, dh_len);
         }
         grow(&mut sc.d_feat, 2 * ds);
@@ -737,9 +652,7 @@ impl Field {
                     &mut sc.d_col_h2,
                 ),
             ];
-            for (pi, (enc, mlp, wt, n_o, dfeat, h1, h2, out, d_out, d_h1, d_h2)) in
-                parts.into_iter().enumerate()
-            {
+            for (pi, (enc, mlp, wt, n_o, dfeat, h1, h2, out, d_out, d_h1, d_h2)) in parts.into_iter().enumerate() {
                 let d_feat = &mut sc.d_feat[pi * ds..(pi + 1) * ds];
                 mlp.backward_tile(
                     isa,
@@ -755,13 +668,7 @@ impl Field {
                 let d_feat = &sc.d_feat[pi * ds..(pi + 1) * ds];
                 if want_points {
                     let dfeat = &dfeat[2 * t * ds..2 * (t + 1) * ds];
-                    accumulate_point_grad(
-                        enc.layout.features,
-                        enc.layout.levels.len(),
-                        d_feat,
-                        dfeat,
-                        d_norm,
-                    );
+                    accumulate_point_grad(enc.layout.features, enc.layout.levels.len(), d_feat, dfeat, d_norm);
                 }
             }
             if let Some(g) = param_grads.as_deref_mut() {
@@ -811,11 +718,7 @@ impl Field {
     /// SDF (truncation units) of many points, in parallel over fixed chunks on the current rayon pool
     /// (for meshing). Points outside the box get the decoder's value at zero features; test them with
     /// [`Field::normalise`] or the box if that matters.
-    pub fn query_sdf_batch(
-        &self,
-        points_world: &[[f32; 3]],
-        out: &mut [f32],
-    ) -> Result<(), FieldError> {
+    pub fn query_sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), FieldError> {
         if out.len() != points_world.len() {
             return Err(FieldError::LengthMismatch {
                 what: "query_sdf_batch out",
@@ -824,22 +727,15 @@ impl Field {
             });
         }
         const CHUNK: usize = 16 * TILE;
-        points_world
-            .par_chunks(CHUNK)
-            .zip(out.par_chunks_mut(CHUNK))
-            .for_each_init(FieldScratch::new, |sc, (p, o)| {
-                self.forward_sdf(p, sc);
-                o.copy_from_slice(sc.sdf());
-            });
+        points_world.par_chunks(CHUNK).zip(out.par_chunks_mut(CHUNK)).for_each_init(FieldScratch::new, |sc, (p, o)| {
+            self.forward_sdf(p, sc);
+            o.copy_from_slice(sc.sdf());
+        });
         Ok(())
     }
 
     /// Colour of many points, in parallel over fixed chunks (mesh vertex colours, DESIGN §4.10).
-    pub fn query_rgb_batch(
-        &self,
-        points_world: &[[f32; 3]],
-        out: &mut [[f32; 3]],
-    ) -> Result<(), FieldError> {
+    pub fn query_rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), FieldError> {
         if out.len() != points_world.len() {
             return Err(FieldError::LengthMismatch {
                 what: "query_rgb_batch out",
@@ -848,13 +744,10 @@ impl Field {
             });
         }
         const CHUNK: usize = 16 * TILE;
-        points_world
-            .par_chunks(CHUNK)
-            .zip(out.par_chunks_mut(CHUNK))
-            .for_each_init(FieldScratch::new, |sc, (p, o)| {
-                self.forward(p, sc, BackwardNeeds::NONE);
-                o.copy_from_slice(sc.rgb());
-            });
+        points_world.par_chunks(CHUNK).zip(out.par_chunks_mut(CHUNK)).for_each_init(FieldScratch::new, |sc, (p, o)| {
+            self.forward(p, sc, BackwardNeeds::NONE);
+            o.copy_from_slice(sc.rgb());
+        });
         Ok(())
     }
 }
@@ -873,13 +766,7 @@ fn zero_inactive(rows: &mut [f32], active: &[bool]) {
 
 /// `d_norm[axis][s] += Σ_k d_feat[k][s] · ∂feat_k/∂x_axis[s]` over the two axes of each plane.
 #[inline(always)]
-fn accumulate_point_grad(
-    f_n: usize,
-    levels: usize,
-    d_feat: &[f32],
-    dfeat: &[f32],
-    d_norm: &mut [f32],
-) {
+fn accumulate_point_grad(f_n: usize, levels: usize, d_feat: &[f32], dfeat: &[f32], d_norm: &mut [f32]) {
     for l in 0..levels {
         for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
             for f in 0..f_n {

@@ -23,22 +23,14 @@ pub(crate) struct TableGrads {
 
 impl Clone for TableGrads {
     fn clone(&self) -> Self {
-        Self {
-            features: self.features,
-            g: huge_copy(&self.g),
-            marks: self.marks.clone(),
-        }
+        Self { features: self.features, g: huge_copy(&self.g), marks: self.marks.clone() }
     }
 }
 
 impl TableGrads {
     pub(crate) fn new(entries: usize, features: usize) -> Self {
         let blocks = entries.div_ceil(BLOCK_ENTRIES);
-        Self {
-            features,
-            g: huge_vec(entries * features, 0.0),
-            marks: vec![0; blocks.div_ceil(64)],
-        }
+        Self { features, g: huge_vec(entries * features, 0.0), marks: vec![0; blocks.div_ceil(64)] }
     }
 
     /// Adds `acc[c][f]` to feature `f` of entry `e[c]` for the 4 corners.
@@ -55,11 +47,7 @@ impl TableGrads {
     }
 
     /// Calls `visit(first_entry, entry_count)` for every marked block, in increasing order.
-    pub(crate) fn for_each_block(
-        marks: &[u64],
-        entries: usize,
-        mut visit: impl FnMut(usize, usize),
-    ) {
+    pub(crate) fn for_each_block(marks: &[u64], entries: usize, mut visit: impl FnMut(usize, usize)) {
         for (w, &word) in marks.iter().enumerate() {
             let mut bits = word;
             while bits != 0 {
@@ -92,9 +80,7 @@ impl TableGrads {
         let f_n = self.features;
         let entries = self.entries();
         let g = &mut self.g;
-        Self::for_each_block(&self.marks, entries, |first, n| {
-            g[first * f_n..(first + n) * f_n].fill(0.0)
-        });
+        Self::for_each_block(&self.marks, entries, |first, n| g[first * f_n..(first + n) * f_n].fill(0.0));
         self.marks.fill(0);
     }
 
@@ -103,9 +89,7 @@ impl TableGrads {
         let f_n = self.features;
         let mut count = 0;
         Self::for_each_block(&self.marks, self.entries(), |first, n| {
-            count += (first..first + n)
-                .filter(|e| self.g[e * f_n..(e + 1) * f_n].iter().any(|&v| v != 0.0))
-                .count();
+            count += (first..first + n).filter(|e| self.g[e * f_n..(e + 1) * f_n].iter().any(|&v| v != 0.0)).count();
         });
         count
     }
@@ -141,11 +125,7 @@ impl FieldGrads {
             && self.col.g.len() == field.colour.table.len()
             && self.sdf_mlp.len() == field.sdf_mlp.param_count()
             && self.col_mlp.len() == field.colour_mlp.param_count();
-        if ok {
-            Ok(())
-        } else {
-            Err(FieldError::Incompatible { what: "FieldGrads" })
-        }
+        if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldGrads" }) }
     }
 
     /// Adds `other` into `self`. Merging a fixed list in a fixed order is deterministic.
@@ -155,9 +135,7 @@ impl FieldGrads {
             && self.sdf_mlp.len() == other.sdf_mlp.len()
             && self.col_mlp.len() == other.col_mlp.len();
         if !same {
-            return Err(FieldError::Incompatible {
-                what: "FieldGrads in merge",
-            });
+            return Err(FieldError::Incompatible { what: "FieldGrads in merge" });
         }
         self.geo.merge(&other.geo);
         self.col.merge(&other.col);

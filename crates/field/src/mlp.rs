@@ -61,15 +61,7 @@ pub(crate) fn exp_f32(x: f32) -> f32 {
     let r = (x - n * LN2_HI) - n * LN2_LO;
     // e^r = Σ r^k / k!, Horner form.
     let mut p = 1.0 / 5040.0;
-    for c in [
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
+    for c in [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
         p = p * r + c;
     }
     // n ∈ [−126, 127] after the clamp; NaN casts to 0 and p is NaN already.
@@ -80,19 +72,10 @@ pub(crate) fn exp_f32(x: f32) -> f32 {
 impl Mlp {
     /// PyTorch-style init: weights and biases uniform in ±1/√fan_in, drawn from `rng`.
     pub fn new(input: usize, output: usize, activation: OutputActivation, rng: &mut Rng) -> Self {
-        let mut mlp = Self {
-            input,
-            output,
-            activation,
-            params: Vec::new(),
-        };
+        let mut mlp = Self { input, output, activation, params: Vec::new() };
         let o = mlp.offsets();
         mlp.params = vec![0.0; o.total];
-        let ranges = [
-            (o.w1, o.w2, input),
-            (o.w2, o.w3, HIDDEN),
-            (o.w3, o.total, HIDDEN),
-        ];
+        let ranges = [(o.w1, o.w2, input), (o.w2, o.w3, HIDDEN), (o.w3, o.total, HIDDEN)];
         for (start, end, fan_in) in ranges {
             let bound = 1.0 / (fan_in as f32).sqrt();
             for p in &mut mlp.params[start..end] {
@@ -109,15 +92,7 @@ impl Mlp {
         let b2 = w2 + HIDDEN * HIDDEN;
         let w3 = b2 + HIDDEN;
         let b3 = w3 + self.output * HIDDEN;
-        MlpOffsets {
-            w1,
-            b1,
-            w2,
-            b2,
-            w3,
-            b3,
-            total: b3 + self.output,
-        }
+        MlpOffsets { w1, b1, w2, b2, w3, b3, total: b3 + self.output }
     }
 
     /// Number of parameters.
@@ -197,46 +172,12 @@ impl Mlp {
     /// Tile forward: `x` (input rows × TILE) → `h1`, `h2` (32 × TILE, post-ReLU), `out` (O × TILE,
     /// post-activation).
     #[inline(always)]
-    pub(crate) fn forward_tile(
-        &self,
-        isa: Isa,
-        x: &[f32],
-        h1: &mut [f32],
-        h2: &mut [f32],
-        out: &mut [f32],
-    ) {
+    pub(crate) fn forward_tile(&self, isa: Isa, x: &[f32], h1: &mut [f32], h2: &mut [f32], out: &mut [f32]) {
         let o = self.offsets();
         let p = &self.params;
-        gemm_tile(
-            isa,
-            &p[o.w1..],
-            HIDDEN,
-            self.input,
-            x,
-            h1,
-            Some(&p[o.b1..]),
-            true,
-        );
-        gemm_tile(
-            isa,
-            &p[o.w2..],
-            HIDDEN,
-            HIDDEN,
-            h1,
-            h2,
-            Some(&p[o.b2..]),
-            true,
-        );
-        gemm_tile(
-            isa,
-            &p[o.w3..],
-            self.output,
-            HIDDEN,
-            h2,
-            out,
-            Some(&p[o.b3..]),
-            false,
-        );
+        gemm_tile(isa, &p[o.w1..], HIDDEN, self.input, x, h1, Some(&p[o.b1..]), true);
+        gemm_tile(isa, &p[o.w2..], HIDDEN, HIDDEN, h1, h2, Some(&p[o.b2..]), true);
+        gemm_tile(isa, &p[o.w3..], self.output, HIDDEN, h2, out, Some(&p[o.b3..]), false);
         if self.activation == OutputActivation::Sigmoid {
             for v in &mut out[..self.output * TILE] {
                 *v = sigmoid(*v);
@@ -248,11 +189,7 @@ impl Mlp {
     pub(crate) fn transposed_weights(&self, out: &mut Vec<f32>) {
         let o = self.offsets();
         out.clear();
-        for (w, rows, cols) in [
-            (o.w1, HIDDEN, self.input),
-            (o.w2, HIDDEN, HIDDEN),
-            (o.w3, self.output, HIDDEN),
-        ] {
+        for (w, rows, cols) in [(o.w1, HIDDEN, self.input), (o.w2, HIDDEN, HIDDEN), (o.w3, self.output, HIDDEN)] {
             for c in 0..cols {
                 for r in 0..rows {
                     out.push(self.params[w + r * cols + c]);
@@ -314,38 +251,10 @@ impl Mlp {
     ) {
         let o = self.offsets();
         let n_o = self.output;
-        wgrad_tiles(
-            isa,
-            d_out,
-            n_o,
-            h2,
-            HIDDEN,
-            n_tiles,
-            &mut d_params[o.w3..o.b3],
-        );
-        wgrad_tiles(
-            isa,
-            d_h2,
-            HIDDEN,
-            h1,
-            HIDDEN,
-            n_tiles,
-            &mut d_params[o.w2..o.b2],
-        );
-        wgrad_tiles(
-            isa,
-            d_h1,
-            HIDDEN,
-            x,
-            self.input,
-            n_tiles,
-            &mut d_params[o.w1..o.b1],
-        );
-        for (rows, d, b) in [
-            (n_o, d_out, o.b3),
-            (HIDDEN, d_h2, o.b2),
-            (HIDDEN, d_h1, o.b1),
-        ] {
+        wgrad_tiles(isa, d_out, n_o, h2, HIDDEN, n_tiles, &mut d_params[o.w3..o.b3]);
+        wgrad_tiles(isa, d_h2, HIDDEN, h1, HIDDEN, n_tiles, &mut d_params[o.w2..o.b2]);
+        wgrad_tiles(isa, d_h1, HIDDEN, x, self.input, n_tiles, &mut d_params[o.w1..o.b1]);
+        for (rows, d, b) in [(n_o, d_out, o.b3), (HIDDEN, d_h2, o.b2), (HIDDEN, d_h1, o.b1)] {
             for t in 0..n_tiles {
                 for m in 0..rows {
                     d_params[b + m] += d[(t * rows + m) * TILE..][..TILE].iter().sum::<f32>();
@@ -382,14 +291,7 @@ mod tests {
             let mut rng = Rng::new(9);
             let x: Vec<f64> = (0..6).map(|_| rng.uniform_f64(-1.0, 1.0)).collect();
             let d_out = [0.3, -0.7, 1.1];
-            let loss = |m: &Mlp, x: &[f64]| -> f64 {
-                m.forward_ref(x)
-                    .2
-                    .iter()
-                    .zip(&d_out)
-                    .map(|(a, b)| a * b)
-                    .sum()
-            };
+            let loss = |m: &Mlp, x: &[f64]| -> f64 { m.forward_ref(x).2.iter().zip(&d_out).map(|(a, b)| a * b).sum() };
             let mut d_params = vec![0.0; mlp.param_count()];
             let d_x = mlp.backward_ref(&x, &d_out, &mut d_params);
             let h = 1e-6;
@@ -407,11 +309,7 @@ mod tests {
                 mm.params[i] -= 1e-3;
                 let step = (mp.params[i] - mm.params[i]) as f64;
                 let fd = (loss(&mp, &x) - loss(&mm, &x)) / step;
-                assert!(
-                    (fd - d_params[i]).abs() < 1e-5 * (1.0 + fd.abs()),
-                    "dθ[{i}]: fd {fd} vs {}",
-                    d_params[i]
-                );
+                assert!((fd - d_params[i]).abs() < 1e-5 * (1.0 + fd.abs()), "dθ[{i}]: fd {fd} vs {}", d_params[i]);
             }
         }
     }
@@ -428,10 +326,7 @@ mod tests {
             worst = worst.max((got - want).abs() / want);
             let s = sigmoid(x as f32) as f64;
             let s_ref = 1.0 / (1.0 + (-(x as f32 as f64)).exp());
-            assert!(
-                (s - s_ref).abs() <= 3e-7 * s_ref.max(1e-30) + 1e-30,
-                "sigmoid({x}): {s} vs {s_ref}"
-            );
+            assert!((s - s_ref).abs() <= 3e-7 * s_ref.max(1e-30) + 1e-30, "sigmoid({x}): {s} vs {s_ref}");
         }
         assert!(worst < 3e-7, "exp_f32 relative error {worst}");
         assert!(exp_f32(1000.0).is_finite() && exp_f32(-1000.0) > 0.0);
@@ -445,12 +340,8 @@ mod tests {
         let mlp = Mlp::new(96, 3, OutputActivation::Sigmoid, &mut Rng::new(1));
         let mut rng = Rng::new(2);
         let n_tiles = 2;
-        let x: Vec<f32> = (0..96 * TILE * n_tiles)
-            .map(|_| rng.uniform_f32(-1.0, 1.0))
-            .collect();
-        let d_out0: Vec<f32> = (0..3 * TILE * n_tiles)
-            .map(|_| rng.uniform_f32(-1.0, 1.0))
-            .collect();
+        let x: Vec<f32> = (0..96 * TILE * n_tiles).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+        let d_out0: Vec<f32> = (0..3 * TILE * n_tiles).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
         // Reference per sample.
         let mut ref_out = vec![0.0; 3 * TILE * n_tiles];
         let mut ref_dx = vec![0.0; 96 * TILE * n_tiles];
@@ -458,9 +349,7 @@ mod tests {
         for t in 0..n_tiles {
             for s in 0..TILE {
                 let xs: Vec<f64> = (0..96).map(|k| x[(t * 96 + k) * TILE + s] as f64).collect();
-                let ds: Vec<f64> = (0..3)
-                    .map(|k| d_out0[(t * 3 + k) * TILE + s] as f64)
-                    .collect();
+                let ds: Vec<f64> = (0..3).map(|k| d_out0[(t * 3 + k) * TILE + s] as f64).collect();
                 let out = mlp.forward_ref(&xs).2;
                 let dx = mlp.backward_ref(&xs, &ds, &mut ref_dp);
                 for k in 0..3 {
@@ -484,18 +373,9 @@ mod tests {
             let mut d_p = vec![0.0; mlp.param_count()];
             for t in 0..n_tiles {
                 let hs = HIDDEN * TILE;
-                let (x_t, h1_t, h2_t) = (
-                    &x[t * 96 * TILE..],
-                    &mut h1[t * hs..(t + 1) * hs],
-                    &mut h2[t * hs..(t + 1) * hs],
-                );
-                mlp.forward_tile(
-                    isa,
-                    x_t,
-                    h1_t,
-                    h2_t,
-                    &mut out[t * 3 * TILE..(t + 1) * 3 * TILE],
-                );
+                let (x_t, h1_t, h2_t) =
+                    (&x[t * 96 * TILE..], &mut h1[t * hs..(t + 1) * hs], &mut h2[t * hs..(t + 1) * hs]);
+                mlp.forward_tile(isa, x_t, h1_t, h2_t, &mut out[t * 3 * TILE..(t + 1) * 3 * TILE]);
                 mlp.backward_tile(
                     isa,
                     &wt,
@@ -510,14 +390,8 @@ mod tests {
             }
             mlp.param_grads_tiles(isa, n_tiles, &x, &h1, &h2, &d_out, &d_h2, &d_h1, &mut d_p);
             let close = |a: f32, r: f64, tol: f64| (a as f64 - r).abs() <= tol * (1.0 + r.abs());
-            assert!(
-                out.iter().zip(&ref_out).all(|(a, r)| close(*a, *r, 1e-5)),
-                "{isa:?} forward"
-            );
-            assert!(
-                d_x.iter().zip(&ref_dx).all(|(a, r)| close(*a, *r, 1e-5)),
-                "{isa:?} d_x"
-            );
+            assert!(out.iter().zip(&ref_out).all(|(a, r)| close(*a, *r, 1e-5)), "{isa:?} forward");
+            assert!(d_x.iter().zip(&ref_dx).all(|(a, r)| close(*a, *r, 1e-5)), "{isa:?} d_x");
             for (i, (a, r)) in d_p.iter().zip(&ref_dp).enumerate() {
                 assert!(close(*a, *r, 1e-4), "{isa:?} dθ[{i}] {a} vs {r}");
             }

@@ -187,11 +187,7 @@ unsafe fn gemm_block<V: Vf, const MB: usize, const SB: usize>(
         let yp = y.as_mut_ptr().add(v0 * V::LANES);
         for i in 0..MB {
             for j in 0..SB {
-                let a = if relu {
-                    acc[i][j].max(V::zero())
-                } else {
-                    acc[i][j]
-                };
+                let a = if relu { acc[i][j].max(V::zero()) } else { acc[i][j] };
                 a.store(yp.add((m0 + i) * TILE + j * V::LANES));
             }
         }
@@ -299,29 +295,13 @@ unsafe fn wgrad_simd<V: Vf, const MB: usize, const KB: usize>(
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn gemm_avx512(
-    w: &[f32],
-    m: usize,
-    k: usize,
-    x: &[f32],
-    y: &mut [f32],
-    b: Option<&[f32]>,
-    relu: bool,
-) {
+unsafe fn gemm_avx512(w: &[f32], m: usize, k: usize, x: &[f32], y: &mut [f32], b: Option<&[f32]>, relu: bool) {
     unsafe { gemm_simd::<V512, 4>(w, m, k, x, y, b, relu) }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gemm_avx2(
-    w: &[f32],
-    m: usize,
-    k: usize,
-    x: &[f32],
-    y: &mut [f32],
-    b: Option<&[f32]>,
-    relu: bool,
-) {
+unsafe fn gemm_avx2(w: &[f32], m: usize, k: usize, x: &[f32], y: &mut [f32], b: Option<&[f32]>, relu: bool) {
     unsafe { gemm_simd::<V256, 2>(w, m, k, x, y, b, relu) }
 }
 
@@ -338,15 +318,7 @@ unsafe fn wgrad_avx2(dy: &[f32], m: usize, x: &[f32], k: usize, t: usize, dw: &m
 }
 
 /// Portable `y = W·x (+b, ReLU)` on one tile; the reference of the SIMD kernels.
-fn gemm_portable(
-    w: &[f32],
-    m_dim: usize,
-    k_dim: usize,
-    x: &[f32],
-    y: &mut [f32],
-    bias: Option<&[f32]>,
-    relu: bool,
-) {
+fn gemm_portable(w: &[f32], m_dim: usize, k_dim: usize, x: &[f32], y: &mut [f32], bias: Option<&[f32]>, relu: bool) {
     for m in 0..m_dim {
         let row = &mut y[m * TILE..(m + 1) * TILE];
         row.fill(bias.map_or(0.0, |b| b[m]));
@@ -366,14 +338,7 @@ fn gemm_portable(
 }
 
 /// Portable weight gradient over `n_tiles` tiles; the reference of the SIMD kernels.
-fn wgrad_portable(
-    dy: &[f32],
-    m_dim: usize,
-    x: &[f32],
-    k_dim: usize,
-    n_tiles: usize,
-    dw: &mut [f32],
-) {
+fn wgrad_portable(dy: &[f32], m_dim: usize, x: &[f32], k_dim: usize, n_tiles: usize, dw: &mut [f32]) {
     for m in 0..m_dim {
         for k in 0..k_dim {
             let mut acc = 0.0f32;
@@ -414,21 +379,9 @@ pub(crate) fn gemm_tile(
 
 /// `dw[m][k] += Σ_s dy[m][s]·x[k][s]` over `n_tiles` consecutive tiles of `dy` (`m_dim` rows each) and
 /// `x` (`k_dim` rows each).
-pub(crate) fn wgrad_tiles(
-    isa: Isa,
-    dy: &[f32],
-    m_dim: usize,
-    x: &[f32],
-    k_dim: usize,
-    n_tiles: usize,
-    dw: &mut [f32],
-) {
+pub(crate) fn wgrad_tiles(isa: Isa, dy: &[f32], m_dim: usize, x: &[f32], k_dim: usize, n_tiles: usize, dw: &mut [f32]) {
     // Soundness guard of the unchecked SIMD loads (internal invariant, not user input).
-    assert!(
-        dy.len() >= n_tiles * m_dim * TILE
-            && x.len() >= n_tiles * k_dim * TILE
-            && dw.len() >= m_dim * k_dim
-    );
+    assert!(dy.len() >= n_tiles * m_dim * TILE && x.len() >= n_tiles * k_dim * TILE && dw.len() >= m_dim * k_dim);
     match isa {
         // SAFETY: the slices were bounds-checked above; the ISA was detected at runtime.
         #[cfg(target_arch = "x86_64")]
@@ -506,14 +459,7 @@ mod tests {
     #[test]
     fn simd_gemm_and_wgrad_match_portable() {
         let mut rng = Rng::new(3);
-        for &(m, k) in &[
-            (32usize, 96usize),
-            (32, 32),
-            (1, 32),
-            (3, 32),
-            (96, 32),
-            (5, 7),
-        ] {
+        for &(m, k) in &[(32usize, 96usize), (32, 32), (1, 32), (3, 32), (96, 32), (5, 7)] {
             let w = rand_vec(&mut rng, m * k);
             let b = rand_vec(&mut rng, m);
             let n_tiles = 3;
@@ -527,18 +473,12 @@ mod tests {
                 let mut y = vec![f32::NAN; m * TILE];
                 gemm_tile(isa, &w, m, k, &x, &mut y, Some(&b), true);
                 for (a, r) in y.iter().zip(&y_ref) {
-                    assert!(
-                        (a - r).abs() <= 1e-5 * (1.0 + r.abs()),
-                        "{isa:?} gemm {m}x{k}: {a} vs {r}"
-                    );
+                    assert!((a - r).abs() <= 1e-5 * (1.0 + r.abs()), "{isa:?} gemm {m}x{k}: {a} vs {r}");
                 }
                 let mut dw = vec![0.5; m * k];
                 wgrad_tiles(isa, &dy, m, &x, k, n_tiles, &mut dw);
                 for (a, r) in dw.iter().zip(&dw_ref) {
-                    assert!(
-                        (a - r).abs() <= 1e-4 * (1.0 + r.abs()),
-                        "{isa:?} wgrad {m}x{k}: {a} vs {r}"
-                    );
+                    assert!((a - r).abs() <= 1e-4 * (1.0 + r.abs()), "{isa:?} wgrad {m}x{k}: {a} vs {r}");
                 }
             }
         }

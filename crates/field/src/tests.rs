@@ -27,20 +27,14 @@ fn rand_inside(rng: &mut Rng, b: &Aabb) -> [f64; 3] {
 
 /// dL/d(outputs) used by the tests: a fixed random linear functional per sample.
 fn test_loss_weights(rng: &mut Rng) -> (f64, [f64; 3]) {
-    (
-        rng.uniform_f64(-1.0, 1.0),
-        [0, 1, 2].map(|_| rng.uniform_f64(-1.0, 1.0)),
-    )
+    (rng.uniform_f64(-1.0, 1.0), [0, 1, 2].map(|_| rng.uniform_f64(-1.0, 1.0)))
 }
 
 #[test]
 fn layout_has_hashed_levels_in_small_config() {
     let f = Field::new(small_cfg(), small_box(), 1).unwrap();
     let lv = &f.geometry().layout().levels;
-    assert!(
-        lv.iter().any(|l| l.hashed) && lv.iter().any(|l| !l.hashed),
-        "{lv:?}"
-    );
+    assert!(lv.iter().any(|l| l.hashed) && lv.iter().any(|l| !l.hashed), "{lv:?}");
     assert_eq!(lv.last().unwrap().resolution, 40);
 }
 
@@ -78,27 +72,15 @@ fn fast_path_matches_reference() {
         let mut grads = FieldGrads::new(&field);
         let mut dp = vec![[9.0f32; 3]; n];
         field.forward(&pts32, &mut sc, BackwardNeeds::ALL);
-        field
-            .backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), Some(&mut dp))
-            .unwrap();
+        field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), Some(&mut dp)).unwrap();
         let close = |a: f32, r: f64, tol: f64| (a as f64 - r).abs() <= tol * (1.0 + r.abs());
         for i in 0..n {
             let r = &ref_out[i];
             assert_eq!(sc.inside()[i], r.inside, "{isa:?} inside {i}");
-            assert!(
-                close(sc.sdf()[i], r.sdf, 1e-4),
-                "{isa:?} sdf {i}: {} vs {}",
-                sc.sdf()[i],
-                r.sdf
-            );
+            assert!(close(sc.sdf()[i], r.sdf, 1e-4), "{isa:?} sdf {i}: {} vs {}", sc.sdf()[i], r.sdf);
             for c in 0..3 {
                 assert!(close(sc.rgb()[i][c], r.rgb[c], 1e-4), "{isa:?} rgb {i}");
-                assert!(
-                    close(dp[i][c], ref_dp[i][c], 1e-3),
-                    "{isa:?} d_point {i}: {:?} vs {:?}",
-                    dp[i],
-                    ref_dp[i]
-                );
+                assert!(close(dp[i][c], ref_dp[i][c], 1e-3), "{isa:?} d_point {i}: {:?} vs {:?}", dp[i], ref_dp[i]);
             }
         }
         for (name, fast, refr) in [
@@ -109,18 +91,13 @@ fn fast_path_matches_reference() {
         ] {
             let scale = refr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             for (j, (a, r)) in fast.iter().zip(refr.iter()).enumerate() {
-                assert!(
-                    (*a as f64 - r).abs() <= 1e-4 * scale,
-                    "{isa:?} {name}[{j}]: {a} vs {r}"
-                );
+                assert!((*a as f64 - r).abs() <= 1e-4 * scale, "{isa:?} {name}[{j}]: {a} vs {r}");
             }
         }
         // Tracking mode: same point gradients, parameter work skipped.
         let mut dp2 = vec![[0.0f32; 3]; n];
         field.forward(&pts32, &mut sc, BackwardNeeds::POINTS);
-        field
-            .backward(&mut sc, &d_sdf, &d_rgb, None, Some(&mut dp2))
-            .unwrap();
+        field.backward(&mut sc, &d_sdf, &d_rgb, None, Some(&mut dp2)).unwrap();
         assert_eq!(dp, dp2, "{isa:?}: tracking pass differs from the full pass");
     }
 }
@@ -167,56 +144,26 @@ fn reference_backward_matches_finite_differences() {
                 assert!((loss(&field, pp, &w) - loss(&field, pm, &w)).abs() < 1e-4);
             } else {
                 let central = (loss(&field, pp, &w) - loss(&field, pm, &w)) / (2.0 * h);
-                assert!(
-                    (central - dp[a]).abs() < tol,
-                    "trial {trial} axis {a}: fd {central} vs {}",
-                    dp[a]
-                );
+                assert!((central - dp[a]).abs() < tol, "trial {trial} axis {a}: fd {central} vs {}", dp[a]);
             }
         }
         // Table entries: every touched one of both tables (hashed levels included) and a few untouched.
-        let hashed_start = field
-            .geometry()
-            .layout()
-            .levels
-            .iter()
-            .find(|l| l.hashed)
-            .map(|l| l.offset)
-            .unwrap();
+        let hashed_start = field.geometry().layout().levels.iter().find(|l| l.hashed).map(|l| l.offset).unwrap();
         let mut checked_hashed = 0;
         for which in 0..2 {
-            let grad = if which == 0 {
-                &g.geometry_table
-            } else {
-                &g.colour_table
-            };
+            let grad = if which == 0 { &g.geometry_table } else { &g.colour_table };
             let touched: Vec<usize> = (0..grad.len()).filter(|&i| grad[i] != 0.0).collect();
-            assert!(
-                touched.len() >= 4 * 3 * 6 * 2 / 2,
-                "too few touched entries"
-            );
-            for &i in touched
-                .iter()
-                .step_by(7)
-                .chain([0usize, grad.len() - 1].iter())
-            {
+            assert!(touched.len() >= 4 * 3 * 6 * 2 / 2, "too few touched entries");
+            for &i in touched.iter().step_by(7).chain([0usize, grad.len() - 1].iter()) {
                 let (mut fp, mut fm) = (field.clone(), field.clone());
                 fn t(f: &mut Field, which: usize) -> &mut Vec<f32> {
-                    if which == 0 {
-                        &mut f.geometry.table
-                    } else {
-                        &mut f.colour.table
-                    }
+                    if which == 0 { &mut f.geometry.table } else { &mut f.colour.table }
                 }
                 t(&mut fp, which)[i] += 1e-3;
                 t(&mut fm, which)[i] -= 1e-3;
                 let step = (t(&mut fp, which)[i] - t(&mut fm, which)[i]) as f64;
                 let fd = (loss(&fp, p, &w) - loss(&fm, p, &w)) / step;
-                assert!(
-                    (fd - grad[i]).abs() < 1e-5 * (1.0 + fd.abs()),
-                    "table {which}[{i}]: fd {fd} vs {}",
-                    grad[i]
-                );
+                assert!((fd - grad[i]).abs() < 1e-5 * (1.0 + fd.abs()), "table {which}[{i}]: fd {fd} vs {}", grad[i]);
                 if i / 2 >= hashed_start && grad[i] != 0.0 {
                     checked_hashed += 1;
                 }
@@ -230,10 +177,7 @@ fn reference_backward_matches_finite_differences() {
             fm.sdf_mlp.params[i] -= 1e-3;
             let step = (fp.sdf_mlp.params[i] - fm.sdf_mlp.params[i]) as f64;
             let fd = (loss(&fp, p, &w) - loss(&fm, p, &w)) / step;
-            assert!(
-                (fd - g.sdf_decoder[i]).abs() < 1e-4 * (1.0 + fd.abs()),
-                "sdf decoder[{i}]"
-            );
+            assert!((fd - g.sdf_decoder[i]).abs() < 1e-4 * (1.0 + fd.abs()), "sdf decoder[{i}]");
         }
     }
 }
@@ -243,12 +187,7 @@ fn reference_backward_matches_finite_differences() {
 #[test]
 fn bad_points_get_zero_features_and_no_gradient() {
     let field = Field::new(small_cfg(), small_box(), 2).unwrap();
-    let pts = [
-        [f32::NAN, 0.0, 0.5],
-        [0.0, f32::INFINITY, 0.5],
-        [5.0, 0.0, 0.5],
-        [0.0, 0.0, -0.01],
-    ];
+    let pts = [[f32::NAN, 0.0, 0.5], [0.0, f32::INFINITY, 0.5], [5.0, 0.0, 0.5], [0.0, 0.0, -0.01]];
     let mut sc = FieldScratch::new();
     field.forward(&pts, &mut sc, BackwardNeeds::ALL);
     let zero = vec![0.0; field.config().encoding_dim()];
@@ -261,24 +200,10 @@ fn bad_points_get_zero_features_and_no_gradient() {
     }
     let mut grads = FieldGrads::new(&field);
     let mut dp = vec![[1.0; 3]; pts.len()];
-    field
-        .backward(
-            &mut sc,
-            &[1.0; 4],
-            &[[1.0; 3]; 4],
-            Some(&mut grads),
-            Some(&mut dp),
-        )
-        .unwrap();
+    field.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], Some(&mut grads), Some(&mut dp)).unwrap();
     assert!(dp.iter().all(|d| *d == [0.0; 3]));
     assert_eq!(grads.touched_entries(), 0);
-    assert!(
-        grads
-            .sdf_decoder()
-            .iter()
-            .chain(grads.colour_decoder())
-            .all(|&g| g == 0.0)
-    );
+    assert!(grads.sdf_decoder().iter().chain(grads.colour_decoder()).all(|&g| g == 0.0));
     // Misuse gives errors, not panics.
     assert!(matches!(
         field.backward(&mut sc, &[1.0; 3], &[[1.0; 3]; 4], None, None),
@@ -289,24 +214,13 @@ fn bad_points_get_zero_features_and_no_gradient() {
         field.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], Some(&mut grads), None),
         Err(FieldError::NotPrepared(_))
     ));
-    let other = Field::new(
-        FieldConfig {
-            levels: 5,
-            ..small_cfg()
-        },
-        small_box(),
-        2,
-    )
-    .unwrap();
+    let other = Field::new(FieldConfig { levels: 5, ..small_cfg() }, small_box(), 2).unwrap();
     assert!(matches!(
         other.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], None, None),
         Err(FieldError::Incompatible { .. })
     ));
     let bad_box = Aabb::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(f64::NAN, 1.0, 1.0));
-    assert!(matches!(
-        Field::new(small_cfg(), bad_box, 0),
-        Err(FieldError::BadSceneBox(_))
-    ));
+    assert!(matches!(Field::new(small_cfg(), bad_box, 0), Err(FieldError::BadSceneBox(_))));
 }
 
 /// Parameter accounting against hand computation (paper config, 2 cm finest cell, T = 18).
@@ -316,34 +230,17 @@ fn bad_points_get_zero_features_and_no_gradient() {
 /// have N² > 2^18 and are hashed to 2^18 entries.
 #[test]
 fn param_count_matches_hand_computation() {
-    let decoders =
-        (96 * 32 + 32 + 32 * 32 + 32 + 32 + 1) + (96 * 32 + 32 + 32 * 32 + 32 + 3 * 32 + 3);
+    let decoders = (96 * 32 + 32 + 32 * 32 + 32 + 32 + 1) + (96 * 32 + 32 + 32 * 32 + 32 + 3 * 32 + 3);
     assert_eq!(decoders, 4193 + 4259);
     let cases: [(f64, [u64; 16], usize); 2] = [
-        (
-            8.0,
-            [
-                16, 20, 25, 31, 38, 47, 58, 72, 90, 111, 137, 170, 211, 261, 323, 400,
-            ],
-            0,
-        ),
-        (
-            20.0,
-            [
-                16, 22, 28, 37, 49, 64, 84, 111, 146, 192, 252, 332, 438, 577, 760, 1000,
-            ],
-            3,
-        ),
+        (8.0, [16, 20, 25, 31, 38, 47, 58, 72, 90, 111, 137, 170, 211, 261, 323, 400], 0),
+        (20.0, [16, 22, 28, 37, 49, 64, 84, 111, 146, 192, 252, 332, 438, 577, 760, 1000], 3),
     ];
     for (side, res, n_hashed) in cases {
         let b = Aabb::cube(Vec3::new(0.5, -1.0, 2.0), side);
         let f = Field::new(FieldConfig::default(), b, 0).unwrap();
         let lv = &f.geometry().layout().levels;
-        assert_eq!(
-            lv.iter().map(|l| l.resolution as u64).collect::<Vec<_>>(),
-            res.to_vec(),
-            "side {side}"
-        );
+        assert_eq!(lv.iter().map(|l| l.resolution as u64).collect::<Vec<_>>(), res.to_vec(), "side {side}");
         assert_eq!(lv.iter().filter(|l| l.hashed).count(), n_hashed);
         let per_plane: u64 = res.iter().map(|&n| (n * n).min(1 << 18)).sum();
         let per_encoding = 3 * 2 * per_plane as usize;
@@ -362,17 +259,9 @@ fn param_count_matches_hand_computation() {
 /// Samples and targets of a tiny regression problem on the small field.
 fn fit_batch(field: &Field, rng: &mut Rng, n: usize) -> (Vec<[f32; 3]>, Vec<f32>, Vec<[f32; 3]>) {
     let b = *field.scene_box();
-    let pts: Vec<[f32; 3]> = (0..n)
-        .map(|_| rand_inside(rng, &b).map(|v| v as f32))
-        .collect();
-    let sdf_t = pts
-        .iter()
-        .map(|p| (p[0] * 3.0).sin() * 0.5 + p[2] - 0.7)
-        .collect();
-    let rgb_t = pts
-        .iter()
-        .map(|p| [0.5 + 0.3 * p[0], 0.5 - 0.3 * p[1], 0.2 + 0.3 * p[2]])
-        .collect();
+    let pts: Vec<[f32; 3]> = (0..n).map(|_| rand_inside(rng, &b).map(|v| v as f32)).collect();
+    let sdf_t = pts.iter().map(|p| (p[0] * 3.0).sin() * 0.5 + p[2] - 0.7).collect();
+    let rgb_t = pts.iter().map(|p| [0.5 + 0.3 * p[0], 0.5 - 0.3 * p[1], 0.2 + 0.3 * p[2]]).collect();
     (pts, sdf_t, rgb_t)
 }
 
@@ -387,15 +276,10 @@ fn fit(field: &mut Field, mode: TableAdamMode, steps: usize) -> f64 {
         let (pts, st, ct) = fit_batch(field, &mut rng, 256);
         field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
         let n = pts.len() as f32;
-        let d_sdf: Vec<f32> = (0..pts.len())
-            .map(|i| 2.0 * (sc.sdf()[i] - st[i]) / n)
-            .collect();
-        let d_rgb: Vec<[f32; 3]> = (0..pts.len())
-            .map(|i| [0, 1, 2].map(|c| 2.0 * (sc.rgb()[i][c] - ct[i][c]) / n))
-            .collect();
-        field
-            .backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), None)
-            .unwrap();
+        let d_sdf: Vec<f32> = (0..pts.len()).map(|i| 2.0 * (sc.sdf()[i] - st[i]) / n).collect();
+        let d_rgb: Vec<[f32; 3]> =
+            (0..pts.len()).map(|i| [0, 1, 2].map(|c| 2.0 * (sc.rgb()[i][c] - ct[i][c]) / n)).collect();
+        field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), None).unwrap();
         opt.step(field, &grads).unwrap();
         grads.clear();
     }
@@ -404,9 +288,7 @@ fn fit(field: &mut Field, mode: TableAdamMode, steps: usize) -> f64 {
     let mut loss = 0.0;
     for i in 0..pts.len() {
         loss += ((sc.sdf()[i] - st[i]) as f64).powi(2);
-        loss += (0..3)
-            .map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2))
-            .sum::<f64>();
+        loss += (0..3).map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2)).sum::<f64>();
     }
     loss / pts.len() as f64
 }
@@ -417,24 +299,14 @@ fn fit(field: &mut Field, mode: TableAdamMode, steps: usize) -> f64 {
 /// losses agree within a factor 2 (measured here: initial 0.373, lazy 4.2e-5, dense 3.6e-5).
 #[test]
 fn lazy_and_dense_adam_fit_alike() {
-    let init = Field::new(
-        FieldConfig {
-            init_scale: 1e-4,
-            ..small_cfg()
-        },
-        small_box(),
-        4,
-    )
-    .unwrap();
+    let init = Field::new(FieldConfig { init_scale: 1e-4, ..small_cfg() }, small_box(), 4).unwrap();
     let mut sc = FieldScratch::new();
     let (pts, st, ct) = fit_batch(&init, &mut Rng::new(99), 2048);
     init.forward(&pts, &mut sc, BackwardNeeds::NONE);
     let loss0: f64 = (0..pts.len())
         .map(|i| {
             ((sc.sdf()[i] - st[i]) as f64).powi(2)
-                + (0..3)
-                    .map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2))
-                    .sum::<f64>()
+                + (0..3).map(|c| ((sc.rgb()[i][c] - ct[i][c]) as f64).powi(2)).sum::<f64>()
         })
         .sum::<f64>()
         / pts.len() as f64;
@@ -442,10 +314,7 @@ fn lazy_and_dense_adam_fit_alike() {
     let l_lazy = fit(&mut lazy, TableAdamMode::Lazy, 150);
     let l_dense = fit(&mut dense, TableAdamMode::Dense, 150);
     println!("initial loss {loss0:.5}, lazy {l_lazy:.6}, dense {l_dense:.6}");
-    assert!(
-        l_lazy < 0.1 * loss0 && l_dense < 0.1 * loss0,
-        "no fit: {loss0} → lazy {l_lazy}, dense {l_dense}"
-    );
+    assert!(l_lazy < 0.1 * loss0 && l_dense < 0.1 * loss0, "no fit: {loss0} → lazy {l_lazy}, dense {l_dense}");
     assert!(l_lazy < 2.0 * l_dense && l_dense < 2.0 * l_lazy);
     // Decoders follow the same dense rule in both modes, tables differ.
     assert_ne!(lazy.geometry().table(), dense.geometry().table());
@@ -454,12 +323,7 @@ fn lazy_and_dense_adam_fit_alike() {
 /// When every entry is touched in every step, lazy and dense Adam are the same update.
 #[test]
 fn lazy_adam_equals_dense_when_all_touched() {
-    let cfg = FieldConfig {
-        levels: 1,
-        base_resolution: 2,
-        finest_cell_m: 0.5,
-        ..small_cfg()
-    };
+    let cfg = FieldConfig { levels: 1, base_resolution: 2, finest_cell_m: 0.5, ..small_cfg() };
     let b = Aabb::cube(Vec3::zeros(), 1.0);
     let init = Field::new(cfg, b, 3).unwrap();
     // Points near the centre of the single cell touch all 4 corners of each plane.
@@ -474,8 +338,7 @@ fn lazy_adam_equals_dense_when_all_touched() {
         for _ in 0..5 {
             f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
             let d: Vec<f32> = sc.sdf().to_vec();
-            f.backward(&mut sc, &d, &[[0.1, 0.2, 0.3]; 2], Some(&mut g), None)
-                .unwrap();
+            f.backward(&mut sc, &d, &[[0.1, 0.2, 0.3]; 2], Some(&mut g), None).unwrap();
             opt.step(&mut f, &g).unwrap();
             g.clear();
         }
@@ -498,9 +361,7 @@ fn grads_merge_is_deterministic() {
             let mut sc = FieldScratch::new();
             field.forward(chunk, &mut sc, BackwardNeeds::PARAMS);
             let n = chunk.len();
-            field
-                .backward(&mut sc, d_sdf, &vec![[0.3; 3]; n], Some(&mut g), None)
-                .unwrap();
+            field.backward(&mut sc, d_sdf, &vec![[0.3; 3]; n], Some(&mut g), None).unwrap();
             all.merge(&g).unwrap();
         }
         all
@@ -530,22 +391,14 @@ fn checkpoint_round_trip_and_errors() {
     let mut sc = FieldScratch::new();
     let pts = [[0.1f32, 0.2, 0.3], [0.5, -0.3, 1.0]];
     field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
-    field
-        .backward(&mut sc, &[1.0, -1.0], &[[0.5; 3]; 2], Some(&mut g), None)
-        .unwrap();
+    field.backward(&mut sc, &[1.0, -1.0], &[[0.5; 3]; 2], Some(&mut g), None).unwrap();
     opt.step(&mut field, &g).unwrap();
     save_checkpoint(&path, &field, Some(&opt)).unwrap();
     let ck = load_checkpoint(&path, Some(field.config())).unwrap();
     assert_eq!(ck.field.geometry().table(), field.geometry().table());
     assert_eq!(ck.field.colour().table(), field.colour().table());
-    assert_eq!(
-        ck.field.sdf_decoder().params(),
-        field.sdf_decoder().params()
-    );
-    assert_eq!(
-        ck.field.colour_decoder().params(),
-        field.colour_decoder().params()
-    );
+    assert_eq!(ck.field.sdf_decoder().params(), field.sdf_decoder().params());
+    assert_eq!(ck.field.colour_decoder().params(), field.colour_decoder().params());
     assert_eq!(ck.field.scene_box(), field.scene_box());
     let o = ck.optimizer.unwrap();
     assert_eq!(o.geo.m, opt.geo.m);
@@ -562,32 +415,18 @@ fn checkpoint_round_trip_and_errors() {
     save_checkpoint(&path, &field, None).unwrap();
     assert!(load_checkpoint(&path, None).unwrap().optimizer.is_none());
     // Config mismatch: named in the error.
-    let other = FieldConfig {
-        log2_table_size: 12,
-        ..small_cfg()
-    };
-    let err = load_checkpoint(&path, Some(&other))
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("log2_table_size") && err.contains("field.safetensors"),
-        "{err}"
-    );
+    let other = FieldConfig { log2_table_size: 12, ..small_cfg() };
+    let err = load_checkpoint(&path, Some(&other)).unwrap_err().to_string();
+    assert!(err.contains("log2_table_size") && err.contains("field.safetensors"), "{err}");
     // Truncated file.
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() - 100]).unwrap();
     let err = load_checkpoint(&path, None).unwrap_err().to_string();
     assert!(err.contains("truncated"), "{err}");
     std::fs::write(&path, &bytes[..5]).unwrap();
-    assert!(matches!(
-        load_checkpoint(&path, None),
-        Err(FieldError::Checkpoint { .. })
-    ));
+    assert!(matches!(load_checkpoint(&path, None), Err(FieldError::Checkpoint { .. })));
     // Missing file.
-    assert!(matches!(
-        load_checkpoint(&dir.join("nope.safetensors"), None),
-        Err(FieldError::Io { .. })
-    ));
+    assert!(matches!(load_checkpoint(&dir.join("nope.safetensors"), None), Err(FieldError::Io { .. })));
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -600,11 +439,7 @@ fn checkpoint_round_trip_and_errors() {
 /// fine levels have located the surface gets there (the coarse levels alone have ~20 cm cells).
 #[test]
 fn fits_analytic_sdf() {
-    let cfg = FieldConfig {
-        levels: 8,
-        finest_cell_m: 0.04,
-        ..FieldConfig::default()
-    };
+    let cfg = FieldConfig { levels: 8, finest_cell_m: 0.04, ..FieldConfig::default() };
     let bx = Aabb::cube(Vec3::zeros(), 4.0);
     let mut field = Field::new(cfg, bx, 17).unwrap();
     let tr = 0.1f32;
@@ -614,8 +449,7 @@ fn fits_analytic_sdf() {
         let inside = q[0].max(q[1]).max(q[2]).min(0.0);
         let boxd = outside + inside;
         let c = [0.6f32, 0.6, 0.6];
-        let sphere =
-            ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt() - 0.8;
+        let sphere = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt() - 0.8;
         boxd.max(-sphere)
     };
     let target = |p: [f32; 3]| (sdf_m(p) / tr).clamp(-1.0, 1.0);
@@ -636,32 +470,19 @@ fn fits_analytic_sdf() {
     for _ in 0..300 {
         let pts: Vec<[f32; 3]> = (0..n).map(|_| sample(&mut rng)).collect();
         field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
-        let d_sdf: Vec<f32> = (0..n)
-            .map(|i| 2.0 * (sc.sdf()[i] - target(pts[i])) / n as f32)
-            .collect();
-        field
-            .backward(&mut sc, &d_sdf, &vec![[0.0; 3]; n], Some(&mut grads), None)
-            .unwrap();
+        let d_sdf: Vec<f32> = (0..n).map(|i| 2.0 * (sc.sdf()[i] - target(pts[i])) / n as f32).collect();
+        field.backward(&mut sc, &d_sdf, &vec![[0.0; 3]; n], Some(&mut grads), None).unwrap();
         opt.step(&mut field, &grads).unwrap();
         grads.clear();
     }
     let mut eval_rng = Rng::new(1234);
-    let near: Vec<[f32; 3]> =
-        std::iter::repeat_with(|| [0, 1, 2].map(|_| eval_rng.uniform_f32(-2.0, 2.0)))
-            .filter(|&p| sdf_m(p).abs() < tr)
-            .take(4000)
-            .collect();
+    let near: Vec<[f32; 3]> = std::iter::repeat_with(|| [0, 1, 2].map(|_| eval_rng.uniform_f32(-2.0, 2.0)))
+        .filter(|&p| sdf_m(p).abs() < tr)
+        .take(4000)
+        .collect();
     let mut out = vec![0.0; near.len()];
     field.query_sdf_batch(&near, &mut out).unwrap();
-    let mae: f64 = near
-        .iter()
-        .zip(&out)
-        .map(|(p, s)| (s - target(*p)).abs() as f64)
-        .sum::<f64>()
-        / near.len() as f64;
-    println!(
-        "near-surface mean |sdf error| = {mae:.4} truncation units = {:.2} cm",
-        mae * 10.0
-    );
+    let mae: f64 = near.iter().zip(&out).map(|(p, s)| (s - target(*p)).abs() as f64).sum::<f64>() / near.len() as f64;
+    println!("near-surface mean |sdf error| = {mae:.4} truncation units = {:.2} cm", mae * 10.0);
     assert!(mae < 0.1, "mean near-surface error {mae} truncation units");
 }

@@ -1,7 +1,7 @@
 //! Manual run of the decode benchmark: `cargo run --release -p s3slam-io --example bench_io -- DIR [N] [FORMAT]`.
 //! Prints the `IoBenchReport` as JSON (the lead's `s3slam bench io` prints the same).
 
-use s3slam_io::{bench_io, open_dataset, DatasetFormat, ReaderOptions};
+use s3slam_io::{DatasetFormat, ReaderOptions, bench_io, open_dataset};
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

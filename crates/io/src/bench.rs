@@ -3,7 +3,7 @@
 //! [`Prefetcher`](crate::prefetch::Prefetcher) path, and how well decoding hides behind a simulated
 //! compute load of the same cost.
 
-use crate::prefetch::{with_prefetch, DEFAULT_PREFETCH_DEPTH};
+use crate::prefetch::{DEFAULT_PREFETCH_DEPTH, with_prefetch};
 use crate::{Dataset, IoError};
 use std::time::{Duration, Instant};
 

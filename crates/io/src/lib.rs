@@ -12,10 +12,10 @@ pub mod resample;
 pub mod testdata;
 pub mod trajectory;
 
-pub use bench::{bench_io, IoBenchReport};
+pub use bench::{IoBenchReport, bench_io};
 pub use dataset::Dataset;
 pub use error::IoError;
-pub use formats::{detect_format, open_dataset, DatasetFormat, ReaderOptions, TumCamera};
+pub use formats::{DatasetFormat, ReaderOptions, TumCamera, detect_format, open_dataset};
 pub use frame::Frame;
 pub use ply::{read_ply, write_ply};
 pub use prefetch::Prefetcher;

@@ -141,7 +141,10 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, IoError> {
                 let item = ScalarType::parse(item_t)
                     .ok_or_else(|| ply_err(path, format!("header line {line_no}: unknown type `{item_t}`")))?;
                 if count.is_float() {
-                    return Err(ply_err(path, format!("header line {line_no}: list count type must be an integer, got `{count_t}`")));
+                    return Err(ply_err(
+                        path,
+                        format!("header line {line_no}: list count type must be an integer, got `{count_t}`"),
+                    ));
                 }
                 let el = elements
                     .last_mut()
@@ -263,7 +266,9 @@ fn vertex_layout(path: &Path, el: &Element) -> Result<VertexLayout, IoError> {
             None => Ok(None),
             Some(i) => match el.props[i].kind {
                 PropKind::Scalar(t) => Ok(Some((i, t))),
-                PropKind::List { .. } => Err(ply_err(path, format!("vertex property `{name}` is a list; expected a scalar"))),
+                PropKind::List { .. } => {
+                    Err(ply_err(path, format!("vertex property `{name}` is a list; expected a scalar")))
+                }
             },
         }
     };
@@ -271,7 +276,10 @@ fn vertex_layout(path: &Path, el: &Element) -> Result<VertexLayout, IoError> {
     for (k, name) in ["x", "y", "z"].iter().enumerate() {
         let (i, t) = find(name)?.ok_or_else(|| ply_err(path, format!("vertex element has no `{name}` property")))?;
         if !t.is_float() {
-            return Err(ply_err(path, format!("unsupported type {t:?} for vertex `{name}` (float or double expected)")));
+            return Err(ply_err(
+                path,
+                format!("unsupported type {t:?} for vertex `{name}` (float or double expected)"),
+            ));
         }
         xyz[k] = i;
     }
@@ -283,7 +291,10 @@ fn vertex_layout(path: &Path, el: &Element) -> Result<VertexLayout, IoError> {
                 return Err(ply_err(path, "vertex colours red/green/blue have different types"));
             }
             if !(tr == ScalarType::U8 || tr.is_float()) {
-                return Err(ply_err(path, format!("unsupported vertex colour type {tr:?} (uchar, or float in 0..1, expected)")));
+                return Err(ply_err(
+                    path,
+                    format!("unsupported vertex colour type {tr:?} (uchar, or float in 0..1, expected)"),
+                ));
             }
             Some(([r, g, b], tr))
         }
@@ -301,7 +312,9 @@ fn face_layout(path: &Path, el: &Element) -> Result<usize, IoError> {
         .ok_or_else(|| ply_err(path, "face element has no `vertex_indices` (or `vertex_index`) property"))?;
     match el.props[i].kind {
         PropKind::List { item, .. } if !item.is_float() => Ok(i),
-        PropKind::List { item, .. } => Err(ply_err(path, format!("unsupported face index type {item:?} (integer expected)"))),
+        PropKind::List { item, .. } => {
+            Err(ply_err(path, format!("unsupported face index type {item:?} (integer expected)")))
+        }
         PropKind::Scalar(_) => Err(ply_err(path, "face property `vertex_indices` is a scalar; expected a list")),
     }
 }
@@ -324,7 +337,9 @@ fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<
     let mut n_face_elements = 0;
     // Vertex count for index checks: faces may come before vertices only in theory; we require order.
     for el in &header.elements {
-        let ctx = |rec: usize, msg: String| ply_err(path, format!("element `{}` record {rec} of {}: {msg}", el.name, el.count));
+        let ctx = |rec: usize, msg: String| {
+            ply_err(path, format!("element `{}` record {rec} of {}: {msg}", el.name, el.count))
+        };
         // Never trust a header count for allocation beyond what the body could hold.
         let cap = el.count.min(1 << 24);
         match el.name.as_str() {
@@ -383,7 +398,10 @@ fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<
                                     if v < 0.0 || v >= mesh.positions.len() as f64 {
                                         return Err(ctx(
                                             rec,
-                                            format!("vertex index {v} out of range ({} vertices read)", mesh.positions.len()),
+                                            format!(
+                                                "vertex index {v} out of range ({} vertices read)",
+                                                mesh.positions.len()
+                                            ),
                                         ));
                                     }
                                     poly.push(v as u32);
@@ -626,11 +644,19 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
             ("garbage", good.replace("1 0 0", "1 zero 0"), "cannot parse `zero`"),
             ("nan", good.replace("1 0 0", "1 nan 0"), "non-finite"),
             ("no-faces-list", good.replace("vertex_indices", "corners"), "no `vertex_indices`"),
-            ("partial-colour", good.replace("property float z\n", "property float z\nproperty uchar red\n"), "incomplete"),
-            ("ushort-colour", good.replace(
-                "property float z\n",
-                "property float z\nproperty ushort red\nproperty ushort green\nproperty ushort blue\n",
-            ), "unsupported vertex colour type"),
+            (
+                "partial-colour",
+                good.replace("property float z\n", "property float z\nproperty uchar red\n"),
+                "incomplete",
+            ),
+            (
+                "ushort-colour",
+                good.replace(
+                    "property float z\n",
+                    "property float z\nproperty ushort red\nproperty ushort green\nproperty ushort blue\n",
+                ),
+                "unsupported vertex colour type",
+            ),
         ];
         for (name, text, want) in cases {
             let p = tmp(&format!("{name}.ply"));

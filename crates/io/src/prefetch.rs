@@ -3,8 +3,8 @@
 //! Frames and errors arrive in request order.
 
 use crate::{Dataset, Frame, IoError};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 /// Default number of decoded frames held ahead of the consumer.
@@ -38,7 +38,9 @@ impl Receiving {
             Err(_) => {
                 let missing = self.remaining;
                 self.remaining = 0;
-                Some(Err(IoError::Decoder { msg: format!("stopped with {missing} frames still to deliver (it panicked)") }))
+                Some(Err(IoError::Decoder {
+                    msg: format!("stopped with {missing} frames still to deliver (it panicked)"),
+                }))
             }
         }
     }

@@ -96,7 +96,8 @@ fn pose_err(path: &Path, line: usize, msg: impl Into<String>) -> IoError {
 fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
     text.lines().enumerate().filter_map(|(i, raw)| {
         let content = raw.split('#').next().unwrap_or("");
-        let fields: Vec<&str> = content.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
+        let fields: Vec<&str> =
+            content.split(|c: char| c.is_whitespace() || c == ',').filter(|s| !s.is_empty()).collect();
         (!fields.is_empty()).then_some((i + 1, fields))
     })
 }
@@ -350,13 +351,13 @@ mod tests {
     #[test]
     fn bad_input_names_the_line() {
         let cases: [(&str, usize); 7] = [
-            ("1 0 0 0 0 0 0 1\n1 0 0 x 0 0 0 1\n", 2),          // unparsable value
-            ("# c\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n", 3),        // too few columns
-            ("1 2 3\n", 1),                                     // unknown layout
-            ("1 0 0 0 0 0 0 0\n", 1),                           // zero quaternion
-            ("1 0 0 0 0 0 0 2\n", 1),                           // non-unit quaternion
-            ("1 0 0 inf 0 0 0 1\n", 1),                         // infinite
-            ("1 0 0 0 0 0 0 1 0 0 0 0 0 0 0 1\n", 1),           // 16 values but not a rigid matrix
+            ("1 0 0 0 0 0 0 1\n1 0 0 x 0 0 0 1\n", 2),    // unparsable value
+            ("# c\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n", 3), // too few columns
+            ("1 2 3\n", 1),                               // unknown layout
+            ("1 0 0 0 0 0 0 0\n", 1),                     // zero quaternion
+            ("1 0 0 0 0 0 0 2\n", 1),                     // non-unit quaternion
+            ("1 0 0 inf 0 0 0 1\n", 1),                   // infinite
+            ("1 0 0 0 0 0 0 1 0 0 0 0 0 0 0 1\n", 1),     // 16 values but not a rigid matrix
         ];
         for (text, line) in cases {
             let err = parse(text).unwrap_err();

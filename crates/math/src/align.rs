@@ -55,11 +55,8 @@ pub fn align_rigid(source: &[Vec3], target: &[Vec3], with_scale: bool) -> Result
         d[(2, 2)] = -1.0;
     }
     let r = u * d * v_t;
-    let scale = if with_scale && var_s > 0.0 {
-        (svd.singular_values.component_mul(&d.diagonal())).sum() / var_s
-    } else {
-        1.0
-    };
+    let scale =
+        if with_scale && var_s > 0.0 { (svd.singular_values.component_mul(&d.diagonal())).sum() / var_s } else { 1.0 };
     let t = mu_t - r * mu_s * scale;
     Ok(RigidAlignment { target_from_source: Se3::new(So3::from_matrix_unchecked(&r), t), scale })
 }

@@ -38,8 +38,7 @@ impl Aabb {
 
     /// Finite, and min ≤ max on every axis.
     pub fn is_valid(&self) -> bool {
-        self.min.iter().chain(self.max.iter()).all(|x| x.is_finite())
-            && (0..3).all(|i| self.min[i] <= self.max[i])
+        self.min.iter().chain(self.max.iter()).all(|x| x.is_finite()) && (0..3).all(|i| self.min[i] <= self.max[i])
     }
 
     /// Extent along each axis.

@@ -39,7 +39,10 @@ impl PinholeCamera {
             return Err(MathError::BadIntrinsics("non-finite value".into()));
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(MathError::BadIntrinsics(format!("focal lengths must be positive (fx={}, fy={})", self.fx, self.fy)));
+            return Err(MathError::BadIntrinsics(format!(
+                "focal lengths must be positive (fx={}, fy={})",
+                self.fx, self.fy
+            )));
         }
         if self.width == 0 || self.height == 0 {
             return Err(MathError::BadIntrinsics(format!("empty image {}x{}", self.width, self.height)));

@@ -11,11 +11,11 @@ pub mod rng;
 pub mod trajectory;
 pub mod trimesh;
 
-pub use align::{align_rigid, RigidAlignment};
+pub use align::{RigidAlignment, align_rigid};
 pub use bbox::Aabb;
 pub use camera::PinholeCamera;
 pub use error::MathError;
-pub use lie::{hat, vee, Se3, So3, Tangent6};
+pub use lie::{Se3, So3, Tangent6, hat, vee};
 pub use rng::Rng;
 pub use trajectory::{StampedPose, Trajectory};
 pub use trimesh::{MeshDefect, TriMesh};

@@ -25,11 +25,7 @@ pub fn hat(v: &Vec3) -> Mat3 {
 
 /// Inverse of [`hat`]: reads the axial vector of the skew part of `m`.
 pub fn vee(m: &Mat3) -> Vec3 {
-    Vec3::new(
-        0.5 * (m[(2, 1)] - m[(1, 2)]),
-        0.5 * (m[(0, 2)] - m[(2, 0)]),
-        0.5 * (m[(1, 0)] - m[(0, 1)]),
-    )
+    Vec3::new(0.5 * (m[(2, 1)] - m[(1, 2)]), 0.5 * (m[(0, 2)] - m[(2, 0)]), 0.5 * (m[(1, 0)] - m[(0, 1)]))
 }
 
 /// A rotation, stored as an orthonormal matrix with determinant +1.
@@ -343,11 +339,7 @@ fn q_block(rho: &Vec3, phi: &Vec3) -> Mat3 {
     let rx = hat(rho);
     let px = hat(phi);
     let (c1, c2, c3) = if theta < SMALL_ANGLE {
-        (
-            1.0 / 6.0 - theta2 / 120.0,
-            1.0 / 24.0 - theta2 / 720.0,
-            1.0 / 120.0 - theta2 / 2520.0,
-        )
+        (1.0 / 6.0 - theta2 / 120.0, 1.0 / 24.0 - theta2 / 720.0, 1.0 / 120.0 - theta2 / 2520.0)
     } else {
         let (s, c) = (theta.sin(), theta.cos());
         (

@@ -47,9 +47,6 @@ impl Trajectory {
 
     /// Total path length in metres.
     pub fn path_length_m(&self) -> f64 {
-        self.poses
-            .windows(2)
-            .map(|w| (w[1].world_from_cam.translation - w[0].world_from_cam.translation).norm())
-            .sum()
+        self.poses.windows(2).map(|w| (w[1].world_from_cam.translation - w[0].world_from_cam.translation).norm()).sum()
     }
 }

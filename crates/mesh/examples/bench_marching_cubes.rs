@@ -5,7 +5,7 @@
 //! `cargo run --release -p s3slam-mesh --example bench_marching_cubes [-- --threads 2 --voxel 0.02]`
 
 use s3slam_math::{Aabb, PinholeCamera, Se3, So3, Vec3};
-use s3slam_mesh::{extract_mesh_with_stats, MeshingConfig, ObservedGrid};
+use s3slam_mesh::{MeshingConfig, ObservedGrid, extract_mesh_with_stats};
 use std::time::Instant;
 
 /// Signed distance of the room scene: free space positive, walls and objects negative.
@@ -37,7 +37,9 @@ fn cpu_s() -> f64 {
 fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
         .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 

@@ -11,7 +11,7 @@ pub mod raycast;
 pub use error::MeshError;
 pub use grid::MeshGrid;
 pub use marching_cubes::{
-    extract_mesh, extract_mesh_with_stats, ColorBatchFn, MeshingConfig, MeshingStats, ObservedFn, SdfBatchFn,
+    ColorBatchFn, MeshingConfig, MeshingStats, ObservedFn, SdfBatchFn, extract_mesh, extract_mesh_with_stats,
 };
-pub use observed::{observed_by_frusta, observed_by_views, DepthLimit, ObservedGrid, ObservedView};
+pub use observed::{DepthLimit, ObservedGrid, ObservedView, observed_by_frusta, observed_by_views};
 pub use raycast::{MeshRaycaster, RayHit};

@@ -10,9 +10,11 @@
 //! merge, done in fixed tile order, welds tile and slab seams through a small map of seam edges.
 //! Output order depends only on the grid and `chunk_cells`, never on the thread count.
 
-use crate::grid::MeshGrid;
-use crate::mc_table::{case_table, corner_offset, edge_lower_corner, face_corner, faces_join_inside, CaseTable, CENTRE_CODE};
 use crate::MeshError;
+use crate::grid::MeshGrid;
+use crate::mc_table::{
+    CENTRE_CODE, CaseTable, case_table, corner_offset, edge_lower_corner, face_corner, faces_join_inside,
+};
 use rayon::prelude::*;
 use s3slam_math::{Aabb, TriMesh};
 use std::collections::HashMap;
@@ -176,7 +178,14 @@ pub fn extract_mesh_with_stats(
         let tiles: Vec<TileRange> = (0..ny)
             .step_by(n)
             .flat_map(|y0| {
-                (0..nx).step_by(n).map(move |x0| TileRange { x0, x1: (x0 + n).min(nx), y0, y1: (y0 + n).min(ny), z0, z1 })
+                (0..nx).step_by(n).map(move |x0| TileRange {
+                    x0,
+                    x1: (x0 + n).min(nx),
+                    y0,
+                    y1: (y0 + n).min(ny),
+                    z0,
+                    z1,
+                })
             })
             .collect();
         let slab = Slab { grid: &grid, table, values: &values, visited: &visited };
@@ -307,7 +316,8 @@ impl Slab<'_> {
                     let mut bits = 0usize;
                     for (j, &f) in self.table.ambiguous_faces(case).iter().enumerate() {
                         let f = f as usize;
-                        let q = [face_corner(f, 0, 0), face_corner(f, 1, 0), face_corner(f, 1, 1), face_corner(f, 0, 1)];
+                        let q =
+                            [face_corner(f, 0, 0), face_corner(f, 1, 0), face_corner(f, 1, 1), face_corner(f, 0, 1)];
                         if faces_join_inside(q.map(|c| v[c])) {
                             bits |= 1 << j;
                         }
@@ -618,7 +628,8 @@ mod tests {
                 *o = [u8::from(q[0] > 0.0) * 255, 7, u8::from(q[2] > 0.1) * 200];
             }
         };
-        let (mesh, stats) = extract_mesh_with_stats(&box_m(0.3), &cfg(8), &sphere_sdf(0.2), None, Some(&color)).unwrap();
+        let (mesh, stats) =
+            extract_mesh_with_stats(&box_m(0.3), &cfg(8), &sphere_sdf(0.2), None, Some(&color)).unwrap();
         assert_eq!(mesh.colors.len(), mesh.num_vertices());
         assert_eq!(stats.color_evaluations, mesh.num_vertices());
         for (p, c) in mesh.positions.iter().zip(&mesh.colors) {
@@ -707,7 +718,8 @@ mod tests {
             assert!(consistent, "seed {seed}: inconsistent winding");
             assert!(edges.values().all(|&k| k == 2), "seed {seed}: open or non-manifold edge");
             assert!(signed_volume(&mesh) > 0.0, "seed {seed}: inward normals");
-            let whole = extract_mesh(&bounds, &MeshingConfig { voxel_size_m: h, chunk_cells: 8 }, &sdf, None, None).unwrap();
+            let whole =
+                extract_mesh(&bounds, &MeshingConfig { voxel_size_m: h, chunk_cells: 8 }, &sdf, None, None).unwrap();
             assert_eq!(canonical(&mesh), canonical(&whole), "seed {seed}");
         }
     }

@@ -13,8 +13,8 @@
 //! behind observed surfaces is never constrained by the losses, so without this test it can hold
 //! spurious zero crossings that become floaters inside the frusta.
 
-use crate::grid::MeshGrid;
 use crate::MeshError;
+use crate::grid::MeshGrid;
 use rayon::prelude::*;
 use s3slam_math::{Aabb, Mat3, PinholeCamera, Se3, Vec3};
 
@@ -37,7 +37,13 @@ pub struct DepthLimit {
 
 impl DepthLimit {
     /// From a row-major depth image; depths that are not > 0, finite and < `depth_max_m` are ignored.
-    pub fn from_depth(depth_m: &[f32], width: u32, height: u32, block_px: u32, depth_max_m: f32) -> Result<Self, MeshError> {
+    pub fn from_depth(
+        depth_m: &[f32],
+        width: u32,
+        height: u32,
+        block_px: u32,
+        depth_max_m: f32,
+    ) -> Result<Self, MeshError> {
         if block_px == 0 || depth_m.len() != width as usize * height as usize {
             return Err(MeshError::InvalidMeshing(format!(
                 "depth limit: {} depths for a {width}x{height} image with {block_px} px blocks",
@@ -84,7 +90,10 @@ pub struct ObservedView<'a> {
 
 /// Views without depth limits.
 fn plain_views(cameras: &[(PinholeCamera, Se3)]) -> Vec<ObservedView<'static>> {
-    cameras.iter().map(|(camera, pose)| ObservedView { camera: *camera, world_from_cam: *pose, depth_limit: None }).collect()
+    cameras
+        .iter()
+        .map(|(camera, pose)| ObservedView { camera: *camera, world_from_cam: *pose, depth_limit: None })
+        .collect()
 }
 
 /// One keyframe's viewing volume, with the world-to-camera transform precomputed.
@@ -106,7 +115,12 @@ enum Side {
 }
 
 impl<'a> Frustum<'a> {
-    fn new(camera: &PinholeCamera, world_from_cam: &Se3, max_depth_m: f64, depth_limit: Option<(&'a DepthLimit, f64)>) -> Self {
+    fn new(
+        camera: &PinholeCamera,
+        world_from_cam: &Se3,
+        max_depth_m: f64,
+        depth_limit: Option<(&'a DepthLimit, f64)>,
+    ) -> Self {
         let cam_from_world = world_from_cam.inverse();
         Self {
             camera: *camera,
@@ -193,15 +207,19 @@ fn build_frusta<'a>(views: &[ObservedView<'a>], max_depth_m: f64) -> Result<Vec<
             let (camera, world_from_cam) = (&view.camera, &view.world_from_cam);
             if let Some((limit, margin_m)) = view.depth_limit {
                 if !(margin_m.is_finite() && margin_m >= 0.0) {
-                    return Err(MeshError::InvalidMeshing(format!("keyframe {i}: depth margin {margin_m} must be finite and >= 0")));
+                    return Err(MeshError::InvalidMeshing(format!(
+                        "keyframe {i}: depth margin {margin_m} must be finite and >= 0"
+                    )));
                 }
-                if limit.cols != camera.width.div_ceil(limit.block_px) || limit.rows != camera.height.div_ceil(limit.block_px) {
-                    return Err(MeshError::InvalidMeshing(format!("keyframe {i}: depth limit does not fit its camera")));
+                if limit.cols != camera.width.div_ceil(limit.block_px)
+                    || limit.rows != camera.height.div_ceil(limit.block_px)
+                {
+                    return Err(MeshError::InvalidMeshing(format!(
+                        "keyframe {i}: depth limit does not fit its camera"
+                    )));
                 }
             }
-            camera
-                .validate()
-                .map_err(|e| MeshError::InvalidMeshing(format!("keyframe camera {i}: {e}")))?;
+            camera.validate().map_err(|e| MeshError::InvalidMeshing(format!("keyframe camera {i}: {e}")))?;
             if !world_from_cam.is_finite() {
                 return Err(MeshError::InvalidMeshing(format!("keyframe pose {i} is not finite")));
             }
@@ -254,7 +272,12 @@ impl ObservedGrid {
     }
 
     /// [`ObservedGrid::from_frusta`] with optional per-view depth limits.
-    pub fn from_views(bounds: &Aabb, voxel_size_m: f64, views: &[ObservedView<'_>], max_depth_m: f64) -> Result<Self, MeshError> {
+    pub fn from_views(
+        bounds: &Aabb,
+        voxel_size_m: f64,
+        views: &[ObservedView<'_>],
+        max_depth_m: f64,
+    ) -> Result<Self, MeshError> {
         let grid = MeshGrid::new(bounds, voxel_size_m)?;
         let frusta = build_frusta(views, max_depth_m)?;
         let [nx, ny, _] = grid.cells;
@@ -307,7 +330,11 @@ fn fill_block_layer(grid: &MeshGrid, frusta: &[Frustum], words_per_layer: usize,
             let lo = [x0, y0, z0];
             let hi = [x1 - 1, y1 - 1, z1 - 1];
             let corners: [Vec3; 8] = std::array::from_fn(|c| {
-                center([if c & 1 == 0 { lo[0] } else { hi[0] }, if c & 2 == 0 { lo[1] } else { hi[1] }, if c & 4 == 0 { lo[2] } else { hi[2] }])
+                center([
+                    if c & 1 == 0 { lo[0] } else { hi[0] },
+                    if c & 2 == 0 { lo[1] } else { hi[1] },
+                    if c & 4 == 0 { lo[2] } else { hi[2] },
+                ])
             });
             let mut straddling = Vec::new();
             let mut inside = false;
@@ -405,7 +432,9 @@ mod tests {
     fn block_classification_by_hand() {
         let f = Frustum::new(&camera(), &Se3::identity(), 2.0, None);
         let cube = |c: Vec3, s: f64| -> [Vec3; 8] {
-            std::array::from_fn(|i| c + Vec3::new((i & 1) as f64 - 0.5, ((i >> 1) & 1) as f64 - 0.5, ((i >> 2) & 1) as f64 - 0.5) * s)
+            std::array::from_fn(|i| {
+                c + Vec3::new((i & 1) as f64 - 0.5, ((i >> 1) & 1) as f64 - 0.5, ((i >> 2) & 1) as f64 - 0.5) * s
+            })
         };
         assert_eq!(f.classify(&cube(Vec3::new(0.0, 0.0, 1.0), 0.2)), Side::Inside);
         assert_eq!(f.classify(&cube(Vec3::new(0.0, 0.0, -1.0), 0.2)), Side::Outside);
@@ -421,7 +450,9 @@ mod tests {
         assert!(ObservedGrid::from_frusta(&b, 0.1, &cams, f64::NAN).is_err());
         assert!(ObservedGrid::from_frusta(&b, -0.1, &cams, 1.0).is_err());
         let bad_cam = [(PinholeCamera { fx: -1.0, ..camera() }, Se3::identity())];
-        assert!(matches!(ObservedGrid::from_frusta(&b, 0.1, &bad_cam, 1.0), Err(MeshError::InvalidMeshing(m)) if m.contains("camera 0")));
+        assert!(
+            matches!(ObservedGrid::from_frusta(&b, 0.1, &bad_cam, 1.0), Err(MeshError::InvalidMeshing(m)) if m.contains("camera 0"))
+        );
         assert!(observed_by_frusta(&bad_cam, 1.0).is_err());
         // No keyframes: nothing observed.
         assert_eq!(ObservedGrid::from_frusta(&b, 0.1, &[], 1.0).unwrap().count_observed(), 0);

@@ -5,7 +5,7 @@
 use s3slam_field::{Field, FieldConfig, FieldGrads, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_colour, sphere_depth, sphere_room};
-use s3slam_render::{psnr, render_image, BatchKernel, ImageRenderConfig, Mode, RayBatch, RenderConfig};
+use s3slam_render::{BatchKernel, ImageRenderConfig, Mode, RayBatch, RenderConfig, psnr, render_image};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -41,7 +41,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             batch.clear();
             push_sphere_rays(&mut batch, &scene, &train_cam, &pose, 0, 2048, &mut rng);
             grads.clear();
-            let r = kernel.run(&field, &batch, &[pose], &rng.fork(it as u64), Mode::Mapping { field_grads: &mut grads, pose_grads: None })?;
+            let r = kernel.run(
+                &field,
+                &batch,
+                &[pose],
+                &rng.fork(it as u64),
+                Mode::Mapping { field_grads: &mut grads, pose_grads: None },
+            )?;
             opt.step(&mut field, &grads)?;
             last = r.total;
         }
@@ -61,7 +67,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let p = psnr(&view.rgb, &gt_rgb)?;
         println!(
             "beta = {name} ({beta} m): {iterations} iters in {train_s:.1} s, final loss {last:.4}; view {}x{} rendered in {render_s:.2} s: depth L1 {:.2} mm over {n} px ({missing} without surface), PSNR {p:.2} dB",
-            view.width, view.height, 1e3 * l1 / n.max(1) as f64
+            view.width,
+            view.height,
+            1e3 * l1 / n.max(1) as f64
         );
         if let Some(dir) = &out_dir {
             std::fs::create_dir_all(dir)?;

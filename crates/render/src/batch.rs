@@ -7,8 +7,8 @@
 //! assigned to a fixed number of groups (not threads); loss and pose sums run over chunks in
 //! order, field gradients merge group by group in order. The result is the same for any thread count.
 
-use crate::composite::{composite_ray, CompositeParams, LossScale, RaySamples, RayTarget, RayWork};
-use crate::sampling::{sample_ray, SamplingParams};
+use crate::composite::{CompositeParams, LossScale, RaySamples, RayTarget, RayWork, composite_ray};
+use crate::sampling::{SamplingParams, sample_ray};
 use crate::{FieldSamples, GradNeeds, Real, RenderConfig, RenderError, RenderField};
 use rayon::prelude::*;
 use s3slam_math::{Rng, Se3};
@@ -70,7 +70,9 @@ impl RayBatch {
         if n == 0 {
             return Err(RenderError::EmptyBatch);
         }
-        for (what, got) in [("depth_m", self.depth_m.len()), ("rgb", self.rgb.len()), ("pose_index", self.pose_index.len())] {
+        for (what, got) in
+            [("depth_m", self.depth_m.len()), ("rgb", self.rgb.len()), ("pose_index", self.pose_index.len())]
+        {
             if got != n {
                 return Err(RenderError::BatchLength { what, got, expected: n });
             }
@@ -282,7 +284,15 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
     pub fn new(cfg: RenderConfig) -> Result<Self, RenderError> {
         cfg.validate()?;
         let groups = (0..cfg.parallel_groups).map(|_| Group::new()).collect();
-        Ok(Self { cfg, groups, kposes: Vec::new(), valid: Vec::new(), pose_losses: Vec::new(), pose_total: Vec::new(), times: PhaseTimes::default() })
+        Ok(Self {
+            cfg,
+            groups,
+            kposes: Vec::new(),
+            valid: Vec::new(),
+            pose_losses: Vec::new(),
+            pose_total: Vec::new(),
+            times: PhaseTimes::default(),
+        })
     }
 
     /// The configuration.
@@ -440,8 +450,12 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
                 }
             }
         }
-        let mut times =
-            PhaseTimes { wall: wall_start.elapsed(), reduce: reduce_start.elapsed(), calls: 1, ..PhaseTimes::default() };
+        let mut times = PhaseTimes {
+            wall: wall_start.elapsed(),
+            reduce: reduce_start.elapsed(),
+            calls: 1,
+            ..PhaseTimes::default()
+        };
         for grp in self.groups.iter_mut() {
             times.add(&grp.times);
             grp.times = PhaseTimes::default();
@@ -566,7 +580,11 @@ fn run_group<T: Real, F: RenderField<T>>(
                     let g_cam = mat_t_vec(rot, &g_sum);
                     let h_cam = mat_t_vec(rot, &tg_sum);
                     let d = b.dir_cam[ray].map(|x| x as f64);
-                    let phi = [d[1] * h_cam[2] - d[2] * h_cam[1], d[2] * h_cam[0] - d[0] * h_cam[2], d[0] * h_cam[1] - d[1] * h_cam[0]];
+                    let phi = [
+                        d[1] * h_cam[2] - d[2] * h_cam[1],
+                        d[2] * h_cam[0] - d[0] * h_cam[2],
+                        d[0] * h_cam[1] - d[1] * h_cam[0],
+                    ];
                     let acc = &mut partials_grad(&mut grp.pose_partials, local, num_poses, pose_idx).grad;
                     for a in 0..3 {
                         acc[a] += g_cam[a];

@@ -164,7 +164,13 @@ pub fn bench_iteration(cfg: &BenchConfig) -> Result<BenchReport, RenderError> {
         new_batch(&mut batch, &mut rng, cfg.mapping_rays);
         grads.clear();
         let sample_rng = rng.fork(it as u64);
-        let r = kernel.run(&field, &batch, &poses, &sample_rng, Mode::Mapping { field_grads: &mut grads, pose_grads: None })?;
+        let r = kernel.run(
+            &field,
+            &batch,
+            &poses,
+            &sample_rng,
+            Mode::Mapping { field_grads: &mut grads, pose_grads: None },
+        )?;
         if it == 0 {
             loss_before = r.total;
         }
@@ -181,7 +187,8 @@ pub fn bench_iteration(cfg: &BenchConfig) -> Result<BenchReport, RenderError> {
                          rng: &mut Rng,
                          mapping: bool|
      -> Result<(Vec<PhaseTimes>, Vec<f64>), RenderError> {
-        let (n, mut times, mut opt_ms) = (if mapping { cfg.mapping_rays } else { cfg.tracking_rays }, Vec::new(), Vec::new());
+        let (n, mut times, mut opt_ms) =
+            (if mapping { cfg.mapping_rays } else { cfg.tracking_rays }, Vec::new(), Vec::new());
         // One warm-up call sizes every buffer.
         for it in 0..cfg.iterations + 1 {
             new_batch(&mut batch, rng, n);

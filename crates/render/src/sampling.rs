@@ -69,13 +69,7 @@ fn merge_sorted<T: Real>(a: &[T], b: &[T], out: &mut [T]) {
 
 /// Samples one ray into `out` (length M), sorted by t. `depth_m` is `Some` only for a valid depth.
 /// `tmp` is scratch of length ≥ M. The band never starts before `near` (no samples behind the camera).
-pub fn sample_ray<T: Real>(
-    p: &SamplingParams<T>,
-    depth_m: Option<T>,
-    rng: &mut Rng,
-    tmp: &mut [T],
-    out: &mut [T],
-) {
+pub fn sample_ray<T: Real>(p: &SamplingParams<T>, depth_m: Option<T>, rng: &mut Rng, tmp: &mut [T], out: &mut [T]) {
     let m = p.samples;
     let out = &mut out[..m];
     match depth_m {
@@ -139,7 +133,13 @@ mod tests {
 
     #[test]
     fn clipped_uniform_samples_stay_in_front_of_the_band_end() {
-        let cfg = RenderConfig { samples_per_ray: 30, near_m: 0.1, far_m: 6.0, clip_uniform_to_depth: true, ..RenderConfig::default() };
+        let cfg = RenderConfig {
+            samples_per_ray: 30,
+            near_m: 0.1,
+            far_m: 6.0,
+            clip_uniform_to_depth: true,
+            ..RenderConfig::default()
+        };
         let p = SamplingParams::<f64>::new(&cfg);
         let mut rng = Rng::new(4);
         let (mut tmp, mut out) = (vec![0.0; 30], vec![0.0; 30]);

@@ -73,12 +73,7 @@ pub fn sphere_room(center: Vec3, radius_m: f64, box_side_m: f64) -> AnalyticFiel
         }
     }
     params[13..16].copy_from_slice(&[0.1, -0.2, 0.3]);
-    AnalyticField {
-        params,
-        trunc_m: 0.1,
-        room: true,
-        bounds: s3slam_math::Aabb::cube(center, box_side_m),
-    }
+    AnalyticField { params, trunc_m: 0.1, room: true, bounds: s3slam_math::Aabb::cube(center, box_side_m) }
 }
 
 #[cfg(test)]

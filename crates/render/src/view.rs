@@ -7,7 +7,7 @@
 //! depth and colour are what the losses saw. Pixels without any crossing get depth 0 (no surface)
 //! and the coarse pass's colour.
 
-use crate::composite::{composite_ray, first_crossing, CompositeParams, LossScale, RaySamples, RayTarget, RayWork};
+use crate::composite::{CompositeParams, LossScale, RaySamples, RayTarget, RayWork, composite_ray, first_crossing};
 use crate::sampling::stratified;
 use crate::{FieldSamples, GradNeeds, RenderConfig, RenderError, RenderField};
 use rayon::prelude::*;
@@ -106,11 +106,8 @@ pub fn psnr(rendered: &[[f32; 3]], target: &[[f32; 3]]) -> Result<f64, RenderErr
     if rendered.len() != target.len() || rendered.is_empty() {
         return Err(RenderError::ImageSize(rendered.len(), target.len()));
     }
-    let se: f64 = rendered
-        .iter()
-        .zip(target)
-        .flat_map(|(a, b)| (0..3).map(move |c| (a[c] as f64 - b[c] as f64).powi(2)))
-        .sum();
+    let se: f64 =
+        rendered.iter().zip(target).flat_map(|(a, b)| (0..3).map(move |c| (a[c] as f64 - b[c] as f64).powi(2))).sum();
     let mse = se / (3 * rendered.len()) as f64;
     if !mse.is_finite() {
         return Err(RenderError::NonFiniteLoss { term: "PSNR MSE", value: mse });

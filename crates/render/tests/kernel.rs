@@ -5,10 +5,11 @@
 #![allow(clippy::unwrap_used, clippy::needless_range_loop)]
 
 use s3slam_math::{PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
-use s3slam_render::analytic::{AnalyticScratch, ANALYTIC_PARAMS};
+use s3slam_render::analytic::{ANALYTIC_PARAMS, AnalyticScratch};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};
 use s3slam_render::{
-    AnalyticField, BatchKernel, FieldSamples, GradNeeds, LossReport, Mode, RayBatch, Real, RenderConfig, RenderError, RenderField,
+    AnalyticField, BatchKernel, FieldSamples, GradNeeds, LossReport, Mode, RayBatch, Real, RenderConfig, RenderError,
+    RenderField,
 };
 
 struct Scene {
@@ -49,7 +50,14 @@ fn scene() -> Scene {
 }
 
 fn cfg() -> RenderConfig {
-    RenderConfig { samples_per_ray: 32, near_m: 0.05, far_m: 5.0, chunk_rays: 7, parallel_groups: 3, ..RenderConfig::default() }
+    RenderConfig {
+        samples_per_ray: 32,
+        near_m: 0.05,
+        far_m: 5.0,
+        chunk_rays: 7,
+        parallel_groups: 3,
+        ..RenderConfig::default()
+    }
 }
 
 fn loss_only<T: Real>(cfg: RenderConfig, field: &AnalyticField, s: &Scene, poses: &[Se3], rng: &Rng) -> LossReport
@@ -157,7 +165,8 @@ fn f32_kernel_matches_f64_reference() {
         .unwrap();
     let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-12);
     assert!(rel(r32.total, r64.total) < 1e-4, "{r32:?} vs {r64:?}");
-    for (a, b) in [(r32.color, r64.color), (r32.depth, r64.depth), (r32.sdf, r64.sdf), (r32.free_space, r64.free_space)] {
+    for (a, b) in [(r32.color, r64.color), (r32.depth, r64.depth), (r32.sdf, r64.sdf), (r32.free_space, r64.free_space)]
+    {
         assert!(rel(a, b) < 1e-3, "{r32:?} vs {r64:?}");
     }
     let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -179,7 +188,13 @@ fn same_result_for_any_thread_count() {
             let mut g = [0.0; ANALYTIC_PARAMS];
             let mut p = vec![[0.0; 6]; 2];
             let r = k
-                .run(&s.field, &s.batch, &s.poses, &rng, Mode::Mapping { field_grads: &mut g, pose_grads: Some(&mut p) })
+                .run(
+                    &s.field,
+                    &s.batch,
+                    &s.poses,
+                    &rng,
+                    Mode::Mapping { field_grads: &mut g, pose_grads: Some(&mut p) },
+                )
                 .unwrap();
             (r, g, p, k.pose_losses().to_vec())
         })

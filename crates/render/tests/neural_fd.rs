@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use s3slam_field::{load_checkpoint, save_checkpoint, Field, FieldConfig, FieldGrads, RefGrads};
+use s3slam_field::{Field, FieldConfig, FieldGrads, RefGrads, load_checkpoint, save_checkpoint};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};
 use s3slam_render::{BatchKernel, Mode, RayBatch, RenderConfig};
@@ -84,8 +84,14 @@ fn field_parameter_gradient_matches_finite_differences() {
     let mut grads = field.ref_grads();
     let mut pose_g = vec![[0.0; 6]];
     let mut k = BatchKernel::<f64, Field>::new(cfg).unwrap();
-    k.run(&field, &batch, &poses, &Rng::new(1), Mode::Mapping { field_grads: &mut grads, pose_grads: Some(&mut pose_g) })
-        .unwrap();
+    k.run(
+        &field,
+        &batch,
+        &poses,
+        &Rng::new(1),
+        Mode::Mapping { field_grads: &mut grads, pose_grads: Some(&mut pose_g) },
+    )
+    .unwrap();
 
     let dir = std::env::temp_dir().join(format!("s3slam-render-fd-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

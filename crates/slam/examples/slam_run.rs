@@ -69,13 +69,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cfg.run.max_frames = frames;
             s3slam_io::open_dataset(folder, None, &s3slam_io::ReaderOptions::default())?
         }
-        None => Box::new(SyntheticSequence::new("procedural room", &procedural_room(1), cam, default_trajectory(frames), None)?),
+        None => Box::new(SyntheticSequence::new(
+            "procedural room",
+            &procedural_room(1),
+            cam,
+            default_trajectory(frames),
+            None,
+        )?),
     };
     eprintln!("dataset opened in {:.2} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
     let summary = run(seq.as_ref(), &cfg, std::path::Path::new(&out), &mut Print)?;
     eprintln!("run: {:.2} s total", t.elapsed().as_secs_f64());
     println!("{summary:#?}");
-    println!("{}", std::fs::read_to_string(std::path::Path::new(&out).join("metrics.json"))?.lines().take(60).collect::<Vec<_>>().join("\n"));
+    println!(
+        "{}",
+        std::fs::read_to_string(std::path::Path::new(&out).join("metrics.json"))?
+            .lines()
+            .take(60)
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
     Ok(())
 }

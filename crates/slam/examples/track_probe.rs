@@ -85,7 +85,15 @@ fn losses_on_same_pixels(model: &mut NeuralModel, frame: &Frame, poses: &[Se3], 
 }
 
 /// The tracking loop (as the pipeline's tracker), with the option to return the last iterate.
-fn track(model: &mut NeuralModel, frame: &Frame, init: Se3, v: &Variant, rays: usize, rng: &mut Rng, trace: Option<&Se3>) -> (Se3, Vec<Se3>) {
+fn track(
+    model: &mut NeuralModel,
+    frame: &Frame,
+    init: Se3,
+    v: &Variant,
+    rays: usize,
+    rng: &mut Rng,
+    trace: Option<&Se3>,
+) -> (Se3, Vec<Se3>) {
     let p = PoseAdamParams::new(v.lr_t, v.lr_r);
     let mut opt = PoseAdam::new(init);
     let mut best = (f64::INFINITY, init);
@@ -99,7 +107,8 @@ fn track(model: &mut NeuralModel, frame: &Frame, init: Se3, v: &Variant, rays: u
         batch.clear();
         sample_frame_pixels(frame, 20, rays, 0, rng, &mut batch);
         grads[0] = Tangent6::zeros();
-        let Ok(loss) = model.forward_backward(&batch, std::slice::from_ref(&pose), PassMode::Tracking, &mut grads, &mut sl)
+        let Ok(loss) =
+            model.forward_backward(&batch, std::slice::from_ref(&pose), PassMode::Tracking, &mut grads, &mut sl)
         else {
             continue;
         };
@@ -107,11 +116,17 @@ fn track(model: &mut NeuralModel, frame: &Frame, init: Se3, v: &Variant, rays: u
             let to_gt = (pose.inverse() * *gt).log();
             let g = grads[0];
             let (te, re) = err(gt, &pose);
-            let cos_t = -(g.fixed_rows::<3>(0).dot(&to_gt.fixed_rows::<3>(0))) / (g.fixed_rows::<3>(0).norm() * to_gt.fixed_rows::<3>(0).norm());
-            let cos_r = -(g.fixed_rows::<3>(3).dot(&to_gt.fixed_rows::<3>(3))) / (g.fixed_rows::<3>(3).norm() * to_gt.fixed_rows::<3>(3).norm());
+            let cos_t = -(g.fixed_rows::<3>(0).dot(&to_gt.fixed_rows::<3>(0)))
+                / (g.fixed_rows::<3>(0).norm() * to_gt.fixed_rows::<3>(0).norm());
+            let cos_r = -(g.fixed_rows::<3>(3).dot(&to_gt.fixed_rows::<3>(3)))
+                / (g.fixed_rows::<3>(3).norm() * to_gt.fixed_rows::<3>(3).norm());
             eprintln!(
                 "    it err {te:5.1}mm {re:4.2}° loss {:.4e} (c {:.3e} d {:.3e} sdf {:.3e} fs {:.3e}) cos(-g, to_gt) trans {cos_t:+.2} rot {cos_r:+.2} to_gt {:?} g {:?}",
-                loss.total, loss.color, loss.depth, loss.sdf, loss.free_space,
+                loss.total,
+                loss.color,
+                loss.depth,
+                loss.sdf,
+                loss.free_space,
                 to_gt.iter().map(|x| (x * 1e4).round() / 10.0).collect::<Vec<_>>(),
                 g.iter().map(|x| (x * 10.0).round() / 10.0).collect::<Vec<_>>()
             );
@@ -126,7 +141,13 @@ fn track(model: &mut NeuralModel, frame: &Frame, init: Se3, v: &Variant, rays: u
 }
 
 /// Distribution of the per-ray squared depth error at `pose` (one ray per kernel call).
-fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, pose: Se3, rc: &s3slam_render::RenderConfig) -> Result<(), Box<dyn std::error::Error>> {
+fn depth_errors(
+    model: &NeuralModel,
+    frame: &Frame,
+    cam: &s3slam_math::PinholeCamera,
+    pose: Se3,
+    rc: &s3slam_render::RenderConfig,
+) -> Result<(), Box<dyn std::error::Error>> {
     use s3slam_render::{BatchKernel, Mode, RayBatch};
     let mut rays = RayBatchBuf::default();
     sample_frame_pixels(frame, 20, 1500, 0, &mut Rng::new(79), &mut rays);
@@ -139,7 +160,12 @@ fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCa
         }
         let [u, v] = rays.pixel[i];
         let mut batch = RayBatch::default();
-        batch.push([((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0], rays.depth_m[i], rays.rgb[i], 0);
+        batch.push(
+            [((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0],
+            rays.depth_m[i],
+            rays.rgb[i],
+            0,
+        );
         let r = k.run(model.field(), &batch, &[pose], &rng, Mode::LossOnly)?;
         errs.push((r.depth.sqrt(), rays.depth_m[i], u, v));
     }
@@ -148,7 +174,14 @@ fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCa
     let q = |f: f64| errs[((n - 1) as f64 * f) as usize].0;
     let mean_sq: f64 = errs.iter().map(|e| e.0 * e.0).sum::<f64>() / n as f64;
     let big = errs.iter().filter(|e| e.0 > 0.1).count();
-    println!("{n} valid rays: |D_r - D| median {:.4} m, p90 {:.4}, p99 {:.4}, max {:.3}; mean square {:.4} m²; {big} rays > 10 cm", q(0.5), q(0.9), q(0.99), q(1.0), mean_sq);
+    println!(
+        "{n} valid rays: |D_r - D| median {:.4} m, p90 {:.4}, p99 {:.4}, max {:.3}; mean square {:.4} m²; {big} rays > 10 cm",
+        q(0.5),
+        q(0.9),
+        q(0.99),
+        q(1.0),
+        mean_sq
+    );
     for e in errs.iter().rev().take(8) {
         println!("  err {:.3} m at depth {:.3} m, pixel ({}, {})", e.0, e.1, e.2, e.3);
     }
@@ -156,15 +189,30 @@ fn depth_errors(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCa
     let (_, d, u, v) = errs[n - 1];
     let dir = cam.ray_dir(u as f64, v as f64);
     let ts: Vec<f64> = (0..).map(|i| i as f64 * 0.05).take_while(|&t| t < d as f64 + 0.2).collect();
-    let pts: Vec<[f32; 3]> = ts.iter().map(|&t| { let p = pose.transform_point(&(dir * t)); [p.x as f32, p.y as f32, p.z as f32] }).collect();
+    let pts: Vec<[f32; 3]> = ts
+        .iter()
+        .map(|&t| {
+            let p = pose.transform_point(&(dir * t));
+            [p.x as f32, p.y as f32, p.z as f32]
+        })
+        .collect();
     let mut sdf = vec![0.0f32; pts.len()];
     model.query_sdf_m(&pts, &mut sdf)?;
-    println!("  SDF (m) along the worst ray (t: sdf): {}", ts.iter().zip(&sdf).map(|(t, s)| format!("{t:.2}:{s:+.3}")).collect::<Vec<_>>().join(" "));
+    println!(
+        "  SDF (m) along the worst ray (t: sdf): {}",
+        ts.iter().zip(&sdf).map(|(t, s)| format!("{t:.2}:{s:+.3}")).collect::<Vec<_>>().join(" ")
+    );
     Ok(())
 }
 
 /// Loss (and its terms) along each camera translation axis around `pose`, on fixed rays and samples.
-fn scan(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, pose: Se3, rc: &s3slam_render::RenderConfig) -> Result<(), Box<dyn std::error::Error>> {
+fn scan(
+    model: &NeuralModel,
+    frame: &Frame,
+    cam: &s3slam_math::PinholeCamera,
+    pose: Se3,
+    rc: &s3slam_render::RenderConfig,
+) -> Result<(), Box<dyn std::error::Error>> {
     use s3slam_render::{BatchKernel, Mode, RayBatch};
     let mut rays = RayBatchBuf::default();
     sample_frame_pixels(frame, 20, 4096, 0, &mut Rng::new(78), &mut rays);
@@ -183,7 +231,14 @@ fn scan(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, po
             let mut d = Tangent6::zeros();
             d[axis] = step as f64 * if axis < 3 { 0.005 } else { 0.0025 };
             let r = k.run(model.field(), &batch, &[pose * Se3::exp(&d)], &rng, Mode::LossOnly)?;
-            line.push_str(&format!(" {:.2}[c{:.2} d{:.2} s{:.2} f{:.3}]", r.total, w.color * r.color, w.depth * r.depth, w.sdf * r.sdf, w.free_space * r.free_space));
+            line.push_str(&format!(
+                " {:.2}[c{:.2} d{:.2} s{:.2} f{:.3}]",
+                r.total,
+                w.color * r.color,
+                w.depth * r.depth,
+                w.sdf * r.sdf,
+                w.free_space * r.free_space
+            ));
         }
         println!("{line}");
     }
@@ -192,7 +247,13 @@ fn scan(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, po
 
 /// The pose gradient of the f32 kernel and of the f64 reference kernel on the trained field,
 /// against central differences of the f64 loss (same rays, same samples).
-fn fd_check(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera, pose: Se3, rc: &s3slam_render::RenderConfig) -> Result<(), Box<dyn std::error::Error>> {
+fn fd_check(
+    model: &NeuralModel,
+    frame: &Frame,
+    cam: &s3slam_math::PinholeCamera,
+    pose: Se3,
+    rc: &s3slam_render::RenderConfig,
+) -> Result<(), Box<dyn std::error::Error>> {
     use s3slam_render::{BatchKernel, Mode, RayBatch};
     let field = model.field();
     let mut rays = RayBatchBuf::default();
@@ -214,7 +275,9 @@ fn fd_check(model: &NeuralModel, frame: &Frame, cam: &s3slam_math::PinholeCamera
     for (i, h) in [1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5].iter().enumerate() {
         let mut d = Tangent6::zeros();
         d[i] = *h;
-        let mut loss = |p: Se3| -> Result<f64, Box<dyn std::error::Error>> { Ok(k64.run(field, &batch, &[p], &rng, Mode::LossOnly)?.total) };
+        let mut loss = |p: Se3| -> Result<f64, Box<dyn std::error::Error>> {
+            Ok(k64.run(field, &batch, &[p], &rng, Mode::LossOnly)?.total)
+        };
         let fd = (loss(pose * Se3::exp(&d))? - loss(pose * Se3::exp(&-d))?) / (2.0 * h);
         println!("  axis {i}: f32 {:+.5e}  f64 {:+.5e}  fd64 {:+.5e}", g32[0][i], g64[0][i], fd);
     }
@@ -262,7 +325,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let depth_max = cfg.render.depth_max_m as f32;
     let f0 = ds.frame(0)?;
     let gt0 = f0.world_from_cam_gt.ok_or("needs ground truth")?;
-    let scene_box = s3slam_slam::scene::auto_scene_box(&f0, &cam, &gt0, cfg.scene.min_side_m, depth_max).ok_or("no depth")?;
+    let scene_box =
+        s3slam_slam::scene::auto_scene_box(&f0, &cam, &gt0, cfg.scene.min_side_m, depth_max).ok_or("no depth")?;
     let mut model = NeuralModel::new(&cfg, &scene_box, &cam)?;
     let map_render = *model.render_config();
     let mut store = KeyframeStore::new();
@@ -271,7 +335,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let m = &cfg.mapping;
     let map_params = |iters: u32, first: bool| MapParams {
         iters,
-        plan: MappingPlan { n_rays: m.rays as usize, global_fraction: if first { 0.0 } else { m.global_fraction }, rho: m.rho, hba: m.hba },
+        plan: MappingPlan {
+            n_rays: m.rays as usize,
+            global_fraction: if first { 0.0 } else { m.global_fraction },
+            rho: m.rho,
+            hba: m.hba,
+        },
         window: m.window as usize,
         optimize_keyframe_poses: false,
         optimize_current_pose: false,
@@ -288,7 +357,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &map_params(m.first_frame_iters, true),
         &mut root.fork(2),
     )?;
-    eprintln!("first frame: {} iters in {:.1} s, loss {:.4e} -> {:.4e}", m.first_frame_iters, t.elapsed().as_secs_f64(), stats.first_loss.total, stats.last_loss.total);
+    eprintln!(
+        "first frame: {} iters in {:.1} s, loss {:.4e} -> {:.4e}",
+        m.first_frame_iters,
+        t.elapsed().as_secs_f64(),
+        stats.first_loss.total,
+        stats.last_loss.total
+    );
     let delta = Tangent6::new(0.006, -0.004, 0.003, 0.004, -0.003, 0.002);
     if init_kind == "depth" {
         depth_errors(&model, &f0, &cam, gt0, &map_render)?;
@@ -345,10 +420,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 z[2] = to_gt[2];
                 let cands = [gt, init, init * Se3::exp(&to_gt), init * Se3::exp(&z), gt * Se3::exp(&-z)];
                 let l = losses_on_same_pixels(&mut model, &frame, &cands, 4096, &mut Rng::new(3));
-                eprintln!("L(gt) {:.3} L(init) {:.3} L(init·exp(to_gt)) {:.3} L(init·exp(z part)) {:.3} L(gt·exp(-z part)) {:.3}", l[0], l[1], l[2], l[3], l[4]);
+                eprintln!(
+                    "L(gt) {:.3} L(init) {:.3} L(init·exp(to_gt)) {:.3} L(init·exp(z part)) {:.3} L(gt·exp(-z part)) {:.3}",
+                    l[0], l[1], l[2], l[3], l[4]
+                );
                 eprintln!("gt {:?}\ninit {:?}", gt, init);
             }
-            let (est, _) = track(&mut model, &frame, init, v, cfg.tracking.rays as usize, &mut root.fork(1000 + fi as u64), traced.then_some(&gt));
+            let (est, _) = track(
+                &mut model,
+                &frame,
+                init,
+                v,
+                cfg.tracking.rays as usize,
+                &mut root.fork(1000 + fi as u64),
+                traced.then_some(&gt),
+            );
             let (te, re) = err(&gt, &est);
             chains[vi] = (chains[vi].1, est);
             let l = losses_on_same_pixels(&mut model, &frame, &[gt, est], 4096, &mut root.fork(5000 + fi as u64));
@@ -361,7 +447,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{line}");
         // Map the frame at its ground-truth pose, keyframes by the pipeline's overlap rule.
         let last = store.last().map(|k| k.world_from_cam).unwrap_or(gt);
-        let overlap = reprojection_overlap(&cam, &frame.depth_m, &gt, &last, cfg.keyframes.overlap_stride_px, depth_max);
+        let overlap =
+            reprojection_overlap(&cam, &frame.depth_m, &gt, &last, cfg.keyframes.overlap_stride_px, depth_max);
         let keyframe = if overlap.is_some_and(|o| o < cfg.keyframes.overlap_threshold) {
             Some(store.add(&frame, gt, f64::NAN, cfg.keyframes.ray_fraction, &mut root.fork(3 * fi as u64 + 7))?)
         } else {

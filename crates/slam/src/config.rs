@@ -250,7 +250,9 @@ impl SlamConfig {
     /// keys are errors naming the file (or override) and the valid keys; the result is validated.
     pub fn load(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig, SlamError> {
         let preset = match preset {
-            Some(path) => Some((path.display().to_string(), std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?)),
+            Some(path) => {
+                Some((path.display().to_string(), std::fs::read_to_string(path).map_err(|e| SlamError::os(path, e))?))
+            }
             None => None,
         };
         Self::load_text(preset.as_ref().map(|(name, text)| (name.as_str(), text.as_str())), overrides)
@@ -261,8 +263,8 @@ impl SlamConfig {
         let mut table = toml::Table::new();
         let defaults = default_table()?;
         if let Some((source_name, text)) = preset {
-            let preset_table: toml::Table =
-                toml::from_str(text).map_err(|e| SlamError::Config { source_name: source_name.into(), msg: e.to_string() })?;
+            let preset_table: toml::Table = toml::from_str(text)
+                .map_err(|e| SlamError::Config { source_name: source_name.into(), msg: e.to_string() })?;
             check_known_keys(&preset_table, &defaults, "", source_name)?;
             merge_into(&mut table, preset_table);
         }
@@ -273,8 +275,9 @@ impl SlamConfig {
             check_known_keys(&single, &defaults, "", &source_name)?;
             merge_into(&mut table, single);
         }
-        let cfg: SlamConfig = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
-            SlamError::Config { source_name: describe_sources(preset.map(|p| p.0), overrides), msg: e.to_string() }
+        let cfg: SlamConfig = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| SlamError::Config {
+            source_name: describe_sources(preset.map(|p| p.0), overrides),
+            msg: e.to_string(),
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -500,7 +503,14 @@ mod tests {
 
     #[test]
     fn bad_values_are_rejected() {
-        for ov in ["mapping.rho=1.5", "tracking.rays=0", "scene.bounds=cube", "render.trunc_m=-1", "field.levels=0", "noequals"] {
+        for ov in [
+            "mapping.rho=1.5",
+            "tracking.rays=0",
+            "scene.bounds=cube",
+            "render.trunc_m=-1",
+            "field.levels=0",
+            "noequals",
+        ] {
             assert!(SlamConfig::load(None, &[ov.to_string()]).is_err(), "{ov} accepted");
         }
         let err = SlamConfig::load(None, &["tracking.iters=\"ten\"".to_string()]).unwrap_err();

@@ -137,7 +137,9 @@ impl KeyframeStore {
         let rays: usize = self
             .keyframes
             .iter()
-            .map(|k| k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.max_depth_m.capacity() * size_of::<f32>())
+            .map(|k| {
+                k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.max_depth_m.capacity() * size_of::<f32>()
+            })
             .sum();
         rays + self.keyframes.capacity() * size_of::<Keyframe>()
             + self.ray_prefix.capacity() * size_of::<usize>()
@@ -184,9 +186,14 @@ impl KeyframeStore {
                 }
             })
             .collect();
-        let depth_limit =
-            s3slam_mesh::DepthLimit::from_depth(&frame.depth_m, frame.width, frame.height, DEPTH_LIMIT_BLOCK_PX, f32::INFINITY)
-                .map_err(|e| SlamError::model("keyframe depth limit", e))?;
+        let depth_limit = s3slam_mesh::DepthLimit::from_depth(
+            &frame.depth_m,
+            frame.width,
+            frame.height,
+            DEPTH_LIMIT_BLOCK_PX,
+            f32::INFINITY,
+        )
+        .map_err(|e| SlamError::model("keyframe depth limit", e))?;
         let total = self.total_rays() + rays.len();
         self.keyframes.push(Keyframe {
             depth_limit,

@@ -135,7 +135,13 @@ impl Mapper {
             );
             self.grads.fill(Tangent6::zeros());
             self.slot_loss.fill(SlotLoss::default());
-            let loss = model.forward_backward(&self.batch, &self.poses, PassMode::Mapping, &mut self.grads, &mut self.slot_loss)?;
+            let loss = model.forward_backward(
+                &self.batch,
+                &self.poses,
+                PassMode::Mapping,
+                &mut self.grads,
+                &mut self.slot_loss,
+            )?;
             if it == 0 {
                 stats.first_loss = loss;
             }

@@ -11,18 +11,19 @@
 //! Frame poses are stored relative to the newest keyframe at the time they were estimated, so
 //! later HBA refinements of that keyframe carry over to the frames it anchors (as Co-SLAM does).
 
+use crate::SlamError;
 use crate::config::{SceneBounds, SlamConfig};
 use crate::keyframe::{KeyframeStore, reprojection_overlap};
 use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::model::SceneModel;
 use crate::pose_adam::PoseAdamParams;
 use crate::report::{
-    FlagRecord, FrameProgress, PhaseTimings, RunLog, RunMetrics, RunObserver, RunSummary, TrackingRecord, peak_rss_bytes,
+    FlagRecord, FrameProgress, PhaseTimings, RunLog, RunMetrics, RunObserver, RunSummary, TrackingRecord,
+    peak_rss_bytes,
 };
 use crate::sampler::MappingPlan;
 use crate::scene::{auto_scene_box, corners, observed_bounds};
 use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
-use crate::SlamError;
 use s3slam_io::{Dataset, Frame};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
 use std::path::Path;
@@ -72,8 +73,15 @@ struct Pipeline<'a> {
 }
 
 /// Runs the full pipeline on `dataset` with the neural field and writes the run folder `out_dir`.
-pub fn run(dataset: &dyn Dataset, cfg: &SlamConfig, out_dir: &Path, hooks: &mut dyn RunObserver) -> Result<RunSummary, SlamError> {
-    run_with_model(dataset, cfg, out_dir, hooks, &mut |scene_box, cam| crate::neural::NeuralModel::boxed(cfg, scene_box, cam))
+pub fn run(
+    dataset: &dyn Dataset,
+    cfg: &SlamConfig,
+    out_dir: &Path,
+    hooks: &mut dyn RunObserver,
+) -> Result<RunSummary, SlamError> {
+    run_with_model(dataset, cfg, out_dir, hooks, &mut |scene_box, cam| {
+        crate::neural::NeuralModel::boxed(cfg, scene_box, cam)
+    })
 }
 
 /// [`run`] with the scene model made by `factory` (tests and benchmarks plug in other models).
@@ -98,7 +106,11 @@ pub fn run_with_model(
     }
 
     let start = cfg.run.start_frame;
-    let end = if cfg.run.max_frames == 0 { dataset.len() } else { dataset.len().min(start.saturating_add(cfg.run.max_frames)) };
+    let end = if cfg.run.max_frames == 0 {
+        dataset.len()
+    } else {
+        dataset.len().min(start.saturating_add(cfg.run.max_frames))
+    };
     if start >= end {
         return Err(SlamError::BadSequence {
             dataset: dataset.name(),
@@ -134,16 +146,24 @@ pub fn run_with_model(
     let Some(first) = first else {
         return Err(SlamError::BadSequence {
             dataset: dataset.name(),
-            msg: format!("none of frames {start}..{end} has valid depth{}", if cfg.run.gt_poses { " and a ground-truth pose" } else { "" }),
+            msg: format!(
+                "none of frames {start}..{end} has valid depth{}",
+                if cfg.run.gt_poses { " and a ground-truth pose" } else { "" }
+            ),
         });
     };
     // Ground-truth files can be off SO(3) by 1e-4 (7-Scenes): project before anything builds on it.
     let pose0 = crate::pose_adam::reorthonormalize(&first.world_from_cam_gt.unwrap_or_else(Se3::identity));
     let scene_box = match &cfg.scene.bounds {
         SceneBounds::Fixed { min, max } => Aabb::new(Vec3::from(*min), Vec3::from(*max)),
-        SceneBounds::Auto => auto_scene_box(&first, &cam, &pose0, cfg.scene.min_side_m, depth_max_m).ok_or_else(|| {
-            SlamError::BadSequence { dataset: dataset.name(), msg: format!("frame {}: no valid depth for the auto box", first.index) }
-        })?,
+        SceneBounds::Auto => {
+            auto_scene_box(&first, &cam, &pose0, cfg.scene.min_side_m, depth_max_m).ok_or_else(|| {
+                SlamError::BadSequence {
+                    dataset: dataset.name(),
+                    msg: format!("frame {}: no valid depth for the auto box", first.index),
+                }
+            })?
+        }
     };
     let (bmin, bmax) = corners(&scene_box);
     log.info(hooks, &format!("scene box {bmin:?} .. {bmax:?} (side {:.2} m)", scene_box.largest_side()))?;
@@ -169,7 +189,10 @@ pub fn run_with_model(
         prev2: None,
         timings,
         tracking: Vec::new(),
-        flagged: skipped.iter().map(|&frame| FlagRecord { frame, flags: vec![FrameFlag::SkippedBeforeStart] }).collect(),
+        flagged: skipped
+            .iter()
+            .map(|&frame| FlagRecord { frame, flags: vec![FrameFlag::SkippedBeforeStart] })
+            .collect(),
         depth_max_m,
     };
 
@@ -178,7 +201,10 @@ pub fn run_with_model(
     p.initialise(&first, pose0)?;
     let dt = t.elapsed().as_secs_f64();
     p.timings.first_frame_mapping_s = dt;
-    log.info(hooks, &format!("frame {}: map initialised ({} iterations, {dt:.2} s)", first.index, cfg.mapping.first_frame_iters))?;
+    log.info(
+        hooks,
+        &format!("frame {}: map initialised ({} iterations, {dt:.2} s)", first.index, cfg.mapping.first_frame_iters),
+    )?;
     let mut processed = 1;
     hooks.on_frame(&FrameProgress {
         frame_index: first.index,
@@ -254,7 +280,9 @@ fn describe_flag(flag: &FrameFlag) -> String {
         }
         FrameFlag::NonFiniteLoss => "no tracking pass gave a finite loss: initial guess kept".into(),
         FrameFlag::SkippedBeforeStart => "skipped before the map started".into(),
-        FrameFlag::NoGroundTruth => "no ground-truth pose in gt_poses mode: constant-velocity pose kept, not mapped".into(),
+        FrameFlag::NoGroundTruth => {
+            "no ground-truth pose in gt_poses mode: constant-velocity pose kept, not mapped".into()
+        }
     }
 }
 
@@ -357,7 +385,11 @@ impl Pipeline<'_> {
             let mut rng = stream(&self.rng, frame.index, Stream::Tracking);
             let r = self.tracker.track(self.model.as_mut(), frame, predicted, &params, &mut rng)?;
             self.timings.tracking_s += t.elapsed().as_secs_f64();
-            self.tracking.push(TrackingRecord { frame: frame.index, initial_loss: r.initial_loss, best_loss: r.best_loss });
+            self.tracking.push(TrackingRecord {
+                frame: frame.index,
+                initial_loss: r.initial_loss,
+                best_loss: r.best_loss,
+            });
             self.detector.check(r.best_loss, &self.prev, &r.world_from_cam, &mut flags);
             (r.world_from_cam, r.best_loss)
         };
@@ -371,7 +403,14 @@ impl Pipeline<'_> {
         // Keyframe test against the newest keyframe.
         let t = Instant::now();
         let last = self.store.last().map(|k| k.world_from_cam).unwrap_or(pose);
-        let overlap = reprojection_overlap(&self.cam, &frame.depth_m, &pose, &last, cfg.keyframes.overlap_stride_px, self.depth_max_m);
+        let overlap = reprojection_overlap(
+            &self.cam,
+            &frame.depth_m,
+            &pose,
+            &last,
+            cfg.keyframes.overlap_stride_px,
+            self.depth_max_m,
+        );
         let is_keyframe = overlap.is_some_and(|o| o < cfg.keyframes.overlap_threshold);
         let keyframe = if is_keyframe {
             let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
@@ -419,7 +458,13 @@ impl Pipeline<'_> {
         let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
         let limits: Vec<s3slam_mesh::DepthLimit> = kfs.iter().map(|k| k.depth_limit.clone()).collect();
         let views = crate::saved::observed_views(&self.cam, &poses, Some(&limits), self.cfg.mesh.depth_margin_m);
-        crate::saved::mesh_scene(self.model.as_ref(), bounds, &views, self.cfg.mesh.voxel_m, self.cfg.render.depth_max_m)
+        crate::saved::mesh_scene(
+            self.model.as_ref(),
+            bounds,
+            &views,
+            self.cfg.mesh.voxel_m,
+            self.cfg.render.depth_max_m,
+        )
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -439,7 +484,15 @@ impl Pipeline<'_> {
         let mesh_bounds = self.mesh_bounds(scene_box);
         let mesh = self.extract_mesh(mesh_bounds.as_ref())?;
         self.timings.mesh_s = t.elapsed().as_secs_f64();
-        log.info(hooks, &format!("mesh: {} vertices, {} faces ({:.2} s)", mesh.num_vertices(), mesh.num_faces(), self.timings.mesh_s))?;
+        log.info(
+            hooks,
+            &format!(
+                "mesh: {} vertices, {} faces ({:.2} s)",
+                mesh.num_vertices(),
+                mesh.num_faces(),
+                self.timings.mesh_s
+            ),
+        )?;
 
         let t = Instant::now();
         s3slam_io::trajectory::write_tum(&out_dir.join("trajectory.txt"), &trajectory)?;
@@ -486,12 +539,8 @@ impl Pipeline<'_> {
         let frames = trajectory.len();
         let per_frame = |s: f64| if processed > 0 { s / processed as f64 } else { 0.0 };
         let (scene_box_min, scene_box_max) = corners(scene_box);
-        let skipped_frames: Vec<usize> = self
-            .flagged
-            .iter()
-            .filter(|r| r.flags.contains(&FrameFlag::SkippedBeforeStart))
-            .map(|r| r.frame)
-            .collect();
+        let skipped_frames: Vec<usize> =
+            self.flagged.iter().filter(|r| r.flags.contains(&FrameFlag::SkippedBeforeStart)).map(|r| r.frame).collect();
         let metrics = RunMetrics {
             dataset: dataset.name(),
             frames,
@@ -520,7 +569,13 @@ impl Pipeline<'_> {
         let metrics_path = out_dir.join("metrics.json");
         let json = serde_json::to_string_pretty(&metrics).map_err(|e| SlamError::model("metrics.json", e))?;
         std::fs::write(&metrics_path, json + "\n").map_err(|e| SlamError::os(&metrics_path, e))?;
-        log.info(hooks, &format!("done: {frames} frames, {} keyframes, {:.3} s per frame", metrics.keyframes, metrics.time_per_frame_s))?;
+        log.info(
+            hooks,
+            &format!(
+                "done: {frames} frames, {} keyframes, {:.3} s per frame",
+                metrics.keyframes, metrics.time_per_frame_s
+            ),
+        )?;
         log.flush()?;
         Ok(RunSummary {
             out_dir: out_dir.to_path_buf(),

@@ -53,7 +53,13 @@ pub struct PoseAdam {
 impl PoseAdam {
     /// Starts at `anchor` (re-orthonormalised) with ξ = 0 and fresh moments.
     pub fn new(anchor: Se3) -> Self {
-        Self { anchor: reorthonormalize(&anchor), xi: Tangent6::zeros(), m: Tangent6::zeros(), v: Tangent6::zeros(), steps: 0 }
+        Self {
+            anchor: reorthonormalize(&anchor),
+            xi: Tangent6::zeros(),
+            m: Tangent6::zeros(),
+            v: Tangent6::zeros(),
+            steps: 0,
+        }
     }
 
     /// The current pose T₀·exp(ξ).

@@ -34,7 +34,12 @@ fn array_to_box(a: &[[f64; 3]; 2]) -> Aabb {
 }
 
 /// Writes `run_info.json` into `out_dir`.
-pub fn write_run_info(out_dir: &Path, cam: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb) -> Result<(), SlamError> {
+pub fn write_run_info(
+    out_dir: &Path,
+    cam: &PinholeCamera,
+    mesh_bounds: Option<&Aabb>,
+    scene_box: &Aabb,
+) -> Result<(), SlamError> {
     let info = RunInfo { camera: *cam, mesh_bounds: mesh_bounds.map(box_to_array), scene_box: box_to_array(scene_box) };
     let path = out_dir.join("run_info.json");
     let text = serde_json::to_string_pretty(&info).map_err(|e| SlamError::model("run_info.json", e))?;
@@ -55,7 +60,10 @@ pub fn observed_views<'a>(
         .map(|(k, pose)| ObservedView {
             camera: *cam,
             world_from_cam: *pose,
-            depth_limit: depth_limits.and_then(|d| d.get(k)).filter(|_| depth_margin_m >= 0.0).map(|d| (d, depth_margin_m)),
+            depth_limit: depth_limits
+                .and_then(|d| d.get(k))
+                .filter(|_| depth_margin_m >= 0.0)
+                .map(|d| (d, depth_margin_m)),
         })
         .collect()
 }
@@ -188,7 +196,8 @@ pub const KEYFRAME_DEPTH_FILE: &str = "keyframe_depth.safetensors";
 
 /// Writes the keyframes' depth limits (one f32 tensor `[rows, cols]` per keyframe, `kf.N`).
 pub fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), SlamError> {
-    let bytes: Vec<Vec<u8>> = limits.iter().map(|l| l.max_depth_m.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
+    let bytes: Vec<Vec<u8>> =
+        limits.iter().map(|l| l.max_depth_m.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
     let views = limits
         .iter()
         .zip(&bytes)
@@ -199,7 +208,10 @@ pub fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), Sla
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| SlamError::model("keyframe depth file", e))?;
     let block = limits.first().map_or(0, |l| l.block_px);
-    let meta = std::collections::HashMap::from([("block_px".to_string(), block.to_string()), ("count".to_string(), limits.len().to_string())]);
+    let meta = std::collections::HashMap::from([
+        ("block_px".to_string(), block.to_string()),
+        ("count".to_string(), limits.len().to_string()),
+    ]);
     let data = safetensors::serialize(views, Some(meta)).map_err(|e| SlamError::model("keyframe depth file", e))?;
     std::fs::write(path, data).map_err(|e| SlamError::os(path, e))
 }
@@ -210,15 +222,18 @@ pub fn read_depth_limits(path: &Path) -> Result<Vec<DepthLimit>, SlamError> {
     let bytes = std::fs::read(path).map_err(|e| SlamError::os(path, e))?;
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
     let meta = header.metadata().clone().unwrap_or_default();
-    let block_px: u32 = meta.get("block_px").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata block_px missing".into()))?;
-    let count: usize = meta.get("count").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata count missing".into()))?;
+    let block_px: u32 =
+        meta.get("block_px").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata block_px missing".into()))?;
+    let count: usize =
+        meta.get("count").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata count missing".into()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
     (0..count)
         .map(|k| {
             let name = format!("kf.{k:06}");
             let t = st.tensor(&name).map_err(|e| bad(format!("{name}: {e}")))?;
             let shape = t.shape();
-            if t.dtype() != Dtype::F32 || shape.len() != 2 || t.data().len() != shape[0] * shape[1] * 4 || block_px == 0 {
+            if t.dtype() != Dtype::F32 || shape.len() != 2 || t.data().len() != shape[0] * shape[1] * 4 || block_px == 0
+            {
                 return Err(bad(format!("{name}: expected an f32 [rows, cols] tensor")));
             }
             let max_depth_m = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();

@@ -9,7 +9,13 @@ use s3slam_math::{Aabb, PinholeCamera, Se3, Vec3};
 /// The `auto` box: a cube centred on the centre of the bounding box of `frame`'s back-projected
 /// valid points (under `world_from_cam`), with side `max(2 × farthest valid depth, min_side_m)`.
 /// `None` when the frame has no valid depth.
-pub fn auto_scene_box(frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, min_side_m: f64, depth_max_m: f32) -> Option<Aabb> {
+pub fn auto_scene_box(
+    frame: &Frame,
+    cam: &PinholeCamera,
+    world_from_cam: &Se3,
+    min_side_m: f64,
+    depth_max_m: f32,
+) -> Option<Aabb> {
     let mut points_box = Aabb::empty();
     let mut farthest = 0.0f64;
     let w = frame.width as usize;
@@ -29,7 +35,13 @@ pub fn auto_scene_box(frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, 
 
 /// The box around the keyframes' stored rays with valid depth, back-projected with the keyframes'
 /// current poses, padded by `pad_m` and clipped to `scene_box`. `None` without such a ray.
-pub fn observed_bounds(store: &KeyframeStore, cam: &PinholeCamera, scene_box: &Aabb, pad_m: f64, depth_max_m: f32) -> Option<Aabb> {
+pub fn observed_bounds(
+    store: &KeyframeStore,
+    cam: &PinholeCamera,
+    scene_box: &Aabb,
+    pad_m: f64,
+    depth_max_m: f32,
+) -> Option<Aabb> {
     let mut b = Aabb::empty();
     for kf in store.keyframes() {
         for r in kf.rays.iter().filter(|r| is_valid_depth(r.depth_m, depth_max_m)) {
@@ -61,7 +73,15 @@ mod tests {
         let cam = PinholeCamera::new(40, 30, 20.0, 20.0, 19.5, 14.5).unwrap();
         let mut depth_m = vec![depth; 1200];
         depth_m[0] = 0.0; // one hole: ignored
-        let frame = Frame { index: 0, timestamp: 0.0, width: 40, height: 30, rgb: vec![[0; 3]; 1200], depth_m, world_from_cam_gt: None };
+        let frame = Frame {
+            index: 0,
+            timestamp: 0.0,
+            width: 40,
+            height: 30,
+            rgb: vec![[0; 3]; 1200],
+            depth_m,
+            world_from_cam_gt: None,
+        };
         (frame, cam)
     }
 

@@ -215,7 +215,8 @@ mod tests {
             for i in 0..6 {
                 let mut d = Tangent6::zeros();
                 d[i] = h;
-                grads[0][i] = (well(&(t * Se3::exp(&d)), &self.target) - well(&(t * Se3::exp(&-d)), &self.target)) / (2.0 * h);
+                grads[0][i] =
+                    (well(&(t * Se3::exp(&d)), &self.target) - well(&(t * Se3::exp(&-d)), &self.target)) / (2.0 * h);
             }
             let total = well(&t, &self.target);
             Ok(PassLoss { total, ..PassLoss::default() })

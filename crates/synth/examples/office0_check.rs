@@ -10,7 +10,8 @@ use s3slam_synth::{Layout, SynthOptions, SyntheticSequence, camera_preset, load_
 use std::time::Instant;
 
 fn median_abs_diff(a: &[f32], b: &[f32]) -> (f64, usize) {
-    let mut d: Vec<f64> = a.iter().zip(b).filter(|(x, y)| **x > 0.0 && **y > 0.0).map(|(x, y)| (x - y).abs() as f64).collect();
+    let mut d: Vec<f64> =
+        a.iter().zip(b).filter(|(x, y)| **x > 0.0 && **y > 0.0).map(|(x, y)| (x - y).abs() as f64).collect();
     d.sort_by(|x, y| x.total_cmp(y));
     (d.get(d.len() / 2).copied().unwrap_or(f64::NAN), d.len())
 }
@@ -33,7 +34,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t0 = Instant::now();
     let mesh = s3slam_io::read_ply(&root.join("office0_mesh.ply"))?;
     let traj = load_trajectory(&root.join("office0/traj.txt"))?;
-    println!("mesh: {} vertices, {} faces, read in {:.3} s", mesh.num_vertices(), mesh.num_faces(), t0.elapsed().as_secs_f64());
+    println!(
+        "mesh: {} vertices, {} faces, read in {:.3} s",
+        mesh.num_vertices(),
+        mesh.num_faces(),
+        t0.elapsed().as_secs_f64()
+    );
     let img = image::open(root.join("office0/results/depth000000.png"))?.into_luma16();
     let gt: Vec<f32> = img.as_raw().iter().map(|&v| (v as f64 / 6553.5) as f32).collect();
     let cam = camera_preset("replica").ok_or("no preset")?;
@@ -49,7 +55,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let f = seq.frame(0)?;
         let render = t.elapsed().as_secs_f64();
         let (med, n) = median_abs_diff(&f.depth_m, &gt);
-        let mut d: Vec<f64> = f.depth_m.iter().zip(&gt).filter(|(x, y)| **x > 0.0 && **y > 0.0).map(|(x, y)| (x - y).abs() as f64).collect();
+        let mut d: Vec<f64> = f
+            .depth_m
+            .iter()
+            .zip(&gt)
+            .filter(|(x, y)| **x > 0.0 && **y > 0.0)
+            .map(|(x, y)| (x - y).abs() as f64)
+            .collect();
         d.sort_by(|x, y| x.total_cmp(y));
         let p90 = d[d.len() * 9 / 10];
         let within_1cm = d.iter().filter(|&&x| x < 0.01).count() as f64 / d.len() as f64;
@@ -99,7 +111,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         let back = s3slam_io::open_dataset(std::path::Path::new(&dir), None, &s3slam_io::ReaderOptions::default())?;
         let last = back.frame(back.len() - 1)?;
-        println!("read back: {} ({} frames, last has {} valid depth px)", back.name(), back.len(), last.num_valid_depth(100.0));
+        println!(
+            "read back: {} ({} frames, last has {} valid depth px)",
+            back.name(),
+            back.len(),
+            last.num_valid_depth(100.0)
+        );
     }
     Ok(())
 }

@@ -9,7 +9,12 @@ use std::time::Instant;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t = Instant::now();
     let mesh = procedural_room(0);
-    println!("room: {} vertices, {} faces, built in {:.3} s", mesh.num_vertices(), mesh.num_faces(), t.elapsed().as_secs_f64());
+    println!(
+        "room: {} vertices, {} faces, built in {:.3} s",
+        mesh.num_vertices(),
+        mesh.num_faces(),
+        t.elapsed().as_secs_f64()
+    );
     for preset in ["small", "kinect"] {
         let cam = camera_preset(preset).ok_or("preset")?;
         for noise in [None, Some(DepthNoise::default())] {

@@ -112,23 +112,40 @@ fn load_seven_scenes_poses(dir: &Path) -> Result<Trajectory, IoError> {
             v.extend(parse_numbers(&file, k + 1, line)?);
         }
         if v.len() != 16 {
-            return Err(IoError::Parse { path: file, line: 0, msg: format!("{} values, expected a 4x4 matrix", v.len()) });
+            return Err(IoError::Parse {
+                path: file,
+                line: 0,
+                msg: format!("{} values, expected a 4x4 matrix", v.len()),
+            });
         }
         let mut m = [0.0; 16];
         m.copy_from_slice(&v);
-        let pose = Se3::from_row_major(&m).map_err(|e| IoError::BadPose { path: file.clone(), line: 0, msg: e.to_string() })?;
+        let pose = Se3::from_row_major(&m).map_err(|e| IoError::BadPose {
+            path: file.clone(),
+            line: 0,
+            msg: e.to_string(),
+        })?;
         traj.push(i as f64 / crate::FPS, pose);
     }
     Ok(traj)
 }
 
 /// Selects `first, first + stride, …` (`count` of them, or to the end).
-fn select_frames(traj: Trajectory, first: usize, count: Option<usize>, stride: usize, source: &str) -> Result<Trajectory, SynthError> {
+fn select_frames(
+    traj: Trajectory,
+    first: usize,
+    count: Option<usize>,
+    stride: usize,
+    source: &str,
+) -> Result<Trajectory, SynthError> {
     if stride == 0 {
         return Err(SynthError::BadOptions("stride must be at least 1".into()));
     }
     if first >= traj.len() {
-        return Err(SynthError::BadOptions(format!("{source}: first frame {first}, but the trajectory has {} poses", traj.len())));
+        return Err(SynthError::BadOptions(format!(
+            "{source}: first frame {first}, but the trajectory has {} poses",
+            traj.len()
+        )));
     }
     let available = (traj.len() - first).div_ceil(stride);
     let n = count.unwrap_or(available);
@@ -155,7 +172,13 @@ pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)
         }
         None => {
             let n = options.first_frame + options.num_frames.unwrap_or(DEFAULT_NUM_FRAMES) * options.stride.max(1);
-            select_frames(default_trajectory(n), options.first_frame, options.num_frames, options.stride, "default trajectory")?
+            select_frames(
+                default_trajectory(n),
+                options.first_frame,
+                options.num_frames,
+                options.stride,
+                "default trajectory",
+            )?
         }
     };
     let sequence = SyntheticSequence::new(&source, &mesh, options.camera, trajectory, options.noise)?;
@@ -205,7 +228,8 @@ mod tests {
         let seven = dir.0.join("seq");
         fs::create_dir_all(&seven).unwrap();
         for i in [0, 2, 1] {
-            fs::write(seven.join(format!("frame-{i:06}.pose.txt")), format!("1 0 0 {i}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")).unwrap();
+            fs::write(seven.join(format!("frame-{i:06}.pose.txt")), format!("1 0 0 {i}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"))
+                .unwrap();
         }
         let t = load_trajectory(&seven).unwrap();
         let xs: Vec<f64> = t.poses.iter().map(|p| p.world_from_cam.translation.x).collect();

@@ -111,7 +111,10 @@ impl DepthNoise {
                 return bad(&format!("probability {p} outside [0, 1]"));
             }
         }
-        if !(0.0 < self.grazing_start_deg && self.grazing_start_deg < self.grazing_max_deg && self.grazing_max_deg <= 90.0) {
+        if !(0.0 < self.grazing_start_deg
+            && self.grazing_start_deg < self.grazing_max_deg
+            && self.grazing_max_deg <= 90.0)
+        {
             return bad("need 0 < grazing_start_deg < grazing_max_deg <= 90");
         }
         if !(0.0 <= self.min_depth_m && self.min_depth_m < self.max_depth_m) {
@@ -157,7 +160,13 @@ impl DepthNoise {
     /// angle between pixel i's ray and the surface normal (ignored where depth is 0). Row-major,
     /// `width` pixels per row; `frame` selects the frame's noise stream. Buffers whose sizes
     /// disagree are an error.
-    pub fn apply(&self, depth_m: &mut [f32], cos_incidence: &[f32], width: usize, frame: u64) -> Result<(), SynthError> {
+    pub fn apply(
+        &self,
+        depth_m: &mut [f32],
+        cos_incidence: &[f32],
+        width: usize,
+        frame: u64,
+    ) -> Result<(), SynthError> {
         use rayon::prelude::*;
         if width == 0 || depth_m.len() != cos_incidence.len() || !depth_m.len().is_multiple_of(width) {
             return Err(SynthError::BadOptions(format!(

@@ -54,8 +54,7 @@ fn value_noise(seed: u64, p: &Vec3, scale: f64) -> f64 {
 
 /// Three octaves of value noise, centred on 0, roughly in [−0.5, 0.5].
 fn fbm(seed: u64, p: &Vec3, scale: f64) -> f64 {
-    (0..3).map(|o| value_noise(seed.wrapping_add(o), p, scale / (1 << o) as f64) / (1 << o) as f64).sum::<f64>()
-        / 1.75
+    (0..3).map(|o| value_noise(seed.wrapping_add(o), p, scale / (1 << o) as f64) / (1 << o) as f64).sum::<f64>() / 1.75
         - 0.5
 }
 
@@ -131,13 +130,7 @@ impl Builder {
         let d = hi - lo;
         let (ex, ey, ez) = (Vec3::new(d.x, 0.0, 0.0), Vec3::new(0.0, d.y, 0.0), Vec3::new(0.0, 0.0, d.z));
         // (origin, u, v) with u × v pointing out of the box.
-        let mut sides = vec![
-            (lo, ez, ey),
-            (lo + ex, ey, ez),
-            (lo, ex, ez),
-            (lo + ey, ez, ex),
-            (lo + ez, ex, ey),
-        ];
+        let mut sides = vec![(lo, ez, ey), (lo + ex, ey, ez), (lo, ex, ez), (lo + ey, ez, ex), (lo + ez, ex, ey)];
         if bottom {
             sides.push((lo, ey, ex));
         }
@@ -285,9 +278,8 @@ pub fn procedural_room(seed: u64) -> TriMesh {
     b.solid([lx - 0.2, ly - 0.2, 1.6], [lx + 0.2, ly + 0.2, 1.85], &shade);
 
     // Pictures on the walls: thin framed boxes with strongly textured fronts.
-    for (k, (x_or_y, on_x_wall)) in [(rng.uniform_f64(-1.0, 1.0), false), (rng.uniform_f64(-1.5, 0.5), true)]
-        .into_iter()
-        .enumerate()
+    for (k, (x_or_y, on_x_wall)) in
+        [(rng.uniform_f64(-1.0, 1.0), false), (rng.uniform_f64(-1.5, 0.5), true)].into_iter().enumerate()
     {
         let tex = Texture::Noise { base: jitter_color(&mut rng, [0.5, 0.5, 0.5], 0.35), amp: 0.9, scale_m: 0.1 };
         let (w, h, z0) = (0.9 + 0.2 * k as f64, 0.6, 1.3);

@@ -32,11 +32,12 @@ impl SyntheticSequence {
         if let Some(n) = &noise {
             n.validate()?;
         }
-        if let Some(i) = trajectory.poses.iter().position(|p| !p.world_from_cam.is_finite() || !p.timestamp.is_finite()) {
+        if let Some(i) = trajectory.poses.iter().position(|p| !p.world_from_cam.is_finite() || !p.timestamp.is_finite())
+        {
             return Err(SynthError::BadOptions(format!("{source}: trajectory pose {i} is not finite")));
         }
-        let raycaster =
-            MeshRaycaster::new(mesh).map_err(|source_err| SynthError::Mesh { path: PathBuf::from(source), source: source_err })?;
+        let raycaster = MeshRaycaster::new(mesh)
+            .map_err(|source_err| SynthError::Mesh { path: PathBuf::from(source), source: source_err })?;
         Ok(Self { name: format!("synthetic:{source}"), raycaster, camera, trajectory, noise })
     }
 
@@ -163,8 +164,9 @@ mod tests {
         assert!(SyntheticSequence::new("x", &room, default_camera(), traj, None).is_err());
         let cam = PinholeCamera { fx: -1.0, ..default_camera() };
         assert!(SyntheticSequence::new("x", &room, cam, default_trajectory(1), None).is_err());
-        let err = SyntheticSequence::new("empty.ply", &TriMesh::default(), default_camera(), default_trajectory(1), None)
-            .unwrap_err();
+        let err =
+            SyntheticSequence::new("empty.ply", &TriMesh::default(), default_camera(), default_trajectory(1), None)
+                .unwrap_err();
         assert!(err.to_string().contains("empty.ply"), "{err}");
     }
 }

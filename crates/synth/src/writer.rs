@@ -236,11 +236,18 @@ pub fn write_sequence_with_progress(
             if pose.is_none() && layout != Layout::Tum {
                 return Err(SynthError::MissingPose { index: i, layout: layout.name() });
             }
-            let mut w = Written { pose, timestamp: frame.timestamp, rgb_time: frame.timestamp, depth_time: frame.timestamp, out_of_range: 0 };
+            let mut w = Written {
+                pose,
+                timestamp: frame.timestamp,
+                rgb_time: frame.timestamp,
+                depth_time: frame.timestamp,
+                out_of_range: 0,
+            };
             match layout {
                 Layout::Replica => {
                     write_jpeg(&image_dir.join(format!("frame{i:06}.jpg")), &frame, options.jpeg_quality)?;
-                    w.out_of_range = write_depth_png(&image_dir.join(format!("depth{i:06}.png")), &frame, REPLICA_DEPTH_SCALE)?;
+                    w.out_of_range =
+                        write_depth_png(&image_dir.join(format!("depth{i:06}.png")), &frame, REPLICA_DEPTH_SCALE)?;
                 }
                 Layout::Tum => {
                     let mut rng = jitter.fork(i as u64);
@@ -248,13 +255,19 @@ pub fn write_sequence_with_progress(
                     w.rgb_time = frame.timestamp + rng.uniform_f64(-j, j);
                     w.depth_time = frame.timestamp + rng.uniform_f64(-j, j);
                     write_png_rgb(&out_dir.join(format!("rgb/{:.6}.png", w.rgb_time)), &frame)?;
-                    w.out_of_range =
-                        write_depth_png(&out_dir.join(format!("depth/{:.6}.png", w.depth_time)), &frame, TUM_DEPTH_SCALE)?;
+                    w.out_of_range = write_depth_png(
+                        &out_dir.join(format!("depth/{:.6}.png", w.depth_time)),
+                        &frame,
+                        TUM_DEPTH_SCALE,
+                    )?;
                 }
                 Layout::SevenScenes => {
                     write_png_rgb(&image_dir.join(format!("frame-{i:06}.color.png")), &frame)?;
-                    w.out_of_range =
-                        write_depth_png(&image_dir.join(format!("frame-{i:06}.depth.png")), &frame, SEVEN_SCENES_DEPTH_SCALE)?;
+                    w.out_of_range = write_depth_png(
+                        &image_dir.join(format!("frame-{i:06}.depth.png")),
+                        &frame,
+                        SEVEN_SCENES_DEPTH_SCALE,
+                    )?;
                     if let Some(p) = &pose {
                         write_text(&image_dir.join(format!("frame-{i:06}.pose.txt")), &matrix_text(p, false))?;
                     }
@@ -374,8 +387,9 @@ mod tests {
         let depth = read_depth(&dir.0.join("results/depth000002.png"), REPLICA_DEPTH_SCALE);
         assert_depth_close(&depth, &f2.depth_m, 1.0 / REPLICA_DEPTH_SCALE);
         let jpg = image::open(dir.0.join("results/frame000002.jpg")).unwrap().into_rgb8();
-        let mean_err = jpg.as_raw().iter().zip(f2.rgb.as_flattened()).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
-            / jpg.as_raw().len() as f64;
+        let mean_err =
+            jpg.as_raw().iter().zip(f2.rgb.as_flattened()).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+                / jpg.as_raw().len() as f64;
         assert!(mean_err < 6.0, "JPEG q95 mean error {mean_err}");
         let traj = fs::read_to_string(dir.0.join("traj.txt")).unwrap();
         let lines: Vec<&str> = traj.lines().collect();

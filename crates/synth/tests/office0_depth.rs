@@ -8,8 +8,8 @@
 
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
 
-use s3slam_io::testdata::shared_data_dir;
 use s3slam_io::Dataset;
+use s3slam_io::testdata::shared_data_dir;
 use s3slam_math::PinholeCamera;
 use s3slam_synth::{SyntheticSequence, camera_preset, load_trajectory};
 
@@ -32,13 +32,23 @@ fn office0_mesh_reproduces_the_dataset_depth_at_pose_0() {
     assert_eq!((png.width(), png.height()), (cam.width, cam.height));
     let first = Some(traj.poses[0]);
     let render = |c: PinholeCamera| {
-        let seq = SyntheticSequence::new("office0", &mesh, c, s3slam_math::Trajectory::new(first.into_iter().collect()), None)
-            .unwrap();
+        let seq = SyntheticSequence::new(
+            "office0",
+            &mesh,
+            c,
+            s3slam_math::Trajectory::new(first.into_iter().collect()),
+            None,
+        )
+        .unwrap();
         seq.frame(0).unwrap().depth_m
     };
     let (nominal, n) = median_abs_diff_m(&render(cam), &gt_m);
     let (shifted, _) = median_abs_diff_m(&render(PinholeCamera { cx: cam.cx - 0.5, cy: cam.cy - 0.5, ..cam }), &gt_m);
-    println!("office0 pose 0: median |depth diff| {:.2} mm (centres at integers), {:.2} mm (centres at +0.5), {n} px", nominal * 1e3, shifted * 1e3);
+    println!(
+        "office0 pose 0: median |depth diff| {:.2} mm (centres at integers), {:.2} mm (centres at +0.5), {n} px",
+        nominal * 1e3,
+        shifted * 1e3
+    );
     assert!(n > cam.num_pixels() * 95 / 100, "only {n} pixels valid in both");
     assert!(nominal < 0.003, "median {nominal} m");
     assert!(shifted < 0.0005, "median {shifted} m");

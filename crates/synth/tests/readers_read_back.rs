@@ -20,7 +20,8 @@ fn check(layout: Layout, format: DatasetFormat, depth_step_m: f32, colour_tol: f
     let _ = std::fs::remove_dir_all(&dir.0);
     let cam = PinholeCamera { width: 64, height: 48, fx: 52.5, fy: 52.5, cx: 31.5, cy: 23.5 };
     let seq = SyntheticSequence::new("<procedural>", &procedural_room(3), cam, default_trajectory(4), None).unwrap();
-    let opts = WriteOptions { tum_jitter_s: if layout == Layout::Tum { 0.005 } else { 0.0 }, ..WriteOptions::default() };
+    let opts =
+        WriteOptions { tum_jitter_s: if layout == Layout::Tum { 0.005 } else { 0.0 }, ..WriteOptions::default() };
     write_sequence(&seq, &dir.0, layout, &opts).unwrap();
     assert_eq!(detect_format(&dir.0).unwrap(), format);
     let back = open_dataset(&dir.0, None, &ReaderOptions::default()).unwrap();
@@ -32,7 +33,13 @@ fn check(layout: Layout, format: DatasetFormat, depth_step_m: f32, colour_tol: f
         for (a, b) in want.depth_m.iter().zip(&got.depth_m) {
             assert!((a - b).abs() <= 0.5 * depth_step_m + 1e-6, "{layout:?} frame {i}: depth {a} vs {b}");
         }
-        let err = want.rgb.as_flattened().iter().zip(got.rgb.as_flattened()).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+        let err = want
+            .rgb
+            .as_flattened()
+            .iter()
+            .zip(got.rgb.as_flattened())
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
             / (3 * want.rgb.len()) as f64;
         assert!(err <= colour_tol, "{layout:?} frame {i}: mean colour error {err}");
         let (p, q) = (want.world_from_cam_gt.unwrap(), got.world_from_cam_gt.unwrap());

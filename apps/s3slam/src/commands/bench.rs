@@ -35,14 +35,29 @@ fn field(args: BenchArgs, threads: Option<usize>) -> Result<()> {
             print_json(&r)?;
             continue;
         }
-        println!("bench field: {} thread(s), isa {}, box {} m, {} samples/chunk", r.threads, r.isa, r.box_side_m, r.chunk_samples);
+        println!(
+            "bench field: {} thread(s), isa {}, box {} m, {} samples/chunk",
+            r.threads, r.isa, r.box_side_m, r.chunk_samples
+        );
         println!("  (a) forward              {:>8.3} M samples/s", r.forward_samples_per_s / 1e6);
         println!("  (b) mapping (params)     {:>8.3} M samples/s", r.mapping_samples_per_s / 1e6);
         println!("      mapping (+points)    {:>8.3} M samples/s", r.mapping_with_points_samples_per_s / 1e6);
-        println!("  (c) tracking (points)    {:>8.3} M samples/s  ({:.1} ms per 1024x64 iteration)", r.tracking_samples_per_s / 1e6, r.tracking_iteration_ms);
-        println!("  lazy Adam step           {:>8.3} ms  ({} entries touched; merge {:.3} ms)", r.adam_step_ms, r.adam_touched_entries, r.grad_merge_ms);
+        println!(
+            "  (c) tracking (points)    {:>8.3} M samples/s  ({:.1} ms per 1024x64 iteration)",
+            r.tracking_samples_per_s / 1e6,
+            r.tracking_iteration_ms
+        );
+        println!(
+            "  lazy Adam step           {:>8.3} ms  ({} entries touched; merge {:.3} ms)",
+            r.adam_step_ms, r.adam_touched_entries, r.grad_merge_ms
+        );
         println!("  parameters               {:>8.3} M ({} bytes)", r.param_count as f64 / 1e6, r.param_bytes);
-        println!("  FMA peak                 {:>8.1} GFLOP/s; tracking MLP {:.1} GFLOP/s = {:.0}% of peak", r.fma_peak_gflops, r.tracking_mlp_gflops, 100.0 * r.tracking_peak_fraction);
+        println!(
+            "  FMA peak                 {:>8.1} GFLOP/s; tracking MLP {:.1} GFLOP/s = {:.0}% of peak",
+            r.fma_peak_gflops,
+            r.tracking_mlp_gflops,
+            100.0 * r.tracking_peak_fraction
+        );
         // On a shared machine the wall clock undercounts what the code does per core; the thread
         // CPU clocks do not (compare the two FMA peaks to see how much of the cores we got).
         let c = &r.cpu_time;
@@ -73,7 +88,10 @@ fn io(args: BenchIoArgs) -> Result<()> {
     if let Some(e) = &r.first_error {
         println!("  first error: {e}");
     }
-    println!("  decode per frame (colour + depth): median {:.2} ms (min {:.2}, max {:.2})", r.decode_ms_median, r.decode_ms_min, r.decode_ms_max);
+    println!(
+        "  decode per frame (colour + depth): median {:.2} ms (min {:.2}, max {:.2})",
+        r.decode_ms_median, r.decode_ms_min, r.decode_ms_max
+    );
     println!("  prefetched throughput: {:.1} frames/s (depth {})", r.prefetched_fps, r.prefetch_depth);
     println!(
         "  overlapped with {:.2} ms compute/frame: {:.2} ms per frame (serial would be {:.2})",
@@ -102,7 +120,8 @@ struct SlamBenchJson {
 
 fn slam(args: BenchArgs, threads: Option<usize>) -> Result<()> {
     for t in thread_counts(threads, args.json) {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().context("building the benchmark thread pool")?;
+        let pool =
+            rayon::ThreadPoolBuilder::new().num_threads(t).build().context("building the benchmark thread pool")?;
         let (report, (peak, peak_cpu)) = pool.install(|| -> Result<_> {
             let report = s3slam_render::bench::bench_iteration(&s3slam_render::bench::BenchConfig::default())
                 .context("slam benchmark")?;
@@ -126,11 +145,21 @@ fn slam(args: BenchArgs, threads: Option<usize>) -> Result<()> {
             continue;
         }
         println!("bench slam: {t} thread(s), {} parameters, FMA peak {:.1} GFLOP/s", j.param_count, j.fma_peak_gflops);
-        for (name, it, ms) in [("tracking", &report.tracking, j.tracking_iter_ms), ("mapping", &report.mapping, j.mapping_iter_ms)] {
+        for (name, it, ms) in
+            [("tracking", &report.tracking, j.tracking_iter_ms), ("mapping", &report.mapping, j.mapping_iter_ms)]
+        {
             let p = &it.phases_cpu_ms;
             println!(
                 "  {name:<8} {}x{}: median {ms:.1} ms/iteration (kernel {:.1}, optimiser {:.1}); CPU ms: sampling {:.1}, forward {:.1}, render+loss {:.1}, backward {:.1}, reduce {:.1}",
-                it.rays, it.samples_per_ray, it.median_ms, it.optimizer_ms, p.sampling, p.field_forward, p.render_loss, p.field_backward, p.reduce
+                it.rays,
+                it.samples_per_ray,
+                it.median_ms,
+                it.optimizer_ms,
+                p.sampling,
+                p.field_forward,
+                p.render_loss,
+                p.field_backward,
+                p.reduce
             );
         }
     }

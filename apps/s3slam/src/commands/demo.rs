@@ -29,7 +29,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let gt_traj_path = out.join("gt_trajectory.txt");
 
     let mut observer = ProgressObserver::new(!args.no_progress);
-    let summary = s3slam_slam::run(&sequence, &cfg, out, &mut observer).context("SLAM run on the synthetic scene failed")?;
+    let summary =
+        s3slam_slam::run(&sequence, &cfg, out, &mut observer).context("SLAM run on the synthetic scene failed")?;
     drop(observer);
     print_summary(&summary);
 
@@ -51,7 +52,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "gt_trajectory": gt_traj_path,
     });
     let eval_path = out.join("demo_eval.json");
-    std::fs::write(&eval_path, serde_json::to_string_pretty(&eval)?).with_context(|| format!("writing {}", eval_path.display()))?;
+    std::fs::write(&eval_path, serde_json::to_string_pretty(&eval)?)
+        .with_context(|| format!("writing {}", eval_path.display()))?;
     println!("evaluation written to {}", eval_path.display());
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! `s3slam eval ate|mesh`: judges trajectory and mesh files of any system.
 
+use super::{parse_intrinsics, replica_camera};
 use crate::cli::{CullingArg, EvalAteArgs, EvalCommand, EvalMeshArgs};
 use anyhow::{Context, Result};
-use super::{parse_intrinsics, replica_camera};
 use s3slam_eval::mesh_eval::{MeshEvalFileOptions, eval_mesh_files};
 use s3slam_eval::{CullRule, RpeDelta, TrajectoryEvalOptions, eval_ate_files};
 

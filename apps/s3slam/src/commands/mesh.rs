@@ -12,7 +12,8 @@ pub fn run(args: MeshArgs) -> Result<()> {
         bail!("--voxel must be a positive size in metres, got {}", args.voxel);
     }
     let dir = args.checkpoint.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
-    let run = SavedRun::load(&dir, Some(&args.checkpoint)).with_context(|| format!("loading the run in {}", dir.display()))?;
+    let run = SavedRun::load(&dir, Some(&args.checkpoint))
+        .with_context(|| format!("loading the run in {}", dir.display()))?;
     let cam = run.camera();
     let bounds = run.mesh_bounds();
     let cfg = run.config.clone();

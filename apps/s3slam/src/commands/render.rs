@@ -25,7 +25,8 @@ fn parse_pose(text: &str) -> Result<Se3> {
 
 pub fn run(args: RenderArgs) -> Result<()> {
     let dir = args.checkpoint.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
-    let run = SavedRun::load(&dir, Some(&args.checkpoint)).with_context(|| format!("loading the run in {}", dir.display()))?;
+    let run = SavedRun::load(&dir, Some(&args.checkpoint))
+        .with_context(|| format!("loading the run in {}", dir.display()))?;
     let cam = match &args.intrinsics {
         Some(text) => parse_intrinsics(text)?,
         None => run.camera(),

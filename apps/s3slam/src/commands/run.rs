@@ -15,7 +15,10 @@ pub struct ProgressObserver {
 impl ProgressObserver {
     /// A bar on stderr, or a hidden one (`--no-progress`, or stderr is not a terminal).
     pub fn new(enabled: bool) -> Self {
-        let bar = ProgressBar::with_draw_target(Some(0), if enabled { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() });
+        let bar = ProgressBar::with_draw_target(
+            Some(0),
+            if enabled { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() },
+        );
         bar.set_style(
             ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {msg}  [{elapsed_precise} < {eta_precise}]")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -56,8 +59,11 @@ pub fn load_config(preset: Option<&Path>, overrides: &[String]) -> Result<SlamCo
     }
     let name = preset.to_string_lossy();
     match s3slam_slam::config::builtin_preset(&name) {
-        Some(text) => SlamConfig::load_text(Some((&format!("preset {name}"), text)), overrides).context("loading the configuration"),
-        None => anyhow::bail!("config preset '{name}' is neither a file nor a built-in preset (replica, scannet, tum, 7scenes, fast)"),
+        Some(text) => SlamConfig::load_text(Some((&format!("preset {name}"), text)), overrides)
+            .context("loading the configuration"),
+        None => anyhow::bail!(
+            "config preset '{name}' is neither a file nor a built-in preset (replica, scannet, tum, 7scenes, fast)"
+        ),
     }
 }
 
@@ -74,7 +80,10 @@ fn preset_for(format: DatasetFormat) -> &'static str {
 /// Prints the end-of-run summary.
 pub fn print_summary(summary: &RunSummary) {
     println!("run folder      {}", summary.out_dir.display());
-    println!("frames          {} ({} keyframes, {} flagged)", summary.frames, summary.keyframes, summary.flagged_frames);
+    println!(
+        "frames          {} ({} keyframes, {} flagged)",
+        summary.frames, summary.keyframes, summary.flagged_frames
+    );
     if let Some(ate) = summary.ate_rmse_m {
         println!("ATE RMSE        {:.2} cm", ate * 100.0);
     }

@@ -31,11 +31,15 @@ pub fn run(args: SynthArgs) -> Result<()> {
         ProgressStyle::with_template("{spinner} rendering frame {pos} [{elapsed_precise}] {per_sec}")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
-    let summary = synth_from_mesh(&opts, &|_| bar.inc(1)).with_context(|| format!("synthesising into {}", args.out.display()))?;
+    let summary =
+        synth_from_mesh(&opts, &|_| bar.inc(1)).with_context(|| format!("synthesising into {}", args.out.display()))?;
     bar.finish_and_clear();
     println!("wrote {} frames ({:?} layout) to {}", summary.frames, layout, summary.out_dir.display());
     if summary.depth_out_of_range > 0 {
-        println!("warning: {} depth pixels exceeded the layout's 16-bit range and were written as 0", summary.depth_out_of_range);
+        println!(
+            "warning: {} depth pixels exceeded the layout's 16-bit range and were written as 0",
+            summary.depth_out_of_range
+        );
     }
     Ok(())
 }

@@ -2,7 +2,7 @@
 //! numeric text files (pose and intrinsics matrices), and the one file-backed sequence type that
 //! turns per-frame file pairs into [`Frame`]s.
 
-use crate::resample::{crop, resize_rgb, RemapTable};
+use crate::resample::{RemapTable, crop, resize_rgb};
 use crate::{Dataset, Frame, IoError};
 use s3slam_math::{PinholeCamera, Se3};
 use std::path::{Path, PathBuf};
@@ -113,7 +113,12 @@ pub(crate) fn read_matrix_file(path: &Path, expected: usize) -> Result<Vec<f64>,
 /// A camera-to-world pose from 16 row-major values. With `neg_inf_is_none`, a matrix whose non-finite
 /// entries are all −inf (ScanNet's "tracking lost") gives `None`; any other non-finite value, a bad
 /// bottom row or a non-rotation is an error.
-pub(crate) fn pose_from_row_major(path: &Path, line: usize, v: &[f64], neg_inf_is_none: bool) -> Result<Option<Se3>, IoError> {
+pub(crate) fn pose_from_row_major(
+    path: &Path,
+    line: usize,
+    v: &[f64],
+    neg_inf_is_none: bool,
+) -> Result<Option<Se3>, IoError> {
     let bad = |msg: String| IoError::BadPose { path: path.to_path_buf(), line, msg };
     let values: [f64; 16] = v.try_into().map_err(|_| bad(format!("expected 16 values, found {}", v.len())))?;
     let non_finite: Vec<f64> = values.iter().copied().filter(|x| !x.is_finite()).collect();
@@ -159,7 +164,8 @@ struct CamParams {
 pub(crate) fn read_cam_params(path: &Path, default_scale: f64) -> Result<(PinholeCamera, f64), IoError> {
     let text = read_text(path)?;
     let parse = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
-    let p: CamParamsFile = serde_json::from_str(&text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
+    let p: CamParamsFile =
+        serde_json::from_str(&text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
     let c = p.camera;
     let camera = PinholeCamera::new(c.w, c.h, c.fx, c.fy, c.cx, c.cy).map_err(|e| parse(e.to_string()))?;
     let scale = c.scale.unwrap_or(default_scale);
@@ -275,7 +281,8 @@ impl Dataset for FileSequence {
             ));
         }
         let (w, h, b) = (depth.width, depth.height, self.crop_px);
-        let (rgb, depth_m) = if b > 0 { (crop(&colour.data, w, h, b), crop(&depth.data, w, h, b)) } else { (colour.data, depth.data) };
+        let (rgb, depth_m) =
+            if b > 0 { (crop(&colour.data, w, h, b), crop(&depth.data, w, h, b)) } else { (colour.data, depth.data) };
         let (width, height) = (w.saturating_sub(2 * b), h.saturating_sub(2 * b));
         if (width, height) != (self.camera.width, self.camera.height) {
             return Err(image_err(
@@ -286,7 +293,15 @@ impl Dataset for FileSequence {
                 ),
             ));
         }
-        Ok(Frame { index, timestamp: files.timestamp, width, height, rgb, depth_m, world_from_cam_gt: files.world_from_cam_gt })
+        Ok(Frame {
+            index,
+            timestamp: files.timestamp,
+            width,
+            height,
+            rgb,
+            depth_m,
+            world_from_cam_gt: files.world_from_cam_gt,
+        })
     }
 
     fn notes(&self) -> Vec<String> {

@@ -5,10 +5,10 @@ pub(crate) mod common;
 pub mod replica;
 pub mod scannet;
 pub mod seven_scenes;
-pub mod tum;
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests;
+pub mod tum;
 
 use crate::{Dataset, IoError};
 use std::path::Path;
@@ -158,10 +158,17 @@ fn check_dir(dir: &Path) -> Result<(), IoError> {
 }
 
 /// Opens a dataset folder as `format`, or as the format its layout shows when `None`.
-pub fn open_dataset(path: &Path, format: Option<DatasetFormat>, opts: &ReaderOptions) -> Result<Box<dyn Dataset>, IoError> {
+pub fn open_dataset(
+    path: &Path,
+    format: Option<DatasetFormat>,
+    opts: &ReaderOptions,
+) -> Result<Box<dyn Dataset>, IoError> {
     check_dir(path)?;
     if !(opts.fps.is_finite() && opts.fps > 0.0) {
-        return Err(IoError::Layout { path: path.to_path_buf(), msg: format!("reader option fps must be positive, got {}", opts.fps) });
+        return Err(IoError::Layout {
+            path: path.to_path_buf(),
+            msg: format!("reader option fps must be positive, got {}", opts.fps),
+        });
     }
     let format = match format {
         Some(f) => f,

@@ -6,11 +6,13 @@
 //! A trajectory longer than the image list is normal (the shared office0 has 4 images and 2000
 //! poses): the extra poses are ignored and a note says so. An image without a pose is an error.
 
-use super::common::{image_size, list_names, numbered, read_cam_params, ColourFix, DepthCodec, FileSequence, FrameFiles};
-use super::common::CAM_PARAMS_FILE;
 use super::ReaderOptions;
-use crate::trajectory::read_replica_traj;
+use super::common::CAM_PARAMS_FILE;
+use super::common::{
+    ColourFix, DepthCodec, FileSequence, FrameFiles, image_size, list_names, numbered, read_cam_params,
+};
 use crate::IoError;
+use crate::trajectory::read_replica_traj;
 use s3slam_math::{PinholeCamera, Se3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -75,7 +77,10 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
     let (camera, scale) = match &params {
         Some(p) => read_cam_params(p, REPLICA_DEPTH_SCALE)?,
         None => {
-            notes.push(format!("no {CAM_PARAMS_FILE} next to or above {}; using the published Replica camera", dir.display()));
+            notes.push(format!(
+                "no {CAM_PARAMS_FILE} next to or above {}; using the published Replica camera",
+                dir.display()
+            ));
             (replica_default_camera(), REPLICA_DEPTH_SCALE)
         }
     };

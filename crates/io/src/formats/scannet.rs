@@ -4,11 +4,11 @@
 //! rescaled when it is missing). Names sort numerically, colour is resized to the depth size, and
 //! `crop_px` (10 by default) is cut from every side. Frame N is at N / fps.
 
-use super::common::{
-    camera_from_k, image_size, list_names, numbered, pose_from_row_major, read_matrix_file, ColourFix, DepthCodec,
-    FileSequence, FrameFiles,
-};
 use super::ReaderOptions;
+use super::common::{
+    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered,
+    pose_from_row_major, read_matrix_file,
+};
 use crate::IoError;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -61,7 +61,12 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
                 pose_from_row_major(path, 0, &read_matrix_file(path, 16)?, true)?
             }
         };
-        frames.push(FrameFiles { colour: c.clone(), depth: d.clone(), timestamp: *n as f64 / opts.fps, world_from_cam_gt });
+        frames.push(FrameFiles {
+            colour: c.clone(),
+            depth: d.clone(),
+            timestamp: *n as f64 / opts.fps,
+            world_from_cam_gt,
+        });
     }
     if let Some(n) = depth.keys().find(|n| !colour.contains_key(n)) {
         return Err(IoError::Layout {
@@ -74,7 +79,11 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         Some(p) => {
             let lost = frames.iter().filter(|f| f.world_from_cam_gt.is_none()).count();
             if lost > 0 {
-                notes.push(format!("{}: {lost} of {} poses are -inf (no ground truth)", pose_dir.display(), frames.len()));
+                notes.push(format!(
+                    "{}: {lost} of {} poses are -inf (no ground truth)",
+                    pose_dir.display(),
+                    frames.len()
+                ));
             }
             if let Some(n) = p.keys().find(|n| !colour.contains_key(n)) {
                 notes.push(format!("{}: pose {n}.txt has no image and is ignored", pose_dir.display()));

@@ -3,11 +3,11 @@
 //! `camera-intrinsics.txt` (3×3 K) in the folder or its parent (SUN3D/3DMatch keep it one level up).
 //! There are no timestamps: frame N is at N / fps.
 
-use super::common::{
-    camera_from_k, image_size, list_names, numbered, pose_from_row_major, read_matrix_file, ColourFix, DepthCodec,
-    FileSequence, FrameFiles,
-};
 use super::ReaderOptions;
+use super::common::{
+    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered,
+    pose_from_row_major, read_matrix_file,
+};
 use crate::IoError;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -180,11 +180,17 @@ fn seven_scenes_fixture_reads_exact_values() {
 fn missing_and_extra_frames_are_errors() {
     let dir = seven_scenes_fixture("7s-missing");
     std::fs::remove_file(dir.join("frame-000001.depth.png")).unwrap();
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame 1", "frame-000001.color.png", "depth"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["frame 1", "frame-000001.color.png", "depth"],
+    );
 
     let dir = seven_scenes_fixture("7s-extra");
     write_depth(&dir.join("frame-000007.depth.png"), 8, 6, |_, _| 1000);
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame 7", "frame-000007.depth.png", "colour"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["frame 7", "frame-000007.depth.png", "colour"],
+    );
 
     let dir = seven_scenes_fixture("7s-no-pose");
     std::fs::remove_file(dir.join("frame-000002.pose.txt")).unwrap();
@@ -192,7 +198,10 @@ fn missing_and_extra_frames_are_errors() {
 
     let dir = seven_scenes_fixture("7s-no-k");
     std::fs::remove_file(dir.join("camera-intrinsics.txt")).unwrap();
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["7s-no-k", "camera-intrinsics.txt"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["7s-no-k", "camera-intrinsics.txt"],
+    );
 }
 
 #[test]
@@ -238,37 +247,67 @@ fn colour_and_depth_of_different_sizes_is_an_error() {
 fn unparsable_and_non_finite_poses_are_errors() {
     let dir = seven_scenes_fixture("7s-pose-text");
     write(&dir.join("frame-000001.pose.txt"), "1 0 0 0\n0 1 0 zero\n0 0 1 0\n0 0 0 1\n");
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000001.pose.txt:2", "`zero`"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["frame-000001.pose.txt:2", "`zero`"],
+    );
 
     for bad in ["nan", "inf", "-inf"] {
         let dir = seven_scenes_fixture(&format!("7s-pose-{bad}"));
         write(&dir.join("frame-000001.pose.txt"), &format!("1 0 0 {bad}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n"));
-        assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000001.pose.txt", "non-finite"]);
+        assert_err_mentions(
+            err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+            &["frame-000001.pose.txt", "non-finite"],
+        );
     }
     let dir = seven_scenes_fixture("7s-pose-shear");
     write(&dir.join("frame-000000.pose.txt"), "1 0.5 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000000.pose.txt", "rotation"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["frame-000000.pose.txt", "rotation"],
+    );
     let dir = seven_scenes_fixture("7s-pose-short");
     write(&dir.join("frame-000000.pose.txt"), "1 0 0 0\n0 1 0 0\n0 0 1 0\n");
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["frame-000000.pose.txt", "expected 16 numbers, found 12"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["frame-000000.pose.txt", "expected 16 numbers, found 12"],
+    );
 }
 
 #[test]
 fn missing_folder_and_unknown_layout_are_errors() {
     let missing = std::env::temp_dir().join("s3slam-io-definitely-missing-folder");
-    assert_err_mentions(err_of(open_dataset(&missing, None, &ReaderOptions::default())), &["definitely-missing-folder"]);
+    assert_err_mentions(
+        err_of(open_dataset(&missing, None, &ReaderOptions::default())),
+        &["definitely-missing-folder"],
+    );
     assert_err_mentions(
         err_of(open_dataset(&missing, Some(DatasetFormat::Tum), &ReaderOptions::default())),
         &["definitely-missing-folder"],
     );
     let dir = fresh_dir("unknown-layout");
     write(&dir.join("readme.txt"), "hello");
-    assert_err_mentions(err_of(detect_format(&dir)), &["unknown-layout", "unknown dataset layout", "rgb.txt", "traj.txt"]);
+    assert_err_mentions(
+        err_of(detect_format(&dir)),
+        &["unknown-layout", "unknown dataset layout", "rgb.txt", "traj.txt"],
+    );
     // Named explicitly, the reader says what it misses.
-    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::SevenScenes), &ReaderOptions::default())), &["empty", "frame-"]);
-    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Replica), &ReaderOptions::default())), &["results"]);
-    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Scannet), &ReaderOptions::default())), &["color"]);
-    assert_err_mentions(err_of(open_dataset(&dir, Some(DatasetFormat::Tum), &ReaderOptions::default())), &["TUM camera"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, Some(DatasetFormat::SevenScenes), &ReaderOptions::default())),
+        &["empty", "frame-"],
+    );
+    assert_err_mentions(
+        err_of(open_dataset(&dir, Some(DatasetFormat::Replica), &ReaderOptions::default())),
+        &["results"],
+    );
+    assert_err_mentions(
+        err_of(open_dataset(&dir, Some(DatasetFormat::Scannet), &ReaderOptions::default())),
+        &["color"],
+    );
+    assert_err_mentions(
+        err_of(open_dataset(&dir, Some(DatasetFormat::Tum), &ReaderOptions::default())),
+        &["TUM camera"],
+    );
     // The parent of a sequence gets a hint towards the sequence.
     let parent = shared_data_dir().join("replica-office0");
     assert_err_mentions(err_of(detect_format(&parent)), &["unknown dataset layout", "office0 looks like replica"]);
@@ -342,7 +381,10 @@ fn replica_fixture_pairs_images_with_trajectory_lines() {
 #[test]
 fn replica_bad_input() {
     let dir = replica_fixture("rep-short", 4, 3);
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt", "frame 3", "only 3 lines"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["traj.txt", "frame 3", "only 3 lines"],
+    );
 
     let dir = replica_fixture("rep-empty", 2, 0);
     assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt", "empty"]);
@@ -353,7 +395,8 @@ fn replica_bad_input() {
     assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt:", "not a number"]);
 
     let dir = replica_fixture("rep-nan", 2, 3);
-    let mut lines: Vec<String> = std::fs::read_to_string(dir.join("traj.txt")).unwrap().lines().map(String::from).collect();
+    let mut lines: Vec<String> =
+        std::fs::read_to_string(dir.join("traj.txt")).unwrap().lines().map(String::from).collect();
     lines[1] = lines[1].replacen(' ', " nan ", 1).split_whitespace().take(16).collect::<Vec<_>>().join(" ");
     write(&dir.join("traj.txt"), &(lines.join("\n") + "\n"));
     assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["traj.txt:2", "NaN"]);
@@ -364,7 +407,10 @@ fn replica_bad_input() {
 
     let dir = replica_fixture("rep-bad-json", 1, 1);
     write(&dir.join("../cam_params.json"), r#"{"camera": {"w": 12}}"#);
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["cam_params.json", "missing field"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["cam_params.json", "missing field"],
+    );
 
     let dir = replica_fixture("rep-corrupt", 2, 2);
     std::fs::write(dir.join("results/frame000001.jpg"), b"\xFF\xD8\xFF\xE0garbage").unwrap();
@@ -465,7 +511,10 @@ fn tum_layout_with_cam_params_uses_that_camera_without_undistortion() {
     write(&dir.join("rgb.txt"), "1.000000 rgb/1.000000.png\n");
     write(&dir.join("depth.txt"), "1.000000 depth/1.000000.png\n");
     write(&dir.join("groundtruth.txt"), "1.0 0 0 0 0 0 0 1\n");
-    write(&dir.join("cam_params.json"), r#"{"camera": {"w": 32, "h": 24, "fx": 20.0, "fy": 21.0, "cx": 15.5, "cy": 11.5, "scale": 5000.0}}"#);
+    write(
+        &dir.join("cam_params.json"),
+        r#"{"camera": {"w": 32, "h": 24, "fx": 20.0, "fy": 21.0, "cx": 15.5, "cy": 11.5, "scale": 5000.0}}"#,
+    );
     let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
     assert_eq!(ds.camera(), s3slam_math::PinholeCamera::new(32, 24, 20.0, 21.0, 15.5, 11.5).unwrap());
     let f = ds.frame(0).unwrap();
@@ -480,7 +529,10 @@ fn tum_layout_with_cam_params_uses_that_camera_without_undistortion() {
 fn tum_bad_input() {
     let dir = tum_fixture("tum-missing-file", &[1.0, 2.0], &[1.0, 2.0], &[1.0]);
     std::fs::remove_file(dir.join("depth/2.000000.png")).unwrap();
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["depth.txt", "line 4", "2.000000.png", "does not exist"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["depth.txt", "line 4", "2.000000.png", "does not exist"],
+    );
 
     let dir = tum_fixture("tum-gt-line", &[1.0], &[1.0], &[1.0, 2.0]);
     let gt = std::fs::read_to_string(dir.join("groundtruth.txt")).unwrap().replace("2.0000 ", "2.0000 abc ");
@@ -489,7 +541,10 @@ fn tum_bad_input() {
 
     let dir = tum_fixture("tum-gt-inf", &[1.0], &[1.0], &[1.0]);
     write(&dir.join("groundtruth.txt"), "1.0 0 0 inf 0 0 0 1\n");
-    assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["groundtruth.txt:1", "bad pose"]);
+    assert_err_mentions(
+        err_of(open_dataset(&dir, None, &ReaderOptions::default())),
+        &["groundtruth.txt:1", "bad pose"],
+    );
 
     let dir = tum_fixture("tum-gt-empty", &[1.0], &[1.0], &[]);
     assert_err_mentions(err_of(open_dataset(&dir, None, &ReaderOptions::default())), &["groundtruth.txt", "empty"]);
@@ -513,7 +568,10 @@ fn tum_bad_input() {
     // No camera in the folder name and none in the options.
     let plain = fresh_dir("tum-unnamed").join("sequence");
     std::fs::rename(tum_fixture("tum-unnamed-src", &[1.0], &[1.0], &[1.0]), &plain).unwrap();
-    assert_err_mentions(err_of(open_dataset(&plain, None, &ReaderOptions::default())), &["sequence", "TUM camera", "tum_camera"]);
+    assert_err_mentions(
+        err_of(open_dataset(&plain, None, &ReaderOptions::default())),
+        &["sequence", "TUM camera", "tum_camera"],
+    );
     let named = ReaderOptions { tum_camera: Some(TumCamera::Fr2), ..Default::default() };
     assert_eq!(open_dataset(&plain, None, &named).unwrap().camera().fx, 520.9);
 }

@@ -7,11 +7,13 @@
 //! fr1/fr2/fr3 intrinsics and distortion are the published values, and colour is undistorted.
 //! A `cam_params.json` in the folder (as the synthesiser writes) gives a distortion-free camera instead.
 
-use super::common::{image_size, read_cam_params, read_text, ColourFix, DepthCodec, FileSequence, FrameFiles, CAM_PARAMS_FILE};
 use super::ReaderOptions;
+use super::common::{
+    CAM_PARAMS_FILE, ColourFix, DepthCodec, FileSequence, FrameFiles, image_size, read_cam_params, read_text,
+};
+use crate::IoError;
 use crate::resample::{Distortion, RemapTable};
 use crate::trajectory::read_tum;
-use crate::IoError;
 use s3slam_math::{PinholeCamera, Se3};
 use std::path::{Path, PathBuf};
 
@@ -140,7 +142,11 @@ fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
 fn parse_f64(path: &Path, line: usize, tok: &str, what: &str) -> Result<f64, IoError> {
     match tok.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
-        _ => Err(IoError::Parse { path: path.to_path_buf(), line, msg: format!("{what} `{tok}` is not a finite number") }),
+        _ => Err(IoError::Parse {
+            path: path.to_path_buf(),
+            line,
+            msg: format!("{what} `{tok}` is not a finite number"),
+        }),
     }
 }
 
@@ -151,12 +157,19 @@ fn read_image_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf, usize)>,
     let mut out = Vec::new();
     for (line, fields) in data_lines(&text) {
         let [ts, file] = fields[..] else {
-            return Err(IoError::Parse { path, line, msg: format!("expected `timestamp filename`, found {} fields", fields.len()) });
+            return Err(IoError::Parse {
+                path,
+                line,
+                msg: format!("expected `timestamp filename`, found {} fields", fields.len()),
+            });
         };
         let t = parse_f64(&path, line, ts, "timestamp")?;
         let file = dir.join(file);
         if !file.is_file() {
-            return Err(IoError::Layout { path: path.clone(), msg: format!("line {line}: {} does not exist", file.display()) });
+            return Err(IoError::Layout {
+                path: path.clone(),
+                msg: format!("line {line}: {} does not exist", file.display()),
+            });
         }
         out.push((t, file, line));
     }
@@ -249,13 +262,18 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
 
     let (camera, distortion, depth_scale, label) = match intrinsics {
         Intrinsics::Published(c) => (c.camera(), c.distortion(), DEPTH_SCALE, format!("{c:?}").to_lowercase()),
-        Intrinsics::File { camera, depth_scale } => (camera, Distortion::default(), depth_scale as f32, "cam_params".into()),
+        Intrinsics::File { camera, depth_scale } => {
+            (camera, Distortion::default(), depth_scale as f32, "cam_params".into())
+        }
     };
     let size = image_size(&frames[0].depth)?;
     if size != (camera.width, camera.height) {
         return Err(IoError::Image {
             path: frames[0].depth.clone(),
-            msg: format!("{label} calibration is for {}x{}, image is {}x{}", camera.width, camera.height, size.0, size.1),
+            msg: format!(
+                "{label} calibration is for {}x{}, image is {}x{}",
+                camera.width, camera.height, size.0, size.1
+            ),
         });
     }
     let colour_fix = if opts.undistort && !distortion.is_zero() {

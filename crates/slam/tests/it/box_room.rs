@@ -8,7 +8,8 @@ use s3slam_math::{PinholeCamera, Trajectory, Vec3};
 
 /// Axis-aligned boxes as (min, max).
 const ROOM: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [2.5, 2.0, 2.6]);
-const OBSTACLES: [([f64; 3], [f64; 3]); 2] = [([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]), ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4])];
+const OBSTACLES: [([f64; 3], [f64; 3]); 2] =
+    [([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]), ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4])];
 
 /// The sequence.
 pub struct BoxRoom {
@@ -19,7 +20,15 @@ pub struct BoxRoom {
 /// Ray parameter where `o + t·d` leaves the box from inside.
 fn exit_t(o: &Vec3, d: &Vec3, (lo, hi): ([f64; 3], [f64; 3])) -> f64 {
     (0..3)
-        .map(|a| if d[a] > 0.0 { (hi[a] - o[a]) / d[a] } else if d[a] < 0.0 { (lo[a] - o[a]) / d[a] } else { f64::INFINITY })
+        .map(|a| {
+            if d[a] > 0.0 {
+                (hi[a] - o[a]) / d[a]
+            } else if d[a] < 0.0 {
+                (lo[a] - o[a]) / d[a]
+            } else {
+                f64::INFINITY
+            }
+        })
         .fold(f64::INFINITY, f64::min)
 }
 

@@ -3,10 +3,10 @@
 //! the same seed gives the same trajectory, and faults get their defined behaviour (leading frames
 //! without depth skipped, a depth dropout keeps the constant-velocity pose, a jump is flagged).
 
+use crate::box_room::BoxRoom;
 use s3slam_io::{Dataset, Frame, IoError};
 use s3slam_math::{PinholeCamera, Se3, So3, Trajectory, Vec3};
 use s3slam_slam::{NullObserver, RunObserver, SlamConfig, run};
-use crate::box_room::BoxRoom;
 use s3slam_synth::default_trajectory;
 use std::path::{Path, PathBuf};
 
@@ -93,7 +93,9 @@ fn clean_run_writes_a_complete_run_folder_and_is_deterministic() {
     let dir = out_dir("clean");
     let mut rec = Recorder::default();
     let summary = run(&seq, &cfg, &dir, &mut rec).unwrap();
-    for f in ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"] {
+    for f in
+        ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"]
+    {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
     assert_eq!(rec.started, Some(8));
@@ -104,7 +106,16 @@ fn clean_run_writes_a_complete_run_folder_and_is_deterministic() {
     let traj = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
     assert_eq!(traj.len(), 8);
     let m = metrics(&dir);
-    for key in ["frames", "keyframes", "param_bytes", "peak_rss_bytes", "time_per_frame_s", "ate_rmse_m", "timings", "tracking"] {
+    for key in [
+        "frames",
+        "keyframes",
+        "param_bytes",
+        "peak_rss_bytes",
+        "time_per_frame_s",
+        "ate_rmse_m",
+        "timings",
+        "tracking",
+    ] {
         assert!(!m[key].is_null(), "metrics.json lacks {key}");
     }
     assert_eq!(m["frames"], 8);

@@ -111,7 +111,10 @@ fn pose_gradient_through_the_glue_matches_finite_differences() {
         let (lp, _) = eval(pose * Se3::exp(&d));
         let (lm, _) = eval(pose * Se3::exp(&-d));
         let fd = (lp - lm) / (2.0 * h);
-        assert!((g[i] - fd).abs() < 2e-3 * g.norm(), "component {i}: analytic {:.5e}, finite difference {fd:.5e}", g[i]);
+        assert!(
+            (g[i] - fd).abs() < 2e-3 * g.norm(),
+            "component {i}: analytic {:.5e}, finite difference {fd:.5e}",
+            g[i]
+        );
     }
 }
-
