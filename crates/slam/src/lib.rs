@@ -16,6 +16,9 @@ pub mod saved;
 pub mod scene;
 pub mod tracker;
 
+#[cfg(test)]
+mod test_support;
+
 pub use config::{SceneBounds, SlamConfig};
 pub use error::SlamError;
 pub use keyframe::{Keyframe, KeyframeStore, StoredRay, reprojection_overlap};

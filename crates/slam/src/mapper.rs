@@ -197,9 +197,7 @@ mod tests {
         slots_seen: Vec<usize>,
     }
 
-    fn well(t: &Se3, target: &Se3) -> f64 {
-        0.5 * (target.inverse() * *t).log().norm_squared()
-    }
+    use crate::test_support::grad_right_fd;
 
     impl SceneModel for SharedWell {
         fn forward_backward(
@@ -217,15 +215,8 @@ mod tests {
                 slot_loss[s as usize].rays += 1;
                 slot_loss[s as usize].loss_sum += 1.0 + s as f64; // slot-dependent: checks the EMAs
             }
-            let h = 1e-6;
             for (s, pose) in poses.iter().enumerate() {
-                for i in 0..6 {
-                    let mut d = Tangent6::zeros();
-                    d[i] = h;
-                    grads[s][i] = (well(&(*pose * Se3::exp(&d)), &self.target)
-                        - well(&(*pose * Se3::exp(&-d)), &self.target))
-                        / (2.0 * h);
-                }
+                grads[s] = grad_right_fd(pose, &self.target);
             }
             Ok(PassLoss { total: 1.0, ..PassLoss::default() })
         }

@@ -112,24 +112,7 @@ mod tests {
     use s3slam_math::Mat3;
     use s3slam_math::{So3, Vec3};
 
-    /// L(T) = ½‖log(T_target⁻¹·T)‖², whose right-perturbation gradient at T is
-    /// Jr(e)⁻ᵀ·e ≈ e for small e = log(T_target⁻¹·T); we use the finite difference for exactness.
-    fn loss(t: &Se3, target: &Se3) -> f64 {
-        0.5 * (target.inverse() * *t).log().norm_squared()
-    }
-
-    fn grad_right_fd(t: &Se3, target: &Se3) -> Tangent6 {
-        let h = 1e-6;
-        let mut g = Tangent6::zeros();
-        for i in 0..6 {
-            let mut d = Tangent6::zeros();
-            d[i] = h;
-            let lp = loss(&(*t * Se3::exp(&d)), target);
-            let lm = loss(&(*t * Se3::exp(&-d)), target);
-            g[i] = (lp - lm) / (2.0 * h);
-        }
-        g
-    }
+    use crate::test_support::{grad_right_fd, pose_well as loss};
 
     fn orthonormality_error(p: &Se3) -> f64 {
         let r = *p.rotation.matrix();

@@ -193,9 +193,7 @@ mod tests {
         passes: usize,
     }
 
-    fn well(t: &Se3, target: &Se3) -> f64 {
-        0.5 * (target.inverse() * *t).log().norm_squared()
-    }
+    use crate::test_support::{grad_right_fd, pose_well as well};
 
     impl SceneModel for PoseWell {
         fn forward_backward(
@@ -211,13 +209,7 @@ mod tests {
             assert!(!rays.is_empty());
             self.passes += 1;
             let t = poses[0];
-            let h = 1e-6;
-            for i in 0..6 {
-                let mut d = Tangent6::zeros();
-                d[i] = h;
-                grads[0][i] =
-                    (well(&(t * Se3::exp(&d)), &self.target) - well(&(t * Se3::exp(&-d)), &self.target)) / (2.0 * h);
-            }
+            grads[0] = grad_right_fd(&t, &self.target);
             let total = well(&t, &self.target);
             Ok(PassLoss { total, ..PassLoss::default() })
         }
