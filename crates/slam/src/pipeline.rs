@@ -456,7 +456,7 @@ impl Pipeline<'_> {
         };
         let kfs = self.store.keyframes();
         let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
-        let limits: Vec<s3slam_mesh::DepthLimit> = kfs.iter().map(|k| k.depth_limit.clone()).collect();
+        let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
         let views = crate::saved::observed_views(&self.cam, &poses, Some(&limits), self.cfg.mesh.depth_margin_m);
         crate::saved::mesh_scene(
             self.model.as_ref(),

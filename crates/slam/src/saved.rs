@@ -51,7 +51,7 @@ pub fn write_run_info(
 pub fn observed_views<'a>(
     cam: &PinholeCamera,
     keyframe_poses: &[Se3],
-    depth_limits: Option<&'a [DepthLimit]>,
+    depth_limits: Option<&[&'a DepthLimit]>,
     depth_margin_m: f64,
 ) -> Vec<ObservedView<'a>> {
     keyframe_poses
@@ -61,7 +61,7 @@ pub fn observed_views<'a>(
             camera: *cam,
             world_from_cam: *pose,
             depth_limit: depth_limits
-                .and_then(|d| d.get(k))
+                .and_then(|d| d.get(k).copied())
                 .filter(|_| depth_margin_m >= 0.0)
                 .map(|d| (d, depth_margin_m)),
         })
@@ -82,10 +82,8 @@ pub fn mesh_scene(
     // The closures cannot return errors: keep the first one and report it after extraction.
     let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
     let keep = |r: Result<(), SlamError>| {
-        if let Err(e) = r {
-            if let Ok(mut slot) = first_error.lock() {
-                slot.get_or_insert(e);
-            }
+        if let (Err(e), Ok(mut slot)) = (r, first_error.lock()) {
+            slot.get_or_insert(e);
         }
     };
     let sdf = |pts: &[[f32; 3]], out: &mut [f32]| keep(model.query_sdf_m(pts, out));
@@ -139,13 +137,11 @@ impl SavedRun {
         let keyframe_poses = read_keyframe_poses(&dir.join("keyframes.txt"))?;
         let depth_path = dir.join(KEYFRAME_DEPTH_FILE);
         let depth_limits = if depth_path.exists() { Some(read_depth_limits(&depth_path)?) } else { None };
-        if let Some(d) = &depth_limits {
-            if d.len() != keyframe_poses.len() {
-                return Err(SlamError::Config {
-                    source_name: depth_path.display().to_string(),
-                    msg: format!("{} depth limits for {} keyframes", d.len(), keyframe_poses.len()),
-                });
-            }
+        if let Some(d) = depth_limits.as_ref().filter(|d| d.len() != keyframe_poses.len()) {
+            return Err(SlamError::Config {
+                source_name: depth_path.display().to_string(),
+                msg: format!("{} depth limits for {} keyframes", d.len(), keyframe_poses.len()),
+            });
         }
         let ckpt_path = checkpoint.map_or_else(|| dir.join("field.safetensors"), Path::to_path_buf);
         let ckpt = s3slam_field::load_checkpoint(&ckpt_path, Some(&config.field))

@@ -20,7 +20,8 @@ pub fn run(args: MeshArgs) -> Result<()> {
     if run.depth_limits.is_none() {
         tracing::warn!("{} has no keyframe depth limits: meshing whole keyframe frusta", dir.display());
     }
-    let views = observed_views(&cam, &run.keyframe_poses, run.depth_limits.as_deref(), cfg.mesh.depth_margin_m);
+    let limits: Option<Vec<_>> = run.depth_limits.as_ref().map(|d| d.iter().collect());
+    let views = observed_views(&cam, &run.keyframe_poses, limits.as_deref(), cfg.mesh.depth_margin_m);
     let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
     let t = Instant::now();
     let mesh = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m)?;
