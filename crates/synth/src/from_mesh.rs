@@ -11,7 +11,7 @@ use crate::{
 };
 use s3slam_io::IoError;
 use s3slam_io::trajectory::{TrajectoryReadOptions, read_trajectory};
-use s3slam_math::{PinholeCamera, Se3, Trajectory};
+use s3slam_math::{PinholeCamera, Trajectory};
 use std::path::{Path, PathBuf};
 
 /// Everything `s3slam synth` needs. [`SynthOptions::new`] fills the defaults.
@@ -63,18 +63,6 @@ impl SynthOptions {
     }
 }
 
-fn parse_numbers(path: &Path, line_no: usize, line: &str) -> Result<Vec<f64>, IoError> {
-    line.split_whitespace()
-        .map(|tok| {
-            tok.parse::<f64>().map_err(|_| IoError::Parse {
-                path: path.to_path_buf(),
-                line: line_no,
-                msg: format!("'{tok}' is not a number"),
-            })
-        })
-        .collect()
-}
-
 /// Reads a Replica `traj.txt`, a TUM trajectory (both through the io crate's trajectory reader;
 /// matrix lines get `index / 30` s), or a 7-Scenes folder of `frame-%06d.pose.txt` files.
 pub fn load_trajectory(path: &Path) -> Result<Trajectory, IoError> {
@@ -106,25 +94,7 @@ fn load_seven_scenes_poses(dir: &Path) -> Result<Trajectory, IoError> {
     }
     let mut traj = Trajectory::default();
     for (i, file) in files {
-        let text = std::fs::read_to_string(&file).map_err(|e| IoError::os(&file, e))?;
-        let mut v = Vec::with_capacity(16);
-        for (k, line) in text.lines().enumerate() {
-            v.extend(parse_numbers(&file, k + 1, line)?);
-        }
-        if v.len() != 16 {
-            return Err(IoError::Parse {
-                path: file,
-                line: 0,
-                msg: format!("{} values, expected a 4x4 matrix", v.len()),
-            });
-        }
-        let mut m = [0.0; 16];
-        m.copy_from_slice(&v);
-        let pose = Se3::from_row_major(&m).map_err(|e| IoError::BadPose {
-            path: file.clone(),
-            line: 0,
-            msg: e.to_string(),
-        })?;
+        let pose = s3slam_io::formats::read_pose_file(&file)?;
         traj.push(i as f64 / crate::FPS, pose);
     }
     Ok(traj)

@@ -131,6 +131,17 @@ pub(crate) fn pose_from_row_major(
     Se3::from_row_major(&values).map(Some).map_err(|e| bad(e.to_string()))
 }
 
+/// A pose file holding one 4×4 row-major camera-to-world matrix (7-Scenes, ScanNet); non-finite
+/// values are an error.
+pub fn read_pose_file(path: &Path) -> Result<Se3, IoError> {
+    let values = read_matrix_file(path, 16)?;
+    pose_from_row_major(path, 0, &values, false)?.ok_or_else(|| IoError::BadPose {
+        path: path.to_path_buf(),
+        line: 0,
+        msg: "no pose".into(),
+    })
+}
+
 /// Pinhole intrinsics from a 3×3 K (row-major) for an image of `width × height`.
 pub(crate) fn camera_from_k(path: &Path, k: &[f64], width: u32, height: u32) -> Result<PinholeCamera, IoError> {
     let layout = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };

@@ -13,6 +13,7 @@ pub mod tum;
 use crate::{Dataset, IoError};
 use std::path::Path;
 
+pub use common::read_pose_file;
 pub use tum::TumCamera;
 
 /// The dataset layouts the readers understand.

@@ -5,8 +5,8 @@
 
 use super::ReaderOptions;
 use super::common::{
-    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered,
-    pose_from_row_major, read_matrix_file,
+    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered, read_matrix_file,
+    read_pose_file,
 };
 use crate::IoError;
 use std::collections::BTreeMap;
@@ -62,8 +62,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         let colour = have(&e.colour, "colour (frame-NNNNNN.color.png/jpg)")?;
         let depth = have(&e.depth, "depth (frame-NNNNNN.depth.png)")?;
         let pose_path = have(&e.pose, "pose (frame-NNNNNN.pose.txt)")?;
-        let values = read_matrix_file(&pose_path, 16)?;
-        let world_from_cam_gt = pose_from_row_major(&pose_path, 0, &values, false)?;
+        let world_from_cam_gt = Some(read_pose_file(&pose_path)?);
         frames.push(FrameFiles { colour, depth, timestamp: *n as f64 / opts.fps, world_from_cam_gt });
     }
 
