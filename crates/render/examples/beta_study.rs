@@ -2,10 +2,11 @@
 //! β = tr and β = tr², then renders the frame from the field and reports depth error and PSNR:
 //! `cargo run --release -p s3slam-render --example beta_study [iterations] [out_dir]`.
 
+use s3slam_eval::image_metrics::psnr_f32 as psnr;
 use s3slam_field::{Field, FieldConfig, FieldGrads, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_colour, sphere_depth, sphere_room};
-use s3slam_render::{BatchKernel, ImageRenderConfig, Mode, RayBatch, RenderConfig, psnr, render_image};
+use s3slam_render::{BatchKernel, ImageRenderConfig, Mode, RayBatch, RenderConfig, render_image};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

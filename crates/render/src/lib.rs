@@ -22,4 +22,4 @@ pub use config::{LossWeights, RenderConfig};
 pub use error::RenderError;
 pub use field_api::{FieldSamples, GradNeeds, RenderField};
 pub use real::Real;
-pub use view::{ImageRenderConfig, RenderedView, psnr, render_image};
+pub use view::{ImageRenderConfig, RenderedView, render_image};

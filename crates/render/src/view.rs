@@ -100,21 +100,6 @@ fn check_size(width: u32, height: u32, n: usize) -> Result<(), RenderError> {
     Ok(())
 }
 
-/// PSNR in dB of `rendered` against `target` (colours in [0, 1], peak 1), over all pixels and
-/// channels: `10·log10(1 / MSE)`. Identical images give +∞.
-pub fn psnr(rendered: &[[f32; 3]], target: &[[f32; 3]]) -> Result<f64, RenderError> {
-    if rendered.len() != target.len() || rendered.is_empty() {
-        return Err(RenderError::ImageSize(rendered.len(), target.len()));
-    }
-    let se: f64 =
-        rendered.iter().zip(target).flat_map(|(a, b)| (0..3).map(move |c| (a[c] as f64 - b[c] as f64).powi(2))).sum();
-    let mse = se / (3 * rendered.len()) as f64;
-    if !mse.is_finite() {
-        return Err(RenderError::NonFiniteLoss { term: "PSNR MSE", value: mse });
-    }
-    Ok(if mse == 0.0 { f64::INFINITY } else { -10.0 * mse.log10() })
-}
-
 /// 8-bit colours to [0, 1].
 pub fn rgb8_to_unit(rgb: &[[u8; 3]]) -> Vec<[f32; 3]> {
     rgb.iter().map(|c| c.map(|v| v as f32 / 255.0)).collect()
@@ -310,16 +295,6 @@ mod tests {
         assert_eq!(view.depth_m[0], 0.0);
         let centre = (15 * 40 + 20) as usize;
         assert!((view.depth_m[centre] - 1.5).abs() < 5e-3, "{}", view.depth_m[centre]);
-    }
-
-    #[test]
-    fn psnr_by_hand() {
-        let a = vec![[0.5f32; 3]; 4];
-        let b = vec![[0.6f32; 3]; 4];
-        // MSE = 0.01 → 20 dB.
-        assert!((psnr(&a, &b).unwrap() - 20.0).abs() < 1e-5);
-        assert_eq!(psnr(&a, &a).unwrap(), f64::INFINITY);
-        assert!(psnr(&a, &b[..3]).is_err());
     }
 
     #[test]
