@@ -3,6 +3,7 @@
 //! pipeline that writes a self-describing run folder.
 
 pub mod config;
+pub mod config_doc;
 pub mod error;
 pub mod keyframe;
 pub mod mapper;
