@@ -38,6 +38,8 @@ pub enum Command {
     /// Benchmarks that print numbers.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Print the resolved configuration as TOML, or the reference of every config key.
+    Config(ConfigArgs),
 }
 
 #[derive(Args, Debug)]
@@ -50,7 +52,7 @@ pub struct RunArgs {
     /// Preset TOML that overrides defaults (see configs/).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Override one config value, e.g. --set tracking.iterations=20 (repeatable).
+    /// Override one config value, e.g. --set tracking.iters=20 (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Output folder (default: runs/<dataset name>-<time>).
@@ -261,4 +263,17 @@ pub struct BenchIoArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ConfigArgs {
+    /// Preset: a built-in name (replica, scannet, tum, 7scenes, fast) or a TOML file.
+    #[arg(long, visible_alias = "config", conflicts_with = "reference")]
+    pub preset: Option<PathBuf>,
+    /// Override one config value, e.g. --set tracking.iters=20 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE", conflicts_with = "reference")]
+    pub overrides: Vec<String>,
+    /// Print the Markdown reference of every key (type, default, preset values, description).
+    #[arg(long)]
+    pub reference: bool,
 }

@@ -1,6 +1,7 @@
 //! Subcommand implementations: thin adapters from the CLI to the library crates.
 
 mod bench;
+mod config;
 mod demo;
 mod eval;
 mod mesh;
@@ -31,6 +32,7 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd, cli.threads),
+        Command::Config(args) => config::run(args),
     }
 }
 
