@@ -171,6 +171,10 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, IoError> {
 trait ValueSource {
     /// Reads one value of type `t` as f64 (exact for every PLY integer type).
     fn read(&mut self, t: ScalarType) -> Result<f64, String>;
+    /// Bytes of the body not yet consumed.
+    fn remaining(&self) -> usize;
+    /// The fewest bytes one record of `el` can take in this encoding.
+    fn min_record_bytes(&self, el: &Element) -> usize;
     /// Skips `n` values of type `t`.
     fn skip(&mut self, t: ScalarType, n: usize) -> Result<(), String> {
         for _ in 0..n {
@@ -215,6 +219,21 @@ impl ValueSource for BinarySource<'_> {
         })
     }
 
+    fn remaining(&self) -> usize {
+        self.bytes.len() - self.pos
+    }
+
+    fn min_record_bytes(&self, el: &Element) -> usize {
+        // A list can be empty, but its count is always there.
+        el.props
+            .iter()
+            .map(|p| match p.kind {
+                PropKind::Scalar(t) => t.size(),
+                PropKind::List { count, .. } => count.size(),
+            })
+            .sum()
+    }
+
     fn skip(&mut self, t: ScalarType, n: usize) -> Result<(), String> {
         let end = n
             .checked_mul(t.size())
@@ -226,13 +245,36 @@ impl ValueSource for BinarySource<'_> {
     }
 }
 
+/// Whitespace-separated tokens of an ASCII body, with the position kept so that the bytes left are known.
 struct AsciiSource<'a> {
-    tokens: std::str::SplitAsciiWhitespace<'a>,
+    text: &'a str,
+    pos: usize,
+}
+
+impl<'a> AsciiSource<'a> {
+    fn next_token(&mut self) -> Option<&'a str> {
+        let bytes = self.text.as_bytes();
+        let start = self.pos + bytes[self.pos..].iter().position(|b| !b.is_ascii_whitespace())?;
+        let len = bytes[start..].iter().position(|b| b.is_ascii_whitespace()).unwrap_or(bytes.len() - start);
+        self.pos = start + len;
+        // Token boundaries are ASCII bytes, so they are char boundaries.
+        self.text.get(start..start + len)
+    }
 }
 
 impl ValueSource for AsciiSource<'_> {
+    fn remaining(&self) -> usize {
+        self.text.len() - self.pos
+    }
+
+    fn min_record_bytes(&self, el: &Element) -> usize {
+        // Every property, a list's count included, is at least one character and one separator
+        // (the last one of the file may lack its separator).
+        (2 * el.props.len()).saturating_sub(1)
+    }
+
     fn read(&mut self, t: ScalarType) -> Result<f64, String> {
-        let tok = self.tokens.next().ok_or_else(|| "unexpected end of file".to_string())?;
+        let tok = self.next_token().ok_or_else(|| "unexpected end of file".to_string())?;
         let bad = || format!("cannot parse `{tok}` as {t:?}");
         if t.is_float() {
             tok.parse::<f64>().map_err(|_| bad())
@@ -330,6 +372,14 @@ fn colour_channel(v: f64, t: ScalarType) -> Result<u8, String> {
     Ok((v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
+/// What an element is to the mesh.
+enum Role {
+    Vertex(VertexLayout),
+    /// The index of the vertex-index list among the face's properties.
+    Face(usize),
+    Other,
+}
+
 /// Reads the body, element by element, into a mesh.
 fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<TriMesh, IoError> {
     let mut mesh = TriMesh::default();
@@ -340,12 +390,35 @@ fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<
         let ctx = |rec: usize, msg: String| {
             ply_err(path, format!("element `{}` record {rec} of {}: {msg}", el.name, el.count))
         };
-        // Never trust a header count for allocation beyond what the body could hold.
-        let cap = el.count.min(1 << 24);
-        match el.name.as_str() {
-            "vertex" => {
+        // A header count is checked against the bytes left before anything is allocated or looped
+        // over, so a few-byte file that claims 2^40 vertices fails at once. Records without
+        // properties take no bytes and carry nothing: they are not iterated at all.
+        // (vertex and face elements without properties fail their layout check below).
+        if el.props.is_empty() && !matches!(el.name.as_str(), "vertex" | "face") {
+            continue;
+        }
+        // The layouts are checked first: they say more about a file than a count does.
+        let role = match el.name.as_str() {
+            "vertex" => Role::Vertex(vertex_layout(path, el)?),
+            "face" => Role::Face(face_layout(path, el)?),
+            _ => Role::Other,
+        };
+        let min_bytes = src.min_record_bytes(el);
+        let left = src.remaining();
+        if el.count.checked_mul(min_bytes).is_none_or(|need| need > left) {
+            return Err(ply_err(
+                path,
+                format!(
+                    "header declares {} `{}` records of at least {min_bytes} bytes each, but only {left} bytes \
+                     are left in the file (truncated, or a corrupt count)",
+                    el.count, el.name
+                ),
+            ));
+        }
+        let cap = el.count;
+        match role {
+            Role::Vertex(layout) => {
                 n_vertex_elements += 1;
-                let layout = vertex_layout(path, el)?;
                 mesh.positions.reserve(cap);
                 if layout.rgb.is_some() {
                     mesh.colors.reserve(cap);
@@ -375,9 +448,8 @@ fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<
                     }
                 }
             }
-            "face" => {
+            Role::Face(list_idx) => {
                 n_face_elements += 1;
-                let list_idx = face_layout(path, el)?;
                 mesh.faces.reserve(cap);
                 let mut poly: Vec<u32> = Vec::new();
                 for rec in 0..el.count {
@@ -418,7 +490,7 @@ fn read_body(path: &Path, header: &Header, src: &mut dyn ValueSource) -> Result<
                     }
                 }
             }
-            _ => {
+            Role::Other => {
                 for rec in 0..el.count {
                     for p in &el.props {
                         match p.kind {
@@ -457,12 +529,18 @@ fn list_len(v: f64) -> Result<usize, String> {
 /// elements are skipped. A point cloud (no face element) gives a mesh with no faces.
 pub fn read_ply(path: &Path) -> Result<TriMesh, IoError> {
     let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
-    let header = parse_header(path, &bytes)?;
+    parse_ply(&bytes, path)
+}
+
+/// Parses the bytes of a PLY file as [`read_ply`] does; `path` only names the source in errors
+/// (see [`memory_path`](crate::trajectory::memory_path) for in-memory data).
+pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<TriMesh, IoError> {
+    let header = parse_header(path, bytes)?;
     let body = &bytes[header.body_start..];
     let mesh = match header.encoding {
         Encoding::Ascii => {
             let text = std::str::from_utf8(body).map_err(|_| ply_err(path, "ASCII body is not text"))?;
-            read_body(path, &header, &mut AsciiSource { tokens: text.split_ascii_whitespace() })?
+            read_body(path, &header, &mut AsciiSource { text, pos: 0 })?
         }
         Encoding::BinaryLittle | Encoding::BinaryBig => {
             let mut src = BinarySource { bytes: body, pos: 0, big_endian: header.encoding == Encoding::BinaryBig };
@@ -476,6 +554,16 @@ pub fn read_ply(path: &Path) -> Result<TriMesh, IoError> {
 /// Writes a mesh as binary little-endian PLY: float x, y, z, uchar red, green, blue when the mesh has
 /// colours, and faces as `list uchar int vertex_indices`.
 pub fn write_ply(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {
+    let out = encode_ply(mesh, path)?;
+    let file = std::fs::File::create(path).map_err(|e| IoError::os(path, e))?;
+    let mut w = std::io::BufWriter::new(file);
+    w.write_all(&out).map_err(|e| IoError::os(path, e))?;
+    w.flush().map_err(|e| IoError::os(path, e))?;
+    Ok(())
+}
+
+/// The bytes [`write_ply`] writes; `path` only names the destination in errors.
+pub fn encode_ply(mesh: &TriMesh, path: &Path) -> Result<Vec<u8>, IoError> {
     mesh.validate().map_err(|d| ply_err(path, format!("refusing to write an invalid mesh: {d}")))?;
     if mesh.positions.len() > i32::MAX as usize {
         return Err(ply_err(path, "too many vertices for int face indices"));
@@ -507,11 +595,7 @@ pub fn write_ply(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {
             out.extend_from_slice(&(i as i32).to_le_bytes());
         }
     }
-    let file = std::fs::File::create(path).map_err(|e| IoError::os(path, e))?;
-    let mut w = std::io::BufWriter::new(file);
-    w.write_all(&out).map_err(|e| IoError::os(path, e))?;
-    w.flush().map_err(|e| IoError::os(path, e))?;
-    Ok(())
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -675,6 +759,42 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
         let missing = tmp("does-not-exist.ply");
         let e = read_ply(&missing).unwrap_err();
         assert!(e.to_string().contains("does-not-exist.ply"), "{e}");
+    }
+
+    #[test]
+    fn header_counts_beyond_the_body_fail_before_allocating() {
+        let name = Path::new("<counts>");
+        // A few bytes that claim 2^40 vertices (ASCII and binary), 2^64 - 1 faces, or an overflow of
+        // count × record size: each is refused at once, naming the element.
+        let huge_vertices = "ply\nformat ascii 1.0\nelement vertex 1099511627776\nproperty float x\n\
+            property float y\nproperty float z\nend_header\n0 0 0\n";
+        let msg = ply_message(parse_ply(huge_vertices.as_bytes(), name).unwrap_err());
+        assert!(msg.contains("1099511627776 `vertex` records of at least 5 bytes"), "{msg}");
+        let binary = huge_vertices.replace("ascii", "binary_little_endian");
+        let msg = ply_message(parse_ply(binary.as_bytes(), name).unwrap_err());
+        assert!(msg.contains("at least 12 bytes each, but only 6 bytes"), "{msg}");
+        let huge_faces = "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\n\
+            property float z\nelement face 18446744073709551615\nproperty list uchar int vertex_indices\nend_header\n";
+        let msg = ply_message(parse_ply(huge_faces.as_bytes(), name).unwrap_err());
+        assert!(msg.contains("`face` records"), "{msg}");
+        // Exactly enough bytes for the declared records still reads (the bound is not off by one).
+        let exact = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n1 2 3";
+        assert_eq!(parse_ply(exact.as_bytes(), name).unwrap().positions, vec![[1.0, 2.0, 3.0]]);
+        let exact_bin = b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+            property float z\nend_header\n\x3f\x80\0\0\0\0\0\0\0\0\0\0";
+        assert_eq!(parse_ply(exact_bin, name).unwrap().positions, vec![[1.0, 0.0, 0.0]]);
+    }
+
+    #[test]
+    fn elements_without_properties_are_not_iterated() {
+        // 2^64 - 1 records of nothing: skipped at once (iterating them would never end).
+        let text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+            element nothing 18446744073709551615\nend_header\n1 2 3\n";
+        assert_eq!(parse_ply(text.as_bytes(), Path::new("<empty-el>")).unwrap().positions.len(), 1);
+        // A vertex or face element without properties is an error, not a skip.
+        let no_xyz = "ply\nformat ascii 1.0\nelement vertex 5\nend_header\n";
+        assert!(ply_message(parse_ply(no_xyz.as_bytes(), Path::new("<v>")).unwrap_err()).contains("no `x`"));
     }
 
     #[test]

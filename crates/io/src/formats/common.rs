@@ -8,51 +8,100 @@ use s3slam_math::{PinholeCamera, Se3};
 use std::path::{Path, PathBuf};
 
 /// A decoded 8-bit RGB image.
-pub(crate) struct RgbImage {
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbImage {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// Row-major pixels, `width × height` of them.
     pub data: Vec<[u8; 3]>,
 }
 
 /// A decoded depth image in metres (0 = no measurement).
-pub(crate) struct DepthImage {
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthImage {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// Row-major depth in metres, `width × height` values.
     pub data: Vec<f32>,
 }
 
 /// How a format stores depth: metres = raw / `scale`; raw 0 (and 65535 where flagged) mean no depth.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct DepthCodec {
+pub struct DepthCodec {
+    /// Raw units per metre (positive and finite).
     pub scale: f32,
+    /// Whether raw 65535 means "no measurement" (7-Scenes, 3DMatch).
     pub max_is_invalid: bool,
 }
+
+/// Largest image side accepted, in pixels. Larger than any RGB-D sensor's (4096 for the biggest
+/// colour cameras); it bounds what a corrupt header can make the decoder allocate.
+pub const MAX_IMAGE_SIDE_PX: u32 = 8192;
+/// Decoder memory cap: an 8192² RGBA16 image fits, nothing much larger does.
+const MAX_DECODE_BYTES: u64 = 512 << 20;
 
 fn image_err(path: &Path, msg: impl Into<String>) -> IoError {
     IoError::Image { path: path.to_path_buf(), msg: msg.into() }
 }
 
-/// Decodes a PNG or JPEG (recognised by content, not name).
-fn decode(path: &Path) -> Result<image::DynamicImage, IoError> {
-    let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
-    let format = image::guess_format(&bytes).map_err(|_| image_err(path, "not a PNG or JPEG file"))?;
+/// A reader over PNG or JPEG bytes (recognised by content, not name) with the size limits set.
+fn image_reader<'a>(bytes: &'a [u8], path: &Path) -> Result<image::ImageReader<std::io::Cursor<&'a [u8]>>, IoError> {
+    let format = image::guess_format(bytes).map_err(|_| image_err(path, "not a PNG or JPEG file"))?;
     if !matches!(format, image::ImageFormat::Png | image::ImageFormat::Jpeg) {
         return Err(image_err(path, format!("unsupported image format {format:?} (PNG or JPEG expected)")));
     }
-    image::load_from_memory_with_format(&bytes, format).map_err(|e| image_err(path, format!("cannot decode: {e}")))
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    Ok(reader)
 }
 
-/// Reads a colour image as 8-bit RGB (grey is replicated, alpha dropped, 16-bit scaled down).
-pub(crate) fn read_colour(path: &Path) -> Result<RgbImage, IoError> {
-    let img = decode(path)?.into_rgb8();
+/// The decoder's error, with the limits spelled out when it is theirs.
+fn decoder_err(path: &Path, doing: &str, e: image::ImageError) -> IoError {
+    match e {
+        image::ImageError::Limits(_) => image_err(
+            path,
+            format!(
+                "{doing}: larger than {MAX_IMAGE_SIDE_PX}x{MAX_IMAGE_SIDE_PX} px or {} MiB decoded ({e})",
+                MAX_DECODE_BYTES >> 20
+            ),
+        ),
+        e => image_err(path, format!("{doing}: {e}")),
+    }
+}
+
+/// Decodes PNG or JPEG bytes; `path` names the source in errors.
+fn decode(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, IoError> {
+    let img = image_reader(bytes, path)?.decode().map_err(|e| decoder_err(path, "cannot decode", e))?;
+    if img.width() == 0 || img.height() == 0 {
+        return Err(image_err(path, format!("empty image ({}x{})", img.width(), img.height())));
+    }
+    Ok(img)
+}
+
+/// Decodes a colour image (PNG or JPEG bytes) as 8-bit RGB: grey is replicated, alpha dropped,
+/// 16-bit scaled down. `path` names the source in errors.
+pub fn decode_colour(bytes: &[u8], path: &Path) -> Result<RgbImage, IoError> {
+    let img = decode(bytes, path)?.into_rgb8();
     let (width, height) = img.dimensions();
     let data = img.into_raw().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
     Ok(RgbImage { width, height, data })
 }
 
-/// Reads a 16-bit single-channel depth PNG and converts it to metres.
-pub(crate) fn read_depth(path: &Path, codec: DepthCodec) -> Result<DepthImage, IoError> {
-    let img = decode(path)?;
+/// Decodes a 16-bit single-channel depth PNG and converts it to metres with `codec`. `path` names
+/// the source in errors.
+pub fn decode_depth(bytes: &[u8], path: &Path, codec: DepthCodec) -> Result<DepthImage, IoError> {
+    if !(codec.scale.is_finite() && codec.scale > 0.0) {
+        return Err(image_err(path, format!("depth scale must be positive and finite, got {}", codec.scale)));
+    }
+    let img = decode(bytes, path)?;
     let image::DynamicImage::ImageLuma16(buf) = img else {
         return Err(image_err(path, format!("depth must be a 16-bit single-channel PNG, found {:?}", img.color())));
     };
@@ -65,14 +114,35 @@ pub(crate) fn read_depth(path: &Path, codec: DepthCodec) -> Result<DepthImage, I
     Ok(DepthImage { width, height, data })
 }
 
-/// Image size from the file header, without decoding the pixels.
-pub(crate) fn image_size(path: &Path) -> Result<(u32, u32), IoError> {
-    image::ImageReader::open(path)
-        .map_err(|e| IoError::os(path, e))?
-        .with_guessed_format()
-        .map_err(|e| IoError::os(path, e))?
+/// Image size from the header of PNG or JPEG bytes, without decoding the pixels; sizes the decoder
+/// would refuse (empty, or a side over [`MAX_IMAGE_SIDE_PX`]) are refused here too.
+pub fn image_size_of(bytes: &[u8], path: &Path) -> Result<(u32, u32), IoError> {
+    let (w, h) = image_reader(bytes, path)?
         .into_dimensions()
-        .map_err(|e| image_err(path, format!("cannot read the image header: {e}")))
+        .map_err(|e| decoder_err(path, "cannot read the image header", e))?;
+    if w == 0 || h == 0 || w > MAX_IMAGE_SIDE_PX || h > MAX_IMAGE_SIDE_PX {
+        return Err(image_err(path, format!("image is {w}x{h}; sides of 1 to {MAX_IMAGE_SIDE_PX} px are accepted")));
+    }
+    Ok((w, h))
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
+    std::fs::read(path).map_err(|e| IoError::os(path, e))
+}
+
+/// Reads a colour image file; see [`decode_colour`].
+pub(crate) fn read_colour(path: &Path) -> Result<RgbImage, IoError> {
+    decode_colour(&read_bytes(path)?, path)
+}
+
+/// Reads a depth image file; see [`decode_depth`].
+pub(crate) fn read_depth(path: &Path, codec: DepthCodec) -> Result<DepthImage, IoError> {
+    decode_depth(&read_bytes(path)?, path, codec)
+}
+
+/// Image size of a file; see [`image_size_of`].
+pub(crate) fn image_size(path: &Path) -> Result<(u32, u32), IoError> {
+    image_size_of(&read_bytes(path)?, path)
 }
 
 /// Reads a text file.
@@ -80,7 +150,8 @@ pub(crate) fn read_text(path: &Path) -> Result<String, IoError> {
     std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
 }
 
-/// Parses whitespace-separated numbers on one line (`line` is 1-based, for the error).
+/// Parses whitespace-separated numbers on one line (`line` is 1-based, for the error). `nan` and
+/// `inf` parse; the callers judge them.
 pub(crate) fn parse_numbers(path: &Path, line: usize, text: &str) -> Result<Vec<f64>, IoError> {
     text.split_whitespace()
         .map(|tok| {
@@ -93,19 +164,23 @@ pub(crate) fn parse_numbers(path: &Path, line: usize, text: &str) -> Result<Vec<
         .collect()
 }
 
-/// Every number of a small matrix file (whitespace and newlines both separate).
-pub(crate) fn read_matrix_file(path: &Path, expected: usize) -> Result<Vec<f64>, IoError> {
-    let text = read_text(path)?;
+/// Every number of a small matrix text (whitespace and newlines both separate); exactly `expected`
+/// of them. `path` names the source in errors.
+pub(crate) fn parse_matrix_text(text: &str, path: &Path, expected: usize) -> Result<Vec<f64>, IoError> {
+    let count_err = |found: String| IoError::Parse {
+        path: path.to_path_buf(),
+        line: 0,
+        msg: format!("expected {expected} numbers, found {found}"),
+    };
     let mut values = Vec::with_capacity(expected);
     for (i, line) in text.lines().enumerate() {
         values.extend(parse_numbers(path, i + 1, line)?);
+        if values.len() > expected {
+            return Err(count_err(format!("more by line {}", i + 1)));
+        }
     }
     if values.len() != expected {
-        return Err(IoError::Parse {
-            path: path.to_path_buf(),
-            line: 0,
-            msg: format!("expected {expected} numbers, found {}", values.len()),
-        });
+        return Err(count_err(values.len().to_string()));
     }
     Ok(values)
 }
@@ -134,7 +209,12 @@ pub(crate) fn pose_from_row_major(
 /// A pose file holding one 4×4 row-major camera-to-world matrix (7-Scenes, ScanNet); non-finite
 /// values are an error.
 pub fn read_pose_file(path: &Path) -> Result<Se3, IoError> {
-    let values = read_matrix_file(path, 16)?;
+    parse_pose_text(&read_text(path)?, path)
+}
+
+/// Parses the text of a pose file as [`read_pose_file`] does; `path` names the source in errors.
+pub fn parse_pose_text(text: &str, path: &Path) -> Result<Se3, IoError> {
+    let values = parse_matrix_text(text, path, 16)?;
     pose_from_row_major(path, 0, &values, false)?.ok_or_else(|| IoError::BadPose {
         path: path.to_path_buf(),
         line: 0,
@@ -142,11 +222,21 @@ pub fn read_pose_file(path: &Path) -> Result<Se3, IoError> {
     })
 }
 
-/// Pinhole intrinsics from a 3×3 K (row-major) for an image of `width × height`.
+/// Pinhole intrinsics from a 3×3 K (row-major) for an image of `width × height`. Every entry must
+/// be finite, and the entries the pinhole model has no place for (skew K[0][1], K[1][0], the
+/// bottom row [0 0 1]) must be exact: the files print them as 0 and 1, and anything else would be
+/// dropped silently.
 pub(crate) fn camera_from_k(path: &Path, k: &[f64], width: u32, height: u32) -> Result<PinholeCamera, IoError> {
     let layout = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
-    if k.len() < 9 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
-        return Err(layout(format!("not an intrinsics matrix: bottom row must be [0 0 1], found {:?}", k.get(6..9))));
+    let k: &[f64; 9] = k.try_into().map_err(|_| layout(format!("a 3x3 K needs 9 values, found {}", k.len())))?;
+    if let Some(x) = k.iter().find(|x| !x.is_finite()) {
+        return Err(layout(format!("non-finite value {x} in the intrinsics matrix")));
+    }
+    if k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+        return Err(layout(format!("not an intrinsics matrix: bottom row must be [0 0 1], found {:?}", &k[6..9])));
+    }
+    if k[1] != 0.0 || k[3] != 0.0 {
+        return Err(layout(format!("not a pinhole K: skew K[0][1] = {} and K[1][0] = {} must be 0", k[1], k[3])));
     }
     PinholeCamera::new(width, height, k[0], k[4], k[2], k[5]).map_err(|e| layout(e.to_string()))
 }
@@ -173,10 +263,15 @@ struct CamParams {
 /// Reads a NICE-SLAM `cam_params.json`: the camera and the depth scale (`default_scale` when the
 /// file has none).
 pub(crate) fn read_cam_params(path: &Path, default_scale: f64) -> Result<(PinholeCamera, f64), IoError> {
-    let text = read_text(path)?;
+    parse_cam_params(&read_text(path)?, path, default_scale)
+}
+
+/// Parses the text of a NICE-SLAM `cam_params.json` as [`read_cam_params`] does; `path` names the
+/// source in errors.
+pub fn parse_cam_params(text: &str, path: &Path, default_scale: f64) -> Result<(PinholeCamera, f64), IoError> {
     let parse = |msg: String| IoError::Parse { path: path.to_path_buf(), line: 0, msg };
     let p: CamParamsFile =
-        serde_json::from_str(&text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
+        serde_json::from_str(text).map_err(|e| parse(format!("not a NICE-SLAM cam_params.json: {e}")))?;
     let c = p.camera;
     let camera = PinholeCamera::new(c.w, c.h, c.fx, c.fy, c.cx, c.cy).map_err(|e| parse(e.to_string()))?;
     let scale = c.scale.unwrap_or(default_scale);

@@ -13,8 +13,11 @@ pub mod tum;
 use crate::{Dataset, IoError};
 use std::path::Path;
 
-pub use common::read_pose_file;
-pub use tum::TumCamera;
+pub use common::{
+    DepthCodec, DepthImage, MAX_IMAGE_SIDE_PX, RgbImage, decode_colour, decode_depth, image_size_of, parse_cam_params,
+    parse_pose_text, read_pose_file,
+};
+pub use tum::{ImageListEntry, TumCamera, parse_image_list};
 
 /// The dataset layouts the readers understand.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

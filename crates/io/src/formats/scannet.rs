@@ -7,9 +7,10 @@
 use super::ReaderOptions;
 use super::common::{
     ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered,
-    pose_from_row_major, read_matrix_file,
+    parse_matrix_text, pose_from_row_major, read_text,
 };
 use crate::IoError;
+use s3slam_math::{PinholeCamera, Se3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -30,9 +31,34 @@ fn numbered_files(dir: &Path, suffixes: &[&str]) -> Result<BTreeMap<u64, PathBuf
     Ok(out)
 }
 
-/// The 3×3 K inside a 4×4 ScanNet intrinsics file.
-fn k_from_4x4(m: &[f64]) -> [f64; 9] {
-    [m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]]
+/// Parses the text of a ScanNet intrinsics file (a 4×4 row-major matrix holding K in its top-left
+/// 3×3, and [0 0 0 1] / a zero column elsewhere) into the camera of `width × height` images; `path`
+/// names the source in errors.
+pub fn parse_intrinsics(text: &str, path: &Path, width: u32, height: u32) -> Result<PinholeCamera, IoError> {
+    let m = parse_matrix_text(text, path, 16)?;
+    // The entries outside K carry nothing for a pinhole camera; they must be those of the layout,
+    // so that a NaN or a misread file is not dropped silently.
+    let outside_k = [(m[3], 0.0), (m[7], 0.0), (m[11], 0.0), (m[12], 0.0), (m[13], 0.0), (m[14], 0.0), (m[15], 1.0)];
+    if outside_k.iter().any(|(got, want)| got != want) {
+        return Err(IoError::Parse {
+            path: path.to_path_buf(),
+            line: 0,
+            msg: format!(
+                "not a ScanNet intrinsics matrix: the last column must be [0 0 0 1] and the last row [0 0 0 1], \
+                 found column {:?} and row {:?}",
+                [m[3], m[7], m[11], m[15]],
+                &m[12..16]
+            ),
+        });
+    }
+    camera_from_k(path, &[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]], width, height)
+}
+
+/// Parses the text of a ScanNet pose file (4×4 row-major camera-to-world); a matrix of −inf
+/// ("tracking lost") gives `None`, any other non-finite value is an error. `path` names the source
+/// in errors.
+pub fn parse_pose(text: &str, path: &Path) -> Result<Option<Se3>, IoError> {
+    pose_from_row_major(path, 0, &parse_matrix_text(text, path, 16)?, true)
 }
 
 /// Opens an exported ScanNet scene folder.
@@ -58,7 +84,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
                     path: pose_dir.clone(),
                     msg: format!("{} has no pose file {n}.txt", c.display()),
                 })?;
-                pose_from_row_major(path, 0, &read_matrix_file(path, 16)?, true)?
+                parse_pose(&read_text(path)?, path)?
             }
         };
         frames.push(FrameFiles {
@@ -95,7 +121,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
     let intrinsic = dir.join("intrinsic");
     let depth_k = intrinsic.join("intrinsic_depth.txt");
     let camera = if depth_k.is_file() {
-        camera_from_k(&depth_k, &k_from_4x4(&read_matrix_file(&depth_k, 16)?), width, height)?
+        parse_intrinsics(&read_text(&depth_k)?, &depth_k, width, height)?
     } else {
         let colour_k = intrinsic.join("intrinsic_color.txt");
         if !colour_k.is_file() {
@@ -106,7 +132,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         }
         let (cw, ch) = image_size(&frames[0].colour)?;
         notes.push(format!("{}: missing; using intrinsic_color.txt rescaled to the depth size", depth_k.display()));
-        camera_from_k(&colour_k, &k_from_4x4(&read_matrix_file(&colour_k, 16)?), cw, ch)?.scaled(width, height)
+        parse_intrinsics(&read_text(&colour_k)?, &colour_k, cw, ch)?.scaled(width, height)
     };
     let crop_px = opts.scannet_crop_px;
     if 2 * crop_px >= width.min(height) {

@@ -5,10 +5,11 @@
 
 use super::ReaderOptions;
 use super::common::{
-    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered, read_matrix_file,
-    read_pose_file,
+    ColourFix, DepthCodec, FileSequence, FrameFiles, camera_from_k, image_size, list_names, numbered,
+    parse_matrix_text, read_pose_file, read_text,
 };
 use crate::IoError;
+use s3slam_math::PinholeCamera;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,12 @@ const INTRINSICS_FILE: &str = "camera-intrinsics.txt";
 /// The frame number of a 7-Scenes colour file name, if it is one.
 pub(crate) fn colour_number(name: &str) -> Option<u64> {
     numbered(name, "frame-", ".color.png").or_else(|| numbered(name, "frame-", ".color.jpg"))
+}
+
+/// Parses the text of a `camera-intrinsics.txt` (a 3×3 row-major K) into the camera of
+/// `width × height` images; `path` names the source in errors.
+pub fn parse_intrinsics(text: &str, path: &Path, width: u32, height: u32) -> Result<PinholeCamera, IoError> {
+    camera_from_k(path, &parse_matrix_text(text, path, 9)?, width, height)
 }
 
 #[derive(Default)]
@@ -70,9 +77,8 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
         .into_iter()
         .find(|p| p.is_file())
         .ok_or_else(|| layout(format!("no {INTRINSICS_FILE} in the folder or its parent")))?;
-    let k = read_matrix_file(&k_path, 9)?;
     let (width, height) = image_size(&frames[0].depth)?;
-    let camera = camera_from_k(&k_path, &k, width, height)?;
+    let camera = parse_intrinsics(&read_text(&k_path)?, &k_path, width, height)?;
     Ok(FileSequence {
         name: format!("7scenes:{}", dir.display()),
         camera,

@@ -85,7 +85,8 @@ fn seven_scenes_redkitchen() {
     let valid = f.num_valid_depth(10.0);
     assert!(valid > 640 * 480 / 2, "only {valid} valid depths");
     let gt = f.world_from_cam_gt.unwrap();
-    let m = crate::formats::common::read_matrix_file(&dir.join("frame-000150.pose.txt"), 16).unwrap();
+    let pose_path = dir.join("frame-000150.pose.txt");
+    let m = super::common::parse_matrix_text(&std::fs::read_to_string(&pose_path).unwrap(), &pose_path, 16).unwrap();
     assert!((gt.translation.x - m[3]).abs() < 1e-12 && (gt.translation.z - m[11]).abs() < 1e-12);
     assert!(ds.notes().is_empty());
 }
@@ -655,4 +656,89 @@ fn scannet_bad_input() {
     std::fs::write(dir.join("depth/1.png"), b"\x89PNG\r\n\x1a\nbroken").unwrap();
     let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
     assert_err_mentions(err_of(ds.frame(1)), &["depth/1.png", "bad image"]);
+}
+
+#[test]
+fn intrinsics_entries_the_pinhole_model_ignores_must_be_exact() {
+    let p = Path::new("<k>");
+    let good = seven_scenes::parse_intrinsics("585 0 320\n0 585 240\n0 0 1\n", p, 640, 480).unwrap();
+    assert_eq!((good.fx, good.fy, good.cx, good.cy), (585.0, 585.0, 320.0, 240.0));
+    // A NaN or a non-zero skew used to be dropped without a word.
+    for (k, want) in [
+        ("585 nan 320\n0 585 240\n0 0 1\n", "non-finite value NaN"),
+        ("585 0.5 320\n0 585 240\n0 0 1\n", "skew"),
+        ("585 0 320\n1 585 240\n0 0 1\n", "skew"),
+        ("585 0 320\n0 585 240\n0 0 2\n", "bottom row"),
+        ("585 0 320\n0 585 240\n0 0 1\n7\n", "more"),
+        ("585 0 320\n0 585 240\n0 0\n", "found 8"),
+    ] {
+        assert_err_mentions(err_of(seven_scenes::parse_intrinsics(k, p, 640, 480)), &["<k>", want]);
+    }
+    let k4 = "30 0 19.5 0\n0 31 14.5 0\n0 0 1 0\n0 0 0 1\n";
+    let c = scannet::parse_intrinsics(k4, p, 40, 30).unwrap();
+    assert_eq!((c.fx, c.fy, c.cx, c.cy, c.width), (30.0, 31.0, 19.5, 14.5, 40));
+    for bad in
+        [k4.replace("19.5 0\n", "19.5 nan\n"), k4.replace("0 0 0 1", "0 0 0 2"), k4.replace("1 0\n0 0", "1 3\n0 0")]
+    {
+        assert_err_mentions(err_of(scannet::parse_intrinsics(&bad, p, 40, 30)), &["<k>", "ScanNet intrinsics"]);
+    }
+}
+
+#[test]
+fn tum_lists_parse_and_refuse_timestamps_too_dense_to_pair() {
+    let p = Path::new("<rgb.txt>");
+    let list = parse_image_list("# c\n\n1.5 rgb/a.png\n 2 rgb/b.png \n", p).unwrap();
+    assert_eq!(list.len(), 2);
+    assert_eq!((list[1].timestamp, list[1].file.as_str(), list[1].line), (2.0, "rgb/b.png", 4));
+    assert_err_mentions(err_of(parse_image_list("1 a.png b\n", p)), &["<rgb.txt>:1", "3 fields"]);
+    assert_err_mentions(err_of(parse_image_list("nan a.png\n", p)), &["<rgb.txt>:1", "not a finite"]);
+    assert_err_mentions(err_of(parse_image_list("# nothing\n", p)), &["<rgb.txt>", "no images"]);
+    // 30 Hz colour and depth, 5 ms apart: one candidate each, paired one to one.
+    let rgb: Vec<f64> = (0..300).map(|k| k as f64 / 30.0).collect();
+    let depth: Vec<f64> = rgb.iter().map(|t| t + 0.005).collect();
+    assert_eq!(tum::associate_lists(&rgb, &depth, p).unwrap().len(), 300);
+    // 2000 timestamps a microsecond apart: 4 million candidates, which associating would
+    // hold in memory at once; refused with a message instead.
+    let dense: Vec<f64> = (0..2000).map(|k| k as f64 * 1e-6).collect();
+    assert_err_mentions(err_of(tum::associate_lists(&dense, &dense, p)), &["<rgb.txt>", "too dense", "4000000"]);
+}
+
+#[test]
+fn image_bytes_are_checked_before_decoding() {
+    let p = Path::new("<img>");
+    let mut png = std::io::Cursor::new(Vec::new());
+    image::DynamicImage::ImageLuma16(ImageBuffer::from_fn(3, 2, |x, y| Luma([x as u16 * 1000 + y as u16])))
+        .write_to(&mut png, image::ImageFormat::Png)
+        .unwrap();
+    let png = png.into_inner();
+    assert_eq!(image_size_of(&png, p).unwrap(), (3, 2));
+    let codec = DepthCodec { scale: 1000.0, max_is_invalid: true };
+    let d = decode_depth(&png, p, codec).unwrap();
+    assert_eq!(d.data, vec![0.0, 1.0, 2.0, 0.001, 1.001, 2.001]);
+    let rgb = decode_colour(&png, p).unwrap();
+    assert_eq!((rgb.width, rgb.height, rgb.data.len()), (3, 2, 6));
+    // The width field of the IHDR chunk (bytes 16..20) claims 2^30 pixels, with a correct CRC:
+    // refused from the header, and by the decoder's limits.
+    let mut huge = png.clone();
+    huge[16..20].copy_from_slice(&(1u32 << 30).to_be_bytes());
+    let crc = png_crc(&huge[12..29]);
+    huge[29..33].copy_from_slice(&crc.to_be_bytes());
+    for e in [err_of(image_size_of(&huge, p)), err_of(decode_depth(&huge, p, codec))] {
+        assert_err_mentions(e, &["<img>", "larger than 8192x8192 px"]);
+    }
+    assert_err_mentions(err_of(decode_colour(b"GIF89a....", p)), &["<img>", "PNG or JPEG expected"]);
+    assert_err_mentions(err_of(decode_colour(b"hello", p)), &["<img>", "not a PNG or JPEG"]);
+    assert_err_mentions(err_of(decode_depth(&png, p, DepthCodec { scale: 0.0, ..codec })), &["<img>", "depth scale"]);
+}
+
+/// CRC-32 as PNG chunks use it (polynomial 0xEDB88320, bitwise).
+fn png_crc(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
 }

@@ -121,6 +121,39 @@ pub fn associate(first: &[f64], second: &[f64], max_dt: f64) -> Vec<(usize, usiz
     matches
 }
 
+/// Most colour–depth candidate pairs per colour frame that [`associate_lists`] accepts. At 30 Hz a
+/// 0.02 s window holds at most 2 depth frames; lists far denser than any sensor would make the
+/// candidate list (and the memory it takes) grow with the product of the two lengths.
+pub const MAX_CANDIDATES_PER_FRAME: usize = 64;
+
+/// Pairs a colour and a depth list like [`associate`] with the window [`MAX_DEPTH_DT_S`], after
+/// checking that the timestamps are not so dense that the candidate pairs would outgrow
+/// [`MAX_CANDIDATES_PER_FRAME`] per colour frame. `path` (the colour list) names the source in errors.
+pub fn associate_lists(rgb_t: &[f64], depth_t: &[f64], path: &Path) -> Result<Vec<(usize, usize)>, IoError> {
+    let mut sorted = depth_t.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    // The same window bounds as `associate`, counted without building the pairs.
+    let candidates: usize = rgb_t
+        .iter()
+        .map(|&a| {
+            sorted.partition_point(|&b| b < a + MAX_DEPTH_DT_S) - sorted.partition_point(|&b| b <= a - MAX_DEPTH_DT_S)
+        })
+        .fold(0usize, usize::saturating_add);
+    let limit = MAX_CANDIDATES_PER_FRAME.saturating_mul(rgb_t.len().max(1));
+    if candidates > limit {
+        return Err(IoError::Parse {
+            path: path.to_path_buf(),
+            line: 0,
+            msg: format!(
+                "timestamps too dense to pair: {candidates} colour/depth pairs within {MAX_DEPTH_DT_S} s for {} \
+                 colour frames (more than {MAX_CANDIDATES_PER_FRAME} each); are the timestamps in seconds?",
+                rgb_t.len()
+            ),
+        });
+    }
+    Ok(associate(rgb_t, depth_t, MAX_DEPTH_DT_S))
+}
+
 /// Index of the value in `sorted` nearest to `t`, if closer than `max_dt`.
 fn nearest_within(sorted: &[f64], t: f64, max_dt: f64) -> Option<usize> {
     let k = sorted.partition_point(|&s| s < t);
@@ -150,31 +183,53 @@ fn parse_f64(path: &Path, line: usize, tok: &str, what: &str) -> Result<f64, IoE
     }
 }
 
-/// An image list: (timestamp, file, line) with files resolved against `dir`; each must exist.
-fn read_image_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf, usize)>, IoError> {
-    let path = dir.join(name);
-    let text = read_text(&path)?;
+/// One line of a TUM image list (`rgb.txt`, `depth.txt`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageListEntry {
+    /// Seconds (finite).
+    pub timestamp: f64,
+    /// The file name as written, relative to the list's folder.
+    pub file: String,
+    /// 1-based line number in the list.
+    pub line: usize,
+}
+
+/// Parses the text of a TUM image list (`timestamp filename` per line, `#` comment lines and blank
+/// lines skipped). Timestamps must be finite; at least one image must be listed. `path` names the
+/// source in errors.
+pub fn parse_image_list(text: &str, path: &Path) -> Result<Vec<ImageListEntry>, IoError> {
     let mut out = Vec::new();
-    for (line, fields) in data_lines(&text) {
+    for (line, fields) in data_lines(text) {
         let [ts, file] = fields[..] else {
             return Err(IoError::Parse {
-                path,
+                path: path.to_path_buf(),
                 line,
                 msg: format!("expected `timestamp filename`, found {} fields", fields.len()),
             });
         };
-        let t = parse_f64(&path, line, ts, "timestamp")?;
-        let file = dir.join(file);
+        let timestamp = parse_f64(path, line, ts, "timestamp")?;
+        out.push(ImageListEntry { timestamp, file: file.to_string(), line });
+    }
+    if out.is_empty() {
+        return Err(IoError::Empty { path: path.to_path_buf(), what: "no images listed".into() });
+    }
+    Ok(out)
+}
+
+/// An image list: (timestamp, file, line) with files resolved against `dir`; each must exist.
+fn read_image_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf, usize)>, IoError> {
+    let path = dir.join(name);
+    let entries = parse_image_list(&read_text(&path)?, &path)?;
+    let mut out = Vec::with_capacity(entries.len());
+    for e in entries {
+        let file = dir.join(&e.file);
         if !file.is_file() {
             return Err(IoError::Layout {
                 path: path.clone(),
-                msg: format!("line {line}: {} does not exist", file.display()),
+                msg: format!("line {}: {} does not exist", e.line, file.display()),
             });
         }
-        out.push((t, file, line));
-    }
-    if out.is_empty() {
-        return Err(IoError::Empty { path, what: "no images listed".into() });
+        out.push((e.timestamp, file, e.line));
     }
     Ok(out)
 }
@@ -214,7 +269,7 @@ pub(crate) fn open(dir: &Path, opts: &ReaderOptions) -> Result<FileSequence, IoE
     let depth = read_image_list(dir, "depth.txt")?;
     let rgb_t: Vec<f64> = rgb.iter().map(|r| r.0).collect();
     let depth_t: Vec<f64> = depth.iter().map(|d| d.0).collect();
-    let pairs = associate(&rgb_t, &depth_t, MAX_DEPTH_DT_S);
+    let pairs = associate_lists(&rgb_t, &depth_t, &dir.join("rgb.txt"))?;
     if pairs.is_empty() {
         return Err(IoError::Empty {
             path: dir.to_path_buf(),
