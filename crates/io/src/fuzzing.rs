@@ -146,7 +146,13 @@ fn ply(data: &[u8], name: &Path) -> Result<Outcome, String> {
                 data.len()
             ));
         }
-        Ok(())
+        // What was read is written and read back unchanged.
+        let bytes = crate::encode_ply(&mesh, name).map_err(|e| format!("an accepted mesh cannot be written: {e}"))?;
+        match parse_ply(&bytes, name) {
+            Ok(back) if back == mesh => Ok(()),
+            Ok(_) => Err("the mesh changed in a write/read round trip".into()),
+            Err(e) => Err(format!("the written mesh does not read back: {e}")),
+        }
     })
 }
 
@@ -173,6 +179,14 @@ fn trajectory(data: &[u8], name: &Path) -> Result<Outcome, String> {
             .map_err(|e| format!("the TUM text of an accepted trajectory does not read back: {e}"))?;
         if back.trajectory.timestamps() != f.trajectory.timestamps() {
             return Err("timestamps changed in a TUM round trip".into());
+        }
+        for (i, (a, b)) in f.trajectory.poses.iter().zip(&back.trajectory.poses).enumerate() {
+            let (ma, mb) = (a.world_from_cam.to_matrix4(), b.world_from_cam.to_matrix4());
+            // Rotation entries agree to rounding; translations are written exactly.
+            let rot = (ma.fixed_view::<3, 3>(0, 0) - mb.fixed_view::<3, 3>(0, 0)).abs().max();
+            if !(rot < 1e-12) || a.world_from_cam.translation != b.world_from_cam.translation {
+                return Err(format!("pose {i} changed in a TUM round trip (rotation by {rot:e})"));
+            }
         }
         Ok(())
     })
@@ -228,7 +242,51 @@ fn tum_lists(data: &[u8], name: &Path) -> Result<Outcome, String> {
     if pairs.windows(2).any(|w| rgb_t[w[0].0] > rgb_t[w[1].0]) {
         return Err("pairs are not sorted by colour timestamp".into());
     }
+    if rgb_t.len() * depth_t.len() <= 4096 {
+        let mut want = greedy_reference(&rgb_t, &depth_t, tum::MAX_DEPTH_DT_S);
+        let mut got = pairs;
+        want.sort_unstable();
+        got.sort_unstable();
+        if got != want {
+            return Err(format!("association {got:?} differs from the reference {want:?}"));
+        }
+    }
     Ok(Outcome::Accepted)
+}
+
+/// `associate.py`'s rule written the slow, obvious way: repeatedly take the closest pair of unused
+/// timestamps (ties: smaller colour timestamp, smaller depth timestamp, then list order) while it
+/// is closer than `max_dt`.
+fn greedy_reference(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
+    let (mut used_a, mut used_b) = (vec![false; a.len()], vec![false; b.len()]);
+    let mut out = Vec::new();
+    loop {
+        let mut best: Option<(usize, usize)> = None;
+        for i in (0..a.len()).filter(|&i| !used_a[i]) {
+            for j in (0..b.len()).filter(|&j| !used_b[j]) {
+                let d = (a[i] - b[j]).abs();
+                if !(d < max_dt) {
+                    continue;
+                }
+                let better = best.is_none_or(|(bi, bj)| {
+                    let bd = (a[bi] - b[bj]).abs();
+                    d.total_cmp(&bd)
+                        .then(a[i].total_cmp(&a[bi]))
+                        .then(b[j].total_cmp(&b[bj]))
+                        .then(i.cmp(&bi))
+                        .then(j.cmp(&bj))
+                        .is_lt()
+                });
+                if better {
+                    best = Some((i, j));
+                }
+            }
+        }
+        let Some((i, j)) = best else { return out };
+        used_a[i] = true;
+        used_b[j] = true;
+        out.push((i, j));
+    }
 }
 
 fn image(data: &[u8], name: &Path) -> Result<Outcome, String> {
