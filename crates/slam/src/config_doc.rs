@@ -82,7 +82,7 @@ pub const KEY_DOCS: &[KeyDoc] = &[
     doc(
         "field.log2_table_size",
         "",
-        "log2 of the per-plane table length T. A level with N² ≤ 2^T vertices is stored densely, a finer one is hashed. Raise it (e.g. 20) for a dense tri-plane; each +1 doubles the hashed levels' memory.",
+        "log2 of the per-plane table length T. A level with N² ≤ 2^T vertices is stored densely, a finer one is hashed. Raise it (e.g. 20) for a dense tri-plane; each +1 doubles the table of every level that stays hashed.",
     ),
     doc("field.base_resolution", "", "Vertices per side of the coarsest level, N_min."),
     doc(
@@ -142,7 +142,7 @@ pub const KEY_DOCS: &[KeyDoc] = &[
     doc(
         "render.chunk_rays",
         "",
-        "Rays per work chunk of the fused kernel (sampling → field → render → loss → backward in cache). A speed setting; results do not depend on it beyond rounding.",
+        "Rays per work chunk of the fused kernel (sampling → field → render → loss → backward in cache). A speed setting: each chunk draws its samples from its own random stream, so changing it changes the samples drawn, not the method.",
     ),
     doc(
         "render.parallel_groups",
