@@ -38,6 +38,10 @@ pub enum Command {
     /// Benchmarks that print numbers.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// (Re)write a run folder's plots, rendered-vs-input mosaic and report.md from its files.
+    Report(ReportArgs),
+    /// Print every numeric metric of two run folders side by side, with differences.
+    Compare(CompareArgs),
     /// Print the resolved configuration as TOML, or the reference of every config key.
     Config(ConfigArgs),
 }
@@ -276,4 +280,24 @@ pub struct ConfigArgs {
     /// Print the Markdown reference of every key (type, default, preset values, description).
     #[arg(long)]
     pub reference: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// Run folder (written by `s3slam run` or `s3slam demo`).
+    pub run_dir: PathBuf,
+    /// Keyframes in the rendered-vs-input mosaic (0: no rendering).
+    #[arg(long, default_value_t = 4)]
+    pub keyframes: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    /// First run folder (A).
+    pub run_a: PathBuf,
+    /// Second run folder (B); differences are B − A.
+    pub run_b: PathBuf,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }

@@ -55,5 +55,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     std::fs::write(&eval_path, serde_json::to_string_pretty(&eval)?)
         .with_context(|| format!("writing {}", eval_path.display()))?;
     println!("evaluation written to {}", eval_path.display());
+    let source = s3slam_report::RunSource::Procedural { scene_seed: SCENE_SEED, frames: args.frames };
+    super::report::after_run(out, &source, &sequence);
     Ok(())
 }

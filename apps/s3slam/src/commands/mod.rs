@@ -1,11 +1,13 @@
 //! Subcommand implementations: thin adapters from the CLI to the library crates.
 
 mod bench;
+mod compare;
 mod config;
 mod demo;
 mod eval;
 mod mesh;
 mod render;
+mod report;
 mod run;
 mod synth;
 
@@ -32,6 +34,8 @@ pub fn dispatch(cli: Cli) -> Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Render(args) => render::run(args),
         Command::Bench(cmd) => bench::run(cmd, cli.threads),
+        Command::Report(args) => report::run(args),
+        Command::Compare(args) => compare::run(args),
         Command::Config(args) => config::run(args),
     }
 }

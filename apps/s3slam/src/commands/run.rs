@@ -131,6 +131,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     let summary = s3slam_slam::run(dataset.as_ref(), &cfg, &out, &mut observer).context("SLAM run failed")?;
     drop(observer);
     print_summary(&summary);
+    super::report::after_run(&out, &s3slam_report::RunSource::folder(&args.dataset, format), dataset.as_ref());
     Ok(())
 }
 
