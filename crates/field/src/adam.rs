@@ -190,17 +190,30 @@ impl FieldOptimizer {
         if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldOptimizer" }) }
     }
 
+    /// Bytes of the optimiser state: both moments of every parameter and the tables' step counts.
+    pub fn memory_bytes(&self) -> usize {
+        let table = |t: &TableState| (t.m.capacity() + t.v.capacity() + t.steps.capacity()) * size_of::<f32>();
+        let dense = |d: &DenseState| (d.m.capacity() + d.v.capacity()) * size_of::<f32>();
+        table(&self.geo) + table(&self.col) + dense(&self.sdf) + dense(&self.colour)
+    }
+
     /// Steps taken.
     pub fn steps(&self) -> u32 {
         self.sdf.step
     }
 
     /// One Adam step of every parameter from `grads` (sums over the batch). Does not clear `grads`.
+    /// Refuses (with [`FieldError::NonFiniteGradient`], nothing changed) when a gradient is not finite.
     /// The lazy table update runs in parallel on the current rayon pool (entries are independent, so
     /// the result does not depend on the thread count).
     pub fn step(&mut self, field: &mut Field, grads: &FieldGrads) -> Result<(), FieldError> {
         self.check_shape(field)?;
         grads.check_shape(field)?;
+        // A non-finite gradient would poison the parameters and both moments for good: refuse the
+        // whole step before touching anything, so the caller keeps the last good state.
+        if !grads.is_finite() {
+            return Err(FieldError::NonFiniteGradient);
+        }
         let c = &field.cfg;
         let enc = Hyper { lr: c.lr_encoding, beta1: c.beta1, beta2: c.beta2, eps: c.eps_encoding };
         let dec = Hyper { lr: c.lr_decoder, beta1: c.beta1, beta2: c.beta2, eps: c.eps_decoder };

@@ -20,6 +20,9 @@ pub enum FieldError {
     /// Gradients or optimiser state built for a different field layout.
     #[error("incompatible {what}: built for a field with a different layout")]
     Incompatible { what: &'static str },
+    /// A gradient handed to the optimiser was NaN or infinite; the step was not applied.
+    #[error("non-finite field gradient: optimiser step refused, parameters unchanged")]
+    NonFiniteGradient,
     /// File system error while reading or writing a checkpoint.
     #[error("checkpoint {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },

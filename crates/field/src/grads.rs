@@ -84,6 +84,21 @@ impl TableGrads {
         self.marks.fill(0);
     }
 
+    /// True when every touched entry's gradient is finite (visits only marked blocks).
+    fn is_finite(&self) -> bool {
+        let f_n = self.features;
+        let mut finite = true;
+        Self::for_each_block(&self.marks, self.entries(), |first, n| {
+            finite &= self.g[first * f_n..(first + n) * f_n].iter().all(|v| v.is_finite());
+        });
+        finite
+    }
+
+    /// Bytes allocated (the buffer is mapped lazily by the OS: resident only where touched).
+    fn allocated_bytes(&self) -> usize {
+        self.g.capacity() * size_of::<f32>() + self.marks.capacity() * size_of::<u64>()
+    }
+
     /// Entries with a non-zero gradient.
     fn nonzero_entries(&self) -> usize {
         let f_n = self.features;
@@ -154,6 +169,23 @@ impl FieldGrads {
         self.col.clear();
         self.sdf_mlp.fill(0.0);
         self.col_mlp.fill(0.0);
+    }
+
+    /// True when every gradient is finite: the optimiser refuses a step otherwise. Costs
+    /// O(touched entries + decoder parameters).
+    pub fn is_finite(&self) -> bool {
+        self.geo.is_finite()
+            && self.col.is_finite()
+            && self.sdf_mlp.iter().all(|v| v.is_finite())
+            && self.col_mlp.iter().all(|v| v.is_finite())
+    }
+
+    /// Bytes allocated by the accumulators (the table buffers are allocated zeroed, so only the
+    /// pages that batches touched become resident).
+    pub fn allocated_bytes(&self) -> usize {
+        self.geo.allocated_bytes()
+            + self.col.allocated_bytes()
+            + (self.sdf_mlp.capacity() + self.col_mlp.capacity()) * size_of::<f32>()
     }
 
     /// Table entries (geometry + colour) with a non-zero gradient.

@@ -320,6 +320,39 @@ fn lazy_and_dense_adam_fit_alike() {
     assert_ne!(lazy.geometry().table(), dense.geometry().table());
 }
 
+/// A NaN gradient (in a table entry or in a decoder) is refused before anything changes: the
+/// parameters and the optimiser state stay those of the last good step.
+#[test]
+fn non_finite_gradients_are_refused_and_change_nothing() {
+    let mut f = Field::new(small_cfg(), small_box(), 5).unwrap();
+    let mut opt = FieldOptimizer::new(&f);
+    let mut g = FieldGrads::new(&f);
+    let mut sc = FieldScratch::new();
+    let pts = [[0.1f32, 0.2, 0.3], [-0.2, 0.1, 0.4]];
+    f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+    f.backward(&mut sc, &[1.0, -1.0], &[[0.1, 0.2, 0.3]; 2], Some(&mut g), None).unwrap();
+    assert!(g.is_finite());
+    opt.step(&mut f, &g).unwrap();
+    g.clear();
+    let (good_field, good_opt) = (f.clone(), opt.clone());
+    for nan_in in ["table", "decoder"] {
+        f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
+        let d_sdf = if nan_in == "table" { [f32::NAN, 1.0] } else { [1.0, 1.0] };
+        f.backward(&mut sc, &d_sdf, &[[0.1, 0.2, 0.3]; 2], Some(&mut g), None).unwrap();
+        if nan_in == "decoder" {
+            g.sdf_mlp[3] = f32::INFINITY;
+        }
+        assert!(!g.is_finite(), "{nan_in}");
+        assert!(matches!(opt.step(&mut f, &g), Err(FieldError::NonFiniteGradient)), "{nan_in}");
+        assert_eq!(f.geometry().table(), good_field.geometry().table(), "{nan_in}");
+        assert_eq!(f.sdf_decoder().params, good_field.sdf_decoder().params, "{nan_in}");
+        assert_eq!(opt.steps(), good_opt.steps());
+        assert_eq!(opt.geo.m, good_opt.geo.m);
+        assert_eq!(opt.sdf.v, good_opt.sdf.v);
+        g.clear();
+    }
+}
+
 /// When every entry is touched in every step, lazy and dense Adam are the same update.
 #[test]
 fn lazy_adam_equals_dense_when_all_touched() {

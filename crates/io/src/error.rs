@@ -83,6 +83,14 @@ pub enum IoError {
 }
 
 impl IoError {
+    /// True for an error that concerns one frame's files only (missing, unreadable or corrupt
+    /// image, a bad pose file), after which a pipeline may skip that frame and go on; false for
+    /// errors of the sequence itself (layout, nothing in it, the decoder thread, an index past
+    /// the end).
+    pub fn is_frame_local(&self) -> bool {
+        matches!(self, Self::Os { .. } | Self::Parse { .. } | Self::Image { .. } | Self::BadPose { .. })
+    }
+
     /// Wraps an OS error with the path it concerns.
     pub fn os(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Os { path: path.into(), source }

@@ -77,6 +77,21 @@ impl So3 {
         Self { mat: *UnitQuaternion::new_normalize(*q.quaternion()).to_rotation_matrix().matrix() }
     }
 
+    /// Keeps `m` bit for bit (no re-projection) after the checks of [`So3::from_matrix`], with a
+    /// tolerance of 1e-9: for restoring a matrix saved from [`So3::matrix`], so that a resumed run
+    /// continues from exactly the state it stopped in.
+    pub fn from_matrix_exact(m: &Mat3) -> Result<Self, MathError> {
+        if m.iter().any(|x| !x.is_finite()) {
+            return Err(MathError::NonFinite { what: "rotation matrix" });
+        }
+        let orthogonality_error = (m.transpose() * m - Mat3::identity()).abs().max();
+        let det = m.determinant();
+        if orthogonality_error > 1e-9 || (det - 1.0).abs() > 1e-9 {
+            return Err(MathError::NotARotation { orthogonality_error, det });
+        }
+        Ok(Self { mat: *m })
+    }
+
     /// From a unit quaternion.
     pub fn from_quaternion(q: &UnitQuaternion<f64>) -> Self {
         Self { mat: *q.to_rotation_matrix().matrix() }
@@ -359,6 +374,16 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use proptest::prelude::*;
+
+    #[test]
+    fn from_matrix_exact_keeps_the_bits_and_rejects_non_rotations() {
+        let r = So3::exp(&Vec3::new(0.3, -1.1, 0.7)) * So3::exp(&Vec3::new(-0.2, 0.05, 0.4));
+        assert_eq!(So3::from_matrix_exact(r.matrix()).unwrap(), r);
+        assert!(So3::from_matrix_exact(&(*r.matrix() * 1.001)).is_err());
+        let mut nan = *r.matrix();
+        nan[(1, 2)] = f64::NAN;
+        assert!(So3::from_matrix_exact(&nan).is_err());
+    }
 
     fn tangent() -> impl Strategy<Value = Tangent6> {
         // Rotation angles up to ~3 rad (log is unique below π), translations up to 5 m.

@@ -64,6 +64,14 @@ pub enum SlamError {
         /// The underlying message.
         msg: String,
     },
+    /// A run folder that cannot be resumed (missing or corrupt state, another dataset).
+    #[error("resume {path}: {msg}")]
+    Resume {
+        /// The state file or run folder.
+        path: PathBuf,
+        /// What is wrong.
+        msg: String,
+    },
     /// A loss or pose became NaN or infinite: the optimisation diverged.
     #[error("frame {frame}: non-finite {what}")]
     NonFinite {

@@ -146,6 +146,21 @@ impl KeyframeStore {
             + self.pick_scratch.capacity() * size_of::<u32>()
     }
 
+    /// Bytes of the keyframes' depth limits, which meshing keeps (part of [`Self::memory_bytes`]).
+    pub fn depth_limit_bytes(&self) -> usize {
+        self.keyframes.iter().map(|k| k.depth_limit.max_depth_m.capacity() * size_of::<f32>()).sum()
+    }
+
+    /// A store holding `keyframes` (oldest first), as restored by a resumed run.
+    pub fn from_keyframes(keyframes: Vec<Keyframe>) -> Self {
+        let mut ray_prefix = Vec::with_capacity(keyframes.len() + 1);
+        ray_prefix.push(0);
+        for k in &keyframes {
+            ray_prefix.push(ray_prefix[ray_prefix.len() - 1] + k.rays.len());
+        }
+        Self { keyframes, ray_prefix, pick_scratch: Vec::new() }
+    }
+
     /// Makes `frame` a keyframe at `world_from_cam`, storing `round(ray_fraction × pixels)` (at least
     /// one) distinct pixels drawn with `rng`. Returns the new keyframe's index.
     pub fn add(

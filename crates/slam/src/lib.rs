@@ -12,6 +12,7 @@ pub mod neural;
 pub mod pipeline;
 pub mod pose_adam;
 pub mod report;
+pub mod resume;
 pub mod sampler;
 pub mod saved;
 pub mod scene;
@@ -25,6 +26,9 @@ pub use error::SlamError;
 pub use keyframe::{Keyframe, KeyframeStore, StoredRay, reprojection_overlap};
 pub use model::{PassLoss, PassMode, SceneModel, SlotLoss};
 pub use neural::NeuralModel;
-pub use pipeline::{ModelFactory, run, run_with_model};
-pub use report::{FrameProgress, NullObserver, RunMetrics, RunObserver, RunSummary};
+pub use pipeline::{ModelFactory, resume, run, run_with_model};
+pub use report::{
+    FrameData, FrameProgress, KeyframePose, LiveRequest, LiveView, NullObserver, RenderedFrame, RunMetrics,
+    RunObserver, RunSummary, TeeObserver,
+};
 pub use tracker::FrameFlag;

@@ -50,7 +50,7 @@ pub struct MapStats {
     pub first_loss: PassLoss,
     /// Loss of the last iteration.
     pub last_loss: PassLoss,
-    /// Iterations whose loss was not finite (their steps were skipped).
+    /// Iterations whose loss or field gradient was not finite (their steps were skipped).
     pub skipped_iters: u32,
 }
 
@@ -70,6 +70,16 @@ impl Mapper {
     /// Empty buffers.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Bytes held by the reusable buffers (they grow with the keyframe count: one slot each).
+    pub fn memory_bytes(&self) -> usize {
+        crate::tracker::batch_bytes(&self.batch)
+            + self.poses.capacity() * size_of::<Se3>()
+            + self.grads.capacity() * size_of::<Tangent6>()
+            + self.opts.capacity() * size_of::<Option<PoseAdam>>()
+            + self.slot_loss.capacity() * size_of::<SlotLoss>()
+            + self.window.capacity() * size_of::<usize>()
     }
 
     /// Rays per window member in the last batch (for diagnostics).
@@ -146,11 +156,12 @@ impl Mapper {
                 stats.first_loss = loss;
             }
             stats.last_loss = loss;
-            if !loss.total.is_finite() {
+            // A non-finite loss or field gradient rejects the whole iteration: no field step, no
+            // pose step, no running-loss update, so the last good state is kept.
+            if !loss.total.is_finite() || !model.step_field()? {
                 stats.skipped_iters += 1;
                 continue;
             }
-            model.step_field()?;
             for (slot, opt) in self.opts.iter_mut().enumerate() {
                 if let Some(opt) = opt {
                     let _ = opt.step(&self.grads[slot], &p.adam);
@@ -195,6 +206,16 @@ mod tests {
         target: Se3,
         field_steps: u32,
         slots_seen: Vec<usize>,
+        /// Total loss every pass reports (NaN to test the rejection).
+        loss: f64,
+        /// Refuse every field step, as the field optimiser does for a non-finite gradient.
+        refuse_steps: bool,
+    }
+
+    impl SharedWell {
+        fn new(target: Se3) -> Self {
+            Self { target, field_steps: 0, slots_seen: vec![], loss: 1.0, refuse_steps: false }
+        }
     }
 
     use crate::test_support::grad_right_fd;
@@ -218,11 +239,14 @@ mod tests {
             for (s, pose) in poses.iter().enumerate() {
                 grads[s] = grad_right_fd(pose, &self.target);
             }
-            Ok(PassLoss { total: 1.0, ..PassLoss::default() })
+            Ok(PassLoss { total: self.loss, ..PassLoss::default() })
         }
-        fn step_field(&mut self) -> Result<(), SlamError> {
+        fn step_field(&mut self) -> Result<bool, SlamError> {
+            if self.refuse_steps {
+                return Ok(false);
+            }
             self.field_steps += 1;
-            Ok(())
+            Ok(true)
         }
         fn param_count(&self) -> usize {
             0
@@ -270,7 +294,7 @@ mod tests {
         for i in 0..5 {
             store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
         }
-        let mut model = SharedWell { target: Se3::identity(), field_steps: 0, slots_seen: vec![] };
+        let mut model = SharedWell::new(Se3::identity());
         let mut pose = off;
         let cur = frame(9);
         let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
@@ -286,6 +310,32 @@ mod tests {
     }
 
     #[test]
+    fn non_finite_loss_or_field_gradient_rejects_the_iteration() {
+        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
+        for case in ["nan loss", "refused field step"] {
+            let mut store = KeyframeStore::new();
+            let mut rng = Rng::new(3);
+            for i in 0..3 {
+                store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
+            }
+            let mut model = SharedWell::new(Se3::identity());
+            if case == "nan loss" {
+                model.loss = f64::NAN;
+            } else {
+                model.refuse_steps = true;
+            }
+            let mut pose = off;
+            let cur = frame(7);
+            let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
+            let stats = Mapper::new().map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+            assert_eq!(stats.skipped_iters, 5, "{case}");
+            assert_eq!(model.field_steps, 0, "{case}");
+            assert_eq!(pose, off, "{case}: current pose kept");
+            assert!(store.keyframes().iter().all(|k| k.world_from_cam == off && k.loss_ema == 2.0), "{case}");
+        }
+    }
+
+    #[test]
     fn frozen_poses_for_known_pose_mapping() {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(2);
@@ -293,7 +343,7 @@ mod tests {
         for i in 0..3 {
             store.add(&frame(i), off, 1.0, 0.05, &mut rng).unwrap();
         }
-        let mut model = SharedWell { target: Se3::identity(), field_steps: 0, slots_seen: vec![] };
+        let mut model = SharedWell::new(Se3::identity());
         let mut pose = off;
         let cur = frame(2);
         let mut p = params(20, true);

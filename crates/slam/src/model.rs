@@ -6,7 +6,7 @@
 
 use crate::SlamError;
 use crate::sampler::RayBatchBuf;
-use s3slam_math::{Se3, Tangent6};
+use s3slam_math::{PinholeCamera, Se3, Tangent6};
 use std::path::Path;
 
 /// Which gradients a pass computes.
@@ -65,8 +65,9 @@ pub trait SceneModel: Sync {
         slot_losses: &mut [SlotLoss],
     ) -> Result<PassLoss, SlamError>;
 
-    /// Applies the field gradients accumulated since the last step (Adam) and clears them.
-    fn step_field(&mut self) -> Result<(), SlamError>;
+    /// Applies the field gradients accumulated since the last step (Adam) and clears them. Returns
+    /// false when the step was refused because a gradient was not finite (nothing changed).
+    fn step_field(&mut self) -> Result<bool, SlamError>;
 
     /// Number of trainable parameters.
     fn param_count(&self) -> usize;
@@ -79,11 +80,42 @@ pub trait SceneModel: Sync {
     /// Writes a checkpoint that can resume the run or be meshed and rendered later.
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError>;
 
+    /// Colour and depth rendered through `camera` at `world_from_cam` (live views); `None` when
+    /// the model cannot render images.
+    fn render_view(
+        &self,
+        _camera: &PinholeCamera,
+        _world_from_cam: &Se3,
+    ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
+        Ok(None)
+    }
+
     /// Metric signed distance (metres, positive in free space) at world points, for meshing.
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
 
     /// Colour in [0, 1] at world points (the colour decoder), for vertex colours.
     fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+
+    /// Bytes held beyond the parameters, by name (`optimizer_state`, `gradient_buffers`, ...), for
+    /// the memory account of `metrics.json`.
+    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+        Vec::new()
+    }
+
+    /// State a resumed run needs besides the checkpoint (the kernel's pass counter, which seeds
+    /// its ray samples).
+    fn resume_counter(&self) -> u64 {
+        0
+    }
+
+    /// Restores the parameters and optimiser state from a checkpoint written by
+    /// [`SceneModel::save_checkpoint`] and the counter from [`SceneModel::resume_counter`].
+    fn restore(&mut self, checkpoint: &Path, _counter: u64) -> Result<(), SlamError> {
+        Err(SlamError::Model {
+            stage: "resume",
+            msg: format!("{}: this scene model cannot resume", checkpoint.display()),
+        })
+    }
 
     /// Accumulated time per internal phase (name, seconds), for `metrics.json`.
     fn phase_times_s(&self) -> Vec<(&'static str, f64)> {

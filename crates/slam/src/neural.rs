@@ -21,8 +21,8 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     type Optimizer: Send + Sync;
     /// A fresh optimiser.
     fn new_optimizer(&self) -> Self::Optimizer;
-    /// One step from `grads`.
-    fn step(&mut self, opt: &mut Self::Optimizer, grads: &Self::Grads) -> Result<(), SlamError>;
+    /// One step from `grads`; false (nothing changed) when a gradient is not finite.
+    fn step(&mut self, opt: &mut Self::Optimizer, grads: &Self::Grads) -> Result<bool, SlamError>;
     /// Zeroes `grads`.
     fn clear_grads(grads: &mut Self::Grads);
     /// Trainable parameters.
@@ -31,6 +31,12 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     fn param_bytes(&self) -> usize;
     /// Writes a checkpoint.
     fn save(&self, opt: &Self::Optimizer, path: &Path) -> Result<(), SlamError>;
+    /// Replaces the parameters and optimiser state with a checkpoint's (same config and box).
+    fn load(&mut self, opt: &mut Self::Optimizer, path: &Path) -> Result<(), SlamError>;
+    /// Bytes of the optimiser state and of the gradient buffers.
+    fn state_bytes(_opt: &Self::Optimizer, _grads: &Self::Grads) -> (usize, usize) {
+        (0, 0)
+    }
     /// SDF in units of tr at world points.
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
     /// Colour at world points.
@@ -42,8 +48,12 @@ impl FieldBackend for Field {
     fn new_optimizer(&self) -> FieldOptimizer {
         FieldOptimizer::new(self)
     }
-    fn step(&mut self, opt: &mut FieldOptimizer, grads: &FieldGrads) -> Result<(), SlamError> {
-        opt.step(self, grads).map_err(|e| SlamError::model("field optimiser", e))
+    fn step(&mut self, opt: &mut FieldOptimizer, grads: &FieldGrads) -> Result<bool, SlamError> {
+        match opt.step(self, grads) {
+            Ok(()) => Ok(true),
+            Err(s3slam_field::FieldError::NonFiniteGradient) => Ok(false),
+            Err(e) => Err(SlamError::model("field optimiser", e)),
+        }
     }
     fn clear_grads(grads: &mut FieldGrads) {
         grads.clear();
@@ -57,6 +67,27 @@ impl FieldBackend for Field {
     fn save(&self, opt: &FieldOptimizer, path: &Path) -> Result<(), SlamError> {
         s3slam_field::save_checkpoint(path, self, Some(opt)).map_err(|e| SlamError::model("checkpoint", e))
     }
+    fn load(&mut self, opt: &mut FieldOptimizer, path: &Path) -> Result<(), SlamError> {
+        let ck = s3slam_field::load_checkpoint(path, Some(self.config())).map_err(|e| SlamError::model("resume", e))?;
+        if ck.field.scene_box() != self.scene_box() {
+            return Err(SlamError::Model {
+                stage: "resume",
+                msg: format!("{}: the checkpoint's scene box differs from this run's", path.display()),
+            });
+        }
+        let Some(saved_opt) = ck.optimizer else {
+            return Err(SlamError::Model {
+                stage: "resume",
+                msg: format!("{}: the checkpoint holds no optimiser state", path.display()),
+            });
+        };
+        *self = ck.field;
+        *opt = saved_opt;
+        Ok(())
+    }
+    fn state_bytes(opt: &FieldOptimizer, grads: &FieldGrads) -> (usize, usize) {
+        (opt.memory_bytes(), grads.allocated_bytes())
+    }
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
         self.query_sdf_batch(points_world, out).map_err(|e| SlamError::model("SDF query", e))
     }
@@ -69,8 +100,8 @@ impl FieldBackend for Field {
 impl FieldBackend for AnalyticField {
     type Optimizer = ();
     fn new_optimizer(&self) {}
-    fn step(&mut self, _: &mut (), _: &Self::Grads) -> Result<(), SlamError> {
-        Ok(())
+    fn step(&mut self, _: &mut (), _: &Self::Grads) -> Result<bool, SlamError> {
+        Ok(true)
     }
     fn clear_grads(grads: &mut Self::Grads) {
         grads.fill(0.0);
@@ -83,6 +114,9 @@ impl FieldBackend for AnalyticField {
     }
     fn save(&self, _: &(), path: &Path) -> Result<(), SlamError> {
         std::fs::write(path, format!("analytic field {:?}\n", self.params)).map_err(|e| SlamError::os(path, e))
+    }
+    fn load(&mut self, _: &mut (), _: &Path) -> Result<(), SlamError> {
+        Ok(()) // frozen: nothing to restore
     }
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
         let mut samples = s3slam_render::FieldSamples::default();
@@ -234,11 +268,31 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         })
     }
 
-    fn step_field(&mut self) -> Result<(), SlamError> {
+    fn step_field(&mut self) -> Result<bool, SlamError> {
         let t = Instant::now();
-        self.field.step(&mut self.optimizer, &self.grads)?;
+        let applied = self.field.step(&mut self.optimizer, &self.grads)?;
         F::clear_grads(&mut self.grads);
         self.optimizer_s += t.elapsed().as_secs_f64();
+        Ok(applied)
+    }
+
+    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+        let (optimizer, grads) = F::state_bytes(&self.optimizer, &self.grads);
+        let b = &self.batch;
+        let batch = (b.dir_cam.capacity() + b.rgb.capacity()) * size_of::<[f32; 3]>()
+            + (b.depth_m.capacity() + b.pose_index.capacity()) * size_of::<f32>()
+            + self.pose_grads.capacity() * size_of::<[f64; 6]>();
+        vec![("optimizer_state", optimizer), ("gradient_buffers", grads), ("kernel_batch", batch)]
+    }
+
+    fn resume_counter(&self) -> u64 {
+        self.passes
+    }
+
+    fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError> {
+        self.field.load(&mut self.optimizer, checkpoint)?;
+        F::clear_grads(&mut self.grads);
+        self.passes = counter;
         Ok(())
     }
 
@@ -252,6 +306,17 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
 
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
         self.field.save(&self.optimizer, path)
+    }
+
+    fn render_view(
+        &self,
+        camera: &PinholeCamera,
+        world_from_cam: &Se3,
+    ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
+        let cfg = s3slam_render::ImageRenderConfig::default();
+        s3slam_render::render_image(&self.field, camera, world_from_cam, self.kernel.config(), &cfg)
+            .map(Some)
+            .map_err(|e| SlamError::model("live view render", e))
     }
 
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {

@@ -1,10 +1,14 @@
 //! What a run tells the outside (DESIGN §5): the `log.txt` writer (also forwarded to `tracing`),
-//! the progress observer the CLI draws its bar from, the `metrics.json` record, the run summary,
-//! and the peak resident memory read from `/proc/self/status` (VmHWM).
+//! the progress observer the CLI draws its bar from (and a live viewer its frames, poses and
+//! meshes), the `metrics.json` record, the run summary, and the peak resident memory read from
+//! `/proc/self/status` (VmHWM).
 
 use crate::SlamError;
 use crate::tracker::FrameFlag;
-use serde::Serialize;
+use s3slam_io::Frame;
+use s3slam_math::{PinholeCamera, Se3, Trajectory, TriMesh};
+use s3slam_render::RenderedView;
+use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -38,6 +42,119 @@ pub trait RunObserver {
     fn on_frame(&mut self, _progress: &FrameProgress) {}
     /// Called for each line written to `log.txt`.
     fn on_log(&mut self, _line: &str) {}
+    /// Called after each processed frame with its images and estimated pose (borrowed, free).
+    fn on_frame_data(&mut self, _data: &FrameData<'_>) {}
+    /// The costly extras this observer wants (live mesh, rendered views); asked once at the start.
+    /// `None` (the default): the pipeline computes none of them.
+    fn live_request(&self) -> Option<LiveRequest> {
+        None
+    }
+    /// Called every [`LiveRequest::every_frames`] frames when asked for, and once at the end
+    /// (with the final mesh).
+    fn on_live(&mut self, _view: &LiveView<'_>) {}
+    /// Asked before each frame: true stops the run there, as Ctrl-C does. The run then writes
+    /// its folder with everything needed to resume (`metrics.json` says `interrupted`).
+    fn should_stop(&mut self) -> bool {
+        false
+    }
+}
+
+/// One processed frame as a live viewer sees it, borrowed from the pipeline.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameData<'a> {
+    /// The input frame: index, timestamp, colour, metric depth, ground-truth pose if any.
+    pub frame: &'a Frame,
+    /// The intrinsics of the input frames.
+    pub camera: &'a PinholeCamera,
+    /// The pose estimated for this frame (later HBA refinements come with [`LiveView::trajectory`]).
+    pub world_from_cam: Se3,
+    /// Whether the frame became a keyframe.
+    pub is_keyframe: bool,
+}
+
+/// The costly extras an observer asks for; a run without such an observer computes none.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LiveRequest {
+    /// Send a [`LiveView`] every this many processed frames (at least 1).
+    pub every_frames: usize,
+    /// Marching-cubes voxel of the live mesh in metres (coarser than the final one keeps it
+    /// cheap); `None`: no live mesh.
+    pub mesh_voxel_m: Option<f64>,
+    /// Render colour and depth at the current pose at 1/`render_downscale` of the input
+    /// resolution; `None`: no rendering.
+    pub render_downscale: Option<u32>,
+}
+
+/// A keyframe's current (HBA-refined) pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyframePose {
+    /// Index of the keyframe's frame in the stream.
+    pub frame_index: usize,
+    /// Its pose.
+    pub world_from_cam: Se3,
+}
+
+/// Colour and depth rendered from the map at a frame's estimated pose.
+#[derive(Clone, Copy, Debug)]
+pub struct RenderedFrame<'a> {
+    /// The (downscaled) camera the view was rendered with.
+    pub camera: &'a PinholeCamera,
+    /// The pose it was rendered at.
+    pub world_from_cam: Se3,
+    /// The rendered colour and depth.
+    pub view: &'a RenderedView,
+}
+
+/// The map as it stands after a frame.
+#[derive(Clone, Copy, Debug)]
+pub struct LiveView<'a> {
+    /// The newest processed frame.
+    pub frame_index: usize,
+    /// All processed frames' poses, through their anchor keyframes' refined poses.
+    pub trajectory: &'a Trajectory,
+    /// The keyframes' refined poses.
+    pub keyframes: &'a [KeyframePose],
+    /// The mesh (live voxel), or the final mesh at the end; `None` when not asked for.
+    pub mesh: Option<&'a TriMesh>,
+    /// The map rendered at the newest frame's pose, when asked for.
+    pub rendered: Option<RenderedFrame<'a>>,
+    /// True for the last view, sent after the final mesh.
+    pub is_final: bool,
+}
+
+/// Two observers as one (the CLI's progress bar and a viewer); the first one's live request wins.
+pub struct TeeObserver<'a>(pub &'a mut dyn RunObserver, pub &'a mut dyn RunObserver);
+
+impl RunObserver for TeeObserver<'_> {
+    fn on_start(&mut self, total_frames: usize) {
+        self.0.on_start(total_frames);
+        self.1.on_start(total_frames);
+    }
+    fn on_frame(&mut self, progress: &FrameProgress) {
+        self.0.on_frame(progress);
+        self.1.on_frame(progress);
+    }
+    fn on_log(&mut self, line: &str) {
+        self.0.on_log(line);
+        self.1.on_log(line);
+    }
+    fn on_frame_data(&mut self, data: &FrameData<'_>) {
+        self.0.on_frame_data(data);
+        self.1.on_frame_data(data);
+    }
+    fn live_request(&self) -> Option<LiveRequest> {
+        self.0.live_request().or_else(|| self.1.live_request())
+    }
+    fn on_live(&mut self, view: &LiveView<'_>) {
+        self.0.on_live(view);
+        self.1.on_live(view);
+    }
+    fn should_stop(&mut self) -> bool {
+        // Both are asked (no short cut), so each sees every poll.
+        let a = self.0.should_stop();
+        let b = self.1.should_stop();
+        a || b
+    }
 }
 
 /// An observer that ignores everything.
@@ -57,6 +174,13 @@ impl RunLog {
     /// Creates (truncates) `path`.
     pub fn create(path: &Path) -> Result<Self, SlamError> {
         let file = std::fs::File::create(path).map_err(|e| SlamError::os(path, e))?;
+        Ok(Self { path: path.to_path_buf(), file: std::io::BufWriter::new(file), start: Instant::now() })
+    }
+
+    /// Opens `path` for appending (a resumed run continues its log).
+    pub fn append(path: &Path) -> Result<Self, SlamError> {
+        let file =
+            std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| SlamError::os(path, e))?;
         Ok(Self { path: path.to_path_buf(), file: std::io::BufWriter::new(file), start: Instant::now() })
     }
 
@@ -86,7 +210,7 @@ impl RunLog {
 }
 
 /// Wall time per phase, seconds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PhaseTimings {
     /// Reading and decoding frames.
     pub io_s: f64,
@@ -107,7 +231,7 @@ pub struct PhaseTimings {
 }
 
 /// One tracked frame's losses.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrackingRecord {
     /// Frame index.
     pub frame: usize,
@@ -118,12 +242,62 @@ pub struct TrackingRecord {
 }
 
 /// The flags of one frame.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FlagRecord {
     /// Frame index.
     pub frame: usize,
     /// What was flagged.
     pub flags: Vec<FrameFlag>,
+}
+
+/// A frame the run skipped (no pose, no trajectory row), and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkipRecord {
+    /// Frame index.
+    pub frame: usize,
+    /// Why: the reader's error (corrupt or missing image), a size mismatch, or no valid depth
+    /// before the map could start.
+    pub reason: String,
+}
+
+/// Memory held at the end of the run, by owner (bytes), and resident memory along the run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MemoryAccount {
+    /// Trainable field parameters (f32).
+    pub parameters: usize,
+    /// Optimiser state of the field (Adam moments, per-entry step counts).
+    pub optimizer_state: usize,
+    /// Field gradient accumulators (allocated; the OS maps only the touched pages).
+    pub gradient_buffers: usize,
+    /// Keyframe store: stored rays and per-keyframe records.
+    pub keyframe_store: usize,
+    /// Of which: the keyframes' depth limits kept for meshing.
+    pub keyframe_depth_for_meshing: usize,
+    /// Per-frame records that grow with the sequence: poses, tracking and flag records.
+    pub per_frame_records: usize,
+    /// Reusable ray and gradient buffers of the tracker, the mapper and the kernel.
+    pub buffers: usize,
+    /// Sum of the above (the depth limits counted once).
+    pub accounted: usize,
+    /// Peak resident memory of the process (VmHWM).
+    pub peak_rss: Option<u64>,
+    /// Resident memory at the end (VmRSS).
+    pub rss_at_end: Option<u64>,
+    /// Resident memory sampled along the run.
+    pub samples: Vec<MemorySample>,
+}
+
+/// Resident memory after one frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MemorySample {
+    /// Frame index.
+    pub frame: usize,
+    /// Keyframes at that point.
+    pub keyframes: usize,
+    /// Bytes of the keyframe store.
+    pub keyframe_store: usize,
+    /// Resident memory (VmRSS), bytes.
+    pub rss: Option<u64>,
 }
 
 /// Contents of `metrics.json`.
@@ -167,14 +341,38 @@ pub struct RunMetrics {
     pub mesh_vertices: usize,
     /// Mesh size.
     pub mesh_faces: usize,
-    /// Leading frames skipped for lack of valid depth.
-    pub skipped_frames: Vec<usize>,
+    /// Frames without a pose: leading frames without valid depth, frames the reader could not
+    /// decode (corrupt or missing files), frames of another size than the camera.
+    pub skipped_frames: Vec<SkipRecord>,
     /// Tracking losses per tracked frame.
     pub tracking: Vec<TrackingRecord>,
     /// Frames with flags (tracking failures, missing depth, jumps).
     pub flagged: Vec<FlagRecord>,
     /// Number of flagged frames.
     pub n_flagged: usize,
+    /// The run was stopped before its last frame (Ctrl-C); the folder holds what resumes it.
+    pub interrupted: bool,
+    /// How many times this run was resumed.
+    pub resumed: u32,
+    /// Memory by owner, and resident memory along the run.
+    pub memory: MemoryAccount,
+    /// Wall time of every processed frame, in trajectory order (the run report plots it).
+    pub frame_times: Vec<FrameTiming>,
+}
+
+/// One processed frame's wall time and its tracking / mapping parts, seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameTiming {
+    /// Frame index.
+    pub frame: usize,
+    /// The whole frame (reading included), seconds.
+    pub time_s: f64,
+    /// Of which tracking, seconds.
+    pub tracking_s: f64,
+    /// Of which mapping (HBA; the first frame's initial mapping), seconds.
+    pub mapping_s: f64,
+    /// Whether the frame became a keyframe.
+    pub keyframe: bool,
 }
 
 /// What [`crate::run`] returns.
@@ -196,6 +394,8 @@ pub struct RunSummary {
     pub param_bytes: usize,
     /// Peak resident memory, bytes.
     pub peak_rss_bytes: Option<u64>,
+    /// Stopped before the last frame (resume with the run folder).
+    pub interrupted: bool,
 }
 
 /// Peak resident set size of this process (`VmHWM` in `/proc/self/status`), if available.
@@ -204,9 +404,19 @@ pub fn peak_rss_bytes() -> Option<u64> {
     parse_vm_hwm(&status)
 }
 
+/// Current resident set size of this process (`VmRSS`), if available.
+pub fn rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    parse_status_kb(&status, "VmRSS:")
+}
+
 fn parse_vm_hwm(status: &str) -> Option<u64> {
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let mut parts = line["VmHWM:".len()..].split_whitespace();
+    parse_status_kb(status, "VmHWM:")
+}
+
+fn parse_status_kb(status: &str, key: &str) -> Option<u64> {
+    let line = status.lines().find(|l| l.starts_with(key))?;
+    let mut parts = line[key.len()..].split_whitespace();
     let value: u64 = parts.next()?.parse().ok()?;
     match parts.next() {
         Some("kB") | None => Some(value * 1024),
@@ -218,11 +428,75 @@ fn parse_vm_hwm(status: &str) -> Option<u64> {
 mod tests {
     use super::*;
 
+    #[derive(Default)]
+    struct Count {
+        starts: usize,
+        frames: usize,
+        logs: usize,
+        lives: usize,
+        request: Option<LiveRequest>,
+    }
+
+    impl RunObserver for Count {
+        fn on_start(&mut self, _: usize) {
+            self.starts += 1;
+        }
+        fn on_frame(&mut self, _: &FrameProgress) {
+            self.frames += 1;
+        }
+        fn on_log(&mut self, _: &str) {
+            self.logs += 1;
+        }
+        fn live_request(&self) -> Option<LiveRequest> {
+            self.request
+        }
+        fn on_live(&mut self, _: &LiveView<'_>) {
+            self.lives += 1;
+        }
+    }
+
+    #[test]
+    fn tee_forwards_every_call_to_both_and_takes_the_first_live_request() {
+        let ask = |n| Some(LiveRequest { every_frames: n, mesh_voxel_m: None, render_downscale: None });
+        let (mut a, mut b) = (Count::default(), Count { request: ask(3), ..Count::default() });
+        let mut tee = TeeObserver(&mut a, &mut b);
+        assert_eq!(tee.live_request(), ask(3));
+        tee.on_start(2);
+        let progress = FrameProgress {
+            frame_index: 0,
+            processed: 1,
+            total: 2,
+            keyframes: 1,
+            tracking_loss: None,
+            frame_time_s: 0.1,
+            is_keyframe: true,
+            flags: Vec::new(),
+        };
+        tee.on_frame(&progress);
+        tee.on_log("x");
+        let trajectory = Trajectory::default();
+        tee.on_live(&LiveView {
+            frame_index: 0,
+            trajectory: &trajectory,
+            keyframes: &[],
+            mesh: None,
+            rendered: None,
+            is_final: true,
+        });
+        for c in [&a, &b] {
+            assert_eq!((c.starts, c.frames, c.logs, c.lives), (1, 1, 1, 1));
+        }
+        a.request = ask(5);
+        assert_eq!(TeeObserver(&mut a, &mut b).live_request(), ask(5));
+        assert_eq!(TeeObserver(&mut NullObserver, &mut NullObserver).live_request(), None);
+    }
+
     #[test]
     fn vm_hwm_is_parsed_in_bytes() {
         let status = "Name:\tx\nVmPeak:\t  2000 kB\nVmHWM:\t    1536 kB\nVmRSS:\t 1000 kB\n";
         assert_eq!(parse_vm_hwm(status), Some(1536 * 1024));
         assert_eq!(parse_vm_hwm("VmRSS: 3 kB"), None);
+        assert_eq!(parse_status_kb(status, "VmRSS:"), Some(1000 * 1024));
         if cfg!(target_os = "linux") {
             assert!(peak_rss_bytes().unwrap() > 1024 * 1024);
         }

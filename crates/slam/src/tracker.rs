@@ -10,7 +10,7 @@ use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
 use crate::sampler::{RayBatchBuf, sample_frame_pixels};
 use s3slam_io::Frame;
 use s3slam_math::{Rng, Se3, Tangent6};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The constant-velocity prediction `prev · (prev2⁻¹ · prev)`, re-orthonormalised (the product
 /// amplifies any departure of the rotations from SO(3); see [`reorthonormalize`]).
@@ -50,10 +50,25 @@ pub struct Tracker {
     slot_loss: Vec<SlotLoss>,
 }
 
+/// Bytes allocated by a ray batch's buffers.
+pub(crate) fn batch_bytes(b: &RayBatchBuf) -> usize {
+    b.pose_slot.capacity() * size_of::<u32>()
+        + b.pixel.capacity() * size_of::<[f32; 2]>()
+        + b.rgb.capacity() * size_of::<[f32; 3]>()
+        + b.depth_m.capacity() * size_of::<f32>()
+}
+
 impl Tracker {
     /// Empty buffers.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Bytes held by the reusable buffers.
+    pub fn memory_bytes(&self) -> usize {
+        batch_bytes(&self.batch)
+            + self.grads.capacity() * size_of::<Tangent6>()
+            + self.slot_loss.capacity() * size_of::<SlotLoss>()
     }
 
     /// Tracks `frame` from `init` with the field frozen.
@@ -98,7 +113,7 @@ impl Tracker {
 }
 
 /// Why a frame was flagged.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum FrameFlag {
     /// The frame had (almost) no valid depth: the constant-velocity pose was kept, nothing mapped.
@@ -139,6 +154,17 @@ pub struct FailureDetector {
     max_step_rad: f64,
 }
 
+/// The failure detector's memory of the stream: the running mean of best losses and how many
+/// finite losses entered it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DetectorState {
+    /// Running mean (EMA) of best tracking losses; absent before the first finite loss.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub running_mean: Option<f64>,
+    /// Finite losses seen.
+    pub frames_seen: u32,
+}
+
 /// Tracked frames before loss jumps are judged (the running mean needs a few samples).
 const LOSS_WARMUP_FRAMES: u32 = 3;
 
@@ -151,6 +177,17 @@ impl FailureDetector {
     /// The running mean of accepted best losses.
     pub fn running_mean(&self) -> Option<f64> {
         self.running_mean
+    }
+
+    /// What the detector has learnt from the stream so far (for a resumed run).
+    pub fn state(&self) -> DetectorState {
+        DetectorState { running_mean: self.running_mean, frames_seen: self.frames_seen }
+    }
+
+    /// Continues from a saved [`DetectorState`].
+    pub fn restore(&mut self, state: &DetectorState) {
+        self.running_mean = state.running_mean;
+        self.frames_seen = state.frames_seen;
     }
 
     /// Judges one tracked frame. Every finite loss enters the running mean, flagged or not, so a
@@ -191,6 +228,16 @@ mod tests {
     struct PoseWell {
         target: Se3,
         passes: usize,
+        /// Passes (0-based) whose loss is NaN.
+        nan_loss: Vec<usize>,
+        /// Passes whose gradient is NaN (loss finite).
+        nan_grad: Vec<usize>,
+    }
+
+    impl PoseWell {
+        fn new(target: Se3) -> Self {
+            Self { target, passes: 0, nan_loss: vec![], nan_grad: vec![] }
+        }
     }
 
     use crate::test_support::{grad_right_fd, pose_well as well};
@@ -207,14 +254,18 @@ mod tests {
             assert_eq!(mode, PassMode::Tracking);
             assert_eq!(slot_loss.len(), 1);
             assert!(!rays.is_empty());
+            let pass = self.passes;
             self.passes += 1;
             let t = poses[0];
             grads[0] = grad_right_fd(&t, &self.target);
-            let total = well(&t, &self.target);
+            if self.nan_grad.contains(&pass) {
+                grads[0][2] = f64::NAN;
+            }
+            let total = if self.nan_loss.contains(&pass) { f64::NAN } else { well(&t, &self.target) };
             Ok(PassLoss { total, ..PassLoss::default() })
         }
-        fn step_field(&mut self) -> Result<(), SlamError> {
-            Ok(())
+        fn step_field(&mut self) -> Result<bool, SlamError> {
+            Ok(true)
         }
         fn param_count(&self) -> usize {
             0
@@ -273,7 +324,7 @@ mod tests {
     #[test]
     fn tracking_descends_and_keeps_the_best_pose() {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
-        let mut model = PoseWell { target, passes: 0 };
+        let mut model = PoseWell::new(target);
         let p = TrackParams { iters: 30, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
         let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
         assert_eq!(model.passes, 30);
@@ -282,8 +333,29 @@ mod tests {
     }
 
     #[test]
+    fn non_finite_passes_are_rejected_and_the_best_good_pose_kept() {
+        let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
+        let p = TrackParams { iters: 12, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
+        // Every pass NaN: nothing moves, the guess is kept with an infinite loss (flagged upstream).
+        let mut model = PoseWell::new(target);
+        model.nan_loss = (0..12).collect();
+        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        assert_eq!(r.world_from_cam, Se3::identity());
+        assert!(r.best_loss.is_infinite() && r.initial_loss.is_nan());
+        // Some NaN losses and NaN gradients: those steps are skipped, the others descend, and the
+        // kept pose is the best of the finite passes (never one whose loss was NaN).
+        let mut model = PoseWell::new(target);
+        model.nan_loss = vec![3, 4, 9];
+        model.nan_grad = vec![0, 5];
+        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        assert!(r.best_loss.is_finite() && r.best_loss < r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
+        assert!(r.world_from_cam.is_finite());
+        assert!((well(&r.world_from_cam, &target) - r.best_loss).abs() < 1e-15);
+    }
+
+    #[test]
     fn zero_iterations_keep_the_initial_guess() {
-        let mut model = PoseWell { target: Se3::identity(), passes: 0 };
+        let mut model = PoseWell::new(Se3::identity());
         let init = Se3::new(So3::identity(), Vec3::new(0.3, 0.0, 0.0));
         let p = TrackParams { iters: 0, rays: 16, border_px: 0, adam: PoseAdamParams::new(0.01, 0.01) };
         let r = Tracker::new().track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();

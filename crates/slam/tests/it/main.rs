@@ -7,5 +7,7 @@
 
 mod box_room;
 mod configs;
+mod faults;
 mod pipeline;
+mod resume;
 mod tracking;

@@ -10,16 +10,27 @@ use s3slam_slam::{NullObserver, RunObserver, SlamConfig, run};
 use s3slam_synth::default_trajectory;
 use std::path::{Path, PathBuf};
 
-fn tiny_camera() -> PinholeCamera {
+pub fn tiny_camera() -> PinholeCamera {
     PinholeCamera { width: 80, height: 60, fx: 65.625, fy: 65.625, cx: 39.5, cy: 29.5 }
 }
 
-fn sequence(trajectory: Trajectory) -> BoxRoom {
+pub fn sequence(trajectory: Trajectory) -> BoxRoom {
     BoxRoom { camera: tiny_camera(), trajectory }
 }
 
+/// The files every complete run folder holds (DESIGN §5).
+pub const RUN_FILES: [&str; 7] =
+    ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"];
+
+/// Asserts that `dir` holds a complete run folder.
+pub fn assert_complete(dir: &Path) {
+    for f in RUN_FILES {
+        assert!(dir.join(f).is_file(), "{f} missing in {}", dir.display());
+    }
+}
+
 /// Small enough to run in seconds, large enough to track a few frames.
-fn tiny_config() -> SlamConfig {
+pub fn tiny_config() -> SlamConfig {
     let mut c = SlamConfig::default();
     c.field.levels = 8;
     c.field.log2_table_size = 14;
@@ -36,16 +47,16 @@ fn tiny_config() -> SlamConfig {
     c
 }
 
-fn out_dir(name: &str) -> PathBuf {
+pub fn out_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("s3slam-it-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
 }
 
 /// A dataset whose listed frames lose all depth.
-struct DepthDropout<D> {
-    inner: D,
-    zero_depth: Vec<usize>,
+pub struct DepthDropout<D> {
+    pub inner: D,
+    pub zero_depth: Vec<usize>,
 }
 
 impl<D: Dataset> Dataset for DepthDropout<D> {
@@ -82,7 +93,7 @@ impl RunObserver for Recorder {
     }
 }
 
-fn metrics(dir: &Path) -> serde_json::Value {
+pub fn metrics(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap()
 }
 
@@ -93,11 +104,7 @@ fn clean_run_writes_a_complete_run_folder_and_is_deterministic() {
     let dir = out_dir("clean");
     let mut rec = Recorder::default();
     let summary = run(&seq, &cfg, &dir, &mut rec).unwrap();
-    for f in
-        ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"]
-    {
-        assert!(dir.join(f).is_file(), "{f} missing");
-    }
+    assert_complete(&dir);
     assert_eq!(rec.started, Some(8));
     assert_eq!(rec.frames, (0..8).collect::<Vec<_>>());
     // The written config is the resolved one.
@@ -145,7 +152,10 @@ fn missing_depth_is_skipped_at_the_start_and_bridged_later() {
     let summary = run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
     assert_eq!(summary.frames, 6, "frames 0 and 1 have no pose");
     let m = metrics(&dir);
-    assert_eq!(m["skipped_frames"], serde_json::json!([0, 1]));
+    let skipped: Vec<u64> =
+        m["skipped_frames"].as_array().unwrap().iter().map(|r| r["frame"].as_u64().unwrap()).collect();
+    assert_eq!(skipped, vec![0, 1]);
+    assert!(m["skipped_frames"][0]["reason"].as_str().unwrap().contains("no valid depth"), "{}", m["skipped_frames"]);
     let flagged = m["flagged"].as_array().unwrap();
     let f5 = flagged.iter().find(|r| r["frame"] == 5).expect("frame 5 flagged");
     assert_eq!(f5["flags"][0]["kind"], "no_depth");
@@ -185,4 +195,85 @@ fn a_trajectory_jump_is_flagged() {
     assert!(kind == "loss_jump" || kind == "trajectory_jump", "{kind}");
     assert!(flagged.iter().all(|r| r["frame"].as_u64().unwrap() >= 5), "no false alarm before the jump: {flagged:?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What a viewer-like observer was sent (issue 7): per-frame data and the live views.
+#[derive(Default)]
+struct LiveRecorder {
+    request: Option<s3slam_slam::LiveRequest>,
+    data: Vec<(usize, bool)>,
+    views: Vec<LiveSeen>,
+}
+
+#[derive(Debug, PartialEq)]
+struct LiveSeen {
+    frame: usize,
+    trajectory_len: usize,
+    keyframes: usize,
+    mesh: bool,
+    rendered: Option<(u32, u32)>,
+    surface_pixels: usize,
+    is_final: bool,
+}
+
+impl RunObserver for LiveRecorder {
+    fn on_frame_data(&mut self, d: &s3slam_slam::FrameData<'_>) {
+        assert_eq!(d.frame.rgb.len(), d.camera.num_pixels());
+        self.data.push((d.frame.index, d.is_keyframe));
+    }
+    fn live_request(&self) -> Option<s3slam_slam::LiveRequest> {
+        self.request
+    }
+    fn on_live(&mut self, v: &s3slam_slam::LiveView<'_>) {
+        if let Some(r) = &v.rendered {
+            assert_eq!((r.camera.width, r.camera.height), (r.view.width, r.view.height));
+        }
+        self.views.push(LiveSeen {
+            frame: v.frame_index,
+            trajectory_len: v.trajectory.len(),
+            keyframes: v.keyframes.len(),
+            mesh: v.mesh.is_some_and(|m| m.num_faces() > 0),
+            rendered: v.rendered.map(|r| (r.view.width, r.view.height)),
+            surface_pixels: v.rendered.map_or(0, |r| r.view.depth_m.iter().filter(|&&d| d > 0.0).count()),
+            is_final: v.is_final,
+        });
+    }
+}
+
+#[test]
+fn live_views_come_every_n_frames_only_when_asked() {
+    let seq = sequence(default_trajectory(5));
+    let cfg = tiny_config();
+    let dir = out_dir("live");
+    let request = s3slam_slam::LiveRequest { every_frames: 2, mesh_voxel_m: Some(0.1), render_downscale: Some(4) };
+    let mut rec = LiveRecorder { request: Some(request), ..LiveRecorder::default() };
+    run(&seq, &cfg, &dir, &mut rec).unwrap();
+    assert_eq!(rec.data.iter().map(|d| d.0).collect::<Vec<_>>(), (0..5).collect::<Vec<_>>());
+    assert!(rec.data[0].1, "the first frame is keyframe 0");
+    let n_keyframes = rec.data.iter().filter(|d| d.1).count();
+    // After 2 and 4 processed frames (frames 1 and 3), then the final view with the final mesh.
+    let frames: Vec<usize> = rec.views.iter().map(|v| v.frame).collect();
+    assert_eq!(frames, vec![1, 3, 4]);
+    for (v, len) in rec.views[..2].iter().zip([2, 4]) {
+        assert_eq!(v.trajectory_len, len);
+        assert!(v.mesh && !v.is_final, "{v:?}");
+        assert_eq!(v.rendered, Some((20, 15)), "80x60 at 1/4");
+        assert!(v.surface_pixels > 150, "the room's walls fill the view: {v:?}");
+    }
+    let last = &rec.views[2];
+    assert!(last.is_final && last.mesh && last.rendered.is_none(), "{last:?}");
+    assert_eq!((last.trajectory_len, last.keyframes), (5, n_keyframes));
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("live viewer extras"));
+
+    // Without a request: the final view only, and no live work logged.
+    let dir2 = out_dir("live-off");
+    let mut plain = LiveRecorder::default();
+    run(&seq, &cfg, &dir2, &mut plain).unwrap();
+    assert_eq!(plain.data.len(), 5);
+    assert_eq!(plain.views.len(), 1);
+    assert!(plain.views[0].is_final && plain.views[0].rendered.is_none());
+    assert!(!std::fs::read_to_string(dir2.join("log.txt")).unwrap().contains("live viewer extras"));
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&dir2);
 }

@@ -1,0 +1,162 @@
+//! Determinism and interrupt/resume (issue 8): the same seed gives bit-identical run folders on 1
+//! and 2 threads; a run stopped between frames (the test hook for Ctrl-C) writes a complete,
+//! resumable folder, and resuming it ends with the same trajectory, keyframes, field and mesh as
+//! the uninterrupted run, bit for bit.
+
+use crate::pipeline::{assert_complete, metrics, out_dir, sequence, tiny_config};
+use s3slam_slam::{FrameProgress, NullObserver, RunObserver, resume, run};
+use s3slam_synth::default_trajectory;
+use safetensors::SafeTensors;
+use std::path::Path;
+
+/// Asks the run to stop once `after` frames have been processed.
+struct StopAfter {
+    after: usize,
+    seen: usize,
+}
+
+impl RunObserver for StopAfter {
+    fn on_frame(&mut self, _: &FrameProgress) {
+        self.seen += 1;
+    }
+    fn should_stop(&mut self) -> bool {
+        self.seen >= self.after
+    }
+}
+
+fn bytes(dir: &Path, file: &str) -> Vec<u8> {
+    std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(file).display()))
+}
+
+const SAME_FILES: [&str; 3] = ["trajectory.txt", "keyframes.txt", "mesh.ply"];
+
+/// Asserts that two safetensors files hold the same tensors (names, dtypes, shapes, bytes) and the
+/// same metadata. Their bytes may differ: the header's metadata map is written in hash order.
+fn assert_same_tensors(a: &Path, b: &Path) {
+    let (ba, bb) = (std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
+    let (ta, tb) = (SafeTensors::deserialize(&ba).unwrap(), SafeTensors::deserialize(&bb).unwrap());
+    let mut names = ta.names();
+    names.sort();
+    let mut names_b = tb.names();
+    names_b.sort();
+    assert_eq!(names, names_b);
+    assert!(names.len() > 10, "{names:?}");
+    for n in names {
+        let (x, y) = (ta.tensor(n).unwrap(), tb.tensor(n).unwrap());
+        assert!(x.dtype() == y.dtype() && x.shape() == y.shape() && x.data() == y.data(), "tensor {n} differs");
+    }
+    let meta = |bytes: &[u8]| SafeTensors::read_metadata(bytes).unwrap().1.metadata().clone();
+    assert_eq!(meta(&ba), meta(&bb));
+}
+
+#[test]
+fn one_and_two_threads_give_bit_identical_runs() {
+    let seq = sequence(default_trajectory(4));
+    let cfg = tiny_config();
+    let dirs: Vec<_> = [1, 2]
+        .iter()
+        .map(|&threads| {
+            let dir = out_dir(&format!("threads{threads}"));
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| run(&seq, &cfg, &dir, &mut NullObserver)).unwrap();
+            dir
+        })
+        .collect();
+    for f in SAME_FILES {
+        assert!(bytes(&dirs[0], f) == bytes(&dirs[1], f), "{f} differs between 1 and 2 threads");
+    }
+    assert_same_tensors(&dirs[0].join("field.safetensors"), &dirs[1].join("field.safetensors"));
+    let mesh = s3slam_io::read_ply(&dirs[0].join("mesh.ply")).unwrap();
+    assert!(mesh.num_faces() > 100, "a mesh worth comparing: {} faces", mesh.num_faces());
+    for d in dirs {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
+    let seq = sequence(default_trajectory(8));
+    let cfg = tiny_config();
+    let full = out_dir("uninterrupted");
+    let summary = run(&seq, &cfg, &full, &mut NullObserver).unwrap();
+    assert!(!summary.interrupted);
+
+    let dir = out_dir("interrupted");
+    let stopped = run(&seq, &cfg, &dir, &mut StopAfter { after: 4, seen: 0 }).unwrap();
+    assert!(stopped.interrupted);
+    assert_eq!(stopped.frames, 4);
+    assert_complete(&dir);
+    for f in [s3slam_slam::resume::STATE_FILE, s3slam_slam::resume::ARRAYS_FILE] {
+        assert!(dir.join(f).is_file(), "{f} missing");
+    }
+    let m = metrics(&dir);
+    assert_eq!(m["interrupted"], true);
+    assert_eq!(m["frames"], 4);
+    assert!(std::fs::read_to_string(dir.join("log.txt")).unwrap().contains("stopping before frame 4"));
+    // The trajectory so far is the uninterrupted run's first rows up to HBA refinements of later
+    // frames: same row count as frames processed.
+    assert_eq!(s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap().len(), 4);
+
+    // A second interruption, then the rest.
+    let again = resume(&seq, &dir, &[], &mut StopAfter { after: 2, seen: 0 }).unwrap();
+    assert!(again.interrupted);
+    assert_eq!(again.frames, 6);
+    let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
+    assert!(!done.interrupted);
+    assert_eq!(done.frames, 8);
+    for f in SAME_FILES {
+        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
+    }
+    // Field parameters and Adam state too.
+    assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
+    let m = metrics(&dir);
+    assert_eq!(m["interrupted"], false);
+    assert_eq!(m["resumed"], 2);
+    assert_eq!(m["tracking"].as_array().unwrap().len(), 7, "tracking records carried over");
+    assert!(!dir.join(s3slam_slam::resume::STATE_FILE).exists(), "a finished run holds no resume state");
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("resumed at frame 4") && log.contains("resumed at frame 6"), "the log is continued");
+    // Nothing left to resume now; a folder of another dataset is refused.
+    let e = resume(&seq, &dir, &[], &mut NullObserver).unwrap_err();
+    assert!(e.to_string().contains("not an interrupted run"), "{e}");
+    let _ = std::fs::remove_dir_all(&full);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn resume_refuses_another_dataset() {
+    let cfg = tiny_config();
+    let dir = out_dir("other-dataset");
+    let stopped = run(&sequence(default_trajectory(5)), &cfg, &dir, &mut StopAfter { after: 2, seen: 0 }).unwrap();
+    assert!(stopped.interrupted);
+    let e = resume(&sequence(default_trajectory(6)), &dir, &[], &mut NullObserver).unwrap_err();
+    assert!(e.to_string().contains("5 frames") && e.to_string().contains("6 frames"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn memory_is_accounted_by_owner() {
+    let dir = out_dir("memory");
+    let cfg = tiny_config();
+    run(&sequence(default_trajectory(3)), &cfg, &dir, &mut NullObserver).unwrap();
+    let m = metrics(&dir);
+    let mem = &m["memory"];
+    let get = |k: &str| mem[k].as_u64().unwrap_or_else(|| panic!("memory.{k} missing: {mem}"));
+    assert_eq!(get("parameters"), m["param_bytes"].as_u64().unwrap());
+    // Adam: two f32 moments per parameter, plus one u32 step count per table entry (F = 2 features).
+    let p = get("parameters");
+    assert!(get("optimizer_state") >= 2 * p && get("optimizer_state") <= 2 * p + p / 2 + 4096, "{mem}");
+    assert!(get("gradient_buffers") >= p, "{mem}");
+    assert_eq!(get("keyframe_store"), m["keyframe_store_bytes"].as_u64().unwrap());
+    assert!(get("keyframe_depth_for_meshing") > 0 && get("keyframe_depth_for_meshing") < get("keyframe_store"));
+    assert!(get("buffers") > 0 && get("per_frame_records") > 0);
+    let sum = ["parameters", "optimizer_state", "gradient_buffers", "keyframe_store", "per_frame_records", "buffers"]
+        .iter()
+        .map(|k| get(k))
+        .sum::<u64>();
+    assert_eq!(get("accounted"), sum);
+    if cfg!(target_os = "linux") {
+        assert!(get("peak_rss") >= get("rss_at_end"));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
