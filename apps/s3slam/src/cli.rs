@@ -71,6 +71,10 @@ pub struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     pub no_progress: bool,
+    /// Continue the run folder DIR that Ctrl-C interrupted, on the same dataset, with the run's
+    /// own config (plus any --set and --max-frames); results equal an uninterrupted run's.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "gt_poses"])]
+    pub resume: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]

@@ -1,15 +1,19 @@
 //! `s3slam run`: SLAM on a dataset folder, with a progress bar, into a self-describing run folder.
 
 use crate::cli::RunArgs;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use s3slam_io::{DatasetFormat, ReaderOptions, detect_format, open_dataset};
 use s3slam_slam::{FrameProgress, RunObserver, RunSummary, SlamConfig};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-/// Draws frame, keyframe count, last tracking loss, per-frame time and ETA.
+/// Draws frame, keyframe count, last tracking loss, per-frame time and ETA; asks the run to stop
+/// when its interrupt flag is set (Ctrl-C).
 pub struct ProgressObserver {
     bar: ProgressBar,
+    stop: Option<Arc<AtomicBool>>,
 }
 
 impl ProgressObserver {
@@ -23,8 +27,26 @@ impl ProgressObserver {
             ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {msg}  [{elapsed_precise} < {eta_precise}]")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
-        Self { bar }
+        Self { bar, stop: None }
     }
+
+    /// Stops the run between frames once `flag` is set.
+    pub fn stop_on(mut self, flag: Arc<AtomicBool>) -> Self {
+        self.stop = Some(flag);
+        self
+    }
+}
+
+/// Ctrl-C (SIGINT): the first sets the returned flag, which the run polls between frames (it then
+/// writes its folder, resumable, and `run` exits non-zero); a second one ends the process at once.
+pub fn interrupt_flag() -> Result<Arc<AtomicBool>> {
+    use signal_hook::consts::SIGINT;
+    let flag = Arc::new(AtomicBool::new(false));
+    // Registered first, so it sees the flag as the previous Ctrl-C left it.
+    signal_hook::flag::register_conditional_shutdown(SIGINT, 130, Arc::clone(&flag))
+        .context("installing the Ctrl-C handler")?;
+    signal_hook::flag::register(SIGINT, Arc::clone(&flag)).context("installing the Ctrl-C handler")?;
+    Ok(flag)
 }
 
 impl RunObserver for ProgressObserver {
@@ -39,6 +61,13 @@ impl RunObserver for ProgressObserver {
     }
     fn on_log(&mut self, line: &str) {
         self.bar.suspend(|| tracing::debug!("{line}"));
+    }
+    fn should_stop(&mut self) -> bool {
+        let stop = self.stop.as_ref().is_some_and(|f| f.load(Ordering::Relaxed));
+        if stop {
+            self.bar.suspend(|| eprintln!("interrupted: finishing the run folder (Ctrl-C again to quit at once)"));
+        }
+        stop
     }
 }
 
@@ -122,16 +151,34 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(n) = args.max_frames {
         cfg.run.max_frames = n;
     }
-    let out = match args.out {
-        Some(o) => o,
-        None => default_out_dir(&args.dataset),
+    let out = match (&args.resume, args.out) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(o)) => o,
+        (None, None) => default_out_dir(&args.dataset),
     };
     tracing::info!("{} frames from {} -> {}", dataset.len(), dataset.name(), out.display());
-    let mut observer = ProgressObserver::new(!args.no_progress);
-    let summary = s3slam_slam::run(dataset.as_ref(), &cfg, &out, &mut observer).context("SLAM run failed")?;
+    let mut observer = ProgressObserver::new(!args.no_progress).stop_on(interrupt_flag()?);
+    // A resumed run keeps its own config.toml; --set and --max-frames still apply on top.
+    let mut resume_overrides = args.overrides.clone();
+    if let Some(n) = args.max_frames {
+        resume_overrides.push(format!("run.max_frames={n}"));
+    }
+    let summary = match &args.resume {
+        Some(dir) => s3slam_slam::resume(dataset.as_ref(), dir, &resume_overrides, &mut observer),
+        None => s3slam_slam::run(dataset.as_ref(), &cfg, &out, &mut observer),
+    }
+    .context("SLAM run failed")?;
     drop(observer);
     print_summary(&summary);
     super::report::after_run(&out, &s3slam_report::RunSource::folder(&args.dataset, format), dataset.as_ref());
+    if summary.interrupted {
+        bail!(
+            "interrupted after {} frames; the run folder is complete and resumable: s3slam run {} --resume {}",
+            summary.frames,
+            args.dataset.display(),
+            out.display()
+        );
+    }
     Ok(())
 }
 
