@@ -187,6 +187,7 @@ fn a_trajectory_jump_is_flagged() {
     let seq = sequence(traj);
     let dir = out_dir("jump");
     let summary = run(&seq, &tiny_config(), &dir, &mut NullObserver).unwrap();
+    assert_complete(&dir);
     assert!(summary.flagged_frames >= 1);
     let m = metrics(&dir);
     let flagged = m["flagged"].as_array().unwrap();
