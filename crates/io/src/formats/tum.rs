@@ -94,11 +94,8 @@ pub fn associate(first: &[f64], second: &[f64], max_dt: f64) -> Vec<(usize, usiz
     let sorted: Vec<f64> = order.iter().map(|&j| second[j]).collect();
     let mut candidates: Vec<(f64, usize, usize)> = Vec::new();
     for (i, &a) in first.iter().enumerate() {
-        let start = sorted.partition_point(|&b| b <= a - max_dt);
-        for (k, &b) in sorted.iter().enumerate().skip(start) {
-            if b >= a + max_dt {
-                break;
-            }
+        let (start, end) = search_window(&sorted, a, max_dt);
+        for (k, &b) in sorted.iter().enumerate().take(end).skip(start) {
             let diff = (a - b).abs();
             if diff < max_dt {
                 candidates.push((diff, i, order[k]));
@@ -121,6 +118,16 @@ pub fn associate(first: &[f64], second: &[f64], max_dt: f64) -> Vec<(usize, usiz
     matches
 }
 
+/// The range of `sorted` that can hold a `b` with |a − b| < `max_dt` as computed in f64. The bounds
+/// a ± max_dt are rounded, and so is a − b: a b just outside the rounded bound can still have a
+/// rounded difference below `max_dt` (a = 0.01, b = 0.03: a + 0.02 rounds to 0.03 while b − a
+/// rounds to 0.0199…). The window is widened by more than both roundings, and the callers test the
+/// difference itself.
+fn search_window(sorted: &[f64], a: f64, max_dt: f64) -> (usize, usize) {
+    let reach = max_dt + 4.0 * f64::EPSILON * (a.abs() + max_dt);
+    (sorted.partition_point(|&b| b < a - reach), sorted.partition_point(|&b| b <= a + reach))
+}
+
 /// Most colour–depth candidate pairs per colour frame that [`associate_lists`] accepts. At 30 Hz a
 /// 0.02 s window holds at most 2 depth frames; lists far denser than any sensor would make the
 /// candidate list (and the memory it takes) grow with the product of the two lengths.
@@ -132,11 +139,12 @@ pub const MAX_CANDIDATES_PER_FRAME: usize = 64;
 pub fn associate_lists(rgb_t: &[f64], depth_t: &[f64], path: &Path) -> Result<Vec<(usize, usize)>, IoError> {
     let mut sorted = depth_t.to_vec();
     sorted.sort_by(f64::total_cmp);
-    // The same window bounds as `associate`, counted without building the pairs.
+    // The windows `associate` searches, counted without building the pairs.
     let candidates: usize = rgb_t
         .iter()
         .map(|&a| {
-            sorted.partition_point(|&b| b < a + MAX_DEPTH_DT_S) - sorted.partition_point(|&b| b <= a - MAX_DEPTH_DT_S)
+            let (start, end) = search_window(&sorted, a, MAX_DEPTH_DT_S);
+            end.saturating_sub(start)
         })
         .fold(0usize, usize::saturating_add);
     let limit = MAX_CANDIDATES_PER_FRAME.saturating_mul(rgb_t.len().max(1));
@@ -375,6 +383,19 @@ mod tests {
         assert_eq!(associate(&[1.0], &[1.25], 0.5), vec![(0, 0)]);
         // depth 2.0 is equally near rgb 1.75 and 2.25: the smaller rgb timestamp wins.
         assert_eq!(associate(&[2.25, 1.75], &[2.0], 0.5), vec![(1, 0)]);
+    }
+
+    #[test]
+    fn association_finds_pairs_at_the_rounded_edge_of_the_window() {
+        // Found by the fuzzer: 0.030 − 0.010 is 0.019999999999999997 in f64, a candidate as
+        // associate.py computes it, but 0.010 + 0.02 rounds to 0.03 exactly, and the old window
+        // (b < a + max_dt) stopped before depth 0.030.
+        assert!(0.030f64 - 0.010 < 0.02 && 0.010f64 + 0.02 == 0.030);
+        assert_eq!(associate(&[0.010], &[0.030], 0.02), vec![(0, 0)]);
+        assert_eq!(associate(&[0.030], &[0.010], 0.02), vec![(0, 0)]);
+        // The same at a TUM-sized clock, where the roundings are much coarser than 1e-17.
+        let (a, b) = (1305031102.175304, 1305031102.195304);
+        assert_eq!(associate(&[a], &[b], 0.02).len(), usize::from((b - a).abs() < 0.02));
     }
 
     #[test]
