@@ -157,7 +157,12 @@ pub fn write_report(run_dir: &Path, opts: &ReportOptions<'_>) -> Result<ReportSu
         loss: run.tracking.iter().map(|l| (l.frame, l.initial_loss, l.best_loss)).collect(),
         flagged: run.flagged.clone(),
         keyframes: run.keyframe_frames.clone(),
-        times: run.frames.iter().map(|f| (f.frame, f.time_s, f.tracking_s, f.mapping_s, f.keyframe)).collect(),
+        times: run
+            .frames
+            .iter()
+            .filter(|f| [f.time_s, f.tracking_s, f.mapping_s].iter().all(|t| t.is_finite()))
+            .map(|f| (f.frame, f.time_s, f.tracking_s, f.mapping_s, f.keyframe))
+            .collect(),
     };
     if run.frames.is_empty() {
         notes.push("metrics.json has no frame_times (a run older than the report): no per-frame timings".into());

@@ -339,7 +339,8 @@ pub fn plot_errors(path: &Path, s: &FrameSeries) -> DrawOutcome {
         if s.ate_error_m.is_empty() {
             empty_panel(top, "ATE error over frames", "no ground truth: ATE not available")?;
         } else {
-            let max_cm = s.ate_error_m.iter().map(|e| 100.0 * e.1).fold(0.0f64, f64::max).max(1e-3) * 1.15;
+            // Headroom for the legend.
+            let max_cm = s.ate_error_m.iter().map(|e| 100.0 * e.1).fold(0.0f64, f64::max).max(1e-3) * 1.35;
             let mut chart = ChartBuilder::on(top)
                 .caption("ATE error over frames (estimate after Horn alignment, no scale)", font(17))
                 .margin(12)
