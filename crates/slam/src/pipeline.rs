@@ -126,8 +126,8 @@ pub fn resume(
     )
 }
 
-/// Consecutive unreadable frames after which the source is taken as gone (the run then stops as
-/// if interrupted, resumable once the files are back).
+/// Consecutive unreadable frames after which the source is taken as gone: the run then stops as
+/// if interrupted, before the first of them, so a resume retries them once the files are back.
 const MAX_CONSECUTIVE_SKIPS: usize = 50;
 
 /// Resident memory is sampled into `metrics.json` every this many processed frames.
@@ -217,7 +217,9 @@ fn session(
     }
 
     let mut stopped_at = None;
-    let mut consecutive_skips = 0;
+    // A run of unreadable frames: where it began and the state before it (velocity history,
+    // skip records), so a stop on a long run rewinds to its start and a resume retries them.
+    let mut streak: Option<Streak> = None;
     for i in next..end {
         if hooks.should_stop() {
             log.warn(hooks, &format!("stop requested: stopping before frame {i}"))?;
@@ -233,23 +235,27 @@ fn session(
             Err(FrameError::Fatal(e)) => return Err(e),
             Err(FrameError::Skip(reason)) => {
                 log.warn(hooks, &format!("frame {i}: skipped: {reason}"))?;
+                let run =
+                    *streak.get_or_insert(Streak { first: i, prev: p.prev, prev2: p.prev2, skipped: p.skipped.len() });
                 p.skip(i, reason);
-                consecutive_skips += 1;
-                if consecutive_skips >= MAX_CONSECUTIVE_SKIPS {
+                if i + 1 - run.first >= MAX_CONSECUTIVE_SKIPS {
                     log.warn(
                         hooks,
                         &format!(
-                            "{consecutive_skips} frames in a row could not be read: stopping here; \
-                             resume this run folder once the frames are readable"
+                            "frames {}..={i} could not be read: stopping before frame {}; resume this run \
+                             folder once they are readable",
+                            run.first, run.first
                         ),
                     )?;
-                    stopped_at = Some(i + 1);
+                    (p.prev, p.prev2) = (run.prev, run.prev2);
+                    p.skipped.truncate(run.skipped);
+                    stopped_at = Some(run.first);
                     break;
                 }
                 continue;
             }
         };
-        consecutive_skips = 0;
+        streak = None;
         let (tracking0_s, mapping0_s) = (p.timings.tracking_s, p.timings.mapping_s);
         let outcome = p.process(&frame, min_valid(&frame))?;
         p.frame_times.push(FrameTiming {
@@ -390,6 +396,15 @@ fn start_map<'a>(
     });
     hooks.on_frame_data(&FrameData { frame: &first, camera: &p.cam, world_from_cam: pose0, is_keyframe: true });
     Ok((p, scene_box, first.index))
+}
+
+/// The start of a run of unreadable frames, with the state just before it.
+#[derive(Clone, Copy)]
+struct Streak {
+    first: usize,
+    prev: Se3,
+    prev2: Option<Se3>,
+    skipped: usize,
 }
 
 /// Why a frame could not be used.

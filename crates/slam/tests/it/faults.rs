@@ -10,7 +10,7 @@ use s3slam_io::{Dataset, Frame, IoError, ReaderOptions, open_dataset};
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
 use s3slam_slam::sampler::RayBatchBuf;
 use s3slam_slam::{
-    NeuralModel, NullObserver, PassLoss, PassMode, SceneModel, SlamError, SlotLoss, run, run_with_model,
+    NeuralModel, NullObserver, PassLoss, PassMode, SceneModel, SlamError, SlotLoss, resume, run, run_with_model,
 };
 use s3slam_synth::{Layout, WriteOptions, default_trajectory, write_sequence};
 use std::path::Path;
@@ -229,5 +229,57 @@ fn outliers_nan_loss_and_missing_depth_are_flagged_and_the_run_goes_on() {
     assert!(nan_rec["best_loss"].is_null(), "non-finite best loss is written as null: {nan_rec}");
     let ate = summary.ate_rmse_m.unwrap();
     assert!(ate < 0.05, "ATE {ate} m");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The box room whose frames from `gone_from` on cannot be read (a disk unplugged mid-run).
+struct Vanishing {
+    inner: BoxRoom,
+    gone_from: usize,
+}
+
+impl Dataset for Vanishing {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn camera(&self) -> PinholeCamera {
+        self.inner.camera()
+    }
+    fn frame(&self, index: usize) -> Result<Frame, IoError> {
+        if index >= self.gone_from {
+            return Err(IoError::Os {
+                path: format!("frame-{index:06}.depth.png").into(),
+                source: std::io::Error::from(std::io::ErrorKind::NotFound),
+            });
+        }
+        self.inner.frame(index)
+    }
+}
+
+#[test]
+fn a_source_that_vanishes_stops_the_run_resumably_before_the_first_lost_frame() {
+    let n = 3 + 50;
+    let gone = Vanishing { inner: sequence(default_trajectory(n)), gone_from: 3 };
+    let dir = out_dir("vanish");
+    let stopped = run(&gone, &tiny_config(), &dir, &mut NullObserver).unwrap();
+    assert!(stopped.interrupted, "50 unreadable frames in a row stop the run");
+    assert_eq!(stopped.frames, 3);
+    assert_complete(&dir);
+    let m = metrics(&dir);
+    assert_eq!(m["interrupted"], true);
+    assert!(
+        frames_of(&m["skipped_frames"]).is_empty(),
+        "the lost frames are left for the resume: {}",
+        m["skipped_frames"]
+    );
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("frames 3..=52 could not be read"), "{log}");
+    // The files are back: the resume retries from frame 3.
+    let done = resume(&sequence(default_trajectory(n)), &dir, &["run.max_frames=5".into()], &mut NullObserver).unwrap();
+    assert!(!done.interrupted);
+    assert_eq!(done.frames, 5);
     let _ = std::fs::remove_dir_all(&dir);
 }
