@@ -184,7 +184,7 @@ fn trajectory(data: &[u8], name: &Path) -> Result<Outcome, String> {
             let (ma, mb) = (a.world_from_cam.to_matrix4(), b.world_from_cam.to_matrix4());
             // Rotation entries agree to rounding; translations are written exactly.
             let rot = (ma.fixed_view::<3, 3>(0, 0) - mb.fixed_view::<3, 3>(0, 0)).abs().max();
-            if !(rot < 1e-12) || a.world_from_cam.translation != b.world_from_cam.translation {
+            if rot.is_nan() || rot >= 1e-12 || a.world_from_cam.translation != b.world_from_cam.translation {
                 return Err(format!("pose {i} changed in a TUM round trip (rotation by {rot:e})"));
             }
         }
@@ -265,7 +265,7 @@ fn greedy_reference(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
         for i in (0..a.len()).filter(|&i| !used_a[i]) {
             for j in (0..b.len()).filter(|&j| !used_b[j]) {
                 let d = (a[i] - b[j]).abs();
-                if !(d < max_dt) {
+                if d.is_nan() || d >= max_dt {
                     continue;
                 }
                 let better = best.is_none_or(|(bi, bj)| {

@@ -390,7 +390,8 @@ mod tests {
         // Found by the fuzzer: 0.030 − 0.010 is 0.019999999999999997 in f64, a candidate as
         // associate.py computes it, but 0.010 + 0.02 rounds to 0.03 exactly, and the old window
         // (b < a + max_dt) stopped before depth 0.030.
-        assert!(0.030f64 - 0.010 < 0.02 && 0.010f64 + 0.02 == 0.030);
+        let (a, b) = std::hint::black_box((0.010f64, 0.030f64));
+        assert!(b - a < 0.02 && a + 0.02 == b);
         assert_eq!(associate(&[0.010], &[0.030], 0.02), vec![(0, 0)]);
         assert_eq!(associate(&[0.030], &[0.010], 0.02), vec![(0, 0)]);
         // The same at a TUM-sized clock, where the roundings are much coarser than 1e-17.
