@@ -4,7 +4,7 @@
 //! relative change (B − A)/|A|.
 
 use crate::ReportError;
-use crate::metrics::{fmt_num, numeric};
+use crate::metrics::{NumericMetrics, fmt_num, numeric};
 use crate::run_files::read_json_object;
 use serde::Serialize;
 use serde_json::Value;
@@ -54,7 +54,7 @@ pub struct Comparison {
 }
 
 /// The numeric metrics of one run folder (metrics.json required).
-pub fn run_metrics(dir: &Path) -> Result<(Option<String>, Vec<(String, Option<f64>)>), ReportError> {
+pub fn run_metrics(dir: &Path) -> Result<(Option<String>, NumericMetrics), ReportError> {
     let m = read_json_object(&dir.join("metrics.json"))?;
     let dataset = m.get("dataset").and_then(Value::as_str).map(str::to_string);
     let mut out = numeric(&m, "");

@@ -53,9 +53,12 @@ fn flatten_into(v: &Value, prefix: &str, out: &mut Vec<(String, Entry)>) {
     }
 }
 
+/// Named numeric metrics (`None`: null or absent).
+pub type NumericMetrics = Vec<(String, Option<f64>)>;
+
 /// The numeric metrics of an object: numbers, nulls (as `None`), list lengths as `name.len`, and
 /// the scene box corners per coordinate. Booleans and strings are left out.
-pub fn numeric(v: &Value, prefix: &str) -> Vec<(String, Option<f64>)> {
+pub fn numeric(v: &Value, prefix: &str) -> NumericMetrics {
     let mut out = Vec::new();
     for (name, e) in flatten(v) {
         let name = format!("{prefix}{name}");

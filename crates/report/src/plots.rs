@@ -289,6 +289,9 @@ pub(crate) fn draw_colorbar(area: &Area<'_>, max: f64, label: &str) -> DrawResul
     Ok(())
 }
 
+/// (frame, total s, tracking s, mapping s, keyframe).
+pub type TimeRow = (usize, f64, f64, f64, bool);
+
 /// The per-frame series of the errors and timings plots.
 #[derive(Clone, Debug, Default)]
 pub struct FrameSeries {
@@ -302,8 +305,8 @@ pub struct FrameSeries {
     pub flagged: Vec<usize>,
     /// Keyframe frames.
     pub keyframes: Vec<usize>,
-    /// (frame, total s, tracking s, mapping s, keyframe).
-    pub times: Vec<(usize, f64, f64, f64, bool)>,
+    /// Per-frame times.
+    pub times: Vec<TimeRow>,
 }
 
 /// The result of drawing one plot.
@@ -499,12 +502,13 @@ pub fn plot_timings(path: &Path, s: &FrameSeries) -> DrawOutcome {
             .light_line_style(RGBColor(235, 235, 235))
             .draw()?;
         let clip = |v: f64| v.min(y_max);
-        let series: [(&str, RGBColor, fn(&(usize, f64, f64, f64, bool)) -> f64); 3] =
-            [("total", BLACK, |t| t.1), ("tracking", DARK_BLUE, |t| t.2), ("mapping", ORANGE, |t| t.3)];
-        for (name, color, get) in series {
+        let column = |t: &TimeRow, k: usize| [t.1, t.2, t.3][k];
+        for (k, (name, color)) in
+            [("total", BLACK), ("tracking", DARK_BLUE), ("mapping", ORANGE)].into_iter().enumerate()
+        {
             chart
                 .draw_series(LineSeries::new(
-                    s.times.iter().map(|t| (t.0 as f64, clip(get(t)))),
+                    s.times.iter().map(|t| (t.0 as f64, clip(column(t, k)))),
                     color.stroke_width(2),
                 ))?
                 .label(name)
