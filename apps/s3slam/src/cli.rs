@@ -75,6 +75,22 @@ pub struct RunArgs {
     /// own config (plus any --set and --max-frames); results equal an uninterrupted run's.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "gt_poses"])]
     pub resume: Option<PathBuf>,
+    /// Live viewer: `spawn` (starts Rerun's viewer), `save FILE.rrd` (headless recording, open it
+    /// later with `rerun FILE.rrd`) or `off`. Needs a build with `--features viewer`.
+    #[arg(long, num_args = 1..=2, value_names = ["MODE", "FILE"], default_value = "off")]
+    pub viewer: Vec<String>,
+    /// Viewer: trajectories, keyframes, live mesh and rendered views every N frames.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub viewer_every: usize,
+    /// Viewer: voxel of the live mesh in metres (0: no live mesh; the final mesh is always shown).
+    #[arg(long, value_name = "METRES", default_value_t = 0.05)]
+    pub viewer_mesh_voxel: f64,
+    /// Viewer: render colour and depth at 1/S of the input resolution (0: no rendered views).
+    #[arg(long, value_name = "S", default_value_t = 4)]
+    pub viewer_render_downscale: u32,
+    /// Viewer: log the input images at every S-th pixel (1: full resolution, larger recordings).
+    #[arg(long, value_name = "S", default_value_t = 2)]
+    pub viewer_image_stride: u32,
 }
 
 #[derive(Args, Debug)]

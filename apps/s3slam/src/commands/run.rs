@@ -1,10 +1,11 @@
-//! `s3slam run`: SLAM on a dataset folder, with a progress bar, into a self-describing run folder.
+//! `s3slam run`: SLAM on a dataset folder, with a progress bar, into a self-describing run folder;
+//! optionally logged to the live Rerun viewer (`--viewer`, issue 7, built with `--features viewer`).
 
 use crate::cli::RunArgs;
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use s3slam_io::{DatasetFormat, ReaderOptions, detect_format, open_dataset};
-use s3slam_slam::{FrameProgress, RunObserver, RunSummary, SlamConfig};
+use s3slam_slam::{FrameProgress, RunObserver, RunSummary, SlamConfig, TeeObserver};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -123,7 +124,82 @@ pub fn print_summary(summary: &RunSummary) {
     }
 }
 
+/// Where `--viewer` sends the live view.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ViewerChoice {
+    /// No viewer (the default).
+    Off,
+    /// A spawned Rerun viewer.
+    Spawn,
+    /// A headless `.rrd` recording.
+    Save(PathBuf),
+}
+
+/// Parses `--viewer MODE [FILE]`; without the `viewer` feature, anything but `off` is an error
+/// that says how to get it.
+pub fn parse_viewer(values: &[String]) -> Result<ViewerChoice> {
+    let choice = match values {
+        [m] if m == "off" => ViewerChoice::Off,
+        [m] if m == "spawn" => ViewerChoice::Spawn,
+        [m, file] if m == "save" => ViewerChoice::Save(PathBuf::from(file)),
+        [m] if m == "save" => bail!("--viewer save needs a file name, e.g. --viewer save run.rrd"),
+        [m, extra] if m == "off" || m == "spawn" => bail!(
+            "--viewer {m} takes no file name (got '{extra}'); if '{extra}' is the dataset, put it before --viewer"
+        ),
+        _ => bail!("--viewer: expected spawn, save FILE.rrd or off (got '{}')", values.join(" ")),
+    };
+    if !cfg!(feature = "viewer") && choice != ViewerChoice::Off {
+        bail!(
+            "--viewer {}: this s3slam was built without the live viewer; rebuild it with \
+             `cargo build --release -p s3slam --features viewer` (adds Rerun: about 440 crates, 20 minutes \
+             the first time)",
+            values.join(" ")
+        );
+    }
+    Ok(choice)
+}
+
+#[cfg(feature = "viewer")]
+type Viewer = s3slam_viewer::RerunObserver;
+#[cfg(not(feature = "viewer"))]
+type Viewer = s3slam_slam::NullObserver;
+
+/// Opens the viewer chosen by `--viewer` (`None` for `off`).
+#[cfg(feature = "viewer")]
+fn open_viewer(choice: &ViewerChoice, args: &RunArgs) -> Result<Option<Viewer>> {
+    use s3slam_viewer::{ViewerOptions, ViewerSink};
+    let sink = match choice {
+        ViewerChoice::Off => return Ok(None),
+        ViewerChoice::Spawn => ViewerSink::Spawn,
+        ViewerChoice::Save(path) => ViewerSink::Save(path.clone()),
+    };
+    let opts = ViewerOptions {
+        every_frames: args.viewer_every,
+        mesh_voxel_m: (args.viewer_mesh_voxel != 0.0).then_some(args.viewer_mesh_voxel),
+        render_downscale: (args.viewer_render_downscale != 0).then_some(args.viewer_render_downscale),
+        image_stride: args.viewer_image_stride,
+    };
+    Ok(Some(Viewer::new(&sink, opts)?))
+}
+
+/// Without the feature [`parse_viewer`] accepts only `off`.
+#[cfg(not(feature = "viewer"))]
+fn open_viewer(_choice: &ViewerChoice, _args: &RunArgs) -> Result<Option<Viewer>> {
+    Ok(None)
+}
+
+/// Flushes the viewer's recording and reports a logging failure (the run itself succeeded).
+fn finish_viewer(viewer: Viewer) -> Result<()> {
+    #[cfg(feature = "viewer")]
+    viewer.finish().context("the run finished, but its viewer recording is incomplete")?;
+    #[cfg(not(feature = "viewer"))]
+    let _ = viewer;
+    Ok(())
+}
+
 pub fn run(args: RunArgs) -> Result<()> {
+    // First, so that a build without the viewer says so before any work.
+    let viewer_choice = parse_viewer(&args.viewer)?;
     let format = args
         .format
         .as_deref()
@@ -151,6 +227,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(n) = args.max_frames {
         cfg.run.max_frames = n;
     }
+    // After the dataset and config loaded: a spawned viewer should not open for a failing run.
+    let mut viewer = open_viewer(&viewer_choice, &args)?;
     let out = match (&args.resume, args.out) {
         (Some(dir), _) => dir.clone(),
         (None, Some(o)) => o,
@@ -163,14 +241,24 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(n) = args.max_frames {
         resume_overrides.push(format!("run.max_frames={n}"));
     }
-    let summary = match &args.resume {
-        Some(dir) => s3slam_slam::resume(dataset.as_ref(), dir, &resume_overrides, &mut observer),
-        None => s3slam_slam::run(dataset.as_ref(), &cfg, &out, &mut observer),
+    let go = |hooks: &mut dyn RunObserver| match &args.resume {
+        Some(dir) => s3slam_slam::resume(dataset.as_ref(), dir, &resume_overrides, hooks),
+        None => s3slam_slam::run(dataset.as_ref(), &cfg, &out, hooks),
+    };
+    let summary = match viewer.as_mut() {
+        Some(v) => go(&mut TeeObserver(&mut observer, v)),
+        None => go(&mut observer),
     }
     .context("SLAM run failed")?;
     drop(observer);
     print_summary(&summary);
     super::report::after_run(&out, &s3slam_report::RunSource::folder(&args.dataset, format), dataset.as_ref());
+    if let Some(v) = viewer {
+        finish_viewer(v)?;
+        if let ViewerChoice::Save(path) = &viewer_choice {
+            println!("viewer recording {} (open it with `rerun {}`)", path.display(), path.display());
+        }
+    }
     if summary.interrupted {
         bail!(
             "interrupted after {} frames; the run folder is complete and resumable: s3slam run {} --resume {}",
@@ -186,4 +274,29 @@ fn default_out_dir(dataset: &Path) -> PathBuf {
     let name = dataset.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     PathBuf::from("runs").join(format!("{name}-{secs}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn viewer_modes_parse_and_mistakes_are_explained() {
+        assert_eq!(parse_viewer(&args(&["off"])).unwrap(), ViewerChoice::Off);
+        let err = |v: &[&str]| format!("{:#}", parse_viewer(&args(v)).unwrap_err());
+        assert!(err(&["save"]).contains("needs a file name"));
+        assert!(err(&["spawn", "data/tum"]).contains("put it before --viewer"));
+        assert!(err(&["web"]).contains("expected spawn, save FILE.rrd or off"));
+        if cfg!(feature = "viewer") {
+            assert_eq!(parse_viewer(&args(&["spawn"])).unwrap(), ViewerChoice::Spawn);
+            assert_eq!(parse_viewer(&args(&["save", "x.rrd"])).unwrap(), ViewerChoice::Save("x.rrd".into()));
+        } else {
+            assert!(err(&["spawn"]).contains("--features viewer"));
+            assert!(err(&["save", "x.rrd"]).contains("--features viewer"));
+        }
+    }
 }
