@@ -4,13 +4,18 @@
 //! est stamp), each pose used at most once; the result is sorted by time.
 
 use crate::EvalError;
+use s3slam_io::formats::tum;
 use s3slam_math::Trajectory;
+
+/// Most candidate pairs per ground-truth pose before the clocks are called implausible: at
+/// 30 Hz a 0.02 s window holds one or two; the pairing's memory grows with the product otherwise.
+pub const MAX_CANDIDATES_PER_POSE: usize = 256;
 
 /// The TUM benchmark's default association window, in seconds.
 pub const DEFAULT_MAX_DIFF_S: f64 = 0.02;
 
-/// Checks that timestamps are finite and unique, and returns (timestamp, index) sorted by time.
-fn sorted_stamps(traj: &Trajectory, what: &str) -> Result<Vec<(f64, usize)>, EvalError> {
+/// Checks that timestamps are finite and unique and that every pose is finite.
+fn check_stamps(traj: &Trajectory, what: &str) -> Result<(), EvalError> {
     let bad = |msg: String| EvalError::BadTrajectory { what: what.to_string(), msg };
     if traj.is_empty() {
         return Err(bad("no poses".into()));
@@ -26,7 +31,7 @@ fn sorted_stamps(traj: &Trajectory, what: &str) -> Result<Vec<(f64, usize)>, Eva
     if let Some(w) = s.windows(2).find(|w| w[0].0 == w[1].0) {
         return Err(bad(format!("duplicate timestamp {} (poses {} and {})", w[0].0, w[0].1, w[1].1)));
     }
-    Ok(s)
+    Ok(())
 }
 
 /// Matches ground-truth and estimated poses by timestamp. Returns (gt index, est index) pairs,
@@ -43,33 +48,21 @@ pub fn associate(
     if !offset_s.is_finite() {
         return Err(EvalError::BadOption(format!("time offset must be finite, got {offset_s}")));
     }
-    let gs = sorted_stamps(gt, "ground truth")?;
-    let es = sorted_stamps(est, "estimate")?;
-    // Candidates (difference, t_gt, t_est, gt index, est index) from a window search per est pose.
-    let mut cand: Vec<(f64, f64, f64, usize, usize)> = Vec::new();
-    for &(te, ei) in &es {
-        let target = te + offset_s;
-        let start = gs.partition_point(|&(tg, _)| tg <= target - max_diff_s);
-        for &(tg, gi) in gs[start..].iter().take_while(|&&(tg, _)| tg < target + max_diff_s) {
-            let diff = (tg - (te + offset_s)).abs();
-            if diff < max_diff_s {
-                cand.push((diff, tg, te, gi, ei));
-            }
-        }
+    // Validation only (finite, unique stamps); the pairing itself is the readers' `associate`, so
+    // the evaluation and the TUM reader cannot disagree on a pair.
+    check_stamps(gt, "ground truth")?;
+    check_stamps(est, "estimate")?;
+    let gt_t: Vec<f64> = gt.poses.iter().map(|p| p.timestamp).collect();
+    let est_t: Vec<f64> = est.poses.iter().map(|p| p.timestamp + offset_s).collect();
+    let candidates = tum::count_candidates(&gt_t, &est_t, max_diff_s);
+    if candidates > MAX_CANDIDATES_PER_POSE.saturating_mul(gt_t.len()) {
+        return Err(EvalError::BadOption(format!(
+            "{candidates} candidate pairs within {max_diff_s} s for {} ground-truth poses (more than \
+             {MAX_CANDIDATES_PER_POSE} each): are both clocks in seconds, and is the window sensible?",
+            gt_t.len()
+        )));
     }
-    cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
-    let mut gt_used = vec![false; gt.len()];
-    let mut est_used = vec![false; est.len()];
-    let mut pairs: Vec<(f64, f64, usize, usize)> = Vec::new();
-    for (_, tg, te, gi, ei) in cand {
-        if !gt_used[gi] && !est_used[ei] {
-            gt_used[gi] = true;
-            est_used[ei] = true;
-            pairs.push((tg, te, gi, ei));
-        }
-    }
-    pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
-    Ok(pairs.into_iter().map(|(_, _, gi, ei)| (gi, ei)).collect())
+    Ok(tum::associate(&gt_t, &est_t, max_diff_s))
 }
 
 #[cfg(test)]
@@ -105,6 +98,16 @@ mod tests {
         // Result order follows the gt clock even when the files are not sorted.
         let m = associate(&traj(&[2.0, 1.0]), &traj(&[1.0, 2.0]), 0.02, 0.0).unwrap();
         assert_eq!(m, vec![(1, 0), (0, 1)]);
+    }
+
+    #[test]
+    fn pairs_at_the_rounded_window_edge_and_refuses_absurd_clocks() {
+        // 0.030 − 0.010 is 0.0199… in f64 (associate.py pairs them) although 0.010 + 0.02 rounds to 0.03.
+        assert_eq!(associate(&traj(&[0.010]), &traj(&[0.030]), 0.02, 0.0).unwrap(), vec![(0, 0)]);
+        // 1000 estimate poses 1 µs apart all fall in the window of each of 1000 gt poses.
+        let dense: Vec<f64> = (0..1000).map(|i| 1.0 + i as f64 * 1e-6).collect();
+        let gt_dense: Vec<f64> = (0..1000).map(|i| 1.0 + i as f64 * 1e-6 + 5e-7).collect();
+        assert!(matches!(associate(&traj(&gt_dense), &traj(&dense), 0.02, 0.0), Err(EvalError::BadOption(_))));
     }
 
     #[test]

@@ -128,6 +128,20 @@ fn search_window(sorted: &[f64], a: f64, max_dt: f64) -> (usize, usize) {
     (sorted.partition_point(|&b| b < a - reach), sorted.partition_point(|&b| b <= a + reach))
 }
 
+/// An upper bound on the candidate pairs [`associate`] would build (the sizes of the windows it
+/// searches), counted without allocating them, so callers can refuse absurdly dense clocks first.
+pub fn count_candidates(first: &[f64], second: &[f64], max_dt: f64) -> usize {
+    let mut sorted = second.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    first
+        .iter()
+        .map(|&a| {
+            let (start, end) = search_window(&sorted, a, max_dt);
+            end.saturating_sub(start)
+        })
+        .fold(0usize, usize::saturating_add)
+}
+
 /// Most colour–depth candidate pairs per colour frame that [`associate_lists`] accepts. At 30 Hz a
 /// 0.02 s window holds at most 2 depth frames; lists far denser than any sensor would make the
 /// candidate list (and the memory it takes) grow with the product of the two lengths.
@@ -137,16 +151,7 @@ pub const MAX_CANDIDATES_PER_FRAME: usize = 64;
 /// checking that the timestamps are not so dense that the candidate pairs would outgrow
 /// [`MAX_CANDIDATES_PER_FRAME`] per colour frame. `path` (the colour list) names the source in errors.
 pub fn associate_lists(rgb_t: &[f64], depth_t: &[f64], path: &Path) -> Result<Vec<(usize, usize)>, IoError> {
-    let mut sorted = depth_t.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    // The windows `associate` searches, counted without building the pairs.
-    let candidates: usize = rgb_t
-        .iter()
-        .map(|&a| {
-            let (start, end) = search_window(&sorted, a, MAX_DEPTH_DT_S);
-            end.saturating_sub(start)
-        })
-        .fold(0usize, usize::saturating_add);
+    let candidates = count_candidates(rgb_t, depth_t, MAX_DEPTH_DT_S);
     let limit = MAX_CANDIDATES_PER_FRAME.saturating_mul(rgb_t.len().max(1));
     if candidates > limit {
         return Err(IoError::Parse {
