@@ -1,6 +1,8 @@
 //! Sampling, rendering and loss settings (DESIGN §4.4, §4.5; paper §4 and eq. (4)–(5)).
-//! The defaults are the paper's settings; `beta_m`, `near_m` and `far_m` are our documented
-//! choices (see `crates/render/NOTES.md`).
+//! The defaults are the paper's settings except where measured better and documented:
+//! `beta_m`, `near_m`, `far_m` (see `crates/render/NOTES.md`), and the free-space terms
+//! `loss_weights.free_space` = 1000 and `clip_uniform_to_depth` = true (ARCHITECTURE.md,
+//! "Free-space supervision"; the paper's λ_fs = 10 and unclipped uniform samples are one `--set` away).
 
 use crate::RenderError;
 use serde::{Deserialize, Serialize};
@@ -15,13 +17,15 @@ pub struct LossWeights {
     pub depth: f64,
     /// λ_sdf, SDF inside the truncation band.
     pub sdf: f64,
-    /// λ_fs, free space.
+    /// λ_fs, free space. Default 1000, not the paper's 10: at 10 the SDF term (λ = 10⁴) drowns
+    /// it and the tri-plane's shared plane features leave zero crossings 10–50 cm in front of
+    /// surfaces that many views see as empty (measured on office0; ARCHITECTURE.md).
     pub free_space: f64,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
-        Self { color: 5.0, depth: 1.0, sdf: 10_000.0, free_space: 10.0 }
+        Self { color: 5.0, depth: 1.0, sdf: 10_000.0, free_space: 1000.0 }
     }
 }
 
@@ -45,8 +49,9 @@ pub struct RenderConfig {
     /// For rays with valid depth D, end the uniform samples at min(far, D + band half-width)
     /// instead of `far_m`. Samples past the band carry no loss and no weight (first-surface cut),
     /// so clipping moves them into free space, where the free-space loss uses them.
-    /// Off by default: on the 20-frame demo it doubled Accuracy (16.9 vs 8.1 cm) and Depth L1
-    /// (31 vs 15 cm); see ARCHITECTURE.md.
+    /// On by default: ~5× more free-space samples per ray indoors, and faster (samples stay near
+    /// the surfaces the tables hold). With λ_fs = 10 alone it hurt the 20-frame demo; together
+    /// with λ_fs = 1000 it is the best setting measured (ARCHITECTURE.md).
     pub clip_uniform_to_depth: bool,
     /// Depths at or beyond this are invalid (DESIGN §4.5, default 10 m).
     pub depth_max_m: f64,
@@ -74,7 +79,7 @@ impl Default for RenderConfig {
             band_half_width_tr: 1.2,
             near_m: 0.0,
             far_m: 10.0,
-            clip_uniform_to_depth: false,
+            clip_uniform_to_depth: true,
             depth_max_m: 10.0,
             first_surface_cut: true,
             loss_weights: LossWeights::default(),

@@ -93,7 +93,14 @@ mod tests {
     use super::*;
 
     fn params(m: usize) -> SamplingParams<f64> {
-        let cfg = RenderConfig { samples_per_ray: m, near_m: 0.1, far_m: 6.0, ..RenderConfig::default() };
+        // Unclipped: these tests check the paper's split over [near, far]; clipping has its own test.
+        let cfg = RenderConfig {
+            samples_per_ray: m,
+            near_m: 0.1,
+            far_m: 6.0,
+            clip_uniform_to_depth: false,
+            ..RenderConfig::default()
+        };
         SamplingParams::new(&cfg)
     }
 

@@ -127,7 +127,7 @@ pub const KEY_DOCS: &[KeyDoc] = &[
     doc(
         "render.clip_uniform_to_depth",
         "",
-        "For rays with valid depth, end the uniform samples at the far edge of the depth band instead of `far_m`. Off: it doubled Accuracy and Depth L1 errors on the demo (ARCHITECTURE.md).",
+        "For rays with valid depth, end the uniform samples at the far edge of the depth band instead of `far_m`, so they supervise free space. On by default (with λ_fs = 1000; the paper samples to `far_m`): see ARCHITECTURE.md, \"Free-space supervision\".",
     ),
     doc(
         "render.depth_max_m",
@@ -164,7 +164,7 @@ pub const KEY_DOCS: &[KeyDoc] = &[
     doc(
         "render.loss_weights.free_space",
         "",
-        "λ_fs, weight of the free-space loss in front of the band (squared metres).",
+        "λ_fs, weight of the free-space loss in front of the band (squared metres). Default 1000, not the paper's 10, which leaves floaters in front of surfaces (ARCHITECTURE.md, \"Free-space supervision\").",
     ),
     // [tracking]
     doc(
