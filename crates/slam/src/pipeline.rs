@@ -535,6 +535,7 @@ impl<'a> Pipeline<'a> {
         p.flagged = state.flagged;
         p.skipped = state.skipped;
         p.memory_samples = state.memory_samples;
+        p.frame_times = state.frame_times;
         p.resumed = state.resumed + 1;
         p.last_frame = state.next_frame.saturating_sub(1);
         Ok(p)
@@ -580,6 +581,7 @@ impl<'a> Pipeline<'a> {
             flagged: self.flagged.clone(),
             skipped: self.skipped.clone(),
             memory_samples: self.memory_samples.clone(),
+            frame_times: self.frame_times.clone(),
         }
     }
 

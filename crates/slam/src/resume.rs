@@ -15,7 +15,7 @@
 
 use crate::SlamError;
 use crate::keyframe::{Keyframe, KeyframeStore, StoredRay};
-use crate::report::{FlagRecord, MemorySample, PhaseTimings, SkipRecord, TrackingRecord};
+use crate::report::{FlagRecord, FrameTiming, MemorySample, PhaseTimings, SkipRecord, TrackingRecord};
 use crate::tracker::DetectorState;
 use s3slam_math::{Mat3, Se3, So3, Vec3};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -134,6 +134,9 @@ pub struct ResumeState {
     pub skipped: Vec<SkipRecord>,
     /// Resident-memory samples so far.
     pub memory_samples: Vec<MemorySample>,
+    /// Per-frame wall times so far (absent in states written before they were kept).
+    #[serde(default)]
+    pub frame_times: Vec<FrameTiming>,
 }
 
 impl ResumeState {
@@ -358,6 +361,13 @@ mod tests {
             flagged: vec![FlagRecord { frame: 2, flags: vec![crate::FrameFlag::NoDepth { valid_fraction: 0.0 }] }],
             skipped: vec![SkipRecord { frame: 1, reason: "corrupt \"image\"".into() }],
             memory_samples: vec![MemorySample { frame: 2, keyframes: 1, keyframe_store: 10, rss: None }],
+            frame_times: vec![FrameTiming {
+                frame: 3,
+                time_s: 0.1 + 0.2,
+                tracking_s: 1e-310,
+                mapping_s: 0.0,
+                keyframe: true,
+            }],
         };
         let dir = std::env::temp_dir().join(format!("s3slam-resume-unit-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

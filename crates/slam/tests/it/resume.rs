@@ -113,6 +113,10 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     assert_eq!(m["interrupted"], false);
     assert_eq!(m["resumed"], 2);
     assert_eq!(m["tracking"].as_array().unwrap().len(), 7, "tracking records carried over");
+    let frames_of = |m: &serde_json::Value| -> Vec<u64> {
+        m["frame_times"].as_array().unwrap().iter().map(|t| t["frame"].as_u64().unwrap()).collect()
+    };
+    assert_eq!(frames_of(&m), frames_of(&metrics(&full)), "per-frame times carried over");
     assert!(!dir.join(s3slam_slam::resume::STATE_FILE).exists(), "a finished run holds no resume state");
     let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
     assert!(log.contains("resumed at frame 4") && log.contains("resumed at frame 6"), "the log is continued");
