@@ -2,25 +2,14 @@
 //! errors on bad input, and a tiny demo run that must produce a complete run folder. They do not
 //! check numerical quality (the library crates' tests do); they check the product's surface.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{TINY_SETS, bin, output, tmp_dir};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_s3slam"))
-}
-
 fn run(cmd: &mut Command) -> Output {
-    match cmd.output() {
-        Ok(o) => o,
-        Err(e) => panic!("could not start s3slam: {e}"),
-    }
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("s3slam-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    output(cmd)
 }
 
 fn write(path: &Path, text: &str) {
@@ -101,17 +90,10 @@ fn eval_mesh_json_has_the_contract_keys() {
 #[test]
 fn tiny_demo_writes_a_complete_run_folder() {
     let dir = tmp_dir("demo");
-    let out =
-        run(bin().args(["demo", "--no-progress", "--frames", "3", "--depth-views", "2", "--out"]).arg(&dir).args([
-            "--set",
-            "mapping.first_frame_iters=10",
-            "--set",
-            "mapping.iters=2",
-            "--set",
-            "tracking.iters=2",
-            "--set",
-            "mesh.voxel_m=0.1",
-        ]));
+    let out = run(bin()
+        .args(["demo", "--no-progress", "--frames", "3", "--depth-views", "2", "--out"])
+        .arg(&dir)
+        .args(TINY_SETS));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     for file in [
         "config.toml",
@@ -178,16 +160,7 @@ fn demo_is_bit_identical_on_one_and_two_threads() {
         let out = run(bin()
             .args(["--threads", threads, "demo", "--no-progress", "--frames", "3", "--depth-views", "0", "--out"])
             .arg(&dir)
-            .args([
-                "--set",
-                "mapping.first_frame_iters=10",
-                "--set",
-                "mapping.iters=2",
-                "--set",
-                "tracking.iters=3",
-                "--set",
-                "mesh.voxel_m=0.1",
-            ]));
+            .args(TINY_SETS));
         assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
         let read = |f: &str| std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         outputs.push((read("trajectory.txt"), read("mesh.ply"), read("keyframes.txt")));

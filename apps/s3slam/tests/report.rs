@@ -2,24 +2,16 @@
 //! must leave decodable, non-empty PNGs and a `report.md` naming every metric; `s3slam report`
 //! regenerates it from the folder alone; `s3slam compare` gives hand-computed differences.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{TINY_SETS, bin, output, tmp_dir};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_s3slam"))
-}
-
 fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().unwrap_or_else(|e| panic!("could not start s3slam: {e}"));
+    let out = output(cmd);
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     out
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("s3slam-report-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 /// Every leaf name of a JSON object, nested keys joined by dots (lists are leaves).
@@ -53,17 +45,10 @@ fn assert_pngs(dir: &Path) {
 #[test]
 fn demo_writes_a_report_that_names_every_metric_and_report_regenerates_it() {
     let dir = tmp_dir("demo");
-    let out =
-        run(bin().args(["demo", "--no-progress", "--frames", "4", "--depth-views", "2", "--out"]).arg(&dir).args([
-            "--set",
-            "mapping.first_frame_iters=10",
-            "--set",
-            "mapping.iters=2",
-            "--set",
-            "tracking.iters=2",
-            "--set",
-            "mesh.voxel_m=0.1",
-        ]));
+    let out = run(bin()
+        .args(["demo", "--no-progress", "--frames", "4", "--depth-views", "2", "--out"])
+        .arg(&dir)
+        .args(TINY_SETS));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("report.md"), "stdout: {stdout}");
     assert_pngs(&dir);

@@ -1,24 +1,15 @@
 //! The `--viewer` option of `s3slam run` (issue 7): without the `viewer` feature (the default and
 //! CI build) it must refuse clearly; with it, `--viewer save` must write a recording headless.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
+
+use common::{bin, output, tmp_dir};
+use std::process::Output;
 
 fn s3slam(args: &[&str]) -> Output {
-    match Command::new(env!("CARGO_BIN_EXE_s3slam")).args(args).output() {
-        Ok(o) => o,
-        Err(e) => panic!("could not start s3slam: {e}"),
-    }
+    output(bin().args(args))
 }
 
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("s3slam-viewer-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-#[cfg(not(feature = "viewer"))]
 #[test]
 fn viewer_without_the_feature_says_how_to_get_it() {
     let dir = tmp_dir("off");
