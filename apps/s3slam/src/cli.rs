@@ -68,6 +68,12 @@ pub struct RunArgs {
     /// Process at most this many frames.
     #[arg(long)]
     pub max_frames: Option<usize>,
+    /// TUM camera (fr1, fr2, fr3) when the folder name does not say (e.g. renamed or custom TUM-layout data).
+    #[arg(long, value_name = "CAMERA")]
+    pub tum_camera: Option<String>,
+    /// Pixels cut from every side of ScanNet frames (default 10, as the peers do).
+    #[arg(long, value_name = "PX")]
+    pub scannet_crop_px: Option<u32>,
     /// No progress bar.
     #[arg(long)]
     pub no_progress: bool,

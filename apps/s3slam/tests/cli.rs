@@ -58,6 +58,11 @@ fn bad_input_names_the_file() {
 
     let out = run(bin().args(["run", "."]).args(["--set", "tracking.no_such_key=1"]));
     assert!(!out.status.success());
+
+    let out = run(bin().args(["run", "/definitely/not/here", "--tum-camera", "fr9"]));
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--tum-camera") && err.contains("fr1"), "stderr: {err}");
 }
 
 #[test]

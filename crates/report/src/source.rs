@@ -14,12 +14,15 @@ pub const SOURCE_FILE: &str = "source.json";
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RunSource {
-    /// A dataset folder, opened with the default reader options.
+    /// A dataset folder and the reader options it was opened with.
     Folder {
         /// The folder (absolute when it could be resolved).
         path: PathBuf,
         /// The format name (`tum`, `replica`, `scannet`, `7scenes`); `None`: detected.
         format: Option<String>,
+        /// Reader options (absent in older files: the defaults).
+        #[serde(default)]
+        options: ReaderOptions,
     },
     /// The built-in procedural room along the default trajectory (`s3slam demo`).
     Procedural {
@@ -32,15 +35,15 @@ pub enum RunSource {
 
 impl RunSource {
     /// A dataset folder, made absolute so the report works from any working directory.
-    pub fn folder(path: &Path, format: Option<DatasetFormat>) -> Self {
+    pub fn folder(path: &Path, format: Option<DatasetFormat>, options: &ReaderOptions) -> Self {
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
-        Self::Folder { path, format: format.map(|f| f.to_string()) }
+        Self::Folder { path, format: format.map(|f| f.to_string()), options: options.clone() }
     }
 
     /// Opens the frames again.
     pub fn open(&self) -> Result<Box<dyn Dataset>, ReportError> {
         match self {
-            Self::Folder { path, format } => {
+            Self::Folder { path, format, options } => {
                 let format = format
                     .as_deref()
                     .map(|f| {
@@ -48,7 +51,7 @@ impl RunSource {
                             .map_err(|e| ReportError::bad(SOURCE_FILE, format!("format {f}: {e}")))
                     })
                     .transpose()?;
-                open_dataset(path, format, &ReaderOptions::default())
+                open_dataset(path, format, options)
                     .map_err(|e| ReportError::stage(format!("opening the run's dataset {}", path.display()), e))
             }
             Self::Procedural { scene_seed, frames } => {

@@ -197,6 +197,18 @@ fn finish_viewer(viewer: Viewer) -> Result<()> {
     Ok(())
 }
 
+/// The reader options the flags ask for (the defaults otherwise).
+fn reader_options(args: &RunArgs) -> Result<ReaderOptions> {
+    let mut options = ReaderOptions::default();
+    if let Some(camera) = &args.tum_camera {
+        options.tum_camera = Some(camera.parse().map_err(|e: String| anyhow::anyhow!("--tum-camera: {e}"))?);
+    }
+    if let Some(px) = args.scannet_crop_px {
+        options.scannet_crop_px = px;
+    }
+    Ok(options)
+}
+
 pub fn run(args: RunArgs) -> Result<()> {
     // First, so that a build without the viewer says so before any work.
     let viewer_choice = parse_viewer(&args.viewer)?;
@@ -205,7 +217,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         .as_deref()
         .map(|f| f.parse::<DatasetFormat>().map_err(|e| anyhow::anyhow!("--format {f}: {e}")))
         .transpose()?;
-    let dataset = open_dataset(&args.dataset, format, &ReaderOptions::default())
+    let reader_options = reader_options(&args)?;
+    let dataset = open_dataset(&args.dataset, format, &reader_options)
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
     // Without --config, the detected format's preset applies (ScanNet: 128 samples, 15 iterations).
     let preset = match &args.config {
@@ -252,7 +265,11 @@ pub fn run(args: RunArgs) -> Result<()> {
     .context("SLAM run failed")?;
     drop(observer);
     print_summary(&summary);
-    super::report::after_run(&out, &s3slam_report::RunSource::folder(&args.dataset, format), dataset.as_ref());
+    super::report::after_run(
+        &out,
+        &s3slam_report::RunSource::folder(&args.dataset, format, &reader_options),
+        dataset.as_ref(),
+    );
     if let Some(v) = viewer {
         finish_viewer(v)?;
         if let ViewerChoice::Save(path) = &viewer_choice {

@@ -269,7 +269,8 @@ fn choose_intrinsics(dir: &Path, opts: &ReaderOptions) -> Result<Intrinsics, IoE
         path: dir.to_path_buf(),
         msg: format!(
             "cannot tell the TUM camera: no {CAM_PARAMS_FILE} in the folder and no `freiburg1`/`fr1`, fr2 or fr3 \
-             in its name; set the reader option tum_camera"
+             in its name; set the reader option tum_camera (`s3slam run --tum-camera fr1|fr2|fr3`), rename \
+             the folder, or add {CAM_PARAMS_FILE}"
         ),
     })
 }
