@@ -39,32 +39,12 @@ fn viewer_save_writes_a_recording_headless() {
     assert!(out.status.success(), "synth: {}", String::from_utf8_lossy(&out.stderr));
     let rrd = dir.join("x.rrd");
     let run_dir = dir.join("run");
-    let out = s3slam(&[
-        "run",
-        data_s,
-        "--config",
-        "fast",
-        "--no-progress",
-        "--out",
-        run_dir.to_str().unwrap(),
-        "--set",
-        "mapping.first_frame_iters=10",
-        "--set",
-        "mapping.iters=2",
-        "--set",
-        "tracking.iters=2",
-        "--set",
-        "mesh.voxel_m=0.1",
-        "--viewer",
-        "save",
-        rrd.to_str().unwrap(),
-        "--viewer-every",
-        "1",
-        "--viewer-mesh-voxel",
-        "0.2",
-        "--viewer-render-downscale",
-        "2",
-    ]);
+    let (run_s, rrd_s) = (run_dir.to_str().unwrap(), rrd.to_str().unwrap());
+    let mut args = vec!["run", data_s, "--config", "fast", "--no-progress", "--out", run_s];
+    args.extend(common::TINY_SETS);
+    args.extend(["--viewer", "save", rrd_s, "--viewer-every", "1"]);
+    args.extend(["--viewer-mesh-voxel", "0.2", "--viewer-render-downscale", "2"]);
+    let out = s3slam(&args);
     assert!(out.status.success(), "run: {}", String::from_utf8_lossy(&out.stderr));
     let bytes = std::fs::read(&rrd).unwrap_or_else(|e| panic!("{}: {e}", rrd.display()));
     assert!(bytes.len() > 10_000, "{}: only {} bytes", rrd.display(), bytes.len());

@@ -1,6 +1,6 @@
 //! One RGB-D frame as every stage sees it: colour, metric depth, timestamp, optional ground truth.
 
-use s3slam_math::Se3;
+use s3slam_math::{PinholeCamera, Se3};
 
 /// An RGB-D frame, with colour registered to depth and both of size `width × height`.
 #[derive(Clone, Debug, PartialEq)]
@@ -30,6 +30,25 @@ impl Frame {
     /// Colour at pixel (col, row).
     pub fn rgb_at(&self, col: u32, row: u32) -> [u8; 3] {
         self.rgb[(row * self.width + col) as usize]
+    }
+
+    /// Checks that the frame's size and buffers agree with `camera` (a reader bug or a mixed folder
+    /// otherwise); the message says what was found.
+    pub fn check_size(&self, camera: &PinholeCamera) -> Result<(), String> {
+        let n = camera.num_pixels();
+        if self.width != camera.width || self.height != camera.height || self.rgb.len() != n || self.depth_m.len() != n
+        {
+            return Err(format!(
+                "{}x{} image ({} colour, {} depth values) does not match the {}x{} camera",
+                self.width,
+                self.height,
+                self.rgb.len(),
+                self.depth_m.len(),
+                camera.width,
+                camera.height
+            ));
+        }
+        Ok(())
     }
 
     /// Number of pixels with depth > 0, finite and below `depth_max_m` (DESIGN §4.5 validity rule).

@@ -388,18 +388,7 @@ fn frame_in(dir: &Path, sel: u8, colour: &[u8], depth: &[u8]) -> Result<Outcome,
     match ds.frame(0) {
         Err(e) => named_in_dir(e),
         Ok(f) => {
-            let n = f.width as usize * f.height as usize;
-            if (f.width, f.height) != (camera.width, camera.height) || f.rgb.len() != n || f.depth_m.len() != n {
-                return Err(format!(
-                    "frame {}x{} with {} colours and {} depths; camera {}x{}",
-                    f.width,
-                    f.height,
-                    f.rgb.len(),
-                    f.depth_m.len(),
-                    camera.width,
-                    camera.height
-                ));
-            }
+            f.check_size(&camera)?;
             if let Some(d) = f.depth_m.iter().find(|d| !(d.is_finite() && **d >= 0.0)) {
                 return Err(format!("depth value {d}"));
             }

@@ -418,30 +418,13 @@ enum FrameError {
 /// Reads frame `index` and checks it against the camera.
 fn read_frame(dataset: &dyn Dataset, index: usize, cam: &PinholeCamera) -> Result<Frame, FrameError> {
     match dataset.frame(index) {
-        Ok(frame) => match check_frame(&frame, cam) {
+        Ok(frame) => match frame.check_size(cam) {
             Ok(()) => Ok(frame),
             Err(why) => Err(FrameError::Skip(why)),
         },
         Err(e) if e.is_frame_local() => Err(FrameError::Skip(e.to_string())),
         Err(e) => Err(FrameError::Fatal(e.into())),
     }
-}
-
-/// Rejects frames whose size disagrees with the camera (a reader bug or a mixed folder).
-fn check_frame(frame: &Frame, cam: &PinholeCamera) -> Result<(), String> {
-    let n = cam.num_pixels();
-    if frame.width != cam.width || frame.height != cam.height || frame.rgb.len() != n || frame.depth_m.len() != n {
-        return Err(format!(
-            "{}x{} image ({} colour, {} depth values) does not match the {}x{} camera",
-            frame.width,
-            frame.height,
-            frame.rgb.len(),
-            frame.depth_m.len(),
-            cam.width,
-            cam.height
-        ));
-    }
-    Ok(())
 }
 
 fn describe_flag(flag: &FrameFlag) -> String {
