@@ -1,6 +1,7 @@
 //! Meshes from fields and meshes as geometry: marching cubes with colouring (DESIGN §4.10),
-//! BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
+//! free-space carving of the result, BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
 
+pub mod carve;
 pub mod error;
 pub mod grid;
 pub mod marching_cubes;
@@ -8,6 +9,7 @@ mod mc_table;
 pub mod observed;
 pub mod raycast;
 
+pub use carve::{DepthView, carve_free_space, seen_through};
 pub use error::MeshError;
 pub use grid::MeshGrid;
 pub use marching_cubes::{

@@ -22,7 +22,10 @@ use s3slam_math::{Aabb, Mat3, PinholeCamera, Se3, Vec3};
 const BLOCK: usize = 8;
 
 /// A coarse map of how deep a keyframe saw: per block of `block_px`² pixels, the largest valid
-/// depth in it (0 where the block has none). Taking the maximum keeps surfaces at depth edges.
+/// depth in it (0 where the block has none), and the smallest one when every pixel of the block is
+/// valid. The maximum bounds the space behind surfaces (keeps surfaces at depth edges); the
+/// minimum bounds the space the camera saw to be empty (free-space carving, [`crate::carve`]),
+/// and a block with holes bounds nothing, since a hole may hide something close.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DepthLimit {
     /// Pixels per block side.
@@ -33,10 +36,14 @@ pub struct DepthLimit {
     pub rows: u32,
     /// Row-major maximum depth per block, metres (0: nothing valid seen there).
     pub max_depth_m: Vec<f32>,
+    /// Row-major minimum depth per block, metres (0: some pixel of the block had no valid depth).
+    /// Empty when not recorded (run folders written before it existed).
+    pub min_depth_m: Vec<f32>,
 }
 
 impl DepthLimit {
-    /// From a row-major depth image; depths that are not > 0, finite and < `depth_max_m` are ignored.
+    /// From a row-major depth image; depths that are not > 0, finite and < `depth_max_m` are ignored
+    /// by the maximum; the minimum takes every positive finite depth and is 0 in a block with any other.
     pub fn from_depth(
         depth_m: &[f32],
         width: u32,
@@ -52,28 +59,60 @@ impl DepthLimit {
         }
         let cols = width.div_ceil(block_px);
         let rows = height.div_ceil(block_px);
-        let mut max_depth_m = vec![0.0f32; cols as usize * rows as usize];
+        let n_blocks = cols as usize * rows as usize;
+        let mut max_depth_m = vec![0.0f32; n_blocks];
+        let mut min_depth_m = vec![f32::INFINITY; n_blocks];
         for (i, &d) in depth_m.iter().enumerate() {
-            if d > 0.0 && d.is_finite() && d < depth_max_m {
-                let (col, row) = (i as u32 % width, i as u32 / width);
-                let b = &mut max_depth_m[((row / block_px) * cols + col / block_px) as usize];
-                *b = b.max(d);
+            let (col, row) = (i as u32 % width, i as u32 / width);
+            let b = ((row / block_px) * cols + col / block_px) as usize;
+            let valid = d > 0.0 && d.is_finite();
+            if valid && d < depth_max_m {
+                max_depth_m[b] = max_depth_m[b].max(d);
             }
+            // 0 marks the block as holed for good: `min` keeps it at 0.
+            min_depth_m[b] = if valid { min_depth_m[b].min(d) } else { 0.0 };
         }
-        Ok(Self { block_px, cols, rows, max_depth_m })
+        Ok(Self { block_px, cols, rows, max_depth_m, min_depth_m })
     }
 
-    /// The limit at image coordinates (u, v) (pixel centres at integers), 0 outside.
-    fn at(&self, u: f64, v: f64) -> f32 {
+    /// The block holding image coordinates (u, v) (pixel centres at integers), `None` outside.
+    fn block_at(&self, u: f64, v: f64) -> Option<usize> {
         let (col, row) = (u.round(), v.round());
         if col < 0.0 || row < 0.0 {
-            return 0.0;
+            return None;
         }
         let (bc, br) = (col as u32 / self.block_px, row as u32 / self.block_px);
-        if bc >= self.cols || br >= self.rows {
-            return 0.0;
-        }
-        self.max_depth_m[(br * self.cols + bc) as usize]
+        (bc < self.cols && br < self.rows).then(|| (br * self.cols + bc) as usize)
+    }
+
+    /// The largest depth at (u, v), 0 outside or where nothing valid was seen.
+    fn at(&self, u: f64, v: f64) -> f32 {
+        self.block_at(u, v).map_or(0.0, |b| self.max_depth_m[b])
+    }
+
+    /// The smallest depth at (u, v) where its whole block was measured; 0 outside, in holed
+    /// blocks, or when minima were not recorded.
+    pub fn min_at(&self, u: f64, v: f64) -> f32 {
+        self.block_at(u, v).and_then(|b| self.min_depth_m.get(b).copied()).unwrap_or(0.0)
+    }
+
+    /// Heap bytes of the two maps.
+    pub fn bytes(&self) -> usize {
+        (self.max_depth_m.capacity() + self.min_depth_m.capacity()) * size_of::<f32>()
+    }
+
+    /// Whether the minima were recorded.
+    pub fn has_min(&self) -> bool {
+        !self.min_depth_m.is_empty()
+    }
+
+    /// Does it fit a camera of `width` × `height` pixels?
+    pub fn fits(&self, width: u32, height: u32) -> bool {
+        self.block_px > 0
+            && self.cols == width.div_ceil(self.block_px)
+            && self.rows == height.div_ceil(self.block_px)
+            && self.max_depth_m.len() == self.cols as usize * self.rows as usize
+            && (self.min_depth_m.is_empty() || self.min_depth_m.len() == self.max_depth_m.len())
     }
 }
 
@@ -211,9 +250,7 @@ fn build_frusta<'a>(views: &[ObservedView<'a>], max_depth_m: f64) -> Result<Vec<
                         "keyframe {i}: depth margin {margin_m} must be finite and >= 0"
                     )));
                 }
-                if limit.cols != camera.width.div_ceil(limit.block_px)
-                    || limit.rows != camera.height.div_ceil(limit.block_px)
-                {
+                if !limit.fits(camera.width, camera.height) {
                     return Err(MeshError::InvalidMeshing(format!(
                         "keyframe {i}: depth limit does not fit its camera"
                     )));

@@ -222,6 +222,9 @@ pub struct MeshConfig {
     /// A cell counts as observed only if it is no deeper than a keyframe measured there plus this
     /// margin (metres; NICE-SLAM's mesher rule). Negative: frustum test only.
     pub depth_margin_m: f64,
+    /// Drop faces with a vertex that a keyframe's depth saw through: more than `render.trunc_m` in
+    /// front of the nearest depth measured in its pixel block (ARCHITECTURE.md "Free-space carving").
+    pub free_space_carving: bool,
 }
 
 impl Default for MeshConfig {
@@ -229,7 +232,7 @@ impl Default for MeshConfig {
         // Off by default: on the 20-frame demo it cut Completion from 1.39 to 3.87 cm (ratio 95 → 84 %)
         // and left Accuracy as it was (8.07 → 8.02 cm): surfaces seen only by non-keyframes are lost,
         // while the floaters are in front of surfaces, not behind. 0.1 (= tr) is the value to try.
-        Self { voxel_m: 0.02, depth_margin_m: -1.0 }
+        Self { voxel_m: 0.02, depth_margin_m: -1.0, free_space_carving: true }
     }
 }
 

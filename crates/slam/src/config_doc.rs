@@ -263,6 +263,11 @@ pub const KEY_DOCS: &[KeyDoc] = &[
         "m",
         "A cell counts as observed only if no deeper than what a keyframe measured there plus this margin (NICE-SLAM's mesher rule). Negative: frustum test only. Off: it lowered Completion on the demo (ARCHITECTURE.md); 0.1 is the value to try against floaters behind surfaces.",
     ),
+    doc(
+        "mesh.free_space_carving",
+        "",
+        "Drop mesh faces with a vertex that a keyframe's depth saw through: closer to that keyframe than the nearest depth measured in its 8×8-pixel block minus `render.trunc_m` (where the free-space loss starts), in blocks without holes. Removes floaters in observed empty space (ARCHITECTURE.md). Runs saved before keyframe depth minima were recorded are meshed without it.",
+    ),
     // [run]
     doc(
         "run.gt_poses",

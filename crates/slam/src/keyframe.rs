@@ -134,13 +134,8 @@ impl KeyframeStore {
 
     /// Bytes held by the store: the stored rays plus the per-keyframe records.
     pub fn memory_bytes(&self) -> usize {
-        let rays: usize = self
-            .keyframes
-            .iter()
-            .map(|k| {
-                k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.max_depth_m.capacity() * size_of::<f32>()
-            })
-            .sum();
+        let rays: usize =
+            self.keyframes.iter().map(|k| k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.bytes()).sum();
         rays + self.keyframes.capacity() * size_of::<Keyframe>()
             + self.ray_prefix.capacity() * size_of::<usize>()
             + self.pick_scratch.capacity() * size_of::<u32>()
@@ -148,7 +143,7 @@ impl KeyframeStore {
 
     /// Bytes of the keyframes' depth limits, which meshing keeps (part of [`Self::memory_bytes`]).
     pub fn depth_limit_bytes(&self) -> usize {
-        self.keyframes.iter().map(|k| k.depth_limit.max_depth_m.capacity() * size_of::<f32>()).sum()
+        self.keyframes.iter().map(|k| k.depth_limit.bytes()).sum()
     }
 
     /// A store holding `keyframes` (oldest first), as restored by a resumed run.

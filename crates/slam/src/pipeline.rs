@@ -24,6 +24,7 @@ use crate::report::{
 };
 use crate::resume::{FrameRecord, PoseRecord, ResumeState};
 use crate::sampler::MappingPlan;
+use crate::saved::SceneMesh;
 use crate::scene::{auto_scene_box, corners, observed_bounds};
 use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
 use s3slam_io::{Dataset, Frame};
@@ -787,19 +788,27 @@ impl<'a> Pipeline<'a> {
         observed_bounds(&self.store, &self.cam, scene_box, pad, self.depth_max_m)
     }
 
-    fn extract_mesh(&self, bounds: Option<&Aabb>) -> Result<TriMesh, SlamError> {
+    fn extract_mesh(&self, bounds: Option<&Aabb>) -> Result<SceneMesh, SlamError> {
         self.extract_mesh_with_voxel(bounds, self.cfg.mesh.voxel_m)
     }
 
-    fn extract_mesh_with_voxel(&self, bounds: Option<&Aabb>, voxel_m: f64) -> Result<TriMesh, SlamError> {
+    fn extract_mesh_with_voxel(&self, bounds: Option<&Aabb>, voxel_m: f64) -> Result<SceneMesh, SlamError> {
         let Some(bounds) = bounds else {
-            return Ok(TriMesh::default());
+            return Ok(SceneMesh { mesh: TriMesh::default(), carved_faces: 0 });
         };
         let kfs = self.store.keyframes();
         let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
         let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
         let views = crate::saved::observed_views(&self.cam, &poses, Some(&limits), self.cfg.mesh.depth_margin_m);
-        crate::saved::mesh_scene(self.model.as_ref(), bounds, &views, voxel_m, self.cfg.render.depth_max_m)
+        let carving = crate::saved::carving(self.cfg, &self.cam, &poses, Some(&limits));
+        crate::saved::mesh_scene(
+            self.model.as_ref(),
+            bounds,
+            &views,
+            voxel_m,
+            self.cfg.render.depth_max_m,
+            carving.as_ref(),
+        )
     }
 
     /// Sends a [`LiveView`] when `live` asks for one after `processed` frames, with the live mesh
@@ -821,7 +830,7 @@ impl<'a> Pipeline<'a> {
         let mut mesh = None;
         if let Some(voxel_m) = req.mesh_voxel_m {
             match self.extract_mesh_with_voxel(self.mesh_bounds(scene_box).as_ref(), voxel_m) {
-                Ok(m) => mesh = Some(m),
+                Ok(m) => mesh = Some(m.mesh),
                 Err(e) => log.warn(hooks, &format!("frame {frame_index}: live mesh failed: {e}"))?,
             }
         }
@@ -885,15 +894,16 @@ impl<'a> Pipeline<'a> {
         let trajectory = self.trajectory();
         let t = Instant::now();
         let mesh_bounds = self.mesh_bounds(scene_box);
-        let mesh = self.extract_mesh(mesh_bounds.as_ref())?;
+        let SceneMesh { mesh, carved_faces } = self.extract_mesh(mesh_bounds.as_ref())?;
         self.timings.mesh_s = t.elapsed().as_secs_f64();
         self.send_view(hooks, self.last_frame, Some(&mesh), None, true);
         log.info(
             hooks,
             &format!(
-                "mesh: {} vertices, {} faces ({:.2} s)",
+                "mesh: {} vertices, {} faces, {} faces carved as seen-through free space ({:.2} s)",
                 mesh.num_vertices(),
                 mesh.num_faces(),
+                carved_faces,
                 self.timings.mesh_s
             ),
         )?;
@@ -981,6 +991,7 @@ impl<'a> Pipeline<'a> {
             scene_box_max,
             mesh_vertices: mesh.num_vertices(),
             mesh_faces: mesh.num_faces(),
+            mesh_carved_faces: carved_faces,
             skipped_frames,
             n_flagged: self.flagged.len(),
             tracking: self.tracking,

@@ -341,6 +341,9 @@ pub struct RunMetrics {
     pub mesh_vertices: usize,
     /// Mesh size.
     pub mesh_faces: usize,
+    /// Faces free-space carving removed from the mesh (`mesh.free_space_carving`).
+    #[serde(default)]
+    pub mesh_carved_faces: usize,
     /// Frames without a pose: leading frames without valid depth, frames the reader could not
     /// decode (corrupt or missing files), frames of another size than the camera.
     pub skipped_frames: Vec<SkipRecord>,

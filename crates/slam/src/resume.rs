@@ -158,7 +158,7 @@ pub fn save(dir: &Path, state: &ResumeState, store: &KeyframeStore) -> Result<()
     let n: usize = kfs.iter().map(|k| k.rays.len()).sum();
     let (mut pixel, mut rgb, mut depth) =
         (Vec::with_capacity(4 * n), Vec::with_capacity(3 * n), Vec::with_capacity(4 * n));
-    let mut limits = Vec::new();
+    let (mut limits, mut min_limits) = (Vec::new(), Vec::new());
     for k in kfs {
         for r in &k.rays {
             pixel.extend_from_slice(&r.col.to_le_bytes());
@@ -169,14 +169,21 @@ pub fn save(dir: &Path, state: &ResumeState, store: &KeyframeStore) -> Result<()
         for d in &k.depth_limit.max_depth_m {
             limits.extend_from_slice(&d.to_le_bytes());
         }
+        for d in &k.depth_limit.min_depth_m {
+            min_limits.extend_from_slice(&d.to_le_bytes());
+        }
     }
     let m = limits.len() / 4;
-    let tensors = [
+    let mut tensors = vec![
         ("rays.pixel", Dtype::U16, vec![n, 2], &pixel),
         ("rays.rgb", Dtype::U8, vec![n, 3], &rgb),
         ("rays.depth_m", Dtype::F32, vec![n], &depth),
         ("depth_limit.max_depth_m", Dtype::F32, vec![m], &limits),
     ];
+    // The minima go only when every keyframe has them (a store resumed from an older state may not).
+    if min_limits.len() == limits.len() {
+        tensors.push(("depth_limit.min_depth_m", Dtype::F32, vec![m], &min_limits));
+    }
     let views = tensors
         .iter()
         .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.to_string(), v)))
@@ -242,6 +249,10 @@ pub fn load(dir: &Path) -> Result<(ResumeState, KeyframeStore), SlamError> {
     let rgb = tensor("rays.rgb", Dtype::U8, &[n, 3])?;
     let depth = tensor("rays.depth_m", Dtype::F32, &[n])?;
     let limits = tensor("depth_limit.max_depth_m", Dtype::F32, &[m])?;
+    let min_limits = match st.tensor("depth_limit.min_depth_m") {
+        Ok(_) => Some(tensor("depth_limit.min_depth_m", Dtype::F32, &[m])?),
+        Err(_) => None,
+    };
     let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
     let u16_at = |b: &[u8], i: usize| u16::from_le_bytes([b[2 * i], b[2 * i + 1]]);
 
@@ -265,6 +276,7 @@ pub fn load(dir: &Path) -> Result<(ResumeState, KeyframeStore), SlamError> {
             cols: rec.depth_cols,
             rows: rec.depth_rows,
             max_depth_m: (limit..limit + blocks).map(|i| f32_at(limits, i)).collect(),
+            min_depth_m: min_limits.map_or_else(Vec::new, |b| (limit..limit + blocks).map(|i| f32_at(b, i)).collect()),
         };
         limit += blocks;
         keyframes.push(Keyframe {

@@ -7,7 +7,7 @@ use crate::model::SceneModel;
 use crate::{SlamConfig, SlamError};
 use s3slam_field::Field;
 use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
-use s3slam_mesh::{DepthLimit, ObservedView};
+use s3slam_mesh::{DepthLimit, DepthView, ObservedView};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -68,15 +68,54 @@ pub fn observed_views<'a>(
         .collect()
 }
 
+/// What free-space carving of the mesh needs (`mesh.free_space_carving`): the keyframes whose
+/// depth minima are known, and the margin.
+pub struct Carving<'a> {
+    /// The keyframes with recorded depth minima.
+    pub views: Vec<DepthView<'a>>,
+    /// How far in front of the nearest measured depth a vertex must lie to go, metres (`render.trunc_m`).
+    pub margin_m: f64,
+    /// Keyframes left out because their depth minima were not recorded.
+    pub keyframes_without_minima: usize,
+}
+
+/// The carving of `config`, or `None` when it is off or no keyframe depth was saved.
+pub fn carving<'a>(
+    config: &SlamConfig,
+    cam: &PinholeCamera,
+    keyframe_poses: &[Se3],
+    depth_limits: Option<&[&'a DepthLimit]>,
+) -> Option<Carving<'a>> {
+    let limits = depth_limits.filter(|_| config.mesh.free_space_carving)?;
+    let views: Vec<DepthView<'a>> = keyframe_poses
+        .iter()
+        .zip(limits)
+        .filter(|(_, l)| l.has_min())
+        .map(|(pose, l)| DepthView { camera: *cam, world_from_cam: *pose, depth: l })
+        .collect();
+    let keyframes_without_minima = limits.len() - views.len();
+    Some(Carving { views, margin_m: config.render.trunc_m, keyframes_without_minima })
+}
+
+/// A mesh and how it was made.
+pub struct SceneMesh {
+    /// The mesh.
+    pub mesh: TriMesh,
+    /// Faces free-space carving removed.
+    pub carved_faces: usize,
+}
+
 /// Marching cubes over `bounds` on the model's SDF, visiting only cells that some keyframe saw
-/// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder.
+/// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder; then
+/// free-space carving when `carving` is given.
 pub fn mesh_scene(
     model: &dyn SceneModel,
     bounds: &Aabb,
     views: &[ObservedView<'_>],
     voxel_m: f64,
     depth_max_m: f64,
-) -> Result<TriMesh, SlamError> {
+    carving: Option<&Carving<'_>>,
+) -> Result<SceneMesh, SlamError> {
     let observed = s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, views, depth_max_m)
         .map_err(|e| SlamError::model("mesh observed mask", e))?;
     // The closures cannot return errors: keep the first one and report it after extraction.
@@ -101,7 +140,14 @@ pub fn mesh_scene(
     if let Some(e) = first_error.into_inner().ok().flatten() {
         return Err(e);
     }
-    Ok(mesh)
+    match carving {
+        Some(c) => {
+            let (mesh, carved_faces) = s3slam_mesh::carve_free_space(&mesh, &c.views, c.margin_m)
+                .map_err(|e| SlamError::model("mesh free-space carving", e))?;
+            Ok(SceneMesh { mesh, carved_faces })
+        }
+        None => Ok(SceneMesh { mesh, carved_faces: 0 }),
+    }
 }
 
 /// A run folder loaded back.
@@ -190,17 +236,21 @@ pub fn read_keyframe_poses(path: &Path) -> Result<Vec<Se3>, SlamError> {
 /// The run folder's file of keyframe depth limits.
 pub const KEYFRAME_DEPTH_FILE: &str = "keyframe_depth.safetensors";
 
-/// Writes the keyframes' depth limits (one f32 tensor `[rows, cols]` per keyframe, `kf.N`).
+/// Writes the keyframes' depth limits: per keyframe an f32 tensor `[rows, cols]` of block maxima
+/// (`kf.N`) and, when recorded, one of block minima (`kf_min.N`).
 pub fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), SlamError> {
-    let bytes: Vec<Vec<u8>> =
-        limits.iter().map(|l| l.max_depth_m.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
-    let views = limits
+    let to_bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+    let mut named: Vec<(String, [usize; 2], Vec<u8>)> = Vec::new();
+    for (k, l) in limits.iter().enumerate() {
+        let shape = [l.rows as usize, l.cols as usize];
+        named.push((format!("kf.{k:06}"), shape, to_bytes(&l.max_depth_m)));
+        if l.has_min() {
+            named.push((format!("kf_min.{k:06}"), shape, to_bytes(&l.min_depth_m)));
+        }
+    }
+    let views = named
         .iter()
-        .zip(&bytes)
-        .enumerate()
-        .map(|(k, (l, b))| {
-            TensorView::new(Dtype::F32, vec![l.rows as usize, l.cols as usize], b).map(|v| (format!("kf.{k:06}"), v))
-        })
+        .map(|(name, shape, b)| TensorView::new(Dtype::F32, shape.to_vec(), b).map(|v| (name.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| SlamError::model("keyframe depth file", e))?;
     let block = limits.first().map_or(0, |l| l.block_px);
@@ -223,17 +273,79 @@ pub fn read_depth_limits(path: &Path) -> Result<Vec<DepthLimit>, SlamError> {
     let count: usize =
         meta.get("count").and_then(|v| v.parse().ok()).ok_or_else(|| bad("metadata count missing".into()))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    let read = |name: &str| -> Result<([usize; 2], Vec<f32>), SlamError> {
+        let t = st.tensor(name).map_err(|e| bad(format!("{name}: {e}")))?;
+        let shape = t.shape();
+        if t.dtype() != Dtype::F32 || shape.len() != 2 || t.data().len() != shape[0] * shape[1] * 4 || block_px == 0 {
+            return Err(bad(format!("{name}: expected an f32 [rows, cols] tensor")));
+        }
+        let values = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        Ok(([shape[0], shape[1]], values))
+    };
+    let names: std::collections::HashSet<String> = st.names().into_iter().map(String::from).collect();
     (0..count)
         .map(|k| {
-            let name = format!("kf.{k:06}");
-            let t = st.tensor(&name).map_err(|e| bad(format!("{name}: {e}")))?;
-            let shape = t.shape();
-            if t.dtype() != Dtype::F32 || shape.len() != 2 || t.data().len() != shape[0] * shape[1] * 4 || block_px == 0
-            {
-                return Err(bad(format!("{name}: expected an f32 [rows, cols] tensor")));
-            }
-            let max_depth_m = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-            Ok(DepthLimit { block_px, cols: shape[1] as u32, rows: shape[0] as u32, max_depth_m })
+            let ([rows, cols], max_depth_m) = read(&format!("kf.{k:06}"))?;
+            let min_name = format!("kf_min.{k:06}");
+            // Files written before the minima existed have none: carving skips those keyframes.
+            let min_depth_m = if names.contains(&min_name) {
+                let (shape, values) = read(&min_name)?;
+                if shape != [rows, cols] {
+                    return Err(bad(format!("{min_name}: shape {shape:?}, expected [{rows}, {cols}]")));
+                }
+                values
+            } else {
+                Vec::new()
+            };
+            Ok(DepthLimit { block_px, cols: cols as u32, rows: rows as u32, max_depth_m, min_depth_m })
         })
         .collect()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn limit(seed: f32) -> DepthLimit {
+        let depth: Vec<f32> =
+            (0..40 * 30).map(|i| if i == 5 { 0.0 } else { 1.0 + seed + (i % 7) as f32 * 0.1 }).collect();
+        DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap()
+    }
+
+    fn tmp(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("s3slam-saved-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join(KEYFRAME_DEPTH_FILE)
+    }
+
+    #[test]
+    fn depth_limits_round_trip_with_minima() {
+        let (a, b) = (limit(0.0), limit(0.5));
+        assert!(a.has_min() && a.min_depth_m[0] == 0.0, "the holed first block has no minimum");
+        let path = tmp("minima");
+        write_depth_limits(&path, &[&a, &b]).unwrap();
+        assert_eq!(read_depth_limits(&path).unwrap(), vec![a, b]);
+    }
+
+    #[test]
+    fn depth_limits_without_minima_read_back_without_them() {
+        // Files from before the minima existed hold only `kf.N`.
+        let old = DepthLimit { min_depth_m: Vec::new(), ..limit(0.0) };
+        let path = tmp("old");
+        write_depth_limits(&path, &[&old]).unwrap();
+        let back = read_depth_limits(&path).unwrap();
+        assert_eq!(back, vec![old.clone()]);
+        // Carving then leaves that keyframe out, and says so.
+        let config = SlamConfig::default();
+        let cam = PinholeCamera::new(40, 30, 30.0, 30.0, 19.5, 14.5).unwrap();
+        let with = limit(0.0);
+        let c = carving(&config, &cam, &[Se3::identity(), Se3::identity()], Some(&[&old, &with])).unwrap();
+        assert_eq!((c.views.len(), c.keyframes_without_minima), (1, 1));
+        assert_eq!(c.margin_m, config.render.trunc_m);
+        let mut off = config.clone();
+        off.mesh.free_space_carving = false;
+        assert!(carving(&off, &cam, &[Se3::identity()], Some(&[&with])).is_none());
+        assert!(carving(&config, &cam, &[Se3::identity()], None).is_none());
+    }
 }

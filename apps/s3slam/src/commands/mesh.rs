@@ -4,7 +4,7 @@
 use crate::cli::MeshArgs;
 use anyhow::{Context, Result, bail};
 use s3slam_slam::NeuralModel;
-use s3slam_slam::saved::{SavedRun, mesh_scene, observed_views};
+use s3slam_slam::saved::{SavedRun, carving, mesh_scene, observed_views};
 use std::time::Instant;
 
 pub fn run(args: MeshArgs) -> Result<()> {
@@ -22,15 +22,27 @@ pub fn run(args: MeshArgs) -> Result<()> {
     }
     let limits: Option<Vec<_>> = run.depth_limits.as_ref().map(|d| d.iter().collect());
     let views = observed_views(&cam, &run.keyframe_poses, limits.as_deref(), cfg.mesh.depth_margin_m);
+    let carve = carving(&cfg, &cam, &run.keyframe_poses, limits.as_deref());
+    if let Some(c) = carve.as_ref().filter(|c| c.keyframes_without_minima > 0) {
+        tracing::warn!(
+            "{} of {} keyframes have no recorded depth minima (a run saved by an older version): \
+             free-space carving uses the other {}",
+            c.keyframes_without_minima,
+            run.keyframe_poses.len(),
+            c.views.len()
+        );
+    }
     let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
     let t = Instant::now();
-    let mesh = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m)?;
+    let scene = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m, carve.as_ref())?;
+    let mesh = scene.mesh;
     let out = args.out.unwrap_or_else(|| dir.join("mesh.ply"));
     s3slam_io::ply::write_ply(&out, &mesh)?;
     println!(
-        "mesh: {} vertices, {} faces at {} m voxels in {:.2} s -> {}",
+        "mesh: {} vertices, {} faces ({} carved as seen-through free space) at {} m voxels in {:.2} s -> {}",
         mesh.num_vertices(),
         mesh.num_faces(),
+        scene.carved_faces,
         args.voxel,
         t.elapsed().as_secs_f64(),
         out.display()

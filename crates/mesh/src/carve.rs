@@ -1,0 +1,214 @@
+//! Free-space carving of an extracted mesh: a face goes when one of its vertices lies where a
+//! keyframe's depth image saw empty space, more than a margin in front of the nearest surface it
+//! measured there (ARCHITECTURE.md "Free-space carving"; the mesh-side counterpart of the paper's
+//! free-space loss, Eq. 9).
+//!
+//! The field is fitted on a few rays per iteration, and the tri-plane shares every plane cell along
+//! a whole axis, so zero crossings survive in space that the sensor saw through. In a static scene a
+//! surface there contradicts a measurement, whatever the field says. The test is conservative:
+//! it compares against the *smallest* depth of the pixel block the vertex projects into, and only
+//! in blocks where every pixel was measured, so depth edges, thin structures and holes (which may
+//! hide something close) never carve.
+
+use crate::{DepthLimit, MeshError};
+use rayon::prelude::*;
+use s3slam_math::{Mat3, PinholeCamera, Se3, TriMesh, Vec3};
+
+/// A keyframe as carving sees it: camera, pose and what it measured.
+#[derive(Clone, Copy, Debug)]
+pub struct DepthView<'a> {
+    /// Its camera.
+    pub camera: PinholeCamera,
+    /// Its pose.
+    pub world_from_cam: Se3,
+    /// Its measured depth, with per-block minima ([`DepthLimit::has_min`]).
+    pub depth: &'a DepthLimit,
+}
+
+/// One view, with the world-to-camera transform precomputed.
+struct Prepared<'a> {
+    camera: PinholeCamera,
+    cam_from_world_r: Mat3,
+    cam_from_world_t: Vec3,
+    depth: &'a DepthLimit,
+}
+
+impl Prepared<'_> {
+    /// Did this view see through `p_world`, more than `margin_m` in front of what it measured?
+    fn sees_through(&self, p_world: &Vec3, margin_m: f64) -> bool {
+        let p_cam = self.cam_from_world_r * p_world + self.cam_from_world_t;
+        let Some((u, v)) = self.camera.project(&p_cam) else {
+            return false;
+        };
+        if !self.camera.contains(u, v) {
+            return false;
+        }
+        let nearest_m = self.depth.min_at(u, v);
+        nearest_m > 0.0 && p_cam.z < nearest_m as f64 - margin_m
+    }
+}
+
+fn prepare<'a>(views: &[DepthView<'a>], margin_m: f64) -> Result<Vec<Prepared<'a>>, MeshError> {
+    if !(margin_m.is_finite() && margin_m >= 0.0) {
+        return Err(MeshError::InvalidMeshing(format!("carving margin {margin_m} must be finite and >= 0")));
+    }
+    views
+        .iter()
+        .enumerate()
+        .map(|(i, view)| {
+            view.camera.validate().map_err(|e| MeshError::InvalidMeshing(format!("carving view {i} camera: {e}")))?;
+            if !view.world_from_cam.is_finite() {
+                return Err(MeshError::InvalidMeshing(format!("carving view {i}: pose is not finite")));
+            }
+            if !view.depth.fits(view.camera.width, view.camera.height) || !view.depth.has_min() {
+                return Err(MeshError::InvalidMeshing(format!(
+                    "carving view {i}: its depth blocks do not fit the camera or have no minima"
+                )));
+            }
+            let cam_from_world = view.world_from_cam.inverse();
+            Ok(Prepared {
+                camera: view.camera,
+                cam_from_world_r: *cam_from_world.rotation.matrix(),
+                cam_from_world_t: cam_from_world.translation,
+                depth: view.depth,
+            })
+        })
+        .collect()
+}
+
+/// The direct test for one point: did any view see through it by more than `margin_m`?
+pub fn seen_through(views: &[DepthView<'_>], margin_m: f64) -> Result<impl Fn(&Vec3) -> bool + Sync, MeshError> {
+    let prepared = prepare(views, margin_m)?;
+    Ok(move |p: &Vec3| prepared.iter().any(|v| v.sees_through(p, margin_m)))
+}
+
+/// `mesh` without the faces that have a vertex some view saw through (by more than `margin_m`),
+/// and without the vertices no face uses any more; also the number of faces removed. Vertex and
+/// face order are kept, so the result is deterministic.
+pub fn carve_free_space(mesh: &TriMesh, views: &[DepthView<'_>], margin_m: f64) -> Result<(TriMesh, usize), MeshError> {
+    let through = seen_through(views, margin_m)?;
+    let carved: Vec<bool> =
+        mesh.positions.par_iter().map(|p| through(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64))).collect();
+    let is_carved = |i: u32| carved.get(i as usize).copied().unwrap_or(true);
+    let kept_faces: Vec<[u32; 3]> = mesh.faces.iter().filter(|f| !f.iter().any(|&i| is_carved(i))).copied().collect();
+    let removed = mesh.faces.len() - kept_faces.len();
+    // Renumber the vertices that kept faces still use, in their old order.
+    let mut used = vec![false; mesh.positions.len()];
+    for f in &kept_faces {
+        for &i in f {
+            used[i as usize] = true;
+        }
+    }
+    let mut new_index = vec![u32::MAX; mesh.positions.len()];
+    let mut out = TriMesh::default();
+    for (i, _) in used.iter().enumerate().filter(|(_, u)| **u) {
+        new_index[i] = out.positions.len() as u32;
+        out.positions.push(mesh.positions[i]);
+        if let Some(c) = mesh.colors.get(i) {
+            out.colors.push(*c);
+        }
+    }
+    if out.colors.len() != out.positions.len() {
+        out.colors.clear();
+    }
+    out.faces = kept_faces.iter().map(|f| f.map(|i| new_index[i as usize])).collect();
+    Ok((out, removed))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// A 40×30 camera at the origin looking along +z.
+    fn camera() -> PinholeCamera {
+        PinholeCamera::new(40, 30, 30.0, 30.0, 19.5, 14.5).unwrap()
+    }
+
+    /// A square of two faces at depth `z`, centred on the optical axis, `half` wide.
+    fn square(z: f32, half: f32) -> TriMesh {
+        TriMesh {
+            positions: vec![[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]],
+            colors: vec![[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]],
+            faces: vec![[0, 1, 2], [0, 2, 3]],
+        }
+    }
+
+    #[test]
+    fn carves_what_the_camera_saw_through_and_keeps_the_rest() {
+        // A wall measured at 2 m everywhere.
+        let depth = vec![2.0f32; 40 * 30];
+        let limit = DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap();
+        let views = [DepthView { camera: camera(), world_from_cam: Se3::identity(), depth: &limit }];
+        let through = seen_through(&views, 0.1).unwrap();
+        assert!(through(&Vec3::new(0.0, 0.0, 1.0)), "1 m in front of the wall");
+        assert!(!through(&Vec3::new(0.0, 0.0, 1.95)), "within the margin");
+        assert!(!through(&Vec3::new(0.0, 0.0, 2.5)), "behind the wall");
+        assert!(!through(&Vec3::new(0.0, 0.0, -1.0)), "behind the camera");
+        assert!(!through(&Vec3::new(5.0, 0.0, 1.0)), "outside the image");
+
+        // A floater at 1 m goes; the wall's own surface and what lies behind it stay.
+        let mut mesh = square(1.0, 0.2);
+        let wall = square(2.0, 0.5);
+        let behind = square(3.0, 0.5);
+        mesh.append(&wall);
+        mesh.append(&behind);
+        let (carved, removed) = carve_free_space(&mesh, &views, 0.1).unwrap();
+        assert_eq!(removed, 2);
+        assert_eq!(carved.num_faces(), 4);
+        assert_eq!(carved.num_vertices(), 8);
+        carved.validate().unwrap();
+        assert_eq!(&carved.positions[..4], &wall.positions[..]);
+        assert_eq!(&carved.colors[..4], &wall.colors[..]);
+        assert_eq!(carved.faces[..2], [[0, 1, 2], [0, 2, 3]]);
+    }
+
+    #[test]
+    fn holes_and_near_objects_protect_their_blocks() {
+        // Wall at 2 m; the top-left 8×8 block has one hole, the block right of it one near pixel at 0.5 m.
+        let mut depth = vec![2.0f32; 40 * 30];
+        depth[3 * 40 + 3] = 0.0;
+        depth[2 * 40 + 12] = 0.5;
+        let limit = DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap();
+        assert_eq!(limit.min_depth_m[0], 0.0);
+        assert_eq!(limit.min_depth_m[1], 0.5);
+        assert_eq!(limit.min_depth_m[2], 2.0);
+        assert_eq!(limit.max_depth_m[0], 2.0, "the maximum ignores holes");
+        let views = [DepthView { camera: camera(), world_from_cam: Se3::identity(), depth: &limit }];
+        let through = seen_through(&views, 0.1).unwrap();
+        // Pixel (u, v) at depth z: x = (u − 19.5)·z/30, y = (v − 14.5)·z/30.
+        let at = |u: f64, v: f64, z: f64| Vec3::new((u - 19.5) * z / 30.0, (v - 14.5) * z / 30.0, z);
+        assert!(!through(&at(4.0, 4.0, 1.0)), "holed block");
+        assert!(!through(&at(12.0, 4.0, 1.0)), "1 m is behind the near pixel of that block");
+        assert!(through(&at(12.0, 4.0, 0.3)), "but 0.3 m is in front of it");
+        assert!(through(&at(20.0, 4.0, 1.0)));
+    }
+
+    #[test]
+    fn a_moved_camera_carves_in_world_coordinates() {
+        // The camera 1 m along +x, still looking along +z, at a wall 2 m away.
+        let depth = vec![2.0f32; 40 * 30];
+        let limit = DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap();
+        let pose = Se3::new(s3slam_math::So3::identity(), Vec3::new(1.0, 0.0, 0.0));
+        let views = [DepthView { camera: camera(), world_from_cam: pose, depth: &limit }];
+        let through = seen_through(&views, 0.1).unwrap();
+        assert!(through(&Vec3::new(1.0, 0.0, 1.0)));
+        assert!(!through(&Vec3::new(-1.0, 0.0, 1.0)), "outside this camera's view");
+    }
+
+    #[test]
+    fn rejects_bad_views() {
+        let depth = vec![2.0f32; 40 * 30];
+        let limit = DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap();
+        let ok = DepthView { camera: camera(), world_from_cam: Se3::identity(), depth: &limit };
+        assert!(seen_through(&[ok], f64::NAN).is_err());
+        assert!(seen_through(&[ok], -0.1).is_err());
+        let no_min = DepthLimit { min_depth_m: Vec::new(), ..limit.clone() };
+        assert!(seen_through(&[DepthView { depth: &no_min, ..ok }], 0.1).is_err());
+        let other_size = PinholeCamera::new(64, 30, 30.0, 30.0, 31.5, 14.5).unwrap();
+        assert!(seen_through(&[DepthView { camera: other_size, ..ok }], 0.1).is_err());
+        // No views: nothing is carved.
+        let mesh = square(1.0, 0.2);
+        assert_eq!(carve_free_space(&mesh, &[], 0.1).unwrap(), (mesh.clone(), 0));
+    }
+}
