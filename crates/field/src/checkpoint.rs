@@ -93,8 +93,69 @@ pub fn save_checkpoint(path: &Path, field: &Field, optimizer: Option<&FieldOptim
         .map(|(n, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (n.clone(), v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| ck_err(format!("building tensors: {e}")))?;
-    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| ck_err(format!("serialising: {e}")))?;
+    let bytes = serialize_sorted(views, Some(meta)).map_err(|e| ck_err(format!("serialising: {e}")))?;
     std::fs::write(path, bytes).map_err(|source| FieldError::Io { path: path.to_path_buf(), source })
+}
+
+/// `safetensors::serialize`, with the JSON header's keys in sorted order at every level. The crate
+/// writes the metadata from a `HashMap`, whose order changes from process to process, so two runs
+/// that are otherwise bit-identical would write different files.
+pub fn serialize_sorted<S, V, I>(data: I, metadata: Option<HashMap<String, String>>) -> Result<Vec<u8>, String>
+where
+    S: AsRef<str> + Ord + std::fmt::Display,
+    V: safetensors::View,
+    I: IntoIterator<Item = (S, V)>,
+{
+    let mut bytes = safetensors::serialize(data, metadata).map_err(|e| e.to_string())?;
+    let header_len = bytes
+        .get(..8)
+        .and_then(|b| <[u8; 8]>::try_from(b).ok())
+        .map(u64::from_le_bytes)
+        .and_then(|n| usize::try_from(n).ok())
+        .filter(|&n| bytes.len() >= 8 + n)
+        .ok_or("safetensors wrote no header")?;
+    let header = &bytes[8..8 + header_len];
+    let value: serde_json::Value = serde_json::from_slice(header).map_err(|e| format!("header: {e}"))?;
+    let mut sorted = String::with_capacity(header_len);
+    write_sorted_json(&value, &mut sorted);
+    // Same content, compact either way: the length is the same; the crate pads with spaces.
+    if sorted.len() > header_len {
+        return Err(format!("sorted header is {} bytes, the original {header_len}", sorted.len()));
+    }
+    let padded = format!("{sorted:<header_len$}");
+    bytes[8..8 + header_len].copy_from_slice(padded.as_bytes());
+    Ok(bytes)
+}
+
+/// Compact JSON with object keys sorted.
+fn write_sorted_json(value: &serde_json::Value, out: &mut String) {
+    match value {
+        serde_json::Value::Object(map) => {
+            let mut entries: Vec<_> = map.iter().collect();
+            entries.sort_by(|a, b| a.0.cmp(b.0));
+            out.push('{');
+            for (i, (k, v)) in entries.into_iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                out.push_str(&serde_json::Value::String(k.clone()).to_string());
+                out.push(':');
+                write_sorted_json(v, out);
+            }
+            out.push('}');
+        }
+        serde_json::Value::Array(items) => {
+            out.push('[');
+            for (i, v) in items.iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                write_sorted_json(v, out);
+            }
+            out.push(']');
+        }
+        other => out.push_str(&other.to_string()),
+    }
 }
 
 struct Reader<'a> {

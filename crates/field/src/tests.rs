@@ -427,6 +427,19 @@ fn checkpoint_round_trip_and_errors() {
     field.backward(&mut sc, &[1.0, -1.0], &[[0.5; 3]; 2], Some(&mut g), None).unwrap();
     opt.step(&mut field, &g).unwrap();
     save_checkpoint(&path, &field, Some(&opt)).unwrap();
+    // The header's keys are sorted at every level (the metadata comes from a HashMap whose order
+    // changes between processes), and saving again gives the same bytes.
+    let bytes = std::fs::read(&path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
+    let keys = ["adam.colour.step", "adam.colour_decoder.step", "adam.geometry.step", "config", "format", "scene_box"];
+    let at: Vec<usize> = keys.iter().map(|k| header.find(&format!("\"{k}\":")).unwrap()).collect();
+    assert!(at.windows(2).all(|w| w[0] < w[1]), "{header}");
+    assert!(header.trim_end().ends_with('}') && header.len() % 8 == 0);
+    for _ in 0..3 {
+        save_checkpoint(&path, &field, Some(&opt)).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), bytes);
+    }
     let ck = load_checkpoint(&path, Some(field.config())).unwrap();
     assert_eq!(ck.field.geometry().table(), field.geometry().table());
     assert_eq!(ck.field.colour().table(), field.colour().table());

@@ -189,7 +189,8 @@ pub fn save(dir: &Path, state: &ResumeState, store: &KeyframeStore) -> Result<()
         .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.to_string(), v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| err(&arrays_path, format!("building tensors: {e}")))?;
-    let bytes = safetensors::serialize(views, None).map_err(|e| err(&arrays_path, format!("serialising: {e}")))?;
+    let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
+        .map_err(|e| err(&arrays_path, format!("serialising: {e}")))?;
     std::fs::write(&arrays_path, bytes).map_err(|e| SlamError::os(&arrays_path, e))?;
 
     let state_path = dir.join(STATE_FILE);

@@ -258,7 +258,8 @@ pub fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), Sla
         ("block_px".to_string(), block.to_string()),
         ("count".to_string(), limits.len().to_string()),
     ]);
-    let data = safetensors::serialize(views, Some(meta)).map_err(|e| SlamError::model("keyframe depth file", e))?;
+    let data = s3slam_field::checkpoint::serialize_sorted(views, Some(meta))
+        .map_err(|e| SlamError::model("keyframe depth file", e))?;
     std::fs::write(path, data).map_err(|e| SlamError::os(path, e))
 }
 
