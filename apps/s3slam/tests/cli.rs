@@ -168,9 +168,10 @@ fn demo_is_bit_identical_on_one_and_two_threads() {
             .args(TINY_SETS));
         assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
         let read = |f: &str| std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
-        outputs.push((read("trajectory.txt"), read("mesh.ply"), read("keyframes.txt")));
+        let files = ["trajectory.txt", "mesh.ply", "keyframes.txt", "field.safetensors", "keyframe_depth.safetensors"];
+        outputs.push(files.map(|f| (f, read(f))));
     }
-    assert!(outputs[0].0 == outputs[1].0, "trajectories differ between 1 and 2 threads");
-    assert!(outputs[0].2 == outputs[1].2, "keyframes differ between 1 and 2 threads");
-    assert!(outputs[0].1 == outputs[1].1, "meshes differ between 1 and 2 threads");
+    for ((name, one), (_, two)) in outputs[0].iter().zip(&outputs[1]) {
+        assert!(one == two, "{name} differs between 1 and 2 threads");
+    }
 }

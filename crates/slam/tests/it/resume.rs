@@ -28,10 +28,12 @@ fn bytes(dir: &Path, file: &str) -> Vec<u8> {
     std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(file).display()))
 }
 
-const SAME_FILES: [&str; 3] = ["trajectory.txt", "keyframes.txt", "mesh.ply"];
+/// Byte-identical between runs, checkpoints included (their headers are written with sorted keys).
+const SAME_FILES: [&str; 5] =
+    ["trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "keyframe_depth.safetensors"];
 
 /// Asserts that two safetensors files hold the same tensors (names, dtypes, shapes, bytes) and the
-/// same metadata. Their bytes may differ: the header's metadata map is written in hash order.
+/// same metadata: says which tensor differs when the bytes do.
 fn assert_same_tensors(a: &Path, b: &Path) {
     let (ba, bb) = (std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
     let (ta, tb) = (SafeTensors::deserialize(&ba).unwrap(), SafeTensors::deserialize(&bb).unwrap());
@@ -62,10 +64,10 @@ fn one_and_two_threads_give_bit_identical_runs() {
             dir
         })
         .collect();
+    assert_same_tensors(&dirs[0].join("field.safetensors"), &dirs[1].join("field.safetensors"));
     for f in SAME_FILES {
         assert!(bytes(&dirs[0], f) == bytes(&dirs[1], f), "{f} differs between 1 and 2 threads");
     }
-    assert_same_tensors(&dirs[0].join("field.safetensors"), &dirs[1].join("field.safetensors"));
     let mesh = s3slam_io::read_ply(&dirs[0].join("mesh.ply")).unwrap();
     assert!(mesh.num_faces() > 100, "a mesh worth comparing: {} faces", mesh.num_faces());
     for d in dirs {
@@ -104,11 +106,11 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
     assert!(!done.interrupted);
     assert_eq!(done.frames, 8);
+    // Field parameters and Adam state too (tensor by tensor first, for a precise message).
+    assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
     for f in SAME_FILES {
         assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
     }
-    // Field parameters and Adam state too.
-    assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
     let m = metrics(&dir);
     assert_eq!(m["interrupted"], false);
     assert_eq!(m["resumed"], 2);
