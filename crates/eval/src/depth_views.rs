@@ -19,6 +19,7 @@
 use crate::EvalError;
 use crate::cull::{CullRule, project};
 use crate::image_metrics::{DepthL1Pixels, depth_abs_sum};
+use crate::stats::ErrorStats;
 use rayon::prelude::*;
 use s3slam_math::{Mat3, PinholeCamera, Rng, Se3, So3, TriMesh, Vec3};
 use s3slam_mesh::MeshRaycaster;
@@ -82,6 +83,8 @@ impl DepthViewOptions {
 pub struct DepthViewsResult {
     /// Mean over used views of the per-view mean |gt − rec|, cm (`None` if no view was usable).
     pub depth_l1_cm: Option<f64>,
+    /// The spread of the per-view values, cm: a few views with holes or floaters can carry the mean.
+    pub per_view_cm: Option<ErrorStats>,
     /// Views that entered the mean.
     pub n_views_used: usize,
     /// Views drawn (accepted by the unseen-region test).
@@ -240,8 +243,13 @@ pub fn depth_l1_views(
         per_view.push(sum / n as f64);
     }
     let depth_l1_cm = (!per_view.is_empty()).then(|| 100.0 * per_view.iter().sum::<f64>() / per_view.len() as f64);
+    let per_view_cm = match per_view.is_empty() {
+        true => None,
+        false => Some(ErrorStats::from_errors(&per_view, "depth L1 view")?.scaled(100.0)),
+    };
     Ok(DepthViewsResult {
         depth_l1_cm,
+        per_view_cm,
         n_views_used: per_view.len(),
         n_views_sampled: views.len(),
         n_views_skipped: skipped,
@@ -339,5 +347,12 @@ pub(crate) mod tests {
         open.faces.truncate(10);
         let r = depth_l1_views(&m, &open, &[], &opts, 1).unwrap();
         assert!(r.depth_l1_cm.unwrap() > 1.0, "{r:?}");
+        // The per-view spread: its mean is Depth L1; views that miss the open wall score 0, so the
+        // spread runs from 0 to more than the mean.
+        let spread = r.per_view_cm.unwrap();
+        assert_eq!(spread.n, r.n_views_used);
+        assert!((spread.mean - r.depth_l1_cm.unwrap()).abs() < 1e-9);
+        assert!(spread.min <= spread.median && spread.median <= spread.max && spread.max > spread.mean);
+        assert_eq!(same.per_view_cm.unwrap().max, 0.0);
     }
 }

@@ -73,6 +73,9 @@ pub struct MeshEvalReport {
     pub depth_draws_rejected: usize,
     /// Pixels averaged per view: "gt_valid" (Co-SLAM) or "all" (NICE-SLAM's original).
     pub depth_l1_pixels: String,
+    /// Spread of the per-view Depth L1 values, cm (`depth_l1_cm` is their mean).
+    #[serde(default)]
+    pub depth_l1_per_view_cm: Option<crate::stats::ErrorStats>,
     /// Expected Acc of a perfect reconstruction at this sampling density (noise floor), cm.
     pub acc_floor_cm: f64,
     /// Expected Comp of a perfect reconstruction at this sampling density (noise floor), cm.
@@ -144,6 +147,7 @@ pub fn evaluate_meshes(gt: &TriMesh, rec: &TriMesh, opts: &MeshEvalOptions) -> R
         depth_views_skipped: depth.map_or(0, |d| d.n_views_skipped),
         depth_draws_rejected: depth.map_or(0, |d| d.n_draws_rejected),
         depth_l1_pixels: opts.depth.pixels.as_str().to_string(),
+        depth_l1_per_view_cm: depth.as_ref().and_then(|d| d.per_view_cm),
         acc_floor_cm: 100.0 * sampling_floor_m(area_gt, opts.n_samples),
         comp_floor_cm: 100.0 * sampling_floor_m(area_rec, opts.n_samples),
         gt_faces: gt.num_faces(),
