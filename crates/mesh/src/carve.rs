@@ -10,9 +10,10 @@
 //! in blocks where every pixel was measured, so depth edges, thin structures and holes (which may
 //! hide something close) never carve.
 
+use crate::observed::PosedCamera;
 use crate::{DepthLimit, MeshError};
 use rayon::prelude::*;
-use s3slam_math::{Mat3, PinholeCamera, Se3, TriMesh, Vec3};
+use s3slam_math::{PinholeCamera, Se3, TriMesh, Vec3};
 
 /// A keyframe as carving sees it: camera, pose and what it measured.
 #[derive(Clone, Copy, Debug)]
@@ -25,24 +26,19 @@ pub struct DepthView<'a> {
     pub depth: &'a DepthLimit,
 }
 
-/// One view, with the world-to-camera transform precomputed.
+/// One view, ready to project.
 struct Prepared<'a> {
-    camera: PinholeCamera,
-    cam_from_world_r: Mat3,
-    cam_from_world_t: Vec3,
+    view: PosedCamera,
     depth: &'a DepthLimit,
 }
 
 impl Prepared<'_> {
     /// Did this view see through `p_world`, more than `margin_m` in front of what it measured?
     fn sees_through(&self, p_world: &Vec3, margin_m: f64) -> bool {
-        let p_cam = self.cam_from_world_r * p_world + self.cam_from_world_t;
-        let Some((u, v)) = self.camera.project(&p_cam) else {
+        let p_cam = self.view.cam_point(p_world);
+        let Some((u, v)) = self.view.pixel(&p_cam) else {
             return false;
         };
-        if !self.camera.contains(u, v) {
-            return false;
-        }
         let nearest_m = self.depth.min_at(u, v);
         nearest_m > 0.0 && p_cam.z < nearest_m as f64 - margin_m
     }
@@ -56,22 +52,13 @@ fn prepare<'a>(views: &[DepthView<'a>], margin_m: f64) -> Result<Vec<Prepared<'a
         .iter()
         .enumerate()
         .map(|(i, view)| {
-            view.camera.validate().map_err(|e| MeshError::InvalidMeshing(format!("carving view {i} camera: {e}")))?;
-            if !view.world_from_cam.is_finite() {
-                return Err(MeshError::InvalidMeshing(format!("carving view {i}: pose is not finite")));
-            }
+            let posed = PosedCamera::checked(i, &view.camera, &view.world_from_cam)?;
             if !view.depth.fits(view.camera.width, view.camera.height) || !view.depth.has_min() {
                 return Err(MeshError::InvalidMeshing(format!(
-                    "carving view {i}: its depth blocks do not fit the camera or have no minima"
+                    "keyframe {i}: its depth blocks do not fit the camera or have no minima, which carving needs"
                 )));
             }
-            let cam_from_world = view.world_from_cam.inverse();
-            Ok(Prepared {
-                camera: view.camera,
-                cam_from_world_r: *cam_from_world.rotation.matrix(),
-                cam_from_world_t: cam_from_world.translation,
-                depth: view.depth,
-            })
+            Ok(Prepared { view: posed, depth: view.depth })
         })
         .collect()
 }

@@ -135,12 +135,48 @@ fn plain_views(cameras: &[(PinholeCamera, Se3)]) -> Vec<ObservedView<'static>> {
         .collect()
 }
 
-/// One keyframe's viewing volume, with the world-to-camera transform precomputed.
+/// A keyframe camera with its world-to-camera transform precomputed: how the observed-cell test
+/// and free-space carving ([`crate::carve`]) project points.
 #[derive(Clone, Copy, Debug)]
-struct Frustum<'a> {
-    camera: PinholeCamera,
+pub(crate) struct PosedCamera {
+    pub(crate) camera: PinholeCamera,
     cam_from_world_r: Mat3,
     cam_from_world_t: Vec3,
+}
+
+impl PosedCamera {
+    pub(crate) fn new(camera: &PinholeCamera, world_from_cam: &Se3) -> Self {
+        let cam_from_world = world_from_cam.inverse();
+        Self {
+            camera: *camera,
+            cam_from_world_r: *cam_from_world.rotation.matrix(),
+            cam_from_world_t: cam_from_world.translation,
+        }
+    }
+
+    /// [`PosedCamera::new`] for keyframe `i`, after checking its camera and pose.
+    pub(crate) fn checked(i: usize, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<Self, MeshError> {
+        camera.validate().map_err(|e| MeshError::InvalidMeshing(format!("keyframe camera {i}: {e}")))?;
+        if !world_from_cam.is_finite() {
+            return Err(MeshError::InvalidMeshing(format!("keyframe pose {i} is not finite")));
+        }
+        Ok(Self::new(camera, world_from_cam))
+    }
+
+    pub(crate) fn cam_point(&self, p_world: &Vec3) -> Vec3 {
+        self.cam_from_world_r * p_world + self.cam_from_world_t
+    }
+
+    /// The pixel of camera-frame point `p_cam` when it lies in front and projects inside the image.
+    pub(crate) fn pixel(&self, p_cam: &Vec3) -> Option<(f64, f64)> {
+        self.camera.project(p_cam).filter(|&(u, v)| self.camera.contains(u, v))
+    }
+}
+
+/// One keyframe's viewing volume.
+#[derive(Clone, Copy, Debug)]
+struct Frustum<'a> {
+    view: PosedCamera,
     max_depth_m: f64,
     depth_limit: Option<(&'a DepthLimit, f64)>,
 }
@@ -154,38 +190,19 @@ enum Side {
 }
 
 impl<'a> Frustum<'a> {
-    fn new(
-        camera: &PinholeCamera,
-        world_from_cam: &Se3,
-        max_depth_m: f64,
-        depth_limit: Option<(&'a DepthLimit, f64)>,
-    ) -> Self {
-        let cam_from_world = world_from_cam.inverse();
-        Self {
-            camera: *camera,
-            cam_from_world_r: *cam_from_world.rotation.matrix(),
-            cam_from_world_t: cam_from_world.translation,
-            max_depth_m,
-            depth_limit,
-        }
-    }
-
-    fn cam_point(&self, p_world: &Vec3) -> Vec3 {
-        self.cam_from_world_r * p_world + self.cam_from_world_t
+    fn new(view: PosedCamera, max_depth_m: f64, depth_limit: Option<(&'a DepthLimit, f64)>) -> Self {
+        Self { view, max_depth_m, depth_limit }
     }
 
     /// The reference test: in front, within depth, projecting inside the image.
     fn sees(&self, p_world: &Vec3) -> bool {
-        let p_cam = self.cam_point(p_world);
+        let p_cam = self.view.cam_point(p_world);
         if !(p_cam.z > 0.0 && p_cam.z <= self.max_depth_m) {
             return false;
         }
-        let Some((u, v)) = self.camera.project(&p_cam) else {
+        let Some((u, v)) = self.view.pixel(&p_cam) else {
             return false;
         };
-        if !self.camera.contains(u, v) {
-            return false;
-        }
         match self.depth_limit {
             None => true,
             Some((limit, margin_m)) => {
@@ -199,8 +216,8 @@ impl<'a> Frustum<'a> {
     /// half-spaces, with margins so that "inside" and "outside" agree with [`Frustum::sees`] at every
     /// point of the hull despite rounding; anything near a boundary is `Straddles`.
     fn classify(&self, corners_world: &[Vec3; 8]) -> Side {
-        let c = &self.camera;
-        let corners = corners_world.map(|p| self.cam_point(&p));
+        let c = &self.view.camera;
+        let corners = corners_world.map(|p| self.view.cam_point(&p));
         // Each half-space is g = a·x_or_y + b·z ≥ 0 (or > 0); u ≥ −½ ⇔ fx·x + (cx + ½)·z ≥ 0 when z > 0.
         let (w, h) = (c.width as f64 - 0.5, c.height as f64 - 0.5);
         let planes: [(usize, f64, f64); 4] =
@@ -256,11 +273,8 @@ fn build_frusta<'a>(views: &[ObservedView<'a>], max_depth_m: f64) -> Result<Vec<
                     )));
                 }
             }
-            camera.validate().map_err(|e| MeshError::InvalidMeshing(format!("keyframe camera {i}: {e}")))?;
-            if !world_from_cam.is_finite() {
-                return Err(MeshError::InvalidMeshing(format!("keyframe pose {i} is not finite")));
-            }
-            Ok(Frustum::new(camera, world_from_cam, max_depth_m, view.depth_limit))
+            let posed = PosedCamera::checked(i, camera, world_from_cam)?;
+            Ok(Frustum::new(posed, max_depth_m, view.depth_limit))
         })
         .collect()
 }
@@ -467,7 +481,7 @@ mod tests {
 
     #[test]
     fn block_classification_by_hand() {
-        let f = Frustum::new(&camera(), &Se3::identity(), 2.0, None);
+        let f = Frustum::new(PosedCamera::new(&camera(), &Se3::identity()), 2.0, None);
         let cube = |c: Vec3, s: f64| -> [Vec3; 8] {
             std::array::from_fn(|i| {
                 c + Vec3::new((i & 1) as f64 - 0.5, ((i >> 1) & 1) as f64 - 0.5, ((i >> 2) & 1) as f64 - 0.5) * s
