@@ -5,7 +5,7 @@
 //! folder whose `metrics.json` lists what happened to which frame.
 
 use crate::box_room::BoxRoom;
-use crate::pipeline::{assert_complete, metrics, out_dir, sequence, tiny_camera, tiny_config};
+use crate::pipeline::{EditedFrames, assert_complete, metrics, out_dir, sequence, tiny_camera, tiny_config};
 use s3slam_io::{Dataset, Frame, IoError, ReaderOptions, open_dataset};
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
 use s3slam_slam::sampler::RayBatchBuf;
@@ -115,28 +115,14 @@ fn a_missing_folder_or_an_empty_sequence_stays_fatal() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
-/// The box room with an outlier depth map at frame 5 and no valid depth at frame 7.
-struct Faulty {
-    inner: BoxRoom,
-}
-
 // The detector judges loss jumps after 3 tracked frames: the outliers come after that.
 const OUTLIER_FRAME: usize = 5;
 const NAN_FRAME: usize = 3;
 const NO_DEPTH_FRAME: usize = 7;
 
-impl Dataset for Faulty {
-    fn name(&self) -> String {
-        "box room with faults".into()
-    }
-    fn len(&self) -> usize {
-        self.inner.len()
-    }
-    fn camera(&self) -> PinholeCamera {
-        self.inner.camera()
-    }
-    fn frame(&self, index: usize) -> Result<Frame, IoError> {
-        let mut f = self.inner.frame(index)?;
+/// The box room with an outlier depth map at frame 5 and no valid depth at frame 7.
+fn faulty(inner: BoxRoom) -> impl Dataset {
+    let edit = |index: usize, f: &mut Frame| {
         if index == OUTLIER_FRAME {
             // Two pixels in three get a random depth in [0.2, 6] m (a sensor gone wild).
             let mut rng = Rng::new(77);
@@ -149,8 +135,8 @@ impl Dataset for Faulty {
         if index == NO_DEPTH_FRAME {
             f.depth_m.fill(f32::NAN);
         }
-        Ok(f)
-    }
+    };
+    EditedFrames { inner, what: "with faults", edit }
 }
 
 /// The neural model, except that the tracking passes of [`NAN_FRAME`] return a NaN loss and NaN
@@ -199,7 +185,7 @@ impl SceneModel for NanTracking {
 
 #[test]
 fn outliers_nan_loss_and_missing_depth_are_flagged_and_the_run_goes_on() {
-    let seq = Faulty { inner: sequence(default_trajectory(10)) };
+    let seq = faulty(sequence(default_trajectory(10)));
     let cfg = tiny_config();
     let dir = out_dir("faults");
     let iters = cfg.tracking.iters as usize;

@@ -53,15 +53,17 @@ pub fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-/// A dataset whose listed frames lose all depth.
-pub struct DepthDropout<D> {
+/// A dataset whose frames pass through `edit(index, frame)` on the way out: faults on demand.
+pub struct EditedFrames<D, F> {
     pub inner: D,
-    pub zero_depth: Vec<usize>,
+    /// Appended to the inner dataset's name.
+    pub what: &'static str,
+    pub edit: F,
 }
 
-impl<D: Dataset> Dataset for DepthDropout<D> {
+impl<D: Dataset, F: Fn(usize, &mut Frame) + Send + Sync> Dataset for EditedFrames<D, F> {
     fn name(&self) -> String {
-        format!("{} with depth dropouts", self.inner.name())
+        format!("{} {}", self.inner.name(), self.what)
     }
     fn len(&self) -> usize {
         self.inner.len()
@@ -71,11 +73,19 @@ impl<D: Dataset> Dataset for DepthDropout<D> {
     }
     fn frame(&self, index: usize) -> Result<Frame, IoError> {
         let mut f = self.inner.frame(index)?;
-        if self.zero_depth.contains(&index) {
-            f.depth_m.fill(0.0);
-        }
+        (self.edit)(index, &mut f);
         Ok(f)
     }
+}
+
+/// `inner` with all depth gone from the frames listed in `zero_depth`.
+pub fn depth_dropout<D: Dataset>(inner: D, zero_depth: Vec<usize>) -> impl Dataset {
+    let edit = move |index: usize, f: &mut Frame| {
+        if zero_depth.contains(&index) {
+            f.depth_m.fill(0.0);
+        }
+    };
+    EditedFrames { inner, what: "with depth dropouts", edit }
 }
 
 #[derive(Default)]
@@ -145,7 +155,7 @@ fn clean_run_writes_a_complete_run_folder_and_is_deterministic() {
 
 #[test]
 fn missing_depth_is_skipped_at_the_start_and_bridged_later() {
-    let seq = DepthDropout { inner: sequence(default_trajectory(8)), zero_depth: vec![0, 1, 5] };
+    let seq = depth_dropout(sequence(default_trajectory(8)), vec![0, 1, 5]);
     let mut cfg = tiny_config();
     cfg.mapping.first_frame_iters = 40;
     let dir = out_dir("dropout");
@@ -169,7 +179,7 @@ fn missing_depth_is_skipped_at_the_start_and_bridged_later() {
 
 #[test]
 fn a_sequence_without_depth_is_a_clear_error() {
-    let seq = DepthDropout { inner: sequence(default_trajectory(3)), zero_depth: vec![0, 1, 2] };
+    let seq = depth_dropout(sequence(default_trajectory(3)), vec![0, 1, 2]);
     let dir = out_dir("nodepth");
     let err = run(&seq, &tiny_config(), &dir, &mut NullObserver).unwrap_err();
     assert!(err.to_string().contains("valid depth"), "{err}");
