@@ -205,11 +205,24 @@ pub struct KeyframeConfig {
     pub overlap_stride_px: u32,
     /// Fraction of each keyframe's pixels stored as rays.
     pub ray_fraction: f64,
+    /// Turn-back keyframes (not in the paper; ARCHITECTURE.md "Turn-back keyframes"): a frame also
+    /// becomes a keyframe when the share of its view that no keyframe covers has peaked at
+    /// `turn_back_min_unseen` or more since the last keyframe and has fallen to `overlap_threshold`
+    /// times that peak. `false`: the paper's overlap rule alone.
+    pub turn_back: bool,
+    /// Smallest peak share of unseen view that makes a turn-back keyframe.
+    pub turn_back_min_unseen: f64,
 }
 
 impl Default for KeyframeConfig {
     fn default() -> Self {
-        Self { overlap_threshold: 0.8, overlap_stride_px: 8, ray_fraction: 0.05 }
+        Self {
+            overlap_threshold: 0.8,
+            overlap_stride_px: 8,
+            ray_fraction: 0.05,
+            turn_back: true,
+            turn_back_min_unseen: 0.05,
+        }
     }
 }
 
@@ -351,6 +364,11 @@ impl SlamConfig {
         unit("mapping.rho", self.mapping.rho)?;
         unit("mapping.loss_ema_alpha", self.mapping.loss_ema_alpha)?;
         unit("keyframes.overlap_threshold", self.keyframes.overlap_threshold)?;
+        let min_unseen = self.keyframes.turn_back_min_unseen;
+        if !(min_unseen > 0.0 && min_unseen <= 1.0) {
+            // 0 would fire on every frame: a zero unseen share is "fallen from" a zero peak.
+            return Err(bad("keyframes.turn_back_min_unseen", min_unseen, "must lie in (0, 1]"));
+        }
         if self.keyframes.overlap_stride_px == 0 {
             return Err(bad("keyframes.overlap_stride_px", 0, "must be at least 1"));
         }

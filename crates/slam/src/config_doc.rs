@@ -252,6 +252,16 @@ pub const KEY_DOCS: &[KeyDoc] = &[
         "",
         "Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.",
     ),
+    doc(
+        "keyframes.turn_back",
+        "",
+        "Turn-back keyframes (not in the paper): also make a keyframe when the camera turns away from surface no keyframe covers, which the overlap rule misses when the view swings out and back. `false` keeps the paper's rule alone.",
+    ),
+    doc(
+        "keyframes.turn_back_min_unseen",
+        "",
+        "The turn-back rule fires once the share of a view that lies outside every keyframe has peaked at this or more since the last keyframe and fallen to `overlap_threshold` times that peak.",
+    ),
     // [mesh]
     doc(
         "mesh.voxel_m",

@@ -2,11 +2,12 @@
 //! u_ref = K·T_ref⁻¹·T_cur·K⁻¹·u_cur on a grid subsample of the current frame's valid pixels; a frame
 //! whose in-image, in-front fraction is below the threshold becomes a keyframe, and stores its pose,
 //! its best tracking loss, a running loss ℓ_k and a seeded random fraction of its pixels as rays.
+//! A second rule (not in the paper) catches views that swing out and back between keyframes: [`TurnBack`].
 
 use crate::SlamError;
 use s3slam_io::Frame;
 use s3slam_io::frame::is_valid_depth;
-use s3slam_math::{PinholeCamera, Rng, Se3};
+use s3slam_math::{PinholeCamera, Rng, Se3, Vec3};
 
 /// Fraction of the valid pixels on a `stride_px` grid of the current frame that, back-projected with
 /// `world_from_cur` and projected into the reference camera `world_from_ref`, land inside the image
@@ -20,9 +21,46 @@ pub fn reprojection_overlap(
     depth_max_m: f32,
 ) -> Option<f64> {
     let ref_from_cur = world_from_ref.inverse() * *world_from_cur;
+    grid_fraction(cam, depth_m, stride_px, depth_max_m, |p_cur| lands_inside(cam, &ref_from_cur, p_cur))
+}
+
+/// Fraction of the same grid subsample that lands inside none of the cameras `world_from_refs`
+/// (the keyframes): the share of the current view that no keyframe covers. Test the newest keyframe
+/// first: most points land in it, and a point stops at the first camera that sees it.
+/// `None` when the subsample holds no valid depth.
+pub fn unseen_fraction<'a>(
+    cam: &PinholeCamera,
+    depth_m: &[f32],
+    world_from_cur: &Se3,
+    world_from_refs: impl IntoIterator<Item = &'a Se3>,
+    stride_px: u32,
+    depth_max_m: f32,
+) -> Option<f64> {
+    let refs_from_cur: Vec<Se3> = world_from_refs.into_iter().map(|r| r.inverse() * *world_from_cur).collect();
+    grid_fraction(cam, depth_m, stride_px, depth_max_m, |p_cur| {
+        !refs_from_cur.iter().any(|ref_from_cur| lands_inside(cam, ref_from_cur, p_cur))
+    })
+}
+
+/// Does the current-frame point `p_cur` project inside the image, in front of the camera, once moved
+/// into the reference frame?
+fn lands_inside(cam: &PinholeCamera, ref_from_cur: &Se3, p_cur: &Vec3) -> bool {
+    let p_ref = ref_from_cur.transform_point(p_cur);
+    cam.project(&p_ref).is_some_and(|(u, v)| cam.contains(u, v))
+}
+
+/// Fraction of the valid-depth pixels of a `stride_px` grid (centred in the image) whose
+/// back-projected point passes `test`; `None` when the grid holds no valid depth.
+fn grid_fraction(
+    cam: &PinholeCamera,
+    depth_m: &[f32],
+    stride_px: u32,
+    depth_max_m: f32,
+    mut test: impl FnMut(&Vec3) -> bool,
+) -> Option<f64> {
     let stride = stride_px.max(1) as usize;
     let (w, h) = (cam.width as usize, cam.height as usize);
-    let (mut valid, mut inside) = (0usize, 0usize);
+    let (mut valid, mut passed) = (0usize, 0usize);
     // Offset by half a stride so the grid is centred in the image.
     for row in (stride / 2..h).step_by(stride) {
         for col in (stride / 2..w).step_by(stride) {
@@ -31,16 +69,42 @@ pub fn reprojection_overlap(
                 continue;
             }
             valid += 1;
-            let p_cur = cam.backproject(col as f64, row as f64, d as f64);
-            let p_ref = ref_from_cur.transform_point(&p_cur);
-            if let Some((u, v)) = cam.project(&p_ref)
-                && cam.contains(u, v)
-            {
-                inside += 1;
+            if test(&cam.backproject(col as f64, row as f64, d as f64)) {
+                passed += 1;
             }
         }
     }
-    (valid > 0).then(|| inside as f64 / valid as f64)
+    (valid > 0).then(|| passed as f64 / valid as f64)
+}
+
+/// The turn-back rule (ARCHITECTURE.md "Turn-back keyframes"): the overlap rule misses a camera that
+/// swings out to surface no keyframe covers and comes back before the overlap with the last keyframe
+/// drops below its threshold; that surface would then be trained only while its frames are current
+/// and never meshed (meshing visits keyframe frusta only). So, since the last keyframe, follow the
+/// peak of the unseen fraction u; when the peak reached `min_peak` and u has fallen to `fall · peak`
+/// (the view is turning away from that surface), the current frame, which still sees most of it,
+/// becomes a keyframe.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TurnBack {
+    /// Largest unseen fraction since the last keyframe.
+    pub peak: f64,
+}
+
+impl TurnBack {
+    /// Feeds the unseen fraction `unseen` of a frame that the overlap rule did not make a keyframe;
+    /// true when this frame should become one. Call [`Self::reset`] whenever a keyframe is added.
+    pub fn observe(&mut self, unseen: f64, min_peak: f64, fall: f64) -> bool {
+        if !unseen.is_finite() {
+            return false;
+        }
+        self.peak = self.peak.max(unseen);
+        self.peak >= min_peak && unseen <= fall * self.peak
+    }
+
+    /// Starts over after a new keyframe.
+    pub fn reset(&mut self) {
+        self.peak = 0.0;
+    }
 }
 
 /// One stored pixel of a keyframe: where it is and what the sensor saw there.
@@ -258,6 +322,44 @@ mod tests {
         let r = Se3::new(So3::identity(), Vec3::new(0.64, 0.0, 0.0));
         let o = reprojection_overlap(&cam(), &flat_depth(2.0), &cur, &r, 4, 10.0).unwrap();
         assert!((o - 12.0 / 16.0).abs() < 1e-12, "{o}");
+    }
+
+    #[test]
+    fn unseen_fraction_counts_points_outside_every_keyframe() {
+        // Plane at 2 m, grid columns 2, 6, …, 62. A reference shifted by x = +0.64 m sees a point at
+        // u − 16 and loses columns 2…14 (4 of 16, as in the overlap test); one shifted by −0.64 m sees
+        // it at u + 16 and loses u + 16 ≥ 63.5, columns 50…62 (4 of 16). Together they miss none.
+        let cur = Se3::identity();
+        let right = Se3::new(So3::identity(), Vec3::new(0.64, 0.0, 0.0));
+        let left = Se3::new(So3::identity(), Vec3::new(-0.64, 0.0, 0.0));
+        let depth = flat_depth(2.0);
+        let u = |refs: &[Se3]| unseen_fraction(&cam(), &depth, &cur, refs, 4, 10.0).unwrap();
+        assert!((u(&[right]) - 4.0 / 16.0).abs() < 1e-12, "{}", u(&[right]));
+        assert!((u(&[left]) - 4.0 / 16.0).abs() < 1e-12, "{}", u(&[left]));
+        assert_eq!(u(&[right, left]), 0.0);
+        assert_eq!(u(&[]), 1.0, "no keyframe: everything is unseen");
+        // Agrees with the overlap for a single reference.
+        let o = reprojection_overlap(&cam(), &depth, &cur, &right, 4, 10.0).unwrap();
+        assert!((u(&[right]) - (1.0 - o)).abs() < 1e-12);
+        assert!(unseen_fraction(&cam(), &flat_depth(0.0), &cur, &[right], 4, 10.0).is_none());
+    }
+
+    #[test]
+    fn turn_back_fires_once_the_unseen_share_falls_from_its_peak() {
+        let mut t = TurnBack::default();
+        // Rising unseen share: never fires, whatever its size.
+        let rising = [0.0, 0.02, 0.05, 0.07];
+        assert!(rising.iter().all(|&u| !t.observe(u, 0.05, 0.8)));
+        assert_eq!(t.peak, 0.07);
+        assert!(!t.observe(0.06, 0.05, 0.8), "0.06 > 0.8 · 0.07 = 0.056");
+        assert!(t.observe(0.056, 0.05, 0.8));
+        t.reset();
+        assert_eq!(t.peak, 0.0);
+        // A small peak never fires: a jittering camera with 1–4 % new surface makes no keyframes.
+        let small = [0.04, 0.01, 0.03, 0.0];
+        assert!(small.iter().all(|&u| !t.observe(u, 0.05, 0.8)));
+        assert!(!t.observe(f64::NAN, 0.05, 0.8));
+        assert_eq!(t.peak, 0.04, "a NaN does not touch the peak");
     }
 
     #[test]

@@ -13,7 +13,7 @@
 
 use crate::SlamError;
 use crate::config::{SceneBounds, SlamConfig};
-use crate::keyframe::{KeyframeStore, reprojection_overlap};
+use crate::keyframe::{KeyframeStore, TurnBack, reprojection_overlap, unseen_fraction};
 use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::model::SceneModel;
 use crate::pose_adam::PoseAdamParams;
@@ -80,6 +80,10 @@ struct Pipeline<'a> {
     /// Index of the newest frame with a pose.
     last_frame: usize,
     depth_max_m: f32,
+    /// The turn-back rule's state since the last keyframe.
+    turn_back: TurnBack,
+    /// Keyframes the turn-back rule made.
+    turn_back_keyframes: usize,
 }
 
 /// Runs the full pipeline on `dataset` with the neural field and writes the run folder `out_dir`.
@@ -271,7 +275,8 @@ fn session(
             log.warn(hooks, &format!("frame {i}: {}", describe_flag(flag)))?;
         }
         if outcome.is_keyframe {
-            log.info(hooks, &format!("frame {i}: keyframe {}", p.store.len() - 1))?;
+            let why = if outcome.turn_back { " (turn-back)" } else { "" };
+            log.info(hooks, &format!("frame {i}: keyframe {}{why}", p.store.len() - 1))?;
         }
         hooks.on_frame(&FrameProgress {
             frame_index: i,
@@ -451,7 +456,16 @@ fn describe_flag(flag: &FrameFlag) -> String {
 struct Outcome {
     tracking_loss: Option<f64>,
     is_keyframe: bool,
+    /// The keyframe came from the turn-back rule, not the overlap rule.
+    turn_back: bool,
     flags: Vec<FrameFlag>,
+}
+
+impl Outcome {
+    /// A frame that was not mapped, hence no keyframe.
+    fn unmapped(tracking_loss: Option<f64>, flags: Vec<FrameFlag>) -> Self {
+        Self { tracking_loss, is_keyframe: false, turn_back: false, flags }
+    }
 }
 
 impl<'a> Pipeline<'a> {
@@ -483,6 +497,8 @@ impl<'a> Pipeline<'a> {
             resumed: 0,
             last_frame: 0,
             depth_max_m: cfg.render.depth_max_m as f32,
+            turn_back: TurnBack::default(),
+            turn_back_keyframes: 0,
         }
     }
 
@@ -521,6 +537,8 @@ impl<'a> Pipeline<'a> {
         p.memory_samples = state.memory_samples;
         p.frame_times = state.frame_times;
         p.resumed = state.resumed + 1;
+        p.turn_back = TurnBack { peak: state.turn_back_peak };
+        p.turn_back_keyframes = state.turn_back_keyframes;
         p.last_frame = state.next_frame.saturating_sub(1);
         Ok(p)
     }
@@ -566,6 +584,8 @@ impl<'a> Pipeline<'a> {
             skipped: self.skipped.clone(),
             memory_samples: self.memory_samples.clone(),
             frame_times: self.frame_times.clone(),
+            turn_back_peak: self.turn_back.peak,
+            turn_back_keyframes: self.turn_back_keyframes,
         }
     }
 
@@ -693,7 +713,7 @@ impl<'a> Pipeline<'a> {
             flags.push(FrameFlag::NoDepth { valid_fraction });
             self.flag(frame.index, &flags);
             self.record(frame, predicted);
-            return Ok(Outcome { tracking_loss: None, is_keyframe: false, flags });
+            return Ok(Outcome::unmapped(None, flags));
         }
 
         // Pose: ground truth, or tracking from the prediction.
@@ -704,7 +724,7 @@ impl<'a> Pipeline<'a> {
                     flags.push(FrameFlag::NoGroundTruth);
                     self.flag(frame.index, &flags);
                     self.record(frame, predicted);
-                    return Ok(Outcome { tracking_loss: None, is_keyframe: false, flags });
+                    return Ok(Outcome::unmapped(None, flags));
                 }
             }
         } else {
@@ -733,7 +753,7 @@ impl<'a> Pipeline<'a> {
         if !flags.is_empty() && (cfg.tracking.skip_mapping_on_failure || unjudged) {
             self.flag(frame.index, &flags);
             self.record(frame, pose);
-            return Ok(Outcome { tracking_loss, is_keyframe: false, flags });
+            return Ok(Outcome::unmapped(tracking_loss, flags));
         }
 
         // Keyframe test against the newest keyframe.
@@ -748,8 +768,27 @@ impl<'a> Pipeline<'a> {
             self.depth_max_m,
         );
         // A flagged frame (loss or pose jump: outlier depth, a failure) is mapped but never stored
-        // as a keyframe, so what it saw does not stay in the map's replay for good.
-        let is_keyframe = flags.is_empty() && overlap.is_some_and(|o| o < cfg.keyframes.overlap_threshold);
+        // as a keyframe, so what it saw does not stay in the map's replay for good; nor does it feed
+        // the turn-back rule, whose unseen share a wrong pose would inflate.
+        let by_overlap = flags.is_empty() && overlap.is_some_and(|o| o < cfg.keyframes.overlap_threshold);
+        let by_turn_back = !by_overlap && flags.is_empty() && cfg.keyframes.turn_back && overlap.is_some() && {
+            let unseen = unseen_fraction(
+                &self.cam,
+                &frame.depth_m,
+                &pose,
+                self.store.keyframes().iter().rev().map(|k| &k.world_from_cam),
+                cfg.keyframes.overlap_stride_px,
+                self.depth_max_m,
+            );
+            unseen.is_some_and(|u| {
+                self.turn_back.observe(u, cfg.keyframes.turn_back_min_unseen, cfg.keyframes.overlap_threshold)
+            })
+        };
+        let is_keyframe = by_overlap || by_turn_back;
+        if is_keyframe {
+            self.turn_back.reset();
+            self.turn_back_keyframes += usize::from(by_turn_back);
+        }
         let keyframe = if is_keyframe {
             let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
             Some(self.store.add(frame, pose, loss, cfg.keyframes.ray_fraction, &mut rng)?)
@@ -770,7 +809,7 @@ impl<'a> Pipeline<'a> {
         }
         self.flag(frame.index, &flags);
         self.record(frame, pose);
-        Ok(Outcome { tracking_loss, is_keyframe, flags })
+        Ok(Outcome { tracking_loss, is_keyframe, turn_back: by_turn_back, flags })
     }
 
     /// Final poses: each frame through its anchor keyframe's refined pose.
@@ -975,6 +1014,7 @@ impl<'a> Pipeline<'a> {
             dataset: dataset.name(),
             frames,
             keyframes: self.store.len(),
+            turn_back_keyframes: self.turn_back_keyframes,
             gt_poses: self.cfg.run.gt_poses,
             param_count: self.model.param_count(),
             param_bytes: self.model.param_bytes(),

@@ -309,6 +309,8 @@ pub struct RunMetrics {
     pub frames: usize,
     /// Keyframes at the end.
     pub keyframes: usize,
+    /// Of which the turn-back rule made (ARCHITECTURE.md "Turn-back keyframes").
+    pub turn_back_keyframes: usize,
     /// Mapping with ground-truth poses (no tracking).
     pub gt_poses: bool,
     /// Trainable parameters of the field.

@@ -137,6 +137,12 @@ pub struct ResumeState {
     /// Per-frame wall times so far (absent in states written before they were kept).
     #[serde(default)]
     pub frame_times: Vec<FrameTiming>,
+    /// The turn-back rule's peak unseen share since the last keyframe (0 in older states).
+    #[serde(default)]
+    pub turn_back_peak: f64,
+    /// Keyframes the turn-back rule made so far.
+    #[serde(default)]
+    pub turn_back_keyframes: usize,
 }
 
 impl ResumeState {
@@ -381,6 +387,8 @@ mod tests {
                 mapping_s: 0.0,
                 keyframe: true,
             }],
+            turn_back_peak: 0.1 + 0.2,
+            turn_back_keyframes: 2,
         };
         let dir = std::env::temp_dir().join(format!("s3slam-resume-unit-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

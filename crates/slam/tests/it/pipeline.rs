@@ -288,3 +288,44 @@ fn live_views_come_every_n_frames_only_when_asked() {
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&dir2);
 }
+
+/// Keyframe frame indices from a run folder's `keyframes.txt`.
+fn keyframe_frames(dir: &Path) -> Vec<usize> {
+    let text = std::fs::read_to_string(dir.join("keyframes.txt")).unwrap();
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().next().unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_view_that_swings_out_and_back_gets_a_turn_back_keyframe() {
+    // Yaw 0° → 8° → 0° in 2° steps. The 62° wide view keeps about 87 % overlap with the first
+    // keyframe at the extreme, so the paper's rule (< 0.8) makes no keyframe, though about 13 % of
+    // that view lies outside it. The turn-back rule adds one on the way back, once the unseen share
+    // has fallen to 0.8 of its peak, while the view still holds most of that surface.
+    let base = default_trajectory(1).poses[0].world_from_cam;
+    let yaw_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 8.0, 6.0, 4.0, 2.0, 0.0];
+    let mut traj = Trajectory::default();
+    for (i, &deg) in yaw_deg.iter().enumerate() {
+        let turn = Se3::new(So3::exp(&Vec3::new(0.0, f64::to_radians(deg), 0.0)), Vec3::zeros());
+        traj.push(i as f64 / 30.0, base * turn);
+    }
+    let seq = sequence(traj);
+    let mut cfg = tiny_config();
+    cfg.run.gt_poses = true;
+    cfg.mapping.first_frame_iters = 20;
+    let dir = out_dir("turn-back");
+    run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
+    let with = keyframe_frames(&dir);
+    assert_eq!(metrics(&dir)["turn_back_keyframes"], 1, "keyframes {with:?}");
+    assert_eq!(with.len(), 2, "{with:?}");
+    assert!((6..=8).contains(&with[1]), "on the way back: {with:?}");
+    cfg.keyframes.turn_back = false;
+    let dir_off = out_dir("turn-back-off");
+    run(&seq, &cfg, &dir_off, &mut NullObserver).unwrap();
+    assert_eq!(keyframe_frames(&dir_off), vec![0], "the paper's rule alone keeps only the first keyframe");
+    assert_eq!(metrics(&dir_off)["turn_back_keyframes"], 0);
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&dir_off);
+}
