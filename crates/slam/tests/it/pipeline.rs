@@ -290,12 +290,32 @@ fn live_views_come_every_n_frames_only_when_asked() {
 }
 
 /// Keyframe frame indices from a run folder's `keyframes.txt`.
-fn keyframe_frames(dir: &Path) -> Vec<usize> {
+pub fn keyframe_frames(dir: &Path) -> Vec<usize> {
     let text = std::fs::read_to_string(dir.join("keyframes.txt")).unwrap();
     text.lines()
         .filter(|l| !l.starts_with('#'))
         .map(|l| l.split_whitespace().next().unwrap().parse().unwrap())
         .collect()
+}
+
+/// Yaw 0° → 8° → 0° in 2° steps from the default trajectory's first pose (10 frames).
+pub fn swing_trajectory() -> Trajectory {
+    let base = default_trajectory(1).poses[0].world_from_cam;
+    let yaw_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 8.0, 6.0, 4.0, 2.0, 0.0];
+    let mut traj = Trajectory::default();
+    for (i, &deg) in yaw_deg.iter().enumerate() {
+        let turn = Se3::new(So3::exp(&Vec3::new(0.0, f64::to_radians(deg), 0.0)), Vec3::zeros());
+        traj.push(i as f64 / 30.0, base * turn);
+    }
+    traj
+}
+
+/// The tiny config at ground-truth poses: the swing tests are about keyframe selection only.
+pub fn swing_config() -> SlamConfig {
+    let mut cfg = tiny_config();
+    cfg.run.gt_poses = true;
+    cfg.mapping.first_frame_iters = 20;
+    cfg
 }
 
 #[test]
@@ -304,17 +324,7 @@ fn a_view_that_swings_out_and_back_gets_a_turn_back_keyframe() {
     // keyframe at the extreme, so the paper's rule (< 0.8) makes no keyframe, though about 13 % of
     // that view lies outside it. The turn-back rule adds one on the way back, once the unseen share
     // has fallen to 0.8 of its peak, while the view still holds most of that surface.
-    let base = default_trajectory(1).poses[0].world_from_cam;
-    let yaw_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 8.0, 6.0, 4.0, 2.0, 0.0];
-    let mut traj = Trajectory::default();
-    for (i, &deg) in yaw_deg.iter().enumerate() {
-        let turn = Se3::new(So3::exp(&Vec3::new(0.0, f64::to_radians(deg), 0.0)), Vec3::zeros());
-        traj.push(i as f64 / 30.0, base * turn);
-    }
-    let seq = sequence(traj);
-    let mut cfg = tiny_config();
-    cfg.run.gt_poses = true;
-    cfg.mapping.first_frame_iters = 20;
+    let (seq, mut cfg) = (sequence(swing_trajectory()), swing_config());
     let dir = out_dir("turn-back");
     run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
     let with = keyframe_frames(&dir);

@@ -3,7 +3,9 @@
 //! resumable folder, and resuming it ends with the same trajectory, keyframes, field and mesh as
 //! the uninterrupted run, bit for bit.
 
-use crate::pipeline::{assert_complete, metrics, out_dir, sequence, tiny_config};
+use crate::pipeline::{
+    assert_complete, keyframe_frames, metrics, out_dir, sequence, swing_config, swing_trajectory, tiny_config,
+};
 use s3slam_slam::{FrameProgress, NullObserver, RunObserver, resume, run};
 use s3slam_synth::default_trajectory;
 use safetensors::SafeTensors;
@@ -164,5 +166,25 @@ fn memory_is_accounted_by_owner() {
     if cfg!(target_os = "linux") {
         assert!(get("peak_rss") >= get("rss_at_end"));
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_run_interrupted_mid_swing_keeps_its_turn_back_keyframe() {
+    // Stopped after the swing's extreme (frames 0–5): the rule's peak must survive the resume, or
+    // the keyframe comes a frame late (the unseen share would start over from the return leg).
+    let (seq, cfg) = (sequence(swing_trajectory()), swing_config());
+    let full = out_dir("swing-full");
+    run(&seq, &cfg, &full, &mut NullObserver).unwrap();
+    let dir = out_dir("swing-interrupted");
+    assert!(run(&seq, &cfg, &dir, &mut StopAfter { after: 6, seen: 0 }).unwrap().interrupted);
+    assert_eq!(keyframe_frames(&dir), vec![0], "no turn-back keyframe before the stop");
+    resume(&seq, &dir, &[], &mut NullObserver).unwrap();
+    assert_eq!(keyframe_frames(&dir), keyframe_frames(&full));
+    assert_eq!(metrics(&dir)["turn_back_keyframes"], 1);
+    for f in SAME_FILES {
+        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
+    }
+    let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&dir);
 }
