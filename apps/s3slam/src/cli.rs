@@ -1,4 +1,4 @@
-//! Command-line interface: one subcommand per stage of the data flow (DESIGN §2).
+//! Command-line interface: one subcommand per stage of the data flow (ARCHITECTURE.md).
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;

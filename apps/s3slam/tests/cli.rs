@@ -156,7 +156,7 @@ fn tiny_demo_writes_a_complete_run_folder() {
     assert!(!out.status.success(), "frame 7 of a 3-frame run must be an error");
 }
 
-/// DESIGN §3: the same seed gives the same output whatever the thread count.
+/// docs/model.md §Engineering rules: the same seed gives the same output whatever the thread count.
 #[test]
 fn demo_is_bit_identical_on_one_and_two_threads() {
     let mut outputs = Vec::new();

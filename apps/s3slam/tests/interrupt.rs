@@ -1,4 +1,4 @@
-//! Ctrl-C and `--resume` through the binary (issue 8): a real SIGINT stops `s3slam run` between
+//! Ctrl-C and `--resume` through the binary: a real SIGINT stops `s3slam run` between
 //! frames with a non-zero exit and a complete, resumable run folder; `s3slam run --resume` then
 //! finishes it with the same trajectory and mesh, bit for bit, as an uninterrupted run.
 

@@ -1,4 +1,4 @@
-//! The run report and `s3slam compare` through the binary (issue 7 items 2–3): a tiny demo run
+//! The run report and `s3slam compare` through the binary: a tiny demo run
 //! must leave decodable, non-empty PNGs and a `report.md` naming every metric; `s3slam report`
 //! regenerates it from the folder alone; `s3slam compare` gives hand-computed differences.
 

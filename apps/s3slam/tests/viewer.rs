@@ -1,4 +1,4 @@
-//! The `--viewer` option of `s3slam run` (issue 7): without the `viewer` feature (the default and
+//! The `--viewer` option of `s3slam run`: without the `viewer` feature (the default and
 //! CI build) it must refuse clearly; with it, `--viewer save` must write a recording headless.
 
 mod common;

@@ -1,4 +1,4 @@
-//! Culling a mesh to what a trajectory saw (DESIGN §5 "Culling"), in the two published rules:
+//! Culling a mesh to what a trajectory saw (docs/model.md §Evaluation), in the two published rules:
 //!
 //! - **frustum** (NICE-SLAM `cull_mesh.py`): a vertex is seen if, for at least one camera, it lies
 //!   in front (z > 0) and projects strictly inside the image, 0 < u < W and 0 < v < H. NICE-SLAM
@@ -55,7 +55,7 @@ impl CullRule {
     }
 }
 
-/// Co-SLAM's occlusion tolerance (DESIGN §5: 3 cm).
+/// Co-SLAM's occlusion tolerance (docs/model.md §Evaluation: 3 cm).
 pub const OCCLUSION_EPS_M: f64 = 0.03;
 /// Near plane of Co-SLAM's depth renders.
 pub const RENDER_NEAR_M: f64 = 0.01;

@@ -1,4 +1,4 @@
-//! Depth L1 over random virtual views (DESIGN §5), NICE-SLAM's `calc_2d_metric` as Co-SLAM's
+//! Depth L1 over random virtual views (docs/model.md §Evaluation), NICE-SLAM's `calc_2d_metric` as Co-SLAM's
 //! evaluation runs it:
 //!
 //! - cameras 500×500, f = 300, principal point (249.5, 249.5);

@@ -1,5 +1,5 @@
 //! Image metrics for rendered views: PSNR of colour images and the mean absolute depth error
-//! (Depth L1) of depth images, the per-view quantity of NICE-SLAM's Depth L1 (DESIGN §5).
+//! (Depth L1) of depth images, the per-view quantity of NICE-SLAM's Depth L1 (docs/model.md §Evaluation).
 
 use crate::EvalError;
 use serde::{Deserialize, Serialize};

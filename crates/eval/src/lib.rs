@@ -1,5 +1,5 @@
-//! Evaluation of SLAM outputs from files (DESIGN §5): trajectory accuracy (ATE, RPE, TUM benchmark
-//! definitions), reconstruction accuracy (Acc, Comp, Comp ratio, F-score on area-uniform surface
+//! Evaluation of SLAM outputs from files (docs/model.md §Evaluation): trajectory accuracy (ATE, RPE, TUM
+//! benchmark definitions), reconstruction accuracy (Acc, Comp, Comp ratio, F-score on area-uniform surface
 //! samples; Depth L1 over virtual views, NICE-SLAM's protocol; frustum and occlusion culling), and
 //! image metrics for rendered views (PSNR, depth L1). It judges any system: it reads only files.
 

@@ -1,4 +1,4 @@
-//! Reconstruction evaluation end to end (issue 4 part 4, DESIGN §5): optional culling of both
+//! Reconstruction evaluation end to end (docs/model.md §Evaluation): optional culling of both
 //! meshes against a trajectory, 200 000 area-uniform samples per mesh, Acc / Comp / Comp ratio /
 //! F-score with a kd-tree, and Depth L1 over virtual views. Seeded: a rerun gives the same numbers.
 

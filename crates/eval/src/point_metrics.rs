@@ -1,4 +1,4 @@
-//! Point-to-point reconstruction metrics between two surface sample sets (DESIGN §5, the
+//! Point-to-point reconstruction metrics between two surface sample sets (docs/model.md §Evaluation, the
 //! NICE-SLAM / Co-SLAM definitions): Accuracy = mean distance from each reconstruction sample to
 //! its nearest ground-truth sample, Completion = the same from ground truth to reconstruction,
 //! Completion ratio = share of ground-truth samples closer than 5 cm to the reconstruction;

@@ -1,4 +1,4 @@
-//! Area-uniform random points on a triangle mesh (the surface samples of DESIGN §5's mesh
+//! Area-uniform random points on a triangle mesh (the surface samples of the mesh
 //! metrics): a face is drawn with probability proportional to its area, then a point uniformly
 //! inside it. Seeded and chunked (one forked RNG stream per chunk), so the samples are identical
 //! whatever the thread count.
@@ -64,7 +64,7 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64, what: &str) -> Result
 
 /// Expected mean nearest-neighbour distance (metres) from an independent query point to `n`
 /// uniform samples on a surface of `area_m2`: 1 / (2·sqrt(ρ)) with ρ = n / area (2-D Poisson
-/// process). This is the noise floor of point-to-point Acc/Comp (DESIGN §5 "Sampling noise").
+/// process). This is the noise floor of point-to-point Acc/Comp (docs/model.md §Evaluation).
 pub fn sampling_floor_m(area_m2: f64, n: usize) -> f64 {
     0.5 / (n as f64 / area_m2).sqrt()
 }

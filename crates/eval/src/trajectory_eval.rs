@@ -1,4 +1,4 @@
-//! Trajectory evaluation end to end (issue 2 part 5, DESIGN §5): read two trajectory files,
+//! Trajectory evaluation end to end (docs/model.md §Evaluation): read two trajectory files,
 //! associate them by timestamp, compute ATE (Horn alignment without scale) and RPE, and present
 //! the result as a report, a flat JSON object with stable keys, or a text table.
 

@@ -1,4 +1,4 @@
-//! Decode-cost benchmark behind `s3slam bench io` (issue 2 part 3): median time to decode one frame
+//! Decode-cost benchmark behind `s3slam bench io`: median time to decode one frame
 //! (colour + depth, with the reader's undistortion/resize/crop), the throughput of the background
 //! [`Prefetcher`](crate::prefetch::Prefetcher) path, and how well decoding hides behind a simulated
 //! compute load of the same cost.

@@ -51,13 +51,14 @@ impl Frame {
         Ok(())
     }
 
-    /// Number of pixels with depth > 0, finite and below `depth_max_m` (DESIGN §4.5 validity rule).
+    /// Number of pixels with depth > 0, finite and below `depth_max_m` (the depth validity rule of
+    /// docs/model.md §Losses).
     pub fn num_valid_depth(&self, depth_max_m: f32) -> usize {
         self.depth_m.iter().filter(|&&d| is_valid_depth(d, depth_max_m)).count()
     }
 }
 
-/// The depth validity rule of DESIGN §4.5: > 0, finite, and below `depth_max_m`.
+/// The depth validity rule of docs/model.md §Losses: > 0, finite, and below `depth_max_m`.
 pub fn is_valid_depth(depth_m: f32, depth_max_m: f32) -> bool {
     depth_m > 0.0 && depth_m.is_finite() && depth_m < depth_max_m
 }

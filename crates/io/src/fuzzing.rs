@@ -1,4 +1,4 @@
-//! Entry points for fuzzing the input parsers (issue 8 item 5): each [`Target`] takes arbitrary bytes,
+//! Entry points for fuzzing the input parsers: each [`Target`] takes arbitrary bytes,
 //! runs them through the same parse functions the file readers call, and checks what an `Ok` result
 //! and an `Err` must satisfy. The cargo-fuzz targets in `fuzz/`, the property tests and the
 //! regression-file test all go through [`check`], so the invariants are written once.

@@ -1,5 +1,5 @@
 //! Input and output of everything that crosses a file boundary: RGB-D dataset readers (one file per
-//! format, DESIGN §5), trajectory files, PLY meshes, and the shared-test-data locator.
+//! format, docs/formats.md §Dataset layouts), trajectory files, PLY meshes, and the shared-test-data locator.
 
 pub mod bench;
 pub mod dataset;

@@ -1,4 +1,4 @@
-//! PLY mesh I/O (issue 2 part 6, DESIGN §5 `mesh.ply`): reads ASCII and binary (both endians) PLY
+//! PLY mesh I/O (docs/formats.md §PLY): reads ASCII and binary (both endians) PLY
 //! with float/double positions, optional RGB colours and polygon faces (fan-triangulated); writes
 //! binary little-endian PLY with float xyz, uchar rgb and uchar-count int faces.
 //!

@@ -1,4 +1,4 @@
-//! Background frame decoding (issue 2 part 3): a [`Prefetcher`] decodes frames ahead of the consumer
+//! Background frame decoding: a [`Prefetcher`] decodes frames ahead of the consumer
 //! on one thread, through a bounded channel, so PNG/JPEG decoding overlaps tracking and mapping.
 //! Frames and errors arrive in request order.
 

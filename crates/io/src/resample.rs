@@ -1,7 +1,7 @@
-//! Image resampling for the dataset readers (DESIGN §5): Brown–Conrady lens undistortion by inverse
-//! mapping with bilinear sampling (TUM colour), separable area/bilinear resizing (ScanNet colour to
-//! depth size) and border cropping. Pixel centres sit at integer coordinates (the math crate's
-//! camera convention).
+//! Image resampling for the dataset readers (docs/formats.md §Dataset layouts): Brown–Conrady lens
+//! undistortion by inverse mapping with bilinear sampling (TUM colour), separable area/bilinear resizing
+//! (ScanNet colour to depth size) and border cropping. Pixel centres sit at integer coordinates (the math
+//! crate's camera convention).
 
 use s3slam_math::PinholeCamera;
 

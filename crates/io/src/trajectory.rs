@@ -1,4 +1,4 @@
-//! Trajectory files (issue 2 part 5, DESIGN §5 `trajectory.txt`): the TUM RGB-D format
+//! Trajectory files (docs/formats.md §Trajectory files): the TUM RGB-D format
 //! ("timestamp tx ty tz qx qy qz qw", camera-to-world) read and written, and row-major matrix
 //! lines read as inputs: 16 floats per line (Replica `traj.txt`, one 4×4 camera-to-world matrix
 //! per frame) or 12 (a 3×4 matrix, KITTI layout). `read_trajectory_auto` tells them apart by the

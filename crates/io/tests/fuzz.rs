@@ -1,4 +1,4 @@
-//! The parsers under arbitrary input (issue 8 item 5), through `s3slam_io::fuzzing::check`:
+//! The parsers under arbitrary input, through `s3slam_io::fuzzing::check`:
 //! every input the fuzzer ever found (`tests/fuzz_regressions/<target>/`) must give an error naming
 //! its source or a valid result, and property tests keep checking the same on random bytes and on
 //! mutated valid files. `S3SLAM_FUZZ_CASES=N` runs N cases per property instead of the fast default

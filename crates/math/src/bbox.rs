@@ -1,4 +1,4 @@
-//! Axis-aligned bounding box: the scene box of the tri-plane (DESIGN §4.1).
+//! Axis-aligned bounding box: the scene box of the tri-plane (docs/model.md §Scene box).
 
 use crate::Vec3;
 
@@ -46,7 +46,7 @@ impl Aabb {
         self.max - self.min
     }
 
-    /// The largest side; points are normalised by it so cells are square (DESIGN §4.1).
+    /// The largest side; points are normalised by it so cells are square (docs/model.md §Scene box).
     pub fn largest_side(&self) -> f64 {
         self.size().max()
     }

@@ -1,5 +1,5 @@
 //! Pinhole camera (OpenCV frame: x right, y down, z forward): projection, back-projection and
-//! ray generation with z = 1, so that ray parameter t is depth along z (DESIGN §4.4).
+//! ray generation with z = 1, so that ray parameter t is depth along z (docs/model.md §Conventions).
 //!
 //! Pixel convention: pixel (col, row) has its centre at image coordinates (u, v) = (col, row),
 //! the convention of OpenCV, of the datasets' published intrinsics, and of NICE-SLAM/Co-SLAM's

@@ -1,6 +1,7 @@
 //! Geometry and numerics shared by every stage: SE(3)/SO(3) Lie algebra (pose parametrisation of
-//! paper §5.1/§5.3, DESIGN §4.6), the pinhole camera and its rays (DESIGN §4.4), boxes, rigid
-//! alignment for ATE (Horn 1987), triangle meshes, trajectories and a seeded RNG (DESIGN §3).
+//! paper §5.1/§5.3, docs/model.md §Optimisation), the pinhole camera and its rays
+//! (docs/model.md §Sampling and rendering), boxes, rigid alignment for ATE (Horn 1987), triangle meshes,
+//! trajectories and a seeded RNG (docs/model.md §Engineering rules).
 
 pub mod align;
 pub mod bbox;
@@ -20,7 +21,7 @@ pub use rng::Rng;
 pub use trajectory::{StampedPose, Trajectory};
 pub use trimesh::{MeshDefect, TriMesh};
 
-/// Double-precision 3-vector (pose algebra and evaluation use f64, DESIGN §3).
+/// Double-precision 3-vector (pose algebra and evaluation use f64, docs/model.md §Conventions).
 pub type Vec3 = nalgebra::Vector3<f64>;
 /// Double-precision 3×3 matrix.
 pub type Mat3 = nalgebra::Matrix3<f64>;

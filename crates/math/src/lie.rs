@@ -1,7 +1,7 @@
 //! SO(3) and SE(3): exp/log maps, composition, inverse, adjoint and right Jacobians.
 //!
 //! Tangent ordering is ξ = [ρ; φ] (translation part first, rotation second). A pose is optimised
-//! as `T = T₀ · exp(ξ)` (DESIGN §4.6): the increment sits on the right, in the camera frame.
+//! as `T = T₀ · exp(ξ)` (docs/model.md §Conventions): the increment sits on the right, in the camera frame.
 //! The right Jacobian `Jr(ξ)` satisfies `exp(ξ + δ) ≈ exp(ξ) · exp(Jr(ξ) δ)`.
 
 use crate::{Mat3, Mat4, Mat6, MathError, Vec3};

@@ -1,4 +1,4 @@
-//! The project's one seeded random number generator (DESIGN §3: determinism first).
+//! The project's one seeded random number generator (docs/model.md §Engineering rules: determinism first).
 //!
 //! SplitMix64: tiny, fast, statistically sound for sampling, and bit-reproducible on every
 //! platform. `fork(k)` derives an independent stream per chunk, so parallel work that draws random

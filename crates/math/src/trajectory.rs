@@ -1,5 +1,5 @@
 //! Timestamped camera trajectories (`world_from_cam` per frame), the value that flows from the
-//! tracker to evaluation (DESIGN §1).
+//! tracker to evaluation (docs/model.md §Data flow).
 
 use crate::Se3;
 

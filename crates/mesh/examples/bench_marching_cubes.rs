@@ -1,4 +1,4 @@
-//! Benchmark of marching cubes (DESIGN §4.10): a 6 m cube at 2 cm over an analytic room SDF (walls,
+//! Benchmark of marching cubes (docs/model.md §Meshing): a 6 m cube at 2 cm over an analytic room SDF (walls,
 //! a sphere, a box, a torus), on a rayon pool of `--threads N` (default 2), with and without the
 //! keyframe-frustum bitmap. Prints wall times, SDF evaluations, mesh size and peak RSS.
 //!

@@ -1,6 +1,6 @@
 //! Free-space carving of an extracted mesh: a face goes when one of its vertices lies where a
 //! keyframe's depth image saw empty space, more than a margin in front of the nearest surface it
-//! measured there (ARCHITECTURE.md "Free-space carving"; the mesh-side counterpart of the paper's
+//! measured there (docs/model.md §Meshing; the mesh-side counterpart of the paper's
 //! free-space loss, Eq. 9).
 //!
 //! The field is fitted on a few rays per iteration, and the tri-plane shares every plane cell along

@@ -1,4 +1,4 @@
-//! The meshing grid over the scene box (DESIGN §4.10): corner `(i, j, k)` sits at
+//! The meshing grid over the scene box (docs/model.md §Meshing): corner `(i, j, k)` sits at
 //! `min + (i, j, k)·voxel`, cell `(i, j, k)` spans corners `(i..=i+1, …)`. Marching cubes and the
 //! observed-cell bitmap share this one definition so their cells line up exactly.
 

@@ -1,4 +1,4 @@
-//! Meshes from fields and meshes as geometry: marching cubes with colouring (DESIGN §4.10),
+//! Meshes from fields and meshes as geometry: marching cubes with colouring (docs/model.md §Meshing),
 //! free-space carving of the result, BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
 
 pub mod carve;

@@ -1,4 +1,4 @@
-//! Marching cubes over a batch-evaluated SDF (DESIGN §4.10): the zero level set of the field on a
+//! Marching cubes over a batch-evaluated SDF (docs/model.md §Meshing): the zero level set of the field on a
 //! regular grid over the scene box, visiting only observed cells, with welded vertices and vertex
 //! colours from a batch colour function.
 //!
@@ -39,7 +39,7 @@ pub type ColorBatchFn<'a> = dyn Fn(&[[f32; 3]], &mut [[u8; 3]]) + Sync + 'a;
 /// Settings of mesh extraction.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MeshingConfig {
-    /// Cell side, in metres (DESIGN §4.10: 2 cm).
+    /// Cell side, in metres (docs/model.md §Meshing: 2 cm).
     pub voxel_size_m: f64,
     /// Cells per side of a parallel work unit (and slab thickness), 1..=[`MAX_CHUNK_CELLS`].
     pub chunk_cells: usize,

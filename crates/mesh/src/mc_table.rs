@@ -1,4 +1,4 @@
-//! The marching-cubes case table (DESIGN §4.10), derived here from the cube's face connectivity
+//! The marching-cubes case table (docs/model.md §Meshing), derived here from the cube's face connectivity
 //! rather than copied: for each of the 256 sign patterns, and each way of resolving its ambiguous
 //! faces, the iso-contour segments of the six faces are chained into closed loops, and each loop is
 //! triangulated with its winding chosen so that triangle normals point toward positive SDF.

@@ -1,4 +1,4 @@
-//! Which meshing cells some keyframe saw (DESIGN §4.10: only cells inside a keyframe frustum are
+//! Which meshing cells some keyframe saw (docs/model.md §Meshing: only cells inside a keyframe frustum are
 //! meshed, so unobserved space makes no floaters).
 //!
 //! A point is seen by a camera when it lies in front of it (0 < z ≤ `max_depth_m`) and projects

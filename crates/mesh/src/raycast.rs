@@ -1,5 +1,5 @@
 //! BVH ray casting of triangle meshes: nearest hit per ray, z-depth and colour images of a mesh
-//! seen by a pinhole camera (synthesiser, Depth L1 and occlusion culling of DESIGN §5).
+//! seen by a pinhole camera (synthesiser, Depth L1 and occlusion culling of docs/model.md §Evaluation).
 //!
 //! The hierarchy is built by the `bvh` crate (SAH, one face per leaf). Its own traversal reports
 //! every box a ray touches, in no useful order, so we flatten its binary tree, collapse it into

@@ -1,7 +1,8 @@
-//! The fused forward/backward over a batch of rays (DESIGN §1, §4.4–§4.7, §6): per fixed chunk of
-//! rays, depth-guided sampling → field forward → rendering → losses → backward, in cache. Returns
-//! the loss terms of paper eq. (5), accumulates field-parameter gradients (mapping) and per-pose
-//! se(3) gradients w.r.t. the right increment ξ of `T = T₀·exp(ξ)` at ξ = 0 (tracking and BA).
+//! The fused forward/backward over a batch of rays (paper §4, eq. (3)–(5);
+//! docs/model.md §Sampling and rendering, §Losses, §Performance model): per fixed chunk of rays, depth-guided
+//! sampling → field forward → rendering → losses → backward, in cache. Returns the loss terms of paper
+//! eq. (5), accumulates field-parameter gradients (mapping) and per-pose se(3) gradients w.r.t. the right
+//! increment ξ of `T = T₀·exp(ξ)` at ξ = 0 (tracking and BA).
 //!
 //! Determinism: rays are split into fixed chunks, each sampling from `rng.fork(chunk)`; chunks are
 //! assigned to a fixed number of groups (not threads); loss and pose sums run over chunks in
@@ -99,7 +100,7 @@ impl RayBatch {
 pub enum Mode<'a, G> {
     /// Forward only: loss terms (for example to keep the best tracking pose).
     LossOnly,
-    /// Pose gradients only; no field-parameter gradient work at all (DESIGN §4.7).
+    /// Pose gradients only; no field-parameter gradient work at all (paper §5.1; docs/model.md §Tracking).
     Tracking {
         /// Accumulates ∂L/∂ξ per pose, [ρ; φ], length = number of poses.
         pose_grads: &'a mut [[f64; 6]],

@@ -1,5 +1,5 @@
-//! Benchmark of the fused ray-batch kernel on the real field (DESIGN §6): tracking iterations
-//! (1024 rays × 64 samples, pose gradients only) and mapping iterations (2048 × 64, field and pose
+//! Benchmark of the fused ray-batch kernel on the real field (docs/model.md §Performance model): tracking
+//! iterations (1024 rays × 64 samples, pose gradients only) and mapping iterations (2048 × 64, field and pose
 //! gradients, plus the Adam step) on a synthetic frame with a lightly trained field. Reports the
 //! median wall time per iteration and per phase.
 

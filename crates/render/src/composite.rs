@@ -1,5 +1,5 @@
 //! One ray's SDF→weight volume rendering and its four losses, forward and backward
-//! (paper eq. (4)–(5), DESIGN §4.4–§4.5):
+//! (paper eq. (3)–(5); docs/model.md §Sampling and rendering, §Losses):
 //! `w̃ᵢ = σ(sᵢ·tr/β)·σ(−sᵢ·tr/β)`, zeroed beyond the first surface crossing + tr and for samples
 //! outside the scene box, `wᵢ = w̃ᵢ / (Σ w̃ + ε)`, `C = Σ wᵢ cᵢ`, `D = Σ wᵢ tᵢ`.
 //!
@@ -64,7 +64,8 @@ pub struct RaySamples<'a, T> {
 pub struct RayTarget<T> {
     /// Observed colour in [0, 1].
     pub rgb: [T; 3],
-    /// Observed depth (m) when valid (DESIGN §4.5); `None` leaves only the colour loss.
+    /// Observed depth (m) when valid (paper eq. (4)–(5); docs/model.md §Losses); `None` leaves only the
+    /// colour loss.
     pub depth_m: Option<T>,
 }
 

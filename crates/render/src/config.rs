@@ -1,13 +1,13 @@
-//! Sampling, rendering and loss settings (DESIGN §4.4, §4.5; paper §4 and eq. (4)–(5)).
-//! The defaults are the paper's settings except where measured better and documented:
+//! Sampling, rendering and loss settings (paper §4, eq. (3)–(5); docs/model.md §Sampling and rendering,
+//! §Losses). The defaults are the paper's settings except where measured better and documented:
 //! `beta_m`, `near_m`, `far_m` (see `crates/render/NOTES.md`), and the free-space terms
-//! `loss_weights.free_space` = 1000 and `clip_uniform_to_depth` = true (ARCHITECTURE.md,
+//! `loss_weights.free_space` = 1000 and `clip_uniform_to_depth` = true (crates/render/NOTES.md,
 //! "Free-space supervision"; the paper's λ_fs = 10 and unclipped uniform samples are one `--set` away).
 
 use crate::RenderError;
 use serde::{Deserialize, Serialize};
 
-/// The loss weights λ of paper eq. (5) / DESIGN §4.5 (metric units: metres, colours in [0, 1]).
+/// The loss weights λ of paper eq. (5), docs/model.md §Losses (metric units: metres, colours in [0, 1]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
@@ -19,7 +19,7 @@ pub struct LossWeights {
     pub sdf: f64,
     /// λ_fs, free space. Default 1000, not the paper's 10: at 10 the SDF term (λ = 10⁴) drowns
     /// it and the tri-plane's shared plane features leave zero crossings 10–50 cm in front of
-    /// surfaces that many views see as empty (measured on office0; ARCHITECTURE.md).
+    /// surfaces that many views see as empty (measured on office0; crates/render/NOTES.md).
     pub free_space: f64,
 }
 
@@ -51,11 +51,12 @@ pub struct RenderConfig {
     /// so clipping moves them into free space, where the free-space loss uses them.
     /// On by default: ~5× more free-space samples per ray indoors, and faster (samples stay near
     /// the surfaces the tables hold). With λ_fs = 10 alone it hurt the 20-frame demo; together
-    /// with λ_fs = 1000 it is the best setting measured (ARCHITECTURE.md).
+    /// with λ_fs = 1000 it is the best setting measured (crates/render/NOTES.md).
     pub clip_uniform_to_depth: bool,
-    /// Depths at or beyond this are invalid (DESIGN §4.5, default 10 m).
+    /// Depths at or beyond this are invalid (docs/model.md §Losses, default 10 m).
     pub depth_max_m: f64,
-    /// Zero the weights beyond the first surface crossing + tr (DESIGN §4.4).
+    /// Zero the weights beyond the first surface crossing + tr (paper §4, eq. (3);
+    /// docs/model.md §Sampling and rendering).
     pub first_surface_cut: bool,
     /// Loss weights.
     pub loss_weights: LossWeights,
@@ -130,7 +131,7 @@ impl RenderConfig {
         (2 * self.samples_per_ray).div_ceil(3)
     }
 
-    /// The DESIGN §4.5 validity rule: > 0, finite, < `depth_max_m`.
+    /// The depth validity rule of docs/model.md §Losses: > 0, finite, < `depth_max_m`.
     pub fn is_valid_depth(&self, depth_m: f32) -> bool {
         depth_m > 0.0 && depth_m.is_finite() && (depth_m as f64) < self.depth_max_m
     }

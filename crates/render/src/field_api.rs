@@ -1,5 +1,5 @@
-//! What the ray kernel needs from a neural field (DESIGN §4.2–§4.3): a chunk-level forward that
-//! keeps its activations in a reusable scratch, and the matching backward that gives gradients
+//! What the ray kernel needs from a neural field (docs/model.md §Encoding, §Decoders): a chunk-level forward
+//! that keeps its activations in a reusable scratch, and the matching backward that gives gradients
 //! for the parameters (mapping) and/or for the 3D points (tracking). The real tri-plane field and
 //! the analytic test field both implement it.
 

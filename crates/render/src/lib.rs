@@ -1,6 +1,7 @@
 //! Ray sampling, SDF→weight volume rendering, the four RGB-D losses and the fused ray-batch
-//! forward/backward shared by tracking and mapping (paper §4, eq. (4)–(5); DESIGN §4.4–§4.7, §6),
-//! plus rendering colour and depth images from a field.
+//! forward/backward shared by tracking and mapping (paper §4, eq. (3)–(5);
+//! docs/model.md §Sampling and rendering, §Losses, §Optimisation, §Tracking, §Performance model), plus
+//! rendering colour and depth images from a field.
 
 pub mod analytic;
 pub mod batch;

@@ -1,5 +1,5 @@
-//! [`RenderField`] for the sparse tri-plane field of `s3slam-field` (DESIGN §4.2–§4.3): the kernel's
-//! chunk forward/backward map one-to-one onto `Field::forward` / `Field::backward` (f32), and the
+//! [`RenderField`] for the sparse tri-plane field of `s3slam-field` (docs/model.md §Encoding, §Decoders): the
+//! kernel's chunk forward/backward map one-to-one onto `Field::forward` / `Field::backward` (f32), and the
 //! field's f64 reference path serves as the f64 instance for finite-difference tests.
 
 use crate::{FieldSamples, GradNeeds, RenderError, RenderField};

@@ -1,5 +1,5 @@
-//! The scalar type the kernels are generic over: `f32` in production (DESIGN §3: f32 in kernels),
-//! `f64` for the finite-difference tests, which run the very same code in double precision.
+//! The scalar type the kernels are generic over: `f32` in production (docs/model.md §Conventions: f32 in
+//! kernels), `f64` for the finite-difference tests, which run the very same code in double precision.
 
 use std::fmt::Debug;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};

@@ -1,6 +1,6 @@
-//! Depth-guided ray sampling (paper §4 "Depth-guided sampling", DESIGN §4.4): ⌈2M/3⌉ stratified
-//! samples in [D − 1.2·tr, D + 1.2·tr], the rest stratified in [near, far], merged by t. Rays
-//! without valid depth take all M samples in [near, far]. t is depth along camera z (dirs have z = 1).
+//! Depth-guided ray sampling (paper §4 "Depth-guided sampling", docs/model.md §Sampling and rendering):
+//! ⌈2M/3⌉ stratified samples in [D − 1.2·tr, D + 1.2·tr], the rest stratified in [near, far], merged by t.
+//! Rays without valid depth take all M samples in [near, far]. t is depth along camera z (dirs have z = 1).
 
 use crate::{Real, RenderConfig};
 use s3slam_math::Rng;

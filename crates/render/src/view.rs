@@ -1,5 +1,5 @@
-//! Rendering colour and depth images from a field at any pose (issue 4 item 5; paper eq. (4) with
-//! DESIGN §4.4 weights), PNG output, and PSNR.
+//! Rendering colour and depth images from a field at any pose (paper eq. (3) with
+//! the training weights, docs/model.md §Sampling and rendering), PNG output, and PSNR.
 //!
 //! No depth guidance exists at render time, so each pixel takes two passes: a coarse pass of
 //! samples at the bin centres of [near, far] locates the first + → − SDF crossing; a fine pass of

@@ -1,4 +1,4 @@
-//! Which world directions the trajectory plots show (issue 7 item 2): "up" is estimated from the
+//! Which world directions the trajectory plots show: "up" is estimated from the
 //! camera orientations, since RGB-D sequences are filmed with the camera roughly level (the
 //! OpenCV camera's +y, image down, points along gravity on average). When up lies within 30° of a
 //! world axis, the plots use world axes and say which ("x", "−y"); otherwise they use up and the

@@ -1,4 +1,5 @@
-//! The report crate's one error type (DESIGN §3): every variant names the file and the problem.
+//! The report crate's one error type (docs/model.md §Engineering rules): every variant names the file and the
+//! problem.
 
 use std::path::PathBuf;
 

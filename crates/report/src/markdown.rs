@@ -1,4 +1,4 @@
-//! `report.md` (issue 7 item 3): the run's headline numbers, the plots and the mosaic embedded as
+//! `report.md`: the run's headline numbers, the plots and the mosaic embedded as
 //! images, the rendered-view metrics, and a table of every metric in `metrics.json` (and of the
 //! evaluation files the run folder holds), in a fixed layout so that two reports read side by side.
 

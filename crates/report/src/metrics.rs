@@ -1,5 +1,5 @@
 //! `metrics.json` (and the other JSON results of a run folder) flattened to named entries, for the
-//! report's metrics table and for `s3slam compare` (issue 7 item 3). Nested objects become dotted
+//! report's metrics table and for `s3slam compare`. Nested objects become dotted
 //! names (`timings.mapping_s`); lists of records are counted (`tracking.len`), except the scene
 //! box corners, which are compared per coordinate (`scene_box_min[0]`).
 

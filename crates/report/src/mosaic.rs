@@ -1,7 +1,7 @@
-//! Rendered versus input images for a few keyframes (issue 7 item 2): the saved field is rendered
-//! (DESIGN §4.4, `render_image`) at each keyframe's refined pose, at a reduced resolution (an
-//! integer factor, so the input is reduced by exact block means), and set beside the input colour
-//! and depth; PSNR and depth L1 (the eval crate's definitions) are measured on the same pixels.
+//! Rendered versus input images for a few keyframes: the saved field is rendered
+//! (docs/model.md §Sampling and rendering, `render_image`) at each keyframe's refined pose, at a reduced
+//! resolution (an integer factor, so the input is reduced by exact block means), and set beside the input
+//! colour and depth; PSNR and depth L1 (the eval crate's definitions) are measured on the same pixels.
 
 use crate::ReportError;
 use crate::plots::{DrawResult, draw_rgb, font, save_png, viridis};

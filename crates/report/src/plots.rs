@@ -1,4 +1,4 @@
-//! The report's plots (issue 7 item 2), drawn with `plotters` into an RGB buffer and written as
+//! The report's plots, drawn with `plotters` into an RGB buffer and written as
 //! PNG with the `image` crate: the trajectory top-down and side views (estimate after the ATE
 //! alignment vs ground truth, coloured by per-frame ATE error, with a colour bar), the ATE error
 //! and tracking loss over frames, and the per-frame timings. Text uses the vendored DejaVu Sans

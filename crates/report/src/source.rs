@@ -1,6 +1,6 @@
 //! `source.json`: where a run's input frames came from, so that a saved run's report can set the
-//! rendered views beside the input images later (issue 7 item 2). The CLI writes it; the run
-//! folder's other files (DESIGN §5) do not record the dataset.
+//! rendered views beside the input images later. The CLI writes it; the run
+//! folder's other files (docs/formats.md §Run folder) do not record the dataset.
 
 use crate::ReportError;
 use s3slam_io::{Dataset, DatasetFormat, ReaderOptions, open_dataset};

@@ -1,7 +1,7 @@
-//! The run configuration (DESIGN §3): typed serde structs with `deny_unknown_fields`, whose
-//! defaults in code are the paper's settings (DESIGN §4, paper §5 and appendix A). Presets
+//! The run configuration (docs/model.md §Engineering rules): typed serde structs with `deny_unknown_fields`,
+//! whose defaults in code are the paper's settings (paper §5 and appendix A; docs/model.md). Presets
 //! (`configs/*.toml`) and `--set key=value` overrides only override those defaults; the resolved
-//! config is serialisable back to TOML and is written into every run folder (DESIGN §5).
+//! config is serialisable back to TOML and is written into every run folder (docs/formats.md §Run folder).
 
 use crate::SlamError;
 use s3slam_field::FieldConfig;
@@ -13,27 +13,30 @@ use std::path::Path;
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SlamConfig {
-    /// Seed of the one RNG passed down through the pipeline (DESIGN §3).
+    /// Seed of the one RNG passed down through the pipeline (docs/model.md §Engineering rules).
     pub seed: u64,
-    /// Scene box (DESIGN §4.1).
+    /// Scene box (docs/model.md §Scene box).
     pub scene: SceneConfig,
-    /// Neural field: encodings, decoders and their optimiser (DESIGN §4.2–§4.3, §4.6).
+    /// Neural field: encodings, decoders and their optimiser (docs/model.md §Encoding, §Decoders,
+    /// §Optimisation).
     pub field: FieldConfig,
-    /// Ray sampling, rendering, depth validity and loss weights (DESIGN §4.4–§4.5).
+    /// Ray sampling, rendering, depth validity and loss weights (docs/model.md §Sampling and rendering,
+    /// §Losses).
     pub render: RenderConfig,
-    /// Pose tracking (DESIGN §4.7).
+    /// Pose tracking (paper §5.1; docs/model.md §Tracking).
     pub tracking: TrackingConfig,
-    /// Hierarchical bundle adjustment and the first-frame initialisation (DESIGN §4.9).
+    /// Hierarchical bundle adjustment and the first-frame initialisation (paper §5.3;
+    /// docs/model.md §Mapping).
     pub mapping: MappingConfig,
-    /// Keyframe selection and storage (DESIGN §4.8).
+    /// Keyframe selection and storage (paper §5.2, eq. (6); docs/model.md §Keyframes).
     pub keyframes: KeyframeConfig,
-    /// Mesh extraction at the end of the run (DESIGN §4.10).
+    /// Mesh extraction at the end of the run (docs/model.md §Meshing).
     pub mesh: MeshConfig,
     /// Which frames to process and in which mode.
     pub run: RunConfig,
 }
 
-/// The axis-aligned box the tri-plane covers (DESIGN §4.1).
+/// The axis-aligned box the tri-plane covers (docs/model.md §Scene box).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SceneBounds {
     /// A cube centred on frame 0's back-projected points, side `max(2 × depth range, min_side_m)`.
@@ -95,7 +98,7 @@ impl Default for SceneConfig {
     }
 }
 
-/// Pose tracking (DESIGN §4.7).
+/// Pose tracking (paper §5.1; docs/model.md §Tracking).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingConfig {
@@ -146,7 +149,7 @@ impl Default for TrackingConfig {
     }
 }
 
-/// Hierarchical bundle adjustment (DESIGN §4.9).
+/// Hierarchical bundle adjustment (paper §5.3; docs/model.md §Mapping).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MappingConfig {
@@ -195,7 +198,7 @@ impl Default for MappingConfig {
     }
 }
 
-/// Keyframe selection and storage (DESIGN §4.8).
+/// Keyframe selection and storage (paper §5.2, eq. (6); docs/model.md §Keyframes).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct KeyframeConfig {
@@ -205,7 +208,7 @@ pub struct KeyframeConfig {
     pub overlap_stride_px: u32,
     /// Fraction of each keyframe's pixels stored as rays.
     pub ray_fraction: f64,
-    /// Turn-back keyframes (not in the paper; ARCHITECTURE.md "Turn-back keyframes"): a frame also
+    /// Turn-back keyframes (not in the paper; docs/model.md §Turn-back keyframes): a frame also
     /// becomes a keyframe when the share of its view that no keyframe covers has peaked at
     /// `turn_back_min_unseen` or more since the last keyframe and has fallen to `overlap_threshold`
     /// times that peak. `false`: the paper's overlap rule alone.
@@ -226,7 +229,7 @@ impl Default for KeyframeConfig {
     }
 }
 
-/// Mesh extraction (DESIGN §4.10).
+/// Mesh extraction (docs/model.md §Meshing).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MeshConfig {
@@ -236,7 +239,7 @@ pub struct MeshConfig {
     /// margin (metres; NICE-SLAM's mesher rule). Negative: frustum test only.
     pub depth_margin_m: f64,
     /// Drop faces with a vertex that a keyframe's depth saw through: more than `render.trunc_m` in
-    /// front of the nearest depth measured in its pixel block (ARCHITECTURE.md "Free-space carving").
+    /// front of the nearest depth measured in its pixel block (docs/model.md §Meshing).
     pub free_space_carving: bool,
 }
 
@@ -253,7 +256,7 @@ impl Default for MeshConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
-    /// Keep every pose at ground truth and only map (issue 4's `--gt-poses`).
+    /// Keep every pose at ground truth and only map (the CLI's `--gt-poses`).
     pub gt_poses: bool,
     /// First frame index to process.
     pub start_frame: usize,

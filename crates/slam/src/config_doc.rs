@@ -1,7 +1,7 @@
-//! The configuration reference (DESIGN §3: typed config, paper defaults, presets that only override):
-//! one description and unit per dotted key of [`SlamConfig`], and the Markdown page `docs/CONFIG.md`
-//! rendered from them together with the serialised defaults and the built-in presets. Tests hold the
-//! table and the structs to the same key set, and the committed page to the generated text, so the
+//! The configuration reference (docs/model.md §Engineering rules: typed config, paper defaults, presets that
+//! only override): one description and unit per dotted key of [`SlamConfig`], and the Markdown page
+//! `docs/CONFIG.md` rendered from them together with the serialised defaults and the built-in presets. Tests
+//! hold the table and the structs to the same key set, and the committed page to the generated text, so the
 //! reference cannot drift from the code.
 
 use crate::SlamError;
@@ -28,29 +28,34 @@ const fn doc(key: &'static str, unit: &'static str, description: &'static str) -
 pub struct SectionDoc {
     /// Dotted table name (`render.loss_weights`), empty for top-level keys.
     pub prefix: &'static str,
-    /// What the table configures, and where DESIGN / the paper define it.
+    /// What the table configures, and where docs/model.md and the paper define it.
     pub title: &'static str,
 }
 
 /// Every table of [`SlamConfig`], in the order of the reference.
 pub const SECTION_DOCS: &[SectionDoc] = &[
     SectionDoc { prefix: "", title: "Top level" },
-    SectionDoc { prefix: "scene", title: "Scene box (DESIGN §4.1)" },
+    SectionDoc { prefix: "scene", title: "Scene box (docs/model.md §Scene box)" },
     SectionDoc {
         prefix: "field",
-        title: "Neural field: sparse tri-plane encodings, decoders and their Adam (DESIGN §4.2, §4.3, §4.6; paper §3)",
+        title: "Neural field: sparse tri-plane encodings, decoders and their Adam (docs/model.md §Encoding, §Decoders, §Optimisation; paper §3)",
     },
     SectionDoc {
-        prefix: "render", title: "Ray sampling, volume rendering and depth validity (DESIGN §4.4; paper §4)"
+        prefix: "render",
+        title: "Ray sampling, volume rendering and depth validity (docs/model.md §Sampling and rendering; paper §4)",
     },
-    SectionDoc { prefix: "render.loss_weights", title: "Loss weights λ of paper eq. (5) (DESIGN §4.5)" },
-    SectionDoc { prefix: "tracking", title: "Camera tracking and failure flags (DESIGN §4.7; paper §5.1)" },
+    SectionDoc { prefix: "render.loss_weights", title: "Loss weights λ of paper eq. (5) (docs/model.md §Losses)" },
+    SectionDoc {
+        prefix: "tracking", title: "Camera tracking and failure flags (docs/model.md §Tracking; paper §5.1)"
+    },
     SectionDoc {
         prefix: "mapping",
-        title: "Hierarchical bundle adjustment and first-frame mapping (DESIGN §4.9; paper §5.3)",
+        title: "Hierarchical bundle adjustment and first-frame mapping (docs/model.md §Mapping; paper §5.3)",
     },
-    SectionDoc { prefix: "keyframes", title: "Keyframe selection and storage (DESIGN §4.8; paper §5.2)" },
-    SectionDoc { prefix: "mesh", title: "Mesh extraction at the end of a run (DESIGN §4.10)" },
+    SectionDoc {
+        prefix: "keyframes", title: "Keyframe selection and storage (docs/model.md §Keyframes; paper §5.2)"
+    },
+    SectionDoc { prefix: "mesh", title: "Mesh extraction at the end of a run (docs/model.md §Meshing)" },
     SectionDoc { prefix: "run", title: "Which frames to process, and in which mode" },
 ];
 

@@ -1,4 +1,5 @@
-//! The slam crate's one error type (DESIGN §3): every variant says what input was wrong and where.
+//! The slam crate's one error type (docs/model.md §Engineering rules): every variant says what input was
+//! wrong and where.
 
 use std::path::PathBuf;
 

@@ -1,8 +1,8 @@
-//! Mapping by hierarchical bundle adjustment (paper §5.3, DESIGN §4.9): per iteration one batch
+//! Mapping by hierarchical bundle adjustment (paper §5.3, docs/model.md §Mapping): per iteration one batch
 //! from the hierarchical sampler, one mapping pass (field and pose gradients), an Adam step on the
 //! field and on the optimised poses — the window keyframes (never the first keyframe: the gauge)
 //! and the current frame. Each keyframe's running loss ℓ_k is an EMA of its rays' mean loss.
-//! With every pose frozen this is mapping with known poses (issue 4, `--gt-poses`).
+//! With every pose frozen this is mapping with known poses (`--gt-poses`).
 
 use crate::SlamError;
 use crate::keyframe::KeyframeStore;

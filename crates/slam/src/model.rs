@@ -1,5 +1,5 @@
-//! The scene model as the pipeline sees it (DESIGN §1): one fused render/loss pass over a ray batch
-//! that serves tracking (pose gradients only, field frozen) and mapping (field and pose gradients),
+//! The scene model as the pipeline sees it (docs/model.md §Data flow): one fused render/loss pass over a ray
+//! batch that serves tracking (pose gradients only, field frozen) and mapping (field and pose gradients),
 //! an optimiser step on the field, and the outputs of a run (checkpoint, mesh). The tracker and
 //! the HBA mapper are written against this trait, so their logic is tested with small analytic
 //! models and the neural field plugs in behind it.
@@ -18,7 +18,8 @@ pub enum PassMode {
     Mapping,
 }
 
-/// The loss of one pass (DESIGN §4.5), total and per term, already weighted by the λs.
+/// The loss of one pass (paper eq. (4)–(5); docs/model.md §Losses), total and per term, already weighted by
+/// the λs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PassLoss {
     /// L = λ_c·L_c + λ_d·L_d + λ_sdf·L_sdf + λ_fs·L_fs.

@@ -1,9 +1,10 @@
 //! The scene model behind [`SceneModel`]: a field driven by the renderer's fused batch kernel
-//! (DESIGN §4.4–§4.5). Tracking runs the kernel in its pose-only mode (no parameter-gradient work,
-//! DESIGN §4.7); mapping accumulates field and pose gradients, then steps the field. The S3-SLAM
-//! model is [`NeuralModel`]: the sparse tri-plane field (DESIGN §4.2–§4.3) with lazy Adam
-//! (DESIGN §4.6). The same glue runs the renderer's analytic sphere field, which tests use to
-//! check tracking against a known scene.
+//! (docs/model.md §Sampling and rendering, §Losses). Tracking runs the kernel in its pose-only mode (no
+//! parameter-gradient work, docs/model.md §Tracking); mapping accumulates field and pose gradients, then
+//! steps the field. The S3-SLAM model is [`NeuralModel`]: the sparse tri-plane field
+//! (docs/model.md §Encoding, §Decoders) with lazy Adam (paper appendix A; docs/model.md §Optimisation). The
+//! same glue runs the renderer's analytic sphere field, which tests use to check tracking against a known
+//! scene.
 
 use crate::model::{PassLoss, PassMode, SceneModel, SlotLoss};
 use crate::sampler::RayBatchBuf;

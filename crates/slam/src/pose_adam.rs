@@ -1,5 +1,6 @@
-//! Adam on a pose's right se(3) increment (DESIGN §4.6): T = T₀·exp(ξ), with separate learning rates
-//! for the translation part ρ and the rotation part φ, re-anchored (T₀ ← T, ξ ← 0) after each frame.
+//! Adam on a pose's right se(3) increment (paper appendix A; docs/model.md §Optimisation): T = T₀·exp(ξ),
+//! with separate learning rates for the translation part ρ and the rotation part φ, re-anchored
+//! (T₀ ← T, ξ ← 0) after each frame.
 //!
 //! The renderer returns g = ∂L/∂δ for a right perturbation of the pose it was given,
 //! T·exp(δ). Since T₀·exp(ξ + dξ) ≈ T₀·exp(ξ)·exp(Jr(ξ)·dξ), the gradient in ξ is Jr(ξ)ᵀ·g.
@@ -34,7 +35,7 @@ pub struct PoseAdamParams {
 }
 
 impl PoseAdamParams {
-    /// The paper's settings (DESIGN §4.6) with the given learning rates.
+    /// The paper's settings (docs/model.md §Optimisation) with the given learning rates.
     pub fn new(lr_trans: f64, lr_rot: f64) -> Self {
         Self { lr_trans, lr_rot, beta1: 0.9, beta2: 0.99, eps: 1e-8 }
     }

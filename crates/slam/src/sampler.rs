@@ -1,6 +1,6 @@
-//! Ray selection for tracking and mapping (paper §5.1, §5.3; DESIGN §4.7, §4.9): random pixels of the
-//! current frame (tracking excludes a border), and the hierarchical sampler of HBA — a global share
-//! uniform over all keyframes' stored rays, and a local share over the window (the newest keyframes
+//! Ray selection for tracking and mapping (paper §5.1, §5.3; docs/model.md §Tracking, §Mapping): random
+//! pixels of the current frame (tracking excludes a border), and the hierarchical sampler of HBA — a global
+//! share uniform over all keyframes' stored rays, and a local share over the window (the newest keyframes
 //! plus the current frame) split by share_k = (1 − ρ)·ℓ_k/Σℓ + ρ/|W|. With `hba = false` the rays are
 //! uniform over keyframes instead (the paper's ablation). All draws come from the seeded RNG.
 
@@ -92,8 +92,8 @@ pub fn allocate_counts(n: usize, shares: &[f64], counts: &mut Vec<usize>, remain
     }
 }
 
-/// Window shares share_k = (1 − ρ)·ℓ_k/Σℓ + ρ/|W| (DESIGN §4.9). Non-finite or negative losses
-/// count as 0; if every loss is 0 the shares are uniform.
+/// Window shares share_k = (1 − ρ)·ℓ_k/Σℓ + ρ/|W| (paper §5.3; docs/model.md §Mapping). Non-finite or
+/// negative losses count as 0; if every loss is 0 the shares are uniform.
 pub fn window_shares(losses: &[f64], rho: f64, shares: &mut Vec<f64>) {
     shares.clear();
     if losses.is_empty() {

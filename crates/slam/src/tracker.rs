@@ -1,8 +1,9 @@
-//! Camera tracking (paper §5.1, DESIGN §4.7): a constant-velocity initial guess
+//! Camera tracking (paper §5.1, docs/model.md §Tracking): a constant-velocity initial guess
 //! T_t = T_{t−1}·(T_{t−2}⁻¹·T_{t−1}), then per iteration a fresh set of random pixels (border
 //! excluded), one pose-only pass of the frozen field, and an Adam step on the right se(3)
 //! increment; the lowest-loss pose seen is kept. Also the failure detector: a best loss far above
-//! the running mean, or a frame-to-frame jump of the estimate, is flagged (DESIGN §4.7).
+//! the running mean, or a frame-to-frame jump of the estimate, is flagged (paper §5.1;
+//! docs/model.md §Tracking).
 
 use crate::SlamError;
 use crate::model::{PassMode, SceneModel, SlotLoss};

@@ -1,5 +1,5 @@
 //! Renders Replica office0's decimated mesh at pose 0 and compares with the dataset's depth
-//! (the check of issue 2, part 4), for both pixel-centre conventions; then times `--frames N`
+//! (the check of `tests/office0_depth.rs`), for both pixel-centre conventions; then times `--frames N`
 //! renders at 1200×680, and with `--write DIR` writes them through `synth_from_mesh` as a Replica
 //! folder and reads it back. Run:
 //! `cargo run --release -p s3slam-synth --example office0_check -- --frames 300 --write /tmp/office0-synth`.

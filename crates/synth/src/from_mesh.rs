@@ -1,4 +1,4 @@
-//! `s3slam synth` as a library call (issue 2, part 4): render a PLY mesh or the built-in room
+//! `s3slam synth` as a library call (part 4): render a PLY mesh or the built-in room
 //! along a trajectory file or the default path, and write the frames in a dataset layout.
 //!
 //! Trajectory files are recognised by content: 16 numbers per line is Replica's `traj.txt`

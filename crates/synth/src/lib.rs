@@ -1,5 +1,5 @@
-//! Synthetic RGB-D data (issue 2, part 4; DESIGN §2, §5): a procedural furnished room, a default
-//! camera path, a Kinect-like depth-noise model, a ray-cast `Dataset`, and writers for the
+//! Synthetic RGB-D data (ARCHITECTURE.md; docs/formats.md §Dataset layouts): a procedural furnished room, a
+//! default camera path, a Kinect-like depth-noise model, a ray-cast `Dataset`, and writers for the
 //! Replica, TUM and 7-Scenes layouts, so the demo, the tests and the benchmarks need no data.
 
 pub mod error;

@@ -1,4 +1,4 @@
-//! Optional structured-light depth-noise model for synthetic frames (issue 2, part 4): axial
+//! Optional structured-light depth-noise model for synthetic frames (part 4): axial
 //! noise growing with depth², disparity quantisation, and dropouts at grazing angles, at depth
 //! edges and at random, in the spirit of Kinect v1 measurements (Nguyen, Izadi, Lovell 2012:
 //! σ_z(z) = 0.0012 + 0.0019 (z − 0.4)² m; Khoshelham & Elberink 2012 for the disparity steps).

@@ -1,4 +1,4 @@
-//! The built-in procedural indoor scene (issue 2, part 4): a furnished 6 × 5 × 3 m room as a
+//! The built-in procedural indoor scene (part 4): a furnished 6 × 5 × 3 m room as a
 //! coloured triangle mesh, so the demo, tests and benchmarks need no data.
 //!
 //! World frame: z up, floor at z = 0, the room spans x ∈ [−3, 3], y ∈ [−2.5, 2.5]. Every face

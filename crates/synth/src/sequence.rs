@@ -1,6 +1,6 @@
 //! A synthetic RGB-D sequence: a mesh ray cast along a trajectory, frame by frame on demand,
-//! behind the same `Dataset` interface as the file readers (DESIGN §1, §5), with ground-truth
-//! poses attached.
+//! behind the same `Dataset` interface as the file readers (docs/model.md §Data flow;
+//! docs/formats.md §Dataset layouts), with ground-truth poses attached.
 
 use crate::{DepthNoise, SynthError, default_camera, default_trajectory, procedural_room};
 use s3slam_io::{Dataset, Frame, IoError};

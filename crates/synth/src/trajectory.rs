@@ -1,4 +1,4 @@
-//! The default camera path through the procedural room and the camera presets (issue 2, part 4).
+//! The default camera path through the procedural room and the camera presets (part 4).
 //!
 //! The path is a fixed function of time (30 Hz frames): a Lissajous drift in the free centre
 //! of the room at eye height, a steady yaw that sweeps the walls, and gentle pitch and roll.

@@ -1,5 +1,6 @@
-//! Writes any `Dataset` to disk in the folder layouts the readers understand (DESIGN §5 and
-//! `shared/data/README.md`): Replica (NICE-SLAM), TUM RGB-D and 7-Scenes.
+//! Writes any `Dataset` to disk in the folder layouts the readers understand
+//! (docs/formats.md §Dataset layouts and `shared/data/README.md`): Replica (NICE-SLAM), TUM RGB-D and
+//! 7-Scenes.
 //!
 //! Frames are renumbered from 0 in stream order. Depth that the layout's 16-bit encoding cannot
 //! hold (beyond 10 m for Replica's ×6553.5, 65.5 m for millimetres) is written as 0 = no depth,

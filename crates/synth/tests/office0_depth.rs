@@ -1,4 +1,4 @@
-//! The renderer check of issue 2, part 4: Replica office0's decimated mesh, ray cast at pose 0
+//! The renderer check: Replica office0's decimated mesh, ray cast at pose 0
 //! of `traj.txt` with the Replica camera, against the dataset's own `depth000000.png`.
 //!
 //! Measured (see NOTES.md): median |Δ| = 1.36 mm with the project's pixel convention (centres at

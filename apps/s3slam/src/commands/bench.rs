@@ -1,5 +1,5 @@
-//! `s3slam bench field|io|slam`: benchmarks that print numbers (DESIGN §3: performance claims are
-//! benchmarks, never timed unit tests). Each prints the machine's measured FMA peak alongside, so
+//! `s3slam bench field|io|slam`: benchmarks that print numbers (docs/model.md §Engineering rules: performance
+//! claims are benchmarks, never timed unit tests). Each prints the machine's measured FMA peak alongside, so
 //! ratios survive noisy shared machines.
 
 use crate::cli::{BenchArgs, BenchCommand, BenchIoArgs};

@@ -1,5 +1,5 @@
 //! `s3slam compare RUN_A RUN_B`: every numeric metric of two run folders with B − A and the
-//! relative change (issue 7 item 3).
+//! relative change.
 
 use crate::cli::CompareArgs;
 use anyhow::{Context, Result};

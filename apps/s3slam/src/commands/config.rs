@@ -1,6 +1,6 @@
 //! `s3slam config`: prints the resolved configuration (defaults, then a preset, then `--set`
-//! overrides; DESIGN §3) as the TOML a run would write to `config.toml`, or the generated
-//! Markdown reference of every key (`docs/CONFIG.md`).
+//! overrides; docs/model.md §Engineering rules) as the TOML a run would write to `config.toml`, or the
+//! generated Markdown reference of every key (`docs/CONFIG.md`).
 
 use super::run::load_config;
 use crate::cli::ConfigArgs;

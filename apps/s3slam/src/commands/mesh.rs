@@ -1,4 +1,4 @@
-//! `s3slam mesh`: re-meshes a saved run's field at any voxel size (DESIGN §4.10), over the box its
+//! `s3slam mesh`: re-meshes a saved run's field at any voxel size (docs/model.md §Meshing), over the box its
 //! keyframes observed and only in cells some keyframe frustum saw.
 
 use crate::cli::MeshArgs;

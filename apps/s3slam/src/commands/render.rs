@@ -1,5 +1,5 @@
 //! `s3slam render`: colour and depth images rendered from a saved field at given poses
-//! (volume rendering of DESIGN §4.4 without depth guidance), written as PNG.
+//! (the volume rendering of docs/model.md §Sampling and rendering, without depth guidance), written as PNG.
 
 use super::parse_intrinsics;
 use crate::cli::RenderArgs;

@@ -1,5 +1,5 @@
 //! `s3slam report RUN_DIR`: (re)writes a run folder's plots, rendered-vs-input mosaic and
-//! `report.md` from its files (issue 7 items 2–3); also the end-of-run step of `run` and `demo`.
+//! `report.md` from its files; also the end-of-run step of `run` and `demo`.
 
 use crate::cli::ReportArgs;
 use anyhow::{Context, Result};

@@ -1,6 +1,6 @@
-//! Pieces every dataset reader shares (DESIGN §5): PNG/JPEG decoding to 8-bit RGB and metric depth,
-//! numeric text files (pose and intrinsics matrices), and the one file-backed sequence type that
-//! turns per-frame file pairs into [`Frame`]s.
+//! Pieces every dataset reader shares (docs/formats.md §Dataset layouts): PNG/JPEG decoding to 8-bit RGB and
+//! metric depth, numeric text files (pose and intrinsics matrices), and the one file-backed sequence type
+//! that turns per-frame file pairs into [`Frame`]s.
 
 use crate::resample::{RemapTable, crop, resize_rgb};
 use crate::{Dataset, Frame, IoError};

@@ -1,5 +1,5 @@
-//! The RGB-D dataset readers of DESIGN §5, one file per format, behind the [`Dataset`] trait, with
-//! format detection from a folder's layout ([`detect_format`]) or by name ([`DatasetFormat`]).
+//! The RGB-D dataset readers of docs/formats.md §Dataset layouts, one file per format, behind the [`Dataset`]
+//! trait, with format detection from a folder's layout ([`detect_format`]) or by name ([`DatasetFormat`]).
 
 pub(crate) mod common;
 pub mod replica;
@@ -90,7 +90,7 @@ impl std::str::FromStr for DatasetFormat {
     }
 }
 
-/// Reader settings; the defaults follow DESIGN §5.
+/// Reader settings; the defaults follow docs/formats.md §Dataset layouts.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReaderOptions {

@@ -1,4 +1,4 @@
-//! Replica reader in the NICE-SLAM layout (DESIGN §5): `results/frame%06d.jpg`,
+//! Replica reader in the NICE-SLAM layout (docs/formats.md §Dataset layouts): `results/frame%06d.jpg`,
 //! `results/depth%06d.png` (raw / 6553.5 m), `traj.txt` (line i = frame i, 16 row-major floats,
 //! camera-to-world). Intrinsics come from `cam_params.json` next to or above the folder, else the
 //! published defaults (1200×680, f = 600, c = (599.5, 339.5)). Frame N is at N / fps.

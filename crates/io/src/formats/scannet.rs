@@ -1,6 +1,6 @@
-//! ScanNet reader for the exported (SensReader) layout (DESIGN §5): `color/N.jpg`, `depth/N.png`
-//! (millimetres), `pose/N.txt` (4×4 camera-to-world; all −inf when tracking was lost, kept in the
-//! stream as "no ground truth"), `intrinsic/intrinsic_depth.txt` (4×4; `intrinsic_color.txt`
+//! ScanNet reader for the exported (SensReader) layout (docs/formats.md §Dataset layouts): `color/N.jpg`,
+//! `depth/N.png` (millimetres), `pose/N.txt` (4×4 camera-to-world; all −inf when tracking was lost, kept in
+//! the stream as "no ground truth"), `intrinsic/intrinsic_depth.txt` (4×4; `intrinsic_color.txt`
 //! rescaled when it is missing). Names sort numerically, colour is resized to the depth size, and
 //! `crop_px` (10 by default) is cut from every side. Frame N is at N / fps.
 

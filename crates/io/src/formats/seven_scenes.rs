@@ -1,7 +1,7 @@
-//! 7-Scenes / 3DMatch reader (DESIGN §5): `frame-%06d.color.{png,jpg}`, `frame-%06d.depth.png`
-//! (millimetres; 0 and 65535 invalid), `frame-%06d.pose.txt` (4×4 row-major camera-to-world) and
-//! `camera-intrinsics.txt` (3×3 K) in the folder or its parent (SUN3D/3DMatch keep it one level up).
-//! There are no timestamps: frame N is at N / fps.
+//! 7-Scenes / 3DMatch reader (docs/formats.md §Dataset layouts): `frame-%06d.color.{png,jpg}`,
+//! `frame-%06d.depth.png` (millimetres; 0 and 65535 invalid), `frame-%06d.pose.txt` (4×4 row-major
+//! camera-to-world) and `camera-intrinsics.txt` (3×3 K) in the folder or its parent (SUN3D/3DMatch keep it
+//! one level up). There are no timestamps: frame N is at N / fps.
 
 use super::ReaderOptions;
 use super::common::{

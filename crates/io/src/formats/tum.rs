@@ -1,5 +1,5 @@
-//! TUM RGB-D reader (DESIGN §5): `rgb.txt`, `depth.txt` (lines `timestamp file`), optional
-//! `groundtruth.txt` (`timestamp tx ty tz qx qy qz qw`, camera-to-world, read by
+//! TUM RGB-D reader (docs/formats.md §Dataset layouts): `rgb.txt`, `depth.txt` (lines `timestamp file`),
+//! optional `groundtruth.txt` (`timestamp tx ty tz qx qy qz qw`, camera-to-world, read by
 //! [`read_tum`](crate::trajectory::read_tum)). Colour and depth are paired
 //! the way the benchmark's `associate.py` does it (all candidate pairs closer than 0.02 s, taken
 //! greedily by increasing time difference, each timestamp used once); each pair takes the nearest

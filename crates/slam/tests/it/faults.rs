@@ -1,4 +1,4 @@
-//! The fault matrix of issue 8 on the analytic box room: file-level faults in a 7-Scenes folder
+//! The fault matrix on the analytic box room: file-level faults in a 7-Scenes folder
 //! written by the synthesiser (a corrupt colour image, a depth file that disappears during the
 //! run, a frame of another size), and in-memory faults (a depth map full of outliers, a pass
 //! whose loss is NaN, a frame without valid depth). Each run must finish with a complete run

@@ -18,7 +18,7 @@ pub fn sequence(trajectory: Trajectory) -> BoxRoom {
     BoxRoom { camera: tiny_camera(), trajectory }
 }
 
-/// The files every complete run folder holds (DESIGN §5).
+/// The files every complete run folder holds (docs/formats.md §Run folder).
 pub const RUN_FILES: [&str; 7] =
     ["config.toml", "trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "metrics.json", "log.txt"];
 
@@ -208,7 +208,7 @@ fn a_trajectory_jump_is_flagged() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// What a viewer-like observer was sent (issue 7): per-frame data and the live views.
+/// What a viewer-like observer was sent: per-frame data and the live views.
 #[derive(Default)]
 struct LiveRecorder {
     request: Option<s3slam_slam::LiveRequest>,

@@ -1,4 +1,4 @@
-//! Determinism and interrupt/resume (issue 8): the same seed gives bit-identical run folders on 1
+//! Determinism and interrupt/resume: the same seed gives bit-identical run folders on 1
 //! and 2 threads; a run stopped between frames (the test hook for Ctrl-C) writes a complete,
 //! resumable folder, and resuming it ends with the same trajectory, keyframes, field and mesh as
 //! the uninterrupted run, bit for bit.
