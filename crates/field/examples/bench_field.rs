@@ -1,4 +1,4 @@
-//! Prints the field benchmark (issue 3) as JSON for 1 and 2 threads, or for `--threads N`;
+//! Prints the field benchmark as JSON for 1 and 2 threads, or for `--threads N`;
 //! `--side S` sets the scene cube's side in metres (default 12, the `auto` box).
 
 fn main() {

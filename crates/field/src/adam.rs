@@ -1,6 +1,7 @@
-//! Adam for the field (DESIGN §4.6): dense on the decoders; lazy (sparse) on the tables, where only
-//! entries with a non-zero gradient in this step are updated, each with its own step count for the
-//! bias correction. Dense Adam on the tables (every entry, one global step) is the reference.
+//! Adam for the field (paper appendix A; docs/model.md §Optimisation): dense on the decoders; lazy (sparse)
+//! on the tables, where only entries with a non-zero gradient in this step are updated, each with its own
+//! step count for the bias correction. Dense Adam on the tables (every entry, one global step) is the
+//! reference.
 //!
 //! Update of one parameter with gradient g at step t:
 //! `m = β₁m + (1−β₁)g`, `v = β₂v + (1−β₂)g²`, `θ −= lr · (m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε)`.

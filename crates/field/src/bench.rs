@@ -1,7 +1,7 @@
-//! Field benchmark (issue 3 item 9, DESIGN §6): samples per second of forward, mapping and tracking
+//! Field benchmark (docs/model.md §Performance model): samples per second of forward, mapping and tracking
 //! passes at the paper configuration on ray-coherent samples (depth-guided sampling along camera rays
-//! as in DESIGN §4.4, not uniform random points), one lazy-Adam step after a 2048×64 batch, and the
-//! machine's measured FMA peak, so numbers from noisy runs can be compared as ratios.
+//! as in docs/model.md §Sampling and rendering, not uniform random points), one lazy-Adam step after a
+//! 2048×64 batch, and the machine's measured FMA peak, so numbers from noisy runs can be compared as ratios.
 
 use std::time::Instant;
 
@@ -14,7 +14,7 @@ use crate::{BackwardNeeds, Field, FieldConfig, FieldGrads, FieldOptimizer, Field
 
 /// Rays per chunk of the benchmark's per-thread loop (8 × 64 = 512 samples).
 pub const RAYS_PER_CHUNK: usize = 8;
-/// Samples per ray (DESIGN §4.4 default).
+/// Samples per ray (the default of docs/model.md §Sampling and rendering).
 pub const SAMPLES_PER_RAY: usize = 64;
 
 /// Numbers printed by `s3slam bench field`.
@@ -119,9 +119,9 @@ fn per_cpu_s(work: f64, cpu_s: f64) -> f64 {
     if cpu_s > 0.0 { work / cpu_s } else { 0.0 }
 }
 
-/// Depth-guided ray samples in a box (DESIGN §4.4): `n_rays` rays from cameras inside the box,
-/// each with 2/3 of its samples stratified in ±1.2·tr around a surface depth and 1/3 in [near, far],
-/// sorted by t.
+/// Depth-guided ray samples in a box (paper §4, eq. (3); docs/model.md §Sampling and rendering): `n_rays`
+/// rays from cameras inside the box, each with 2/3 of its samples stratified in ±1.2·tr around a surface
+/// depth and 1/3 in [near, far], sorted by t.
 pub fn ray_samples(scene_box: &Aabb, n_rays: usize, seed: u64) -> Vec<[f32; 3]> {
     let mut rng = Rng::new(seed);
     let tr = 0.1;

@@ -1,4 +1,4 @@
-//! Field checkpoints in safetensors (DESIGN §5 `field.safetensors`): both tables, both decoders
+//! Field checkpoints in safetensors (docs/formats.md §Checkpoint): both tables, both decoders
 //! (one tensor per weight and bias), optionally the Adam state, and the config and scene box as JSON
 //! metadata so a checkpoint is self-describing.
 //!

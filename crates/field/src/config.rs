@@ -1,12 +1,13 @@
-//! Field configuration (defaults = the paper's settings, DESIGN §4.2/§4.6) and the tri-plane level
-//! layout derived from it and the scene box: tiny-cuda-nn resolutions, dense vs hashed levels,
-//! table offsets (DESIGN §4.2).
+//! Field configuration (defaults = the paper's settings, docs/model.md §Encoding, §Optimisation) and the
+//! tri-plane level layout derived from it and the scene box: tiny-cuda-nn resolutions, dense vs hashed
+//! levels, table offsets (paper §3.1–3.2, eq. (1)–(2); docs/model.md §Encoding).
 
 use serde::{Deserialize, Serialize};
 
 use crate::FieldError;
 
-/// Width of both decoders' hidden layers (DESIGN §4.3). Fixed: the SIMD kernels are blocked for it.
+/// Width of both decoders' hidden layers (paper §3.3; docs/model.md §Decoders). Fixed: the SIMD kernels are
+/// blocked for it.
 pub const HIDDEN: usize = 32;
 
 /// Hyper-parameters of the neural field and its optimiser. Every default is the paper's value.
@@ -33,7 +34,7 @@ pub struct FieldConfig {
     pub beta1: f32,
     /// Adam β₂ (0.99).
     pub beta2: f32,
-    /// Adam ε of the tables (1e-15, DESIGN §4.6).
+    /// Adam ε of the tables (1e-15, docs/model.md §Optimisation).
     pub eps_encoding: f32,
     /// Adam ε of the decoders (1e-15, as the tables; PyTorch's 1e-8 is an option).
     pub eps_decoder: f32,
@@ -186,7 +187,8 @@ impl EncodingLayout {
     }
 }
 
-/// Projected axes (u, v) of the three planes, in output order [xy, xz, yz] (DESIGN §4.2).
+/// Projected axes (u, v) of the three planes, in output order [xy, xz, yz] (paper §3.1–3.2, eq. (1)–(2);
+/// docs/model.md §Encoding).
 pub const PLANE_AXES: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
 #[cfg(test)]

@@ -1,5 +1,5 @@
-//! Multi-resolution sparse tri-plane encoding (paper §3.1–3.2, eq. 1–2; DESIGN §4.2): three 2D grids
-//! (xy, xz, yz) per level, dense or hashed tables of F features per vertex, bilinear interpolation.
+//! Multi-resolution sparse tri-plane encoding (paper §3.1–3.2, eq. 1–2; docs/model.md §Encoding): three 2D
+//! grids (xy, xz, yz) per level, dense or hashed tables of F features per vertex, bilinear interpolation.
 //!
 //! Two implementations share the table layout:
 //! - a scalar f64 reference per point (`encode_ref`, `backward_table_ref`), the ground truth of the

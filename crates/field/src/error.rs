@@ -1,4 +1,5 @@
-//! Errors of the neural field crate (DESIGN §3: one `thiserror` enum per library crate).
+//! Errors of the neural field crate (docs/model.md §Engineering rules: one `thiserror` enum per library
+//! crate).
 
 use std::path::PathBuf;
 

@@ -1,5 +1,6 @@
-//! The neural field of S3-SLAM (paper §3, DESIGN §4.1–4.3): two sparse tri-plane encodings
-//! (geometry, colour) and two decoders, with the fused chunk forward/backward the renderer calls.
+//! The neural field of S3-SLAM (paper §3, docs/model.md §Scene box, §Encoding, §Decoders): two sparse
+//! tri-plane encodings (geometry, colour) and two decoders, with the fused chunk forward/backward the
+//! renderer calls.
 //!
 //! A call processes a chunk of world points in tiles of [`TILE`] samples: normalise → level-major
 //! table lookups → decoder GEMMs, keeping every activation the backward needs in a reusable
@@ -97,7 +98,7 @@ impl FieldScratch {
         self.n == 0
     }
 
-    /// SDF of each sample, in units of the truncation (metric SDF = sdf · tr, DESIGN §4.3).
+    /// SDF of each sample, in units of the truncation (metric SDF = sdf · tr, docs/model.md §Decoders).
     pub fn sdf(&self) -> &[f32] {
         &self.sdf[..self.n]
     }
@@ -286,7 +287,7 @@ impl Field {
         self.sdf_mlp.param_count() + self.colour_mlp.param_count()
     }
 
-    /// All parameters (the paper's "Param. (MB)" column is this count in millions, DESIGN §4.2).
+    /// All parameters (the paper's "Param. (MB)" column is this count in millions, docs/model.md §Encoding).
     pub fn param_count(&self) -> usize {
         self.encoding_param_count() + self.decoder_param_count()
     }
@@ -734,7 +735,7 @@ impl Field {
         Ok(())
     }
 
-    /// Colour of many points, in parallel over fixed chunks (mesh vertex colours, DESIGN §4.10).
+    /// Colour of many points, in parallel over fixed chunks (mesh vertex colours, docs/model.md §Meshing).
     pub fn query_rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), FieldError> {
         if out.len() != points_world.len() {
             return Err(FieldError::LengthMismatch {

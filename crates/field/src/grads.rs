@@ -1,5 +1,5 @@
-//! Gradient accumulators of the field (DESIGN §4.2 backward, §6): sparse table gradients that never
-//! zero a whole table, and dense decoder gradients; deterministic merging.
+//! Gradient accumulators of the field (paper §3.1–3.2; docs/model.md §Optimisation, §Performance model):
+//! sparse table gradients that never zero a whole table, and dense decoder gradients; deterministic merging.
 //!
 //! A table accumulator is a dense f32 buffer the size of the table (allocated zeroed, so the OS maps
 //! pages only where touched) plus a bitset over blocks of [`BLOCK_ENTRIES`] entries. Scatters set the

@@ -1,7 +1,7 @@
-//! Large parameter buffers backed by transparent huge pages (DESIGN §6: the table lookups are the top
-//! of the profile). Tables are tens of MB and read at random; with 4 KiB pages nearly every fine-level
-//! lookup misses the TLB, and under virtualisation a page walk is expensive. This host has THP in
-//! `madvise` mode, so the buffers ask for it before their first touch.
+//! Large parameter buffers backed by transparent huge pages (docs/model.md §Performance model: the table
+//! lookups are the top of the profile). Tables are tens of MB and read at random; with 4 KiB pages nearly
+//! every fine-level lookup misses the TLB, and under virtualisation a page walk is expensive. This host has
+//! THP in `madvise` mode, so the buffers ask for it before their first touch.
 
 /// A `Vec` of `n` copies of `fill`, its pages advised as huge before they are first written.
 pub(crate) fn huge_vec<T: Copy>(n: usize, fill: T) -> Vec<T> {

@@ -1,6 +1,7 @@
-//! The neural field of S3-SLAM on the CPU (paper §3, DESIGN §4.2, §4.3, §4.6, §6): multi-resolution
-//! sparse tri-plane encodings, tiny MLP decoders, Adam (lazy on the tables), safetensors checkpoints,
-//! and fused chunk forward/backward kernels with runtime AVX-512 / AVX2 dispatch.
+//! The neural field of S3-SLAM on the CPU (paper §3, docs/model.md §Encoding, §Decoders, §Optimisation,
+//! §Performance model): multi-resolution sparse tri-plane encodings, tiny MLP decoders, Adam (lazy on the
+//! tables), safetensors checkpoints, and fused chunk forward/backward kernels with runtime AVX-512 / AVX2
+//! dispatch.
 //!
 //! Renderer loop, per thread:
 //! ```no_run

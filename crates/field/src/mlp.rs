@@ -1,4 +1,4 @@
-//! The tiny decoders (paper §3.3, DESIGN §4.3): `D → 32 → 32 → O` with ReLU hidden layers and an
+//! The tiny decoders (paper §3.3, docs/model.md §Decoders): `D → 32 → 32 → O` with ReLU hidden layers and an
 //! identity (SDF) or sigmoid (colour) output; forward and backward (weights, biases, inputs).
 //!
 //! Parameters are one flat vector `[W1 (32×D), b1, W2 (32×32), b2, W3 (O×32), b3]`, weights row-major

@@ -1,5 +1,5 @@
-//! Tile GEMM kernels of the decoders (paper §3.3, DESIGN §4.3/§6): one layer `y = W·x (+ b, ReLU)`, its
-//! input backward (the same kernel on Wᵀ) and its weight gradient, on [`TILE`]-sample
+//! Tile GEMM kernels of the decoders (paper §3.3, docs/model.md §Decoders, §Performance model): one layer
+//! `y = W·x (+ b, ReLU)`, its input backward (the same kernel on Wᵀ) and its weight gradient, on [`TILE`]-sample
 //! structure-of-arrays blocks (row k of a block holds feature k of every sample).
 //!
 //! Runtime dispatch ([`Isa`]): AVX-512F, AVX2+FMA, or a portable loop (the scalar reference for the

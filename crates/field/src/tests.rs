@@ -1,5 +1,5 @@
 //! Field-level tests: fast path vs f64 reference, finite differences, bad input, accounting,
-//! Adam, checkpoints and the fitting test (issue 3).
+//! Adam, checkpoints and the fitting test.
 
 use s3slam_math::{Aabb, Rng, Vec3};
 
