@@ -1,4 +1,4 @@
-//! `s3slam compare RUN_A RUN_B` (issue 7 item 3): every numeric metric of two run folders side by
+//! `s3slam compare RUN_A RUN_B`: every numeric metric of two run folders side by
 //! side — `metrics.json`, plus `demo_eval.json`, `mesh_eval.json` (a saved `s3slam eval mesh
 //! --json`) and `report.json` (the mosaic's PSNR and depth L1) when present — with B − A and the
 //! relative change (B − A)/|A|.

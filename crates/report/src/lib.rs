@@ -1,4 +1,4 @@
-//! The run report (issue 7 items 2–3, DESIGN §5): from a run folder's files alone — so it can be
+//! The run report (docs/formats.md §Run folder): from a run folder's files alone — so it can be
 //! regenerated for any saved run — it draws the trajectory (top-down and side, coloured by ATE
 //! error), the ATE error and tracking loss over frames, the per-frame timings, and rendered vs
 //! input colour and depth for a few keyframes, then writes `report.md` embedding them with a table

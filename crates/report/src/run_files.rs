@@ -1,5 +1,5 @@
-//! A run folder's files read back for the report (DESIGN §5): `metrics.json` (kept as JSON, so
-//! the report names whatever metrics a run wrote, old or new), `trajectory.txt`,
+//! A run folder's files read back for the report (docs/formats.md §Run folder): `metrics.json` (kept as JSON,
+//! so the report names whatever metrics a run wrote, old or new), `trajectory.txt`,
 //! `gt_trajectory.txt`, `keyframes.txt`, the per-frame records, and the per-frame ATE errors of
 //! the estimate after the benchmark's Horn alignment (the errors whose RMSE is the ATE).
 

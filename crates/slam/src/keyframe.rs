@@ -1,4 +1,4 @@
-//! Keyframe selection by reprojection overlap and the keyframe store (paper §5.2, DESIGN §4.8):
+//! Keyframe selection by reprojection overlap and the keyframe store (paper §5.2, docs/model.md §Keyframes):
 //! u_ref = K·T_ref⁻¹·T_cur·K⁻¹·u_cur on a grid subsample of the current frame's valid pixels; a frame
 //! whose in-image, in-front fraction is below the threshold becomes a keyframe, and stores its pose,
 //! its best tracking loss, a running loss ℓ_k and a seeded random fraction of its pixels as rays.
@@ -77,7 +77,7 @@ fn grid_fraction(
     (valid > 0).then(|| passed as f64 / valid as f64)
 }
 
-/// The turn-back rule (ARCHITECTURE.md "Turn-back keyframes"): the overlap rule misses a camera that
+/// The turn-back rule (docs/model.md §Turn-back keyframes): the overlap rule misses a camera that
 /// swings out to surface no keyframe covers and comes back before the overlap with the last keyframe
 /// drops below its threshold; that surface would then be trained only while its frames are current
 /// and never meshed (meshing visits keyframe frusta only). So, since the last keyframe, follow the
@@ -135,7 +135,8 @@ pub struct Keyframe {
     pub loss_ema: f64,
     /// The stored pixels (a seeded random fraction of the image).
     pub rays: Vec<StoredRay>,
-    /// How deep the keyframe saw, per block of pixels: meshing skips space behind it (DESIGN §4.10).
+    /// How deep the keyframe saw, per block of pixels: meshing skips space behind it
+    /// (docs/model.md §Meshing).
     pub depth_limit: s3slam_mesh::DepthLimit,
 }
 

@@ -1,6 +1,6 @@
-//! The S3-SLAM loop (paper §5, DESIGN §4.7–§4.9, §5): configuration, tracking, keyframe selection
-//! and storage, the hierarchical ray sampler, hierarchical bundle adjustment, and the per-frame
-//! pipeline that writes a self-describing run folder.
+//! The S3-SLAM loop (paper §5, docs/model.md §Tracking, §Keyframes, §Mapping; docs/formats.md §Run folder):
+//! configuration, tracking, keyframe selection and storage, the hierarchical ray sampler, hierarchical bundle
+//! adjustment, and the per-frame pipeline that writes a self-describing run folder.
 
 pub mod config;
 pub mod config_doc;

@@ -1,9 +1,9 @@
-//! The per-frame S3-SLAM pipeline (paper §5, DESIGN §1, §4.7–§4.10, §5): start on the first frame
-//! with valid depth (ground-truth pose if any, else identity; 500 mapping iterations), then per
-//! frame: constant-velocity guess → tracking → failure checks → keyframe test → HBA; at the end,
-//! mesh, checkpoint and the self-describing run folder.
+//! The per-frame S3-SLAM pipeline (paper §5, docs/model.md §Data flow, §Tracking, §Keyframes, §Mapping,
+//! §Meshing; docs/formats.md §Run folder): start on the first frame with valid depth (ground-truth pose if
+//! any, else identity; 500 mapping iterations), then per frame: constant-velocity guess → tracking → failure
+//! checks → keyframe test → HBA; at the end, mesh, checkpoint and the self-describing run folder.
 //!
-//! Defined behaviour on bad input (issue 5): leading frames without valid depth are skipped
+//! Defined behaviour on bad input: leading frames without valid depth are skipped
 //! (logged, listed in `metrics.json`, no trajectory row); a later frame without depth keeps the
 //! constant-velocity pose and is not mapped (flagged); a loss or pose jump is flagged and, by
 //! default, that frame is not mapped, so a failure does not corrupt the map.

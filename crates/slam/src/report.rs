@@ -1,5 +1,5 @@
-//! What a run tells the outside (DESIGN §5): the `log.txt` writer (also forwarded to `tracing`),
-//! the progress observer the CLI draws its bar from (and a live viewer its frames, poses and
+//! What a run tells the outside (docs/formats.md §Run folder): the `log.txt` writer (also forwarded to
+//! `tracing`), the progress observer the CLI draws its bar from (and a live viewer its frames, poses and
 //! meshes), the `metrics.json` record, the run summary, and the peak resident memory read from
 //! `/proc/self/status` (VmHWM).
 
@@ -309,7 +309,7 @@ pub struct RunMetrics {
     pub frames: usize,
     /// Keyframes at the end.
     pub keyframes: usize,
-    /// Of which the turn-back rule made (ARCHITECTURE.md "Turn-back keyframes").
+    /// Of which the turn-back rule made (docs/model.md §Turn-back keyframes).
     pub turn_back_keyframes: usize,
     /// Mapping with ground-truth poses (no tracking).
     pub gt_poses: bool,

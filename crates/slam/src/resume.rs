@@ -1,4 +1,4 @@
-//! Interrupt and resume (issue 8; DESIGN §5 "enough to resume"): the pipeline's state between two
+//! Interrupt and resume (docs/formats.md §Resume files): the pipeline's state between two
 //! frames, written into the run folder when a run is stopped and read back by
 //! [`crate::pipeline::resume`], so that a resumed deterministic run ends with the same trajectory
 //! as an uninterrupted one, bit for bit.

@@ -1,7 +1,7 @@
-//! A finished run folder read back (DESIGN §5): the resolved config, the camera, the keyframe poses
-//! and the field checkpoint, so that a run can be re-meshed (`s3slam mesh`, DESIGN §4.10) or
-//! rendered (`s3slam render`) later at any resolution. Also the meshing step itself, shared by the
-//! pipeline's end of run and re-meshing.
+//! A finished run folder read back (docs/formats.md §Run folder): the resolved config, the camera, the
+//! keyframe poses and the field checkpoint, so that a run can be re-meshed (`s3slam mesh`,
+//! docs/model.md §Meshing) or rendered (`s3slam render`) later at any resolution. Also the meshing step
+//! itself, shared by the pipeline's end of run and re-meshing.
 
 use crate::model::SceneModel;
 use crate::{SlamConfig, SlamError};

@@ -1,5 +1,5 @@
-//! Scene-box geometry (DESIGN §4.1, §4.10): the `auto` box from the first frame, and the tight box
-//! around everything the keyframes observed, which bounds marching cubes.
+//! Scene-box geometry (docs/model.md §Scene box, §Meshing): the `auto` box from the first frame, and the
+//! tight box around everything the keyframes observed, which bounds marching cubes.
 
 use crate::keyframe::KeyframeStore;
 use s3slam_io::Frame;

@@ -1,7 +1,7 @@
 //! Conversions from s3slam's types to what the Rerun logger sends, free of Rerun types so that
 //! they are built and tested without it: stride-subsampled images with the camera that sees
 //! exactly their pixels, depth as 16-bit millimetres, the pinhole matrix in Rerun's pixel
-//! convention, and poses as translation + quaternion (DESIGN §3 conventions).
+//! convention, and poses as translation + quaternion (docs/model.md §Conventions).
 
 use s3slam_math::{PinholeCamera, Se3};
 
@@ -10,7 +10,7 @@ pub const DEPTH_UNITS_PER_M: f32 = 1000.0;
 
 /// The intrinsic matrix as Rerun's `Pinhole` takes it: column-major, with the principal point
 /// shifted by half a pixel because Rerun puts the top-left pixel's centre at (0.5, 0.5) and
-/// s3slam (DESIGN §3) at (0, 0).
+/// s3slam (docs/model.md §Conventions) at (0, 0).
 pub fn rerun_image_from_camera(cam: &PinholeCamera) -> [[f32; 3]; 3] {
     [[cam.fx as f32, 0.0, 0.0], [0.0, cam.fy as f32, 0.0], [(cam.cx + 0.5) as f32, (cam.cy + 0.5) as f32, 1.0]]
 }

@@ -1,4 +1,4 @@
-//! Live viewer for s3slam runs (issue 7, DESIGN §7 "viewer (feature)"): a [`s3slam_slam::RunObserver`]
+//! Live viewer for s3slam runs (behind the `viewer` cargo feature): a [`s3slam_slam::RunObserver`]
 //! that logs a run to Rerun — camera frustum and images per frame, estimated and ground-truth
 //! trajectories, keyframes, the mesh every N frames, and rendered versus input colour and depth —
 //! to a spawned viewer or to an `.rrd` file (headless).

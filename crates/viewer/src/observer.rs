@@ -1,4 +1,4 @@
-//! The Rerun logger (issue 7 item 1): implements [`RunObserver`] and turns the pipeline's
+//! The Rerun logger: implements [`RunObserver`] and turns the pipeline's
 //! frames, poses, live meshes and rendered views into Rerun entities on the `frame` timeline.
 //!
 //! Entities: `world/camera` (estimated pose) with `world/camera/image` (pinhole, `rgb`, `depth`),

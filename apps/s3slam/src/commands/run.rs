@@ -1,5 +1,5 @@
 //! `s3slam run`: SLAM on a dataset folder, with a progress bar, into a self-describing run folder;
-//! optionally logged to the live Rerun viewer (`--viewer`, issue 7, built with `--features viewer`).
+//! optionally logged to the live Rerun viewer (`--viewer`, built with `--features viewer`).
 
 use crate::cli::RunArgs;
 use anyhow::{Context, Result, bail};
