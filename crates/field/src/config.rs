@@ -13,29 +13,32 @@ pub const HIDDEN: usize = 32;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FieldConfig {
-    /// Number of resolution levels L (16).
+    /// Number of resolution levels L of each tri-plane encoding (output width L × 3 planes × F features).
     pub levels: usize,
-    /// Features per grid vertex F (2).
+    /// Features F stored per grid vertex of each plane.
     pub features_per_level: usize,
-    /// log2 of the hash table length T (18): a level with N² > 2^T vertices per plane is hashed.
+    /// log2 of the per-plane table length T. A level with N² ≤ 2^T vertices is stored densely, a finer one is
+    /// hashed. Raise it (e.g. 20) for a dense tri-plane; each +1 doubles the table of every level that stays
+    /// hashed.
     pub log2_table_size: u32,
-    /// Coarsest resolution N_min (16 vertices per side).
+    /// Vertices per side of the coarsest level, N_min.
     pub base_resolution: u32,
-    /// Size of the finest cell in metres (0.02): N_max = box side / finest cell.
+    /// Cell size of the finest level: N_max = box side / finest cell. Level resolutions grow geometrically
+    /// from N_min to N_max.
     pub finest_cell_m: f64,
-    /// Table features are initialised uniform in ±`init_scale` (1e-4).
+    /// Table features start uniform in ± this value (from the seeded generator).
     pub init_scale: f32,
-    /// Adam learning rate of both decoders (0.01).
+    /// Adam learning rate of the SDF and colour MLPs.
     pub lr_decoder: f32,
-    /// Adam learning rate of both encodings' tables (0.01).
+    /// Adam learning rate of the two encodings' tables (lazy Adam: only touched entries step).
     pub lr_encoding: f32,
-    /// Adam β₁ (0.9).
+    /// Adam β₁ of all field parameters.
     pub beta1: f32,
-    /// Adam β₂ (0.99).
+    /// Adam β₂ of all field parameters.
     pub beta2: f32,
-    /// Adam ε of the tables (1e-15, DESIGN §4.6).
+    /// Adam ε of the tables.
     pub eps_encoding: f32,
-    /// Adam ε of the decoders (1e-15, as the tables; PyTorch's 1e-8 is an option).
+    /// Adam ε of the decoders, the tables' value by default (PyTorch's usual 1e-8 is an alternative).
     pub eps_decoder: f32,
 }
 

@@ -11,15 +11,16 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
-    /// λ_c, colour.
+    /// λ_c, weight of the colour loss (mean squared error over all rays, colours in [0, 1]).
     pub color: f64,
-    /// λ_d, depth.
+    /// λ_d, weight of the rendered-depth loss (squared metres, rays with valid depth).
     pub depth: f64,
-    /// λ_sdf, SDF inside the truncation band.
+    /// λ_sdf, weight of the SDF loss inside the truncation band (squared metres).
     pub sdf: f64,
-    /// λ_fs, free space. Default 1000, not the paper's 10: at 10 the SDF term (λ = 10⁴) drowns
-    /// it and the tri-plane's shared plane features leave zero crossings 10–50 cm in front of
-    /// surfaces that many views see as empty (measured on office0; ARCHITECTURE.md).
+    /// λ_fs, weight of the free-space loss in front of the band (squared metres). Default 1000, not the
+    /// paper's 10: at 10 the SDF term (λ_sdf = 10⁴) drowns it and the tri-plane's shared plane features leave
+    /// zero crossings 10–50 cm in front of surfaces that many views see as empty (measured on office0;
+    /// ARCHITECTURE.md, "Free-space supervision").
     pub free_space: f64,
 }
 
@@ -33,40 +34,47 @@ impl Default for LossWeights {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RenderConfig {
-    /// M, samples per ray (64 for Replica/TUM, 128 for ScanNet).
+    /// Samples M per ray: ⌈2M/3⌉ in the depth band, the rest uniform in [near, far]. The paper uses 64, and
+    /// 128 on ScanNet.
     pub samples_per_ray: usize,
-    /// tr, the SDF truncation in metres (paper: 10 cm). The field's SDF output is in units of tr.
+    /// SDF truncation tr (paper: 10 cm). The SDF decoder outputs distance in units of tr; the SDF and
+    /// free-space losses use it.
     pub trunc_m: f64,
-    /// β, the rendering bandwidth in metres: `w = σ(s·tr/β)·σ(−s·tr/β)`. Default tr² = 0.01
-    /// (Co-SLAM's effective value); the paper's literal formula is β = tr = 0.1. See NOTES.md.
+    /// Rendering bandwidth β in w = σ(s·tr/β)·σ(−s·tr/β). Default tr² (Co-SLAM's effective value); the
+    /// paper's literal formula (eq. (3)) is β = tr = 0.1. See crates/render/NOTES.md.
     pub beta_m: f64,
-    /// Half-width of the depth-guided band in units of tr (paper: 1.2).
+    /// Half-width k of the depth-guided sample band around the measured depth D: [D − k·tr, D + k·tr] (paper:
+    /// 1.2).
     pub band_half_width_tr: f64,
-    /// Start of the uniform samples along camera z, metres.
+    /// Start of the uniform samples along camera z.
     pub near_m: f64,
-    /// End of the uniform samples along camera z, metres (covers `depth_max_m` by default).
+    /// End of the uniform samples along camera z (also the range of rays without valid depth); covers
+    /// `depth_max_m` by default.
     pub far_m: f64,
-    /// For rays with valid depth D, end the uniform samples at min(far, D + band half-width)
-    /// instead of `far_m`. Samples past the band carry no loss and no weight (first-surface cut),
-    /// so clipping moves them into free space, where the free-space loss uses them.
-    /// On by default: ~5× more free-space samples per ray indoors, and faster (samples stay near
-    /// the surfaces the tables hold). With λ_fs = 10 alone it hurt the 20-frame demo; together
-    /// with λ_fs = 1000 it is the best setting measured (ARCHITECTURE.md).
+    /// For rays with valid depth, end the uniform samples at the far edge of the depth band instead of
+    /// `far_m`. Samples past the band carry no loss and no weight (first-surface cut), so clipping moves them
+    /// into free space, where the free-space loss supervises them: about 5× more free-space samples per ray
+    /// indoors, and faster. On by default (the paper samples to `far_m`): with λ_fs = 10 alone it hurt the
+    /// 20-frame demo; together with λ_fs = 1000 it is the best setting measured (ARCHITECTURE.md, "Free-space
+    /// supervision").
     pub clip_uniform_to_depth: bool,
-    /// Depths at or beyond this are invalid (DESIGN §4.5, default 10 m).
+    /// Depths at or beyond this (and 0, NaN, negative) are invalid: such rays get only the colour loss. Lower
+    /// it to ignore far, noisy sensor depth.
     pub depth_max_m: f64,
-    /// Zero the weights beyond the first surface crossing + tr (DESIGN §4.4).
+    /// Zero the weights of samples beyond the first SDF sign change plus tr, so surfaces behind the first one
+    /// do not render.
     pub first_surface_cut: bool,
-    /// Loss weights.
+    /// Loss weights λ of paper eq. (5).
     pub loss_weights: LossWeights,
-    /// Rays per work chunk: each chunk runs sampling → field → render → loss → backward in cache
-    /// (8 rays × 64 samples = 512 samples keeps the field's activations in L2).
+    /// Rays per work chunk of the fused kernel (sampling → field → render → loss → backward in cache; 8 rays
+    /// × 64 samples keep the field's activations in L2). A speed setting: each chunk draws its samples from
+    /// its own random stream, so changing it changes the samples drawn, not the method.
     pub chunk_rays: usize,
-    /// Fixed number of parallel work groups, each with its own scratch and field-gradient
-    /// accumulator (4 bytes per field parameter: 40 MB for a 12 m box at the paper's settings).
-    /// Results are bit-identical for any thread count; changing this changes the summation order
-    /// of field gradients only. 2 matches the 2-core target and measured faster than 4 for
-    /// mapping (less accumulator traffic); raise it on machines with more cores.
+    /// Fixed number of parallel work groups, each with its own scratch and field-gradient accumulator (4
+    /// bytes per field parameter: 40 MB for a 12 m box at the paper's settings). Results do not depend on the
+    /// thread count; changing this changes only the summation order of field gradients. 2 suits a 2-core
+    /// machine and measured faster than 4 for mapping (less accumulator traffic); raise it on machines with
+    /// many cores.
     pub parallel_groups: usize,
 }
 

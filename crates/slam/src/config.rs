@@ -13,23 +13,24 @@ use std::path::Path;
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SlamConfig {
-    /// Seed of the one RNG passed down through the pipeline (DESIGN §3).
+    /// Seed of the one random generator passed down the pipeline: ray and pixel sampling, table
+    /// initialisation, stored keyframe rays. The same seed gives the same run on any thread count.
     pub seed: u64,
-    /// Scene box (DESIGN §4.1).
+    /// Scene box the tri-plane covers.
     pub scene: SceneConfig,
-    /// Neural field: encodings, decoders and their optimiser (DESIGN §4.2–§4.3, §4.6).
+    /// Neural field: sparse tri-plane encodings, decoders and their Adam (paper §3).
     pub field: FieldConfig,
-    /// Ray sampling, rendering, depth validity and loss weights (DESIGN §4.4–§4.5).
+    /// Ray sampling, volume rendering and depth validity (paper §4).
     pub render: RenderConfig,
-    /// Pose tracking (DESIGN §4.7).
+    /// Camera tracking and failure flags (paper §5.1).
     pub tracking: TrackingConfig,
-    /// Hierarchical bundle adjustment and the first-frame initialisation (DESIGN §4.9).
+    /// Hierarchical bundle adjustment and first-frame mapping (paper §5.3).
     pub mapping: MappingConfig,
-    /// Keyframe selection and storage (DESIGN §4.8).
+    /// Keyframe selection and storage (paper §5.2).
     pub keyframes: KeyframeConfig,
-    /// Mesh extraction at the end of the run (DESIGN §4.10).
+    /// Mesh extraction at the end of a run.
     pub mesh: MeshConfig,
-    /// Which frames to process and in which mode.
+    /// Which frames to process, and in which mode.
     pub run: RunConfig,
 }
 
@@ -83,9 +84,13 @@ impl<'de> Deserialize<'de> for SceneBounds {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SceneConfig {
-    /// `"auto"` (default) or a fixed box.
+    /// Box the tri-plane covers, in world coordinates. `"auto"`: a cube centred on the first frame's
+    /// back-projected depth points, side max(2 × farthest valid depth of that frame, `scene.min_side_m`). Or
+    /// a fixed box `{ min = [x, y, z], max = [x, y, z] }`. Points outside the box get no features and no
+    /// loss.
     pub bounds: SceneBounds,
-    /// Smallest side of the `auto` cube, metres (12 m: hashing makes a large box affordable).
+    /// Smallest side of the `auto` cube. Hashing makes a large box cheap, so the default is generous: a 12 m
+    /// cube centred on the first view holds a typical room or apartment floor.
     pub min_side_m: f64,
 }
 
@@ -99,31 +104,34 @@ impl Default for SceneConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingConfig {
-    /// Iterations per frame (10 for Replica, TUM, 7-Scenes; 15 for ScanNet).
+    /// Pose-optimisation iterations per frame; the pose with the lowest loss is kept. The paper uses 10
+    /// (Replica, TUM, 7-Scenes) and 15 (ScanNet).
     pub iters: u32,
-    /// Random pixels per iteration.
+    /// Random pixels sampled per tracking iteration.
     pub rays: u32,
-    /// Pixels excluded at every image side.
+    /// Pixels excluded at every image side when sampling (dark, distorted borders).
     pub border_px: u32,
-    /// Adam learning rate of the rotation part of the se(3) increment.
+    /// Adam learning rate of the rotation part of the se(3) pose increment.
     pub lr_rot: f64,
-    /// Adam learning rate of the translation part of the se(3) increment.
+    /// Adam learning rate of the translation part of the se(3) pose increment.
     pub lr_trans: f64,
-    /// Start from `T_{t-1}·(T_{t-2}⁻¹·T_{t-1})` (true) or from `T_{t-1}` (false).
+    /// Start each frame from the constant-velocity prediction T_{t−1}·(T_{t−2}⁻¹·T_{t−1}) (true) or from the
+    /// previous pose (false).
     pub constant_velocity: bool,
-    /// A frame's best loss above this multiple of the running mean of previous best losses is
-    /// flagged as a tracking failure.
+    /// A frame whose best loss exceeds this multiple of the running mean of earlier best losses is flagged
+    /// `LossJump` (a tracking failure) in metrics.json.
     pub loss_jump_factor: f64,
-    /// Weight of the newest frame in that running mean (an EMA).
+    /// Weight of the newest frame in that running mean (an exponential moving average).
     pub loss_ema_alpha: f64,
-    /// A frame-to-frame translation above this is flagged as a trajectory jump, metres.
+    /// A frame-to-frame translation above this is flagged `TrajectoryJump`.
     pub max_step_m: f64,
-    /// A frame-to-frame rotation above this is flagged as a trajectory jump, degrees.
+    /// A frame-to-frame rotation above this is flagged `TrajectoryJump`.
     pub max_step_deg: f64,
-    /// Frames with a smaller fraction of valid depth keep the constant-velocity pose, unmapped.
+    /// A frame with a smaller fraction of valid depth pixels keeps its predicted (constant-velocity) pose and
+    /// is not mapped (flag `NoDepth`); leading frames like that are skipped before the map starts.
     pub min_valid_depth_fraction: f64,
-    /// Do not map (no keyframe, no HBA) a frame flagged as a tracking failure. Off by default: on
-    /// the sequences tried, skipping let one failure cascade (the map stopped growing).
+    /// Do not map (no keyframe, no HBA) a frame flagged as a tracking failure. Off: on the sequences tried,
+    /// skipping let one failure cascade (the map stopped growing).
     pub skip_mapping_on_failure: bool,
 }
 
@@ -150,29 +158,33 @@ impl Default for TrackingConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MappingConfig {
-    /// HBA iterations per tracked frame (the paper uses the tracking count).
+    /// Hierarchical BA iterations after every tracked frame (the paper uses the tracking count).
     pub iters: u32,
-    /// Rays per HBA iteration.
+    /// Rays per BA iteration.
     pub rays: u32,
-    /// Mapping iterations on the first frame before tracking starts.
+    /// Mapping iterations on the first frame before tracking starts. Its pose is the ground truth when the
+    /// dataset has one, else identity.
     pub first_frame_iters: u32,
-    /// Number of newest keyframes in the local window (plus the current frame).
+    /// Newest keyframes in the local BA window (the current frame is added).
     pub window: u32,
-    /// Fraction of rays drawn uniformly over all keyframes' stored rays.
+    /// Fraction of each batch drawn uniformly from the stored rays of all keyframes; the rest come from the
+    /// window.
     pub global_fraction: f64,
-    /// Floor ρ of the loss-weighted window shares: share_k = (1−ρ)·ℓ_k/Σℓ + ρ/|W|.
+    /// Floor ρ of the loss-weighted window shares: share_k = (1 − ρ)·ℓ_k / Σℓ + ρ / |W|.
     pub rho: f64,
-    /// Hierarchical sampling (true) or uniform keyframe sampling (false, the paper's ablation).
+    /// Hierarchical, loss-weighted sampling (true) or uniform keyframe sampling (false: the paper's
+    /// ablation).
     pub hba: bool,
-    /// Optimise the window keyframes' poses (the first keyframe always stays fixed).
+    /// Optimise the window keyframes' poses in BA (the first keyframe stays fixed as the gauge).
     pub optimize_keyframe_poses: bool,
-    /// Optimise the current frame's pose during HBA.
+    /// Optimise the current frame's pose in BA.
     pub optimize_current_pose: bool,
-    /// Adam learning rate of pose rotations in HBA.
+    /// Adam learning rate of pose rotations in BA.
     pub lr_rot: f64,
-    /// Adam learning rate of pose translations in HBA.
+    /// Adam learning rate of pose translations in BA.
     pub lr_trans: f64,
-    /// Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (an EMA).
+    /// Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (an exponential moving average
+    /// started from its best tracking loss).
     pub loss_ema_alpha: f64,
 }
 
@@ -199,18 +211,19 @@ impl Default for MappingConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct KeyframeConfig {
-    /// A frame whose reprojection overlap with the last keyframe is below this becomes a keyframe.
+    /// A frame whose reprojected pixels land inside the last keyframe (in front of it) less often than this
+    /// fraction becomes a keyframe.
     pub overlap_threshold: f64,
-    /// Grid step of the pixel subsample used for the overlap test, pixels.
+    /// Grid step of the pixel subsample used for that overlap test.
     pub overlap_stride_px: u32,
-    /// Fraction of each keyframe's pixels stored as rays.
+    /// Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.
     pub ray_fraction: f64,
-    /// Turn-back keyframes (not in the paper; ARCHITECTURE.md "Turn-back keyframes"): a frame also
-    /// becomes a keyframe when the share of its view that no keyframe covers has peaked at
-    /// `turn_back_min_unseen` or more since the last keyframe and has fallen to `overlap_threshold`
-    /// times that peak. `false`: the paper's overlap rule alone.
+    /// Turn-back keyframes (not in the paper; ARCHITECTURE.md, "Turn-back keyframes"): also make a keyframe
+    /// when the camera turns away from surface no keyframe covers, which the overlap rule misses when the
+    /// view swings out and back. `false` keeps the paper's rule alone.
     pub turn_back: bool,
-    /// Smallest peak share of unseen view that makes a turn-back keyframe.
+    /// The turn-back rule fires once the share of a view that lies outside every keyframe has peaked at this
+    /// or more since the last keyframe and fallen to `overlap_threshold` times that peak.
     pub turn_back_min_unseen: f64,
 }
 
@@ -230,13 +243,16 @@ impl Default for KeyframeConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MeshConfig {
-    /// Marching-cubes cell size, metres.
+    /// Marching-cubes cell size. `s3slam mesh --voxel` re-meshes a finished run at another size.
     pub voxel_m: f64,
-    /// A cell counts as observed only if it is no deeper than a keyframe measured there plus this
-    /// margin (metres; NICE-SLAM's mesher rule). Negative: frustum test only.
+    /// A cell counts as observed only if no deeper than what a keyframe measured there plus this margin
+    /// (NICE-SLAM's mesher rule). Negative: frustum test only. Off: it lowered Completion on the demo
+    /// (ARCHITECTURE.md); 0.1 is the value to try against floaters behind surfaces.
     pub depth_margin_m: f64,
-    /// Drop faces with a vertex that a keyframe's depth saw through: more than `render.trunc_m` in
-    /// front of the nearest depth measured in its pixel block (ARCHITECTURE.md "Free-space carving").
+    /// Drop mesh faces with a vertex that a keyframe's depth saw through: closer to that keyframe than the
+    /// nearest depth measured in its 8×8-pixel block minus `render.trunc_m` (where the free-space loss
+    /// starts), in blocks without holes. Removes floaters in observed empty space (ARCHITECTURE.md,
+    /// "Free-space carving"). Runs saved before keyframe depth minima were recorded are meshed without it.
     pub free_space_carving: bool,
 }
 
@@ -253,11 +269,12 @@ impl Default for MeshConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
-    /// Keep every pose at ground truth and only map (issue 4's `--gt-poses`).
+    /// Keep every pose at ground truth and only map (`s3slam run --gt-poses`): separates mapping problems
+    /// from tracking problems.
     pub gt_poses: bool,
-    /// First frame index to process.
+    /// Index of the first frame of the sequence to process.
     pub start_frame: usize,
-    /// Number of frames to process (0: to the end).
+    /// Number of frames to process, 0 for all (`s3slam run --max-frames`).
     pub max_frames: usize,
 }
 

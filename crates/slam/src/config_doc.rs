@@ -1,8 +1,9 @@
-//! The configuration reference (DESIGN §3: typed config, paper defaults, presets that only override):
-//! one description and unit per dotted key of [`SlamConfig`], and the Markdown page `docs/CONFIG.md`
-//! rendered from them together with the serialised defaults and the built-in presets. Tests hold the
-//! table and the structs to the same key set, and the committed page to the generated text, so the
-//! reference cannot drift from the code.
+//! The configuration reference: one description and unit per dotted key of [`SlamConfig`], and the
+//! Markdown page `docs/CONFIG.md` rendered from them together with the serialised defaults and the
+//! built-in presets. The descriptions and section titles are the `///` comments of the config
+//! structs, extracted by `build.rs` (their one source); this module adds what is not doc text
+//! (units, types, defaults, preset values). Tests hold the generated keys to the live structs and
+//! the committed page to the generated text, so the reference cannot drift from the code.
 
 use crate::SlamError;
 use crate::config::{BUILTIN_PRESETS, SlamConfig};
@@ -13,14 +14,19 @@ use std::fmt::Write as _;
 pub struct KeyDoc {
     /// Dotted key, as `--set` takes it (`tracking.iters`).
     pub key: &'static str,
-    /// Unit of the value (`m`, `deg`, `px`, `tr` for multiples of the truncation); empty when none.
-    pub unit: &'static str,
-    /// What the value controls, in one or two sentences.
+    /// What the value controls: the doc comment of its struct field.
     pub description: &'static str,
 }
 
-const fn doc(key: &'static str, unit: &'static str, description: &'static str) -> KeyDoc {
-    KeyDoc { key, unit, description }
+impl KeyDoc {
+    /// Unit of the value, from the key's name suffix (`_m`, `_deg`, ...; see [`UNIT_SUFFIXES`]) or
+    /// [`UNIT_OVERRIDES`]; empty when none.
+    pub fn unit(&self) -> &'static str {
+        if let Some((_, unit)) = UNIT_OVERRIDES.iter().find(|(k, _)| *k == self.key) {
+            return unit;
+        }
+        UNIT_SUFFIXES.iter().find(|(suffix, _, _)| self.key.ends_with(suffix)).map_or("", |(_, unit, _)| unit)
+    }
 }
 
 /// One table of the config file: its dotted prefix (empty for the top level) and a heading.
@@ -28,265 +34,32 @@ const fn doc(key: &'static str, unit: &'static str, description: &'static str) -
 pub struct SectionDoc {
     /// Dotted table name (`render.loss_weights`), empty for top-level keys.
     pub prefix: &'static str,
-    /// What the table configures, and where DESIGN / the paper define it.
+    /// What the table configures: the doc comment of the field that holds it.
     pub title: &'static str,
 }
 
-/// Every table of [`SlamConfig`], in the order of the reference.
-pub const SECTION_DOCS: &[SectionDoc] = &[
-    SectionDoc { prefix: "", title: "Top level" },
-    SectionDoc { prefix: "scene", title: "Scene box (DESIGN §4.1)" },
-    SectionDoc {
-        prefix: "field",
-        title: "Neural field: sparse tri-plane encodings, decoders and their Adam (DESIGN §4.2, §4.3, §4.6; paper §3)",
-    },
-    SectionDoc {
-        prefix: "render", title: "Ray sampling, volume rendering and depth validity (DESIGN §4.4; paper §4)"
-    },
-    SectionDoc { prefix: "render.loss_weights", title: "Loss weights λ of paper eq. (5) (DESIGN §4.5)" },
-    SectionDoc { prefix: "tracking", title: "Camera tracking and failure flags (DESIGN §4.7; paper §5.1)" },
-    SectionDoc {
-        prefix: "mapping",
-        title: "Hierarchical bundle adjustment and first-frame mapping (DESIGN §4.9; paper §5.3)",
-    },
-    SectionDoc { prefix: "keyframes", title: "Keyframe selection and storage (DESIGN §4.8; paper §5.2)" },
-    SectionDoc { prefix: "mesh", title: "Mesh extraction at the end of a run (DESIGN §4.10)" },
-    SectionDoc { prefix: "run", title: "Which frames to process, and in which mode" },
+// `NESTED_SECTIONS` and `KEY_DOCS`, generated from the config structs' doc comments.
+include!(concat!(env!("OUT_DIR"), "/config_key_docs.rs"));
+
+/// The top-level keys' section, which no struct field names.
+const TOP_LEVEL: SectionDoc = SectionDoc { prefix: "", title: "Top level" };
+
+/// Every table of [`SlamConfig`], in the order of the reference: the top level, then each nested
+/// table depth first in struct order.
+pub fn section_docs() -> impl Iterator<Item = &'static SectionDoc> {
+    std::iter::once(&TOP_LEVEL).chain(NESTED_SECTIONS)
+}
+
+/// Key-name suffixes that give a key's unit (names carry their units): `(suffix, unit, meaning)`.
+pub const UNIT_SUFFIXES: &[(&str, &str, &str)] = &[
+    ("_m", "m", "metres"),
+    ("_deg", "deg", "degrees"),
+    ("_px", "px", "pixels"),
+    ("_tr", "tr", "multiples of `render.trunc_m`"),
 ];
 
-/// Every key of [`SlamConfig`], in the order of the reference (struct order within each table).
-pub const KEY_DOCS: &[KeyDoc] = &[
-    doc(
-        "seed",
-        "",
-        "Seed of the one random generator passed down the pipeline: ray and pixel sampling, table initialisation, stored keyframe rays. The same seed gives the same run on any thread count.",
-    ),
-    // [scene]
-    doc(
-        "scene.bounds",
-        "m",
-        "Box the tri-plane covers, in world coordinates. `\"auto\"`: a cube centred on the first frame's back-projected depth points, side max(2 × farthest valid depth of that frame, `scene.min_side_m`). Or a fixed box `{ min = [x, y, z], max = [x, y, z] }`. Points outside the box get no features and no loss.",
-    ),
-    doc(
-        "scene.min_side_m",
-        "m",
-        "Smallest side of the `auto` cube. Hashing makes a large box cheap, so the default is generous: a 12 m cube centred on the first view holds a typical room or apartment floor.",
-    ),
-    // [field]
-    doc(
-        "field.levels",
-        "",
-        "Number of resolution levels L of each tri-plane encoding (output width L × 3 planes × F features).",
-    ),
-    doc("field.features_per_level", "", "Features F stored per grid vertex of each plane."),
-    doc(
-        "field.log2_table_size",
-        "",
-        "log2 of the per-plane table length T. A level with N² ≤ 2^T vertices is stored densely, a finer one is hashed. Raise it (e.g. 20) for a dense tri-plane; each +1 doubles the table of every level that stays hashed.",
-    ),
-    doc("field.base_resolution", "", "Vertices per side of the coarsest level, N_min."),
-    doc(
-        "field.finest_cell_m",
-        "m",
-        "Cell size of the finest level: N_max = box side / finest cell. Level resolutions grow geometrically from N_min to N_max.",
-    ),
-    doc("field.init_scale", "", "Table features start uniform in ± this value (from the seeded generator)."),
-    doc("field.lr_decoder", "", "Adam learning rate of the SDF and colour MLPs."),
-    doc(
-        "field.lr_encoding",
-        "",
-        "Adam learning rate of the two encodings' tables (lazy Adam: only touched entries step).",
-    ),
-    doc("field.beta1", "", "Adam β₁ of all field parameters."),
-    doc("field.beta2", "", "Adam β₂ of all field parameters."),
-    doc("field.eps_encoding", "", "Adam ε of the tables."),
-    doc("field.eps_decoder", "", "Adam ε of the decoders (PyTorch's usual 1e-8 is an alternative)."),
-    // [render]
-    doc(
-        "render.samples_per_ray",
-        "",
-        "Samples M per ray: ⌈2M/3⌉ in the depth band, the rest uniform in [near, far]. The paper uses 64, and 128 on ScanNet.",
-    ),
-    doc(
-        "render.trunc_m",
-        "m",
-        "SDF truncation tr. The SDF decoder outputs distance in units of tr; the SDF and free-space losses use it.",
-    ),
-    doc(
-        "render.beta_m",
-        "m",
-        "Rendering bandwidth β in w = σ(s·tr/β)·σ(−s·tr/β). Default tr² (Co-SLAM's effective value); the paper's literal formula is β = tr = 0.1.",
-    ),
-    doc(
-        "render.band_half_width_tr",
-        "tr",
-        "Half-width of the depth-guided sample band around the measured depth D: [D − k·tr, D + k·tr].",
-    ),
-    doc("render.near_m", "m", "Start of the uniform samples along camera z."),
-    doc("render.far_m", "m", "End of the uniform samples along camera z (also the range of rays without valid depth)."),
-    doc(
-        "render.clip_uniform_to_depth",
-        "",
-        "For rays with valid depth, end the uniform samples at the far edge of the depth band instead of `far_m`, so they supervise free space. On by default (with λ_fs = 1000; the paper samples to `far_m`): see ARCHITECTURE.md, \"Free-space supervision\".",
-    ),
-    doc(
-        "render.depth_max_m",
-        "m",
-        "Depths at or beyond this (and 0, NaN, negative) are invalid: such rays get only the colour loss. Lower it to ignore far, noisy sensor depth.",
-    ),
-    doc(
-        "render.first_surface_cut",
-        "",
-        "Zero the weights of samples beyond the first SDF sign change plus tr, so surfaces behind the first one do not render.",
-    ),
-    doc(
-        "render.chunk_rays",
-        "",
-        "Rays per work chunk of the fused kernel (sampling → field → render → loss → backward in cache). A speed setting: each chunk draws its samples from its own random stream, so changing it changes the samples drawn, not the method.",
-    ),
-    doc(
-        "render.parallel_groups",
-        "",
-        "Fixed number of parallel work groups, each with its own field-gradient accumulator (4 bytes per field parameter each). Results do not depend on the thread count; changing this changes only the summation order. Raise it on machines with many cores.",
-    ),
-    // [render.loss_weights]
-    doc(
-        "render.loss_weights.color",
-        "",
-        "λ_c, weight of the colour loss (mean squared error over all rays, colours in [0, 1]).",
-    ),
-    doc(
-        "render.loss_weights.depth",
-        "",
-        "λ_d, weight of the rendered-depth loss (squared metres, rays with valid depth).",
-    ),
-    doc("render.loss_weights.sdf", "", "λ_sdf, weight of the SDF loss inside the truncation band (squared metres)."),
-    doc(
-        "render.loss_weights.free_space",
-        "",
-        "λ_fs, weight of the free-space loss in front of the band (squared metres). Default 1000, not the paper's 10, which leaves floaters in front of surfaces (ARCHITECTURE.md, \"Free-space supervision\").",
-    ),
-    // [tracking]
-    doc(
-        "tracking.iters",
-        "",
-        "Pose-optimisation iterations per frame; the pose with the lowest loss is kept. The paper uses 10 (Replica, TUM, 7-Scenes) and 15 (ScanNet).",
-    ),
-    doc("tracking.rays", "", "Random pixels sampled per tracking iteration."),
-    doc("tracking.border_px", "px", "Pixels excluded at every image side when sampling (dark, distorted borders)."),
-    doc("tracking.lr_rot", "", "Adam learning rate of the rotation part of the se(3) pose increment."),
-    doc("tracking.lr_trans", "", "Adam learning rate of the translation part of the se(3) pose increment."),
-    doc(
-        "tracking.constant_velocity",
-        "",
-        "Start each frame from the constant-velocity prediction T_{t−1}·(T_{t−2}⁻¹·T_{t−1}) (true) or from the previous pose (false).",
-    ),
-    doc(
-        "tracking.loss_jump_factor",
-        "",
-        "A frame whose best loss exceeds this multiple of the running mean of earlier best losses is flagged `LossJump` in metrics.json.",
-    ),
-    doc(
-        "tracking.loss_ema_alpha",
-        "",
-        "Weight of the newest frame in that running mean (an exponential moving average).",
-    ),
-    doc("tracking.max_step_m", "m", "A frame-to-frame translation above this is flagged `TrajectoryJump`."),
-    doc("tracking.max_step_deg", "deg", "A frame-to-frame rotation above this is flagged `TrajectoryJump`."),
-    doc(
-        "tracking.min_valid_depth_fraction",
-        "",
-        "A frame with a smaller fraction of valid depth pixels keeps its predicted pose and is not mapped (flag `NoDepth`); leading frames like that are skipped before the map starts.",
-    ),
-    doc(
-        "tracking.skip_mapping_on_failure",
-        "",
-        "Do not map (no keyframe, no HBA) a frame flagged as a tracking failure. Off: on the sequences tried, skipping let one failure cascade.",
-    ),
-    // [mapping]
-    doc(
-        "mapping.iters",
-        "",
-        "Hierarchical BA iterations after every tracked frame (the paper uses the tracking count).",
-    ),
-    doc("mapping.rays", "", "Rays per BA iteration."),
-    doc(
-        "mapping.first_frame_iters",
-        "",
-        "Mapping iterations on the first frame before tracking starts. Its pose is the ground truth when the dataset has one, else identity.",
-    ),
-    doc("mapping.window", "", "Newest keyframes in the local BA window (the current frame is added)."),
-    doc(
-        "mapping.global_fraction",
-        "",
-        "Fraction of each batch drawn uniformly from the stored rays of all keyframes; the rest come from the window.",
-    ),
-    doc("mapping.rho", "", "Floor ρ of the loss-weighted window shares: share_k = (1 − ρ)·ℓ_k / Σℓ + ρ / |W|."),
-    doc(
-        "mapping.hba",
-        "",
-        "Hierarchical, loss-weighted sampling (true) or uniform keyframe sampling (false: the paper's ablation).",
-    ),
-    doc(
-        "mapping.optimize_keyframe_poses",
-        "",
-        "Optimise the window keyframes' poses in BA (the first keyframe stays fixed as the gauge).",
-    ),
-    doc("mapping.optimize_current_pose", "", "Optimise the current frame's pose in BA."),
-    doc("mapping.lr_rot", "", "Adam learning rate of pose rotations in BA."),
-    doc("mapping.lr_trans", "", "Adam learning rate of pose translations in BA."),
-    doc(
-        "mapping.loss_ema_alpha",
-        "",
-        "Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (started from its best tracking loss).",
-    ),
-    // [keyframes]
-    doc(
-        "keyframes.overlap_threshold",
-        "",
-        "A frame whose reprojected pixels land inside the last keyframe (in front of it) less often than this fraction becomes a keyframe.",
-    ),
-    doc("keyframes.overlap_stride_px", "px", "Grid step of the pixel subsample used for that overlap test."),
-    doc(
-        "keyframes.ray_fraction",
-        "",
-        "Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.",
-    ),
-    doc(
-        "keyframes.turn_back",
-        "",
-        "Turn-back keyframes (not in the paper): also make a keyframe when the camera turns away from surface no keyframe covers, which the overlap rule misses when the view swings out and back. `false` keeps the paper's rule alone.",
-    ),
-    doc(
-        "keyframes.turn_back_min_unseen",
-        "",
-        "The turn-back rule fires once the share of a view that lies outside every keyframe has peaked at this or more since the last keyframe and fallen to `overlap_threshold` times that peak.",
-    ),
-    // [mesh]
-    doc(
-        "mesh.voxel_m",
-        "m",
-        "Marching-cubes cell size. `s3slam mesh --voxel` re-meshes a finished run at another size.",
-    ),
-    doc(
-        "mesh.depth_margin_m",
-        "m",
-        "A cell counts as observed only if no deeper than what a keyframe measured there plus this margin (NICE-SLAM's mesher rule). Negative: frustum test only. Off: it lowered Completion on the demo (ARCHITECTURE.md); 0.1 is the value to try against floaters behind surfaces.",
-    ),
-    doc(
-        "mesh.free_space_carving",
-        "",
-        "Drop mesh faces with a vertex that a keyframe's depth saw through: closer to that keyframe than the nearest depth measured in its 8×8-pixel block minus `render.trunc_m` (where the free-space loss starts), in blocks without holes. Removes floaters in observed empty space (ARCHITECTURE.md). Runs saved before keyframe depth minima were recorded are meshed without it.",
-    ),
-    // [run]
-    doc(
-        "run.gt_poses",
-        "",
-        "Keep every pose at ground truth and only map (`s3slam run --gt-poses`): separates mapping problems from tracking problems.",
-    ),
-    doc("run.start_frame", "", "Index of the first frame of the sequence to process."),
-    doc("run.max_frames", "", "Number of frames to process, 0 for all (`s3slam run --max-frames`)."),
-];
+/// Keys with a unit their name does not carry.
+const UNIT_OVERRIDES: &[(&str, &str)] = &[("scene.bounds", "m")];
 
 /// Keys whose TOML type is not what their default shows.
 const TYPE_OVERRIDES: &[(&str, &str)] = &[("scene.bounds", "`\"auto\"` or table")];
@@ -388,9 +161,11 @@ pub fn config_reference_markdown() -> Result<String, SlamError> {
     let _ = writeln!(md, "# Configuration reference\n");
     let _ = writeln!(
         md,
-        "<!-- Generated from the config structs by `s3slam config --reference > docs/CONFIG.md` \
+        "<!-- Generated from the config structs and their doc comments by \
+         `s3slam config --reference > docs/CONFIG.md` \
          (or `S3SLAM_BLESS=1 cargo test --release -p s3slam-slam config_doc`). Do not edit by hand: \
-         a test fails when this file and the code disagree. -->\n"
+         edit the `///` comments of the config structs (`crates/{{slam,render,field}}/src/config.rs`) \
+         and regenerate; a test fails when this file and the code disagree. -->\n"
     );
     let _ = writeln!(
         md,
@@ -402,7 +177,8 @@ pub fn config_reference_markdown() -> Result<String, SlamError> {
          `config.toml` in every run folder; `s3slam config [--config NAME] [--set KEY=VALUE]...` prints it \
          without running anything.\n"
     );
-    let _ = writeln!(md, "Units: `m` metres, `deg` degrees, `px` pixels, `tr` multiples of `render.trunc_m`.\n");
+    let units: Vec<String> = UNIT_SUFFIXES.iter().map(|(_, unit, meaning)| format!("`{unit}` {meaning}")).collect();
+    let _ = writeln!(md, "Units: {}.\n", units.join(", "));
     let _ = writeln!(md, "## Built-in presets\n");
     let _ = writeln!(md, "| preset | overrides | purpose |");
     let _ = writeln!(md, "|---|---|---|");
@@ -410,7 +186,7 @@ pub fn config_reference_markdown() -> Result<String, SlamError> {
         let list: Vec<String> = overrides.iter().map(|(k, v)| format!("`{k} = {}`", format_value(v))).collect();
         let _ = writeln!(md, "| `{name}` | {} | {} |", list.join(", "), escape_cell(summary));
     }
-    for section in SECTION_DOCS {
+    for section in section_docs() {
         let keys: Vec<&KeyDoc> = KEY_DOCS.iter().filter(|d| parent(d.key) == section.prefix).collect();
         if section.prefix.is_empty() {
             let _ = writeln!(md, "\n## {}\n", section.title);
@@ -437,7 +213,7 @@ pub fn config_reference_markdown() -> Result<String, SlamError> {
                 type_name(d.key, value),
                 escape_cell(&format_value(value)),
                 if in_presets.is_empty() { "".to_string() } else { in_presets.join(", ") },
-                d.unit,
+                d.unit(),
                 escape_cell(d.description)
             );
         }
@@ -449,6 +225,12 @@ pub fn config_reference_markdown() -> Result<String, SlamError> {
 fn escape_cell(text: &str) -> String {
     text.replace('|', "\\|")
 }
+
+/// The build script, compiled again for its parser's tests.
+#[cfg(test)]
+#[allow(dead_code)]
+#[path = "../build.rs"]
+mod build_script;
 
 #[cfg(test)]
 mod tests {
@@ -466,18 +248,87 @@ mod tests {
         let docs: BTreeSet<String> = documented().into_iter().map(str::to_string).collect();
         let missing: Vec<&String> = actual.difference(&docs).collect();
         let stale: Vec<&String> = docs.difference(&actual).collect();
-        assert!(missing.is_empty(), "config keys without a description in config_doc::KEY_DOCS: {missing:?}");
-        assert!(stale.is_empty(), "KEY_DOCS describes keys the config does not have: {stale:?}");
+        let hint = "crates/slam/build.rs reads the `pub name: Type,` lines of the config structs";
+        assert!(missing.is_empty(), "config keys build.rs found no doc comment for: {missing:?} ({hint})");
+        assert!(stale.is_empty(), "build.rs documents keys the config does not have: {stale:?} ({hint})");
         assert_eq!(KEY_DOCS.len(), docs.len(), "a key is described twice");
         for d in KEY_DOCS {
             assert!(!d.description.trim().is_empty(), "{} has an empty description", d.key);
-            assert!(SECTION_DOCS.iter().any(|s| s.prefix == parent(d.key)), "{}: no section for its table", d.key);
+            assert!(section_docs().any(|s| s.prefix == parent(d.key)), "{}: no section for its table", d.key);
         }
-        for s in SECTION_DOCS {
+        for s in section_docs() {
+            assert!(!s.title.trim().is_empty(), "section `{}` has no title", s.prefix);
             assert!(KEY_DOCS.iter().any(|d| parent(d.key) == s.prefix), "section `{}` has no keys", s.prefix);
         }
-        for (key, _) in TYPE_OVERRIDES {
-            assert!(actual.contains(*key), "type override for unknown key {key}");
+        for (key, _) in TYPE_OVERRIDES.iter().chain(UNIT_OVERRIDES) {
+            assert!(actual.contains(*key), "override for unknown key {key}");
+        }
+    }
+
+    #[test]
+    fn sections_follow_the_struct_nesting_and_units_the_key_names() {
+        let prefixes: Vec<&str> = section_docs().map(|s| s.prefix).collect();
+        assert_eq!(
+            prefixes,
+            ["", "scene", "field", "render", "render.loss_weights", "tracking", "mapping", "keyframes", "mesh", "run"]
+        );
+        let unit = |key: &str| key_doc(key).map(KeyDoc::unit);
+        assert_eq!(unit("scene.bounds"), Some("m"));
+        assert_eq!(unit("scene.min_side_m"), Some("m"));
+        assert_eq!(unit("tracking.max_step_deg"), Some("deg"));
+        assert_eq!(unit("tracking.border_px"), Some("px"));
+        assert_eq!(unit("render.band_half_width_tr"), Some("tr"));
+        assert_eq!(unit("render.loss_weights.free_space"), Some(""));
+        assert_eq!(unit("seed"), Some(""));
+        // Multi-line doc comments are joined into one table cell.
+        let seed = key_doc("seed").unwrap().description;
+        assert!(seed.starts_with("Seed of the one random generator") && seed.ends_with("any thread count."), "{seed}");
+        assert!(!seed.contains('\n') && !seed.contains("  "), "{seed}");
+    }
+
+    /// The build script's parser, run on small struct sources.
+    mod build_script_parser {
+        use crate::config_doc::build_script::{self, ROOT, walk};
+        use std::collections::HashMap;
+
+        type Tables = (Vec<(String, String)>, Vec<(String, String)>);
+
+        fn generate(source: &str) -> Result<Tables, String> {
+            let mut structs = HashMap::new();
+            build_script::parse_structs(source, "test.rs", &mut structs);
+            let (mut sections, mut keys) = (Vec::new(), Vec::new());
+            walk(ROOT, "", &structs, &mut sections, &mut keys, 0)?;
+            Ok((sections, keys))
+        }
+
+        #[test]
+        fn nested_structs_become_sections_and_other_fields_keys() {
+            let source = "pub struct SlamConfig {\n    /// The seed.\n    pub seed: u64,\n    /// Run settings.\n    \
+                          pub run: crate::RunConfig,\n}\n\n#[derive(Default)]\npub struct RunConfig {\n    \
+                          /// Every N keyframes;\n    ///\n    /// 0: off.\n    #[allow(dead_code)]\n    \
+                          pub every: u32,\n}\n";
+            let (sections, keys) = generate(source).unwrap();
+            assert_eq!(sections, [("run".to_string(), "Run settings".to_string())]);
+            let expected = [("seed", "The seed."), ("run.every", "Every N keyframes; 0: off.")];
+            assert_eq!(keys, expected.map(|(k, d)| (k.to_string(), d.to_string())));
+        }
+
+        #[test]
+        fn a_field_without_a_doc_comment_fails_the_build() {
+            let source = "pub struct SlamConfig {\n    /// The seed.\n    pub seed: u64,\n    pub renamed: u32,\n}\n";
+            let err = generate(source).unwrap_err();
+            assert!(err.contains("`renamed`") && err.contains("no `///` doc comment"), "{err}");
+        }
+
+        #[test]
+        fn lines_the_parser_cannot_model_fail_the_build() {
+            for field in
+                ["    #[serde(rename = \"b\")]\n    pub a: u32,", "    pub a: Vec<\n        u32>,", "    a: u32,"]
+            {
+                let source = format!("pub struct SlamConfig {{\n    /// Doc.\n{field}\n}}\n");
+                assert!(generate(&source).is_err(), "accepted {field:?}");
+            }
+            assert!(generate("pub struct Other {\n}\n").unwrap_err().contains("SlamConfig"));
         }
     }
 
