@@ -138,8 +138,11 @@ fn preset_summary(text: &str) -> String {
     lines.join(" ")
 }
 
-/// Every built-in preset with its overrides as `(name, summary, [(dotted key, value)])`.
-fn preset_overrides(shape: &toml::Table) -> Result<Vec<(&'static str, String, Vec<(String, toml::Value)>)>, SlamError> {
+/// A built-in preset as `(name, summary, [(dotted key, value)])`.
+type PresetOverrides = (&'static str, String, Vec<(String, toml::Value)>);
+
+/// Every built-in preset with its overrides.
+fn preset_overrides(shape: &toml::Table) -> Result<Vec<PresetOverrides>, SlamError> {
     BUILTIN_PRESETS
         .iter()
         .map(|(name, text)| {
