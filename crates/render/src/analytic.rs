@@ -53,6 +53,16 @@ impl AnalyticField {
         (s, c, u, n, z)
     }
 
+    /// SDF in units of tr at `p_world`, as the f32 kernel evaluates it.
+    pub fn sdf_at(&self, p_world: &[f32; 3]) -> f32 {
+        self.eval(p_world).0
+    }
+
+    /// Colour in [0, 1] at `p_world`, as the f32 kernel evaluates it.
+    pub fn rgb_at(&self, p_world: &[f32; 3]) -> [f32; 3] {
+        self.eval(p_world).1
+    }
+
     fn contains<T: Real>(&self, p: &[T; 3]) -> bool {
         (0..3).all(|i| {
             let x = p[i].to_f64();

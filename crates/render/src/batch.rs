@@ -11,10 +11,19 @@ use crate::composite::{CompositeParams, LossScale, RaySamples, RayTarget, RayWor
 use crate::sampling::{SamplingParams, sample_ray};
 use crate::{FieldSamples, GradNeeds, Real, RenderConfig, RenderError, RenderField};
 use rayon::prelude::*;
-use s3slam_math::{Rng, Se3};
+use s3slam_math::{PinholeCamera, Rng, Se3};
 use std::time::{Duration, Instant};
 
-/// Rays as structure of arrays. Directions are in the camera frame with z = 1.
+/// The f32 direction through pixel (u, v) in the camera frame, z = 1: the camera's own
+/// [`PinholeCamera::ray_dir`] in f64, rounded once to f32. Training rays and rendered images use it,
+/// so a rendered pixel sees the field along the ray its training samples came from.
+pub fn pixel_dir_cam(camera: &PinholeCamera, u: f64, v: f64) -> [f32; 3] {
+    let d = camera.ray_dir(u, v);
+    [d.x as f32, d.y as f32, d.z as f32]
+}
+
+/// Rays as structure of arrays, one entry per ray: what the samplers of tracking and mapping draw
+/// and what [`BatchKernel::run`] consumes. Directions are in the camera frame with z = 1.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RayBatch {
     /// Pixel ray direction in the camera frame, z = 1.
@@ -23,7 +32,8 @@ pub struct RayBatch {
     pub depth_m: Vec<f32>,
     /// Observed colour in [0, 1].
     pub rgb: Vec<[f32; 3]>,
-    /// Index into the pose slice passed to [`BatchKernel::run`].
+    /// Index into the pose slice passed to [`BatchKernel::run`] (in mapping: the keyframe index, or
+    /// the current frame's index after the keyframes).
     pub pose_index: Vec<u32>,
 }
 
@@ -52,6 +62,29 @@ impl RayBatch {
         self.depth_m.push(depth_m);
         self.rgb.push(rgb);
         self.pose_index.push(pose_index);
+    }
+
+    /// Appends the ray through pixel centre (col, row) of `camera`, with an 8-bit colour (scaled to
+    /// [0, 1]) and the depth measured there.
+    pub fn push_pixel(
+        &mut self,
+        camera: &PinholeCamera,
+        col: u32,
+        row: u32,
+        rgb: [u8; 3],
+        depth_m: f32,
+        pose_index: u32,
+    ) {
+        const INV_255: f32 = 1.0 / 255.0;
+        let rgb = rgb.map(|c| c as f32 * INV_255);
+        self.push(pixel_dir_cam(camera, col as f64, row as f64), depth_m, rgb, pose_index);
+    }
+
+    /// Bytes allocated by the buffers (capacity, not length).
+    pub fn allocated_bytes(&self) -> usize {
+        (self.dir_cam.capacity() + self.rgb.capacity()) * size_of::<[f32; 3]>()
+            + self.depth_m.capacity() * size_of::<f32>()
+            + self.pose_index.capacity() * size_of::<u32>()
     }
 
     /// Number of rays.

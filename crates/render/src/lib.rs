@@ -16,7 +16,7 @@ pub mod synthetic;
 pub mod view;
 
 pub use analytic::AnalyticField;
-pub use batch::{BatchKernel, LossReport, Mode, PhaseTimes, PoseLoss, RayBatch};
+pub use batch::{BatchKernel, LossReport, Mode, PhaseTimes, PoseLoss, RayBatch, pixel_dir_cam};
 pub use bench::{BenchConfig, BenchReport, bench_iteration};
 pub use config::{LossWeights, RenderConfig};
 pub use error::RenderError;

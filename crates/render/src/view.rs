@@ -145,8 +145,9 @@ pub fn render_image<F: RenderField<f32>>(
     let rot = world_from_cam.rotation.matrix();
     let origin = world_from_cam.translation.map(|x| x as f32);
     let ray_world = |pixel: usize| -> [f32; 3] {
-        let d = camera.ray_dir((pixel % w) as f64, (pixel / w) as f64);
-        let d: Vec3 = rot * Vec3::new(d.x as f32 as f64, d.y as f32 as f64, 1.0);
+        // The training rays' f32 direction (crate::batch::pixel_dir_cam), rotated in f64.
+        let d = crate::batch::pixel_dir_cam(camera, (pixel % w) as f64, (pixel / w) as f64);
+        let d: Vec3 = rot * Vec3::new(d[0] as f64, d[1] as f64, d[2] as f64);
         [d.x as f32, d.y as f32, d.z as f32]
     };
     let (mc, mf, chunk) = (cfg.coarse_samples, cfg.fine_samples, cfg.chunk_pixels);
@@ -262,8 +263,8 @@ mod tests {
         for row in 0..cam.height {
             for col in 0..cam.width {
                 let i = (row * cam.width + col) as usize;
-                let d = cam.ray_dir(col as f64, row as f64);
-                let d = Vec3::new(d.x as f32 as f64, d.y as f32 as f64, 1.0);
+                let d = crate::batch::pixel_dir_cam(&cam, col as f64, row as f64).map(|x| x as f64);
+                let d = Vec3::new(d[0], d[1], d[2]);
                 let z = sphere_depth(&f, &pose, &d);
                 max_dz = max_dz.max((view.depth_m[i] as f64 - z).abs());
                 let c = sphere_colour(&f, &pose.transform_point(&(d * z)));
