@@ -12,12 +12,13 @@
 //! best-loss one).
 
 use s3slam_io::Frame;
-use s3slam_math::{Rng, Se3, Tangent6};
+use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
+use s3slam_render::RayBatch;
 use s3slam_slam::keyframe::{KeyframeStore, reprojection_overlap};
 use s3slam_slam::mapper::{CurrentFrame, MapParams, Mapper};
-use s3slam_slam::model::{PassMode, SceneModel, SlotLoss};
+use s3slam_slam::model::{PassMode, SceneModel, SceneQuery, SlotLoss};
 use s3slam_slam::pose_adam::{PoseAdam, PoseAdamParams};
-use s3slam_slam::sampler::{MappingPlan, RayBatchBuf, sample_frame_pixels};
+use s3slam_slam::sampler::{MappingPlan, sample_frame_pixels};
 use s3slam_slam::{NeuralModel, SlamConfig};
 use std::time::Instant;
 
@@ -64,16 +65,20 @@ fn err(a: &Se3, b: &Se3) -> (f64, f64) {
 }
 
 /// Mean per-ray loss of each pose on the same pixels (one slot per pose, same pixel set).
-fn losses_on_same_pixels(model: &mut NeuralModel, frame: &Frame, poses: &[Se3], n: usize, rng: &mut Rng) -> Vec<f64> {
-    let mut one = RayBatchBuf::default();
-    sample_frame_pixels(frame, 20, n, 0, rng, &mut one);
-    let mut batch = RayBatchBuf::default();
+fn losses_on_same_pixels(
+    model: &mut NeuralModel,
+    frame: &Frame,
+    cam: &PinholeCamera,
+    poses: &[Se3],
+    n: usize,
+    rng: &mut Rng,
+) -> Vec<f64> {
+    let mut one = RayBatch::default();
+    sample_frame_pixels(frame, cam, 20, n, 0, rng, &mut one);
+    let mut batch = RayBatch::default();
     for s in 0..poses.len() {
         for i in 0..one.len() {
-            batch.pose_slot.push(s as u32);
-            batch.pixel.push(one.pixel[i]);
-            batch.rgb.push(one.rgb[i]);
-            batch.depth_m.push(one.depth_m[i]);
+            batch.push(one.dir_cam[i], one.depth_m[i], one.rgb[i], s as u32);
         }
     }
     let mut grads = vec![Tangent6::zeros(); poses.len()];
@@ -85,9 +90,11 @@ fn losses_on_same_pixels(model: &mut NeuralModel, frame: &Frame, poses: &[Se3], 
 }
 
 /// The tracking loop (as the pipeline's tracker), with the option to return the last iterate.
+#[allow(clippy::too_many_arguments)]
 fn track(
     model: &mut NeuralModel,
     frame: &Frame,
+    cam: &PinholeCamera,
     init: Se3,
     v: &Variant,
     rays: usize,
@@ -97,7 +104,7 @@ fn track(
     let p = PoseAdamParams::new(v.lr_t, v.lr_r);
     let mut opt = PoseAdam::new(init);
     let mut best = (f64::INFINITY, init);
-    let mut batch = RayBatchBuf::default();
+    let mut batch = RayBatch::default();
     let mut grads = vec![Tangent6::zeros()];
     let mut sl = vec![SlotLoss::default()];
     let mut path = Vec::new();
@@ -105,7 +112,7 @@ fn track(
         let pose = opt.pose();
         path.push(pose);
         batch.clear();
-        sample_frame_pixels(frame, 20, rays, 0, rng, &mut batch);
+        sample_frame_pixels(frame, cam, 20, rays, 0, rng, &mut batch);
         grads[0] = Tangent6::zeros();
         let Ok(loss) =
             model.forward_backward(&batch, std::slice::from_ref(&pose), PassMode::Tracking, &mut grads, &mut sl)
@@ -148,9 +155,9 @@ fn depth_errors(
     pose: Se3,
     rc: &s3slam_render::RenderConfig,
 ) -> Result<(), Box<dyn std::error::Error>> {
-    use s3slam_render::{BatchKernel, Mode, RayBatch};
-    let mut rays = RayBatchBuf::default();
-    sample_frame_pixels(frame, 20, 1500, 0, &mut Rng::new(79), &mut rays);
+    use s3slam_render::{BatchKernel, Mode};
+    let mut rays = RayBatch::default();
+    sample_frame_pixels(frame, cam, 20, 1500, 0, &mut Rng::new(79), &mut rays);
     let mut k = BatchKernel::<f32, s3slam_field::Field>::new(*rc)?;
     let rng = Rng::new(7);
     let mut errs = Vec::new();
@@ -158,15 +165,12 @@ fn depth_errors(
         if !(rays.depth_m[i] > 0.0 && rays.depth_m[i] < rc.depth_max_m as f32) {
             continue;
         }
-        let [u, v] = rays.pixel[i];
         let mut batch = RayBatch::default();
-        batch.push(
-            [((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0],
-            rays.depth_m[i],
-            rays.rgb[i],
-            0,
-        );
+        batch.push(rays.dir_cam[i], rays.depth_m[i], rays.rgb[i], 0);
         let r = k.run(model.field(), &batch, &[pose], &rng, Mode::LossOnly)?;
+        // The pixel back from the direction, for the printout.
+        let [x, y, _] = rays.dir_cam[i].map(|c| c as f64);
+        let (u, v) = ((x * cam.fx + cam.cx).round(), (y * cam.fy + cam.cy).round());
         errs.push((r.depth.sqrt(), rays.depth_m[i], u, v));
     }
     errs.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -187,7 +191,7 @@ fn depth_errors(
     }
     // The metric SDF along the worst ray, every 5 cm up to the measured depth + 20 cm.
     let (_, d, u, v) = errs[n - 1];
-    let dir = cam.ray_dir(u as f64, v as f64);
+    let dir = cam.ray_dir(u, v);
     let ts: Vec<f64> = (0..).map(|i| i as f64 * 0.05).take_while(|&t| t < d as f64 + 0.2).collect();
     let pts: Vec<[f32; 3]> = ts
         .iter()
@@ -213,15 +217,9 @@ fn scan(
     pose: Se3,
     rc: &s3slam_render::RenderConfig,
 ) -> Result<(), Box<dyn std::error::Error>> {
-    use s3slam_render::{BatchKernel, Mode, RayBatch};
-    let mut rays = RayBatchBuf::default();
-    sample_frame_pixels(frame, 20, 4096, 0, &mut Rng::new(78), &mut rays);
+    use s3slam_render::{BatchKernel, Mode};
     let mut batch = RayBatch::default();
-    for i in 0..rays.len() {
-        let [u, v] = rays.pixel[i];
-        let dir = [((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0];
-        batch.push(dir, rays.depth_m[i], rays.rgb[i], 0);
-    }
+    sample_frame_pixels(frame, cam, 20, 4096, 0, &mut Rng::new(78), &mut batch);
     let rng = Rng::new(6);
     let mut k = BatchKernel::<f32, s3slam_field::Field>::new(*rc)?;
     let w = rc.loss_weights;
@@ -254,16 +252,10 @@ fn fd_check(
     pose: Se3,
     rc: &s3slam_render::RenderConfig,
 ) -> Result<(), Box<dyn std::error::Error>> {
-    use s3slam_render::{BatchKernel, Mode, RayBatch};
+    use s3slam_render::{BatchKernel, Mode};
     let field = model.field();
-    let mut rays = RayBatchBuf::default();
-    sample_frame_pixels(frame, 20, 2048, 0, &mut Rng::new(77), &mut rays);
     let mut batch = RayBatch::default();
-    for i in 0..rays.len() {
-        let [u, v] = rays.pixel[i];
-        let dir = [((u as f64 - cam.cx) / cam.fx) as f32, ((v as f64 - cam.cy) / cam.fy) as f32, 1.0];
-        batch.push(dir, rays.depth_m[i], rays.rgb[i], 0);
-    }
+    sample_frame_pixels(frame, cam, 20, 2048, 0, &mut Rng::new(77), &mut batch);
     let rng = Rng::new(5);
     let mut k32 = BatchKernel::<f32, s3slam_field::Field>::new(*rc)?;
     let mut k64 = BatchKernel::<f64, s3slam_field::Field>::new(*rc)?;
@@ -327,10 +319,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let gt0 = f0.world_from_cam_gt.ok_or("needs ground truth")?;
     let scene_box =
         s3slam_slam::scene::auto_scene_box(&f0, &cam, &gt0, cfg.scene.min_side_m, depth_max).ok_or("no depth")?;
-    let mut model = NeuralModel::new(&cfg, &scene_box, &cam)?;
+    let mut model = NeuralModel::new(&cfg, &scene_box)?;
     let map_render = *model.render_config();
     let mut store = KeyframeStore::new();
-    let mut mapper = Mapper::new();
+    let mut mapper = Mapper::new(cam);
     let root = Rng::new(cfg.seed);
     let m = &cfg.mapping;
     let map_params = |iters: u32, first: bool| MapParams {
@@ -419,7 +411,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut z = Tangent6::zeros();
                 z[2] = to_gt[2];
                 let cands = [gt, init, init * Se3::exp(&to_gt), init * Se3::exp(&z), gt * Se3::exp(&-z)];
-                let l = losses_on_same_pixels(&mut model, &frame, &cands, 4096, &mut Rng::new(3));
+                let l = losses_on_same_pixels(&mut model, &frame, &cam, &cands, 4096, &mut Rng::new(3));
                 eprintln!(
                     "L(gt) {:.3} L(init) {:.3} L(init·exp(to_gt)) {:.3} L(init·exp(z part)) {:.3} L(gt·exp(-z part)) {:.3}",
                     l[0], l[1], l[2], l[3], l[4]
@@ -429,6 +421,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let (est, _) = track(
                 &mut model,
                 &frame,
+                &cam,
                 init,
                 v,
                 cfg.tracking.rays as usize,
@@ -437,7 +430,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             );
             let (te, re) = err(&gt, &est);
             chains[vi] = (chains[vi].1, est);
-            let l = losses_on_same_pixels(&mut model, &frame, &[gt, est], 4096, &mut root.fork(5000 + fi as u64));
+            let l = losses_on_same_pixels(&mut model, &frame, &cam, &[gt, est], 4096, &mut root.fork(5000 + fi as u64));
             line.push_str(&format!(" | {}: {te:5.1}mm {re:4.2}° dL {:+.1}%", v.name, 100.0 * (l[1] - l[0]) / l[0]));
             sums[vi].0 += te * te;
             sums[vi].1 += re * re;

@@ -57,12 +57,13 @@ pub enum SlamError {
         msg: String,
     },
     /// The scene model (field, renderer, mesher) reported an error.
-    #[error("{stage}: {msg}")]
+    #[error("{stage}: {source}")]
     Model {
         /// The stage that failed (for example `mapping`, `mesh extraction`).
         stage: &'static str,
-        /// The underlying message.
-        msg: String,
+        /// The underlying error (a plain message where there is no error value).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A run folder that cannot be resumed (missing or corrupt state, another dataset).
     #[error("resume {path}: {msg}")]
@@ -88,8 +89,25 @@ impl SlamError {
         Self::Os { path: path.into(), source }
     }
 
-    /// An error from the scene model at `stage`.
-    pub fn model(stage: &'static str, err: impl std::fmt::Display) -> Self {
-        Self::Model { stage, msg: err.to_string() }
+    /// An error from the scene model at `stage`: an error value (kept as the source) or a message.
+    pub fn model(stage: &'static str, err: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
+        Self::Model { stage, source: err.into() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn a_model_error_keeps_its_source_and_its_text() {
+        let inner = std::io::Error::other("disk full");
+        let e = SlamError::model("checkpoint", inner);
+        assert_eq!(e.to_string(), "checkpoint: disk full");
+        let source = e.source().expect("the source is kept");
+        assert!(source.downcast_ref::<std::io::Error>().is_some(), "{source:?}");
+        // A plain message still works and reads the same.
+        assert_eq!(SlamError::model("resume", format!("{}: no state", "a/b")).to_string(), "resume: a/b: no state");
     }
 }

@@ -8,9 +8,10 @@ use crate::SlamError;
 use crate::keyframe::KeyframeStore;
 use crate::model::{PassLoss, PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams};
-use crate::sampler::{MappingPlan, MappingSampler, RayBatchBuf};
+use crate::sampler::{MappingPlan, MappingSampler};
 use s3slam_io::Frame;
-use s3slam_math::{Rng, Se3, Tangent6};
+use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
+use s3slam_render::RayBatch;
 
 /// Settings of one frame's mapping.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -50,15 +51,23 @@ pub struct MapStats {
     pub first_loss: PassLoss,
     /// Loss of the last iteration.
     pub last_loss: PassLoss,
-    /// Iterations whose loss or field gradient was not finite (their steps were skipped).
-    pub skipped_iters: u32,
+    /// Iterations rejected whole (no field step, no pose step, no running-loss update): those
+    /// whose loss was not finite, plus those counted in `refused_field_steps`.
+    pub skipped_iterations: u32,
+    /// Iterations with a finite loss whose field step the optimiser refused because a field
+    /// gradient was not finite (a subset of `skipped_iterations`).
+    pub refused_field_steps: u32,
+    /// Pose steps refused because that pose's gradient was not finite, summed over the optimised
+    /// poses of the iterations that were not skipped (that pose stayed; the others moved).
+    pub refused_pose_steps: u32,
 }
 
 /// Reusable buffers of the mapping loop.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Mapper {
+    camera: PinholeCamera,
     sampler: MappingSampler,
-    batch: RayBatchBuf,
+    batch: RayBatch,
     poses: Vec<Se3>,
     grads: Vec<Tangent6>,
     opts: Vec<Option<PoseAdam>>,
@@ -67,14 +76,23 @@ pub struct Mapper {
 }
 
 impl Mapper {
-    /// Empty buffers.
-    pub fn new() -> Self {
-        Self::default()
+    /// Empty buffers for frames seen through `camera`.
+    pub fn new(camera: PinholeCamera) -> Self {
+        Self {
+            camera,
+            sampler: MappingSampler::new(),
+            batch: RayBatch::default(),
+            poses: Vec::new(),
+            grads: Vec::new(),
+            opts: Vec::new(),
+            slot_loss: Vec::new(),
+            window: Vec::new(),
+        }
     }
 
     /// Bytes held by the reusable buffers (they grow with the keyframe count: one slot each).
     pub fn memory_bytes(&self) -> usize {
-        crate::tracker::batch_bytes(&self.batch)
+        self.batch.allocated_bytes()
             + self.poses.capacity() * size_of::<Se3>()
             + self.grads.capacity() * size_of::<Tangent6>()
             + self.opts.capacity() * size_of::<Option<PoseAdam>>()
@@ -136,6 +154,7 @@ impl Mapper {
         for it in 0..p.iters {
             self.sampler.sample(
                 &p.plan,
+                &self.camera,
                 store,
                 &self.window,
                 Some((current.frame, current_loss)),
@@ -158,13 +177,20 @@ impl Mapper {
             stats.last_loss = loss;
             // A non-finite loss or field gradient rejects the whole iteration: no field step, no
             // pose step, no running-loss update, so the last good state is kept.
-            if !loss.total.is_finite() || !model.step_field()? {
-                stats.skipped_iters += 1;
+            if !loss.total.is_finite() {
+                stats.skipped_iterations += 1;
+                continue;
+            }
+            if !model.step_field()? {
+                stats.refused_field_steps += 1;
+                stats.skipped_iterations += 1;
                 continue;
             }
             for (slot, opt) in self.opts.iter_mut().enumerate() {
                 if let Some(opt) = opt {
-                    let _ = opt.step(&self.grads[slot], &p.adam);
+                    if !opt.step(&self.grads[slot], &p.adam) {
+                        stats.refused_pose_steps += 1;
+                    }
                     self.poses[slot] = opt.pose();
                 }
             }
@@ -210,20 +236,33 @@ mod tests {
         loss: f64,
         /// Refuse every field step, as the field optimiser does for a non-finite gradient.
         refuse_steps: bool,
+        /// The pose whose gradient every pass makes NaN.
+        nan_grad_pose: Option<usize>,
+        passes: u64,
     }
 
     impl SharedWell {
         fn new(target: Se3) -> Self {
-            Self { target, field_steps: 0, slots_seen: vec![], loss: 1.0, refuse_steps: false }
+            Self {
+                target,
+                field_steps: 0,
+                slots_seen: vec![],
+                loss: 1.0,
+                refuse_steps: false,
+                nan_grad_pose: None,
+                passes: 0,
+            }
         }
     }
 
-    use crate::test_support::grad_right_fd;
+    use crate::test_support::{grad_right_fd, not_modelled, scene_query_without_geometry};
+
+    scene_query_without_geometry!(SharedWell);
 
     impl SceneModel for SharedWell {
         fn forward_backward(
             &mut self,
-            rays: &RayBatchBuf,
+            rays: &RayBatch,
             poses: &[Se3],
             mode: PassMode,
             grads: &mut [Tangent6],
@@ -231,7 +270,7 @@ mod tests {
         ) -> Result<PassLoss, SlamError> {
             assert_eq!(mode, PassMode::Mapping);
             self.slots_seen.resize(poses.len(), 0);
-            for &s in &rays.pose_slot {
+            for &s in &rays.pose_index {
                 self.slots_seen[s as usize] += 1;
                 slot_loss[s as usize].rays += 1;
                 slot_loss[s as usize].loss_sum += 1.0 + s as f64; // slot-dependent: checks the EMAs
@@ -239,6 +278,10 @@ mod tests {
             for (s, pose) in poses.iter().enumerate() {
                 grads[s] = grad_right_fd(pose, &self.target);
             }
+            if let Some(s) = self.nan_grad_pose {
+                grads[s][4] = f64::NAN;
+            }
+            self.passes += 1;
             Ok(PassLoss { total: self.loss, ..PassLoss::default() })
         }
         fn step_field(&mut self) -> Result<bool, SlamError> {
@@ -248,18 +291,19 @@ mod tests {
             self.field_steps += 1;
             Ok(true)
         }
-        fn param_count(&self) -> usize {
-            0
-        }
         fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
-            Ok(())
+            Err(not_modelled("SharedWell", "checkpoint"))
         }
-        fn query_sdf_m(&self, _: &[[f32; 3]], _: &mut [f32]) -> Result<(), SlamError> {
-            Ok(())
+        fn resume_counter(&self) -> u64 {
+            self.passes
         }
-        fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), SlamError> {
-            Ok(())
+        fn restore(&mut self, _: &Path, _: u64) -> Result<(), SlamError> {
+            Err(not_modelled("SharedWell", "checkpoint"))
         }
+    }
+
+    fn camera() -> PinholeCamera {
+        PinholeCamera { width: 32, height: 24, fx: 25.0, fy: 25.0, cx: 15.5, cy: 11.5 }
     }
 
     fn frame(index: usize) -> Frame {
@@ -298,7 +342,7 @@ mod tests {
         let mut pose = off;
         let cur = frame(9);
         let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
-        Mapper::new().map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        Mapper::new(camera()).map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
         assert_eq!(model.field_steps, 5);
         let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
         // Window = keyframes 3 and 4; keyframe 0 is the gauge; 1 and 2 are outside the window.
@@ -327,8 +371,11 @@ mod tests {
             let mut pose = off;
             let cur = frame(7);
             let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
-            let stats = Mapper::new().map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
-            assert_eq!(stats.skipped_iters, 5, "{case}");
+            let stats =
+                Mapper::new(camera()).map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+            assert_eq!(stats.skipped_iterations, 5, "{case}");
+            let refused_field = if case == "nan loss" { 0 } else { 5 };
+            assert_eq!((stats.refused_field_steps, stats.refused_pose_steps), (refused_field, 0), "{case}");
             assert_eq!(model.field_steps, 0, "{case}");
             assert_eq!(pose, off, "{case}: current pose kept");
             assert!(store.keyframes().iter().all(|k| k.world_from_cam == off && k.loss_ema == 2.0), "{case}");
@@ -350,9 +397,32 @@ mod tests {
         p.optimize_current_pose = false;
         p.optimize_keyframe_poses = false;
         let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 1.0, keyframe: Some(2) };
-        Mapper::new().map_frame(&mut model, &mut store, current, &p, &mut rng).unwrap();
+        Mapper::new(camera()).map_frame(&mut model, &mut store, current, &p, &mut rng).unwrap();
         assert!(store.keyframes().iter().all(|k| k.world_from_cam == off));
         assert_eq!(pose, off);
         assert_eq!(model.slots_seen.len(), 3, "a keyframe current frame reuses its keyframe slot");
+    }
+
+    #[test]
+    fn a_non_finite_pose_gradient_refuses_that_pose_step_only() {
+        let mut store = KeyframeStore::new();
+        let mut rng = Rng::new(4);
+        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
+        for i in 0..5 {
+            store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
+        }
+        let mut model = SharedWell::new(Se3::identity());
+        model.nan_grad_pose = Some(3);
+        let mut pose = off;
+        let cur = frame(9);
+        let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
+        let stats =
+            Mapper::new(camera()).map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        // Window = keyframes 3 and 4 and the current frame: keyframe 3's 5 steps are refused.
+        assert_eq!((stats.skipped_iterations, stats.refused_field_steps, stats.refused_pose_steps), (0, 0, 5));
+        assert_eq!(model.field_steps, 5);
+        let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
+        assert_eq!(moved, vec![false, false, false, false, true]);
+        assert!(pose.translation.x < 0.1, "the current pose still moves");
     }
 }

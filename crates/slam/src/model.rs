@@ -1,12 +1,19 @@
-//! The scene model as the pipeline sees it (DESIGN §1): one fused render/loss pass over a ray batch
-//! that serves tracking (pose gradients only, field frozen) and mapping (field and pose gradients),
-//! an optimiser step on the field, and the outputs of a run (checkpoint, mesh). The tracker and
-//! the HBA mapper are written against this trait, so their logic is tested with small analytic
-//! models and the neural field plugs in behind it.
+//! The scene model as the pipeline sees it (paper §4–§5): one seam in two traits.
+//!
+//! - [`SceneQuery`], read-only: SDF and colour at points (meshing), rendered views (paper eq. (4)),
+//!   parameter counts, the memory account and phase times. Observers such as the live viewer get a
+//!   `&dyn SceneQuery`.
+//! - [`SceneModel`]` : SceneQuery`, training: one fused render/loss pass over a ray batch (paper
+//!   eq. (5)) that serves tracking (pose gradients only, field frozen) and mapping (field and pose
+//!   gradients), an optimiser step on the field, and checkpoint save/restore with the resume counter.
+//!
+//! Neither trait has default methods: a model implements everything it claims. The tracker and the
+//! HBA mapper are written against [`SceneModel`], so their logic is tested with small models of a
+//! known loss; the neural field plugs in behind it ([`crate::neural::KernelModel`]).
 
 use crate::SlamError;
-use crate::sampler::RayBatchBuf;
 use s3slam_math::{PinholeCamera, Se3, Tangent6};
+use s3slam_render::{RayBatch, RenderedView};
 use std::path::Path;
 
 /// Which gradients a pass computes.
@@ -50,15 +57,43 @@ impl SlotLoss {
     }
 }
 
-/// What the pipeline needs from the field + renderer.
-pub trait SceneModel: Sync {
-    /// One forward/backward over `rays`; ray i is seen from `world_from_cam[rays.pose_slot[i]]`.
-    /// Writes ∂L/∂δ_s for a right increment `T_s·exp(δ_s)` of every slot into `pose_grads`, and the
-    /// sum of the per-ray losses of each slot's rays into `slot_losses` (both of length
-    /// `world_from_cam.len()`), used for the keyframes' running losses ℓ_k.
+/// The read-only side of a scene model: what meshing, live views and the run's metrics ask of it.
+/// Observers get this handle, so they can look at the scene but not train it.
+pub trait SceneQuery: Sync {
+    /// Number of trainable parameters.
+    fn param_count(&self) -> usize;
+
+    /// Bytes of the trainable parameters.
+    fn param_bytes(&self) -> usize;
+
+    /// Metric signed distance (metres, positive in free space) at world points, for meshing.
+    fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
+
+    /// Colour in [0, 1] at world points (the colour decoder), for vertex colours.
+    fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+
+    /// Colour and depth rendered through `camera` at `world_from_cam` (live views; paper eq. (4)).
+    fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError>;
+
+    /// Bytes held beyond the parameters, by name (`optimizer_state`, `gradient_buffers`, ...), for
+    /// the memory account of `metrics.json`.
+    fn memory_bytes(&self) -> Vec<(&'static str, usize)>;
+
+    /// Accumulated time per internal phase (name, seconds), for `metrics.json`.
+    fn phase_times_s(&self) -> Vec<(&'static str, f64)>;
+}
+
+/// The training side of a scene model: what tracking, mapping and resuming need from the field +
+/// renderer. The tracker and the HBA mapper are written against it.
+pub trait SceneModel: SceneQuery {
+    /// One forward/backward over `rays` (paper eq. (5)); ray i is seen from
+    /// `world_from_cam[rays.pose_index[i]]`. Writes ∂L/∂δ_s for a right increment `T_s·exp(δ_s)` of
+    /// every pose into `pose_grads`, and the sum of the per-ray losses of each pose's rays into
+    /// `slot_losses` (both of length `world_from_cam.len()`), used for the keyframes' running
+    /// losses ℓ_k. A non-finite loss is returned as such (not as an error); the caller skips the step.
     fn forward_backward(
         &mut self,
-        rays: &RayBatchBuf,
+        rays: &RayBatch,
         world_from_cam: &[Se3],
         mode: PassMode,
         pose_grads: &mut [Tangent6],
@@ -69,56 +104,14 @@ pub trait SceneModel: Sync {
     /// false when the step was refused because a gradient was not finite (nothing changed).
     fn step_field(&mut self) -> Result<bool, SlamError>;
 
-    /// Number of trainable parameters.
-    fn param_count(&self) -> usize;
-
-    /// Bytes of the trainable parameters (f32).
-    fn param_bytes(&self) -> usize {
-        self.param_count() * size_of::<f32>()
-    }
-
     /// Writes a checkpoint that can resume the run or be meshed and rendered later.
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError>;
 
-    /// Colour and depth rendered through `camera` at `world_from_cam` (live views); `None` when
-    /// the model cannot render images.
-    fn render_view(
-        &self,
-        _camera: &PinholeCamera,
-        _world_from_cam: &Se3,
-    ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
-        Ok(None)
-    }
-
-    /// Metric signed distance (metres, positive in free space) at world points, for meshing.
-    fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
-
-    /// Colour in [0, 1] at world points (the colour decoder), for vertex colours.
-    fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
-
-    /// Bytes held beyond the parameters, by name (`optimizer_state`, `gradient_buffers`, ...), for
-    /// the memory account of `metrics.json`.
-    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
-        Vec::new()
-    }
-
-    /// State a resumed run needs besides the checkpoint (the kernel's pass counter, which seeds
-    /// its ray samples).
-    fn resume_counter(&self) -> u64 {
-        0
-    }
+    /// State a resumed run needs besides the checkpoint (for the kernel model: its pass counter,
+    /// which seeds its ray samples).
+    fn resume_counter(&self) -> u64;
 
     /// Restores the parameters and optimiser state from a checkpoint written by
     /// [`SceneModel::save_checkpoint`] and the counter from [`SceneModel::resume_counter`].
-    fn restore(&mut self, checkpoint: &Path, _counter: u64) -> Result<(), SlamError> {
-        Err(SlamError::Model {
-            stage: "resume",
-            msg: format!("{}: this scene model cannot resume", checkpoint.display()),
-        })
-    }
-
-    /// Accumulated time per internal phase (name, seconds), for `metrics.json`.
-    fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
-        Vec::new()
-    }
+    fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError>;
 }

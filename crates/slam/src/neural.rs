@@ -1,20 +1,25 @@
 //! The scene model behind [`SceneModel`]: a field driven by the renderer's fused batch kernel
-//! (DESIGN §4.4–§4.5). Tracking runs the kernel in its pose-only mode (no parameter-gradient work,
-//! DESIGN §4.7); mapping accumulates field and pose gradients, then steps the field. The S3-SLAM
-//! model is [`NeuralModel`]: the sparse tri-plane field (DESIGN §4.2–§4.3) with lazy Adam
-//! (DESIGN §4.6). The same glue runs the renderer's analytic sphere field, which tests use to
-//! check tracking against a known scene.
+//! (paper eq. (4)–(5); docs/model.md). Tracking runs the kernel in its pose-only mode (no
+//! parameter-gradient work); mapping accumulates field and pose gradients, then steps the field.
+//! The S3-SLAM model is [`NeuralModel`]: the sparse tri-plane field (paper §4.1) with lazy Adam.
+//! The same glue runs the renderer's analytic sphere field, which tests use to check tracking
+//! against a known scene.
+//!
+//! The model seam is [`SceneQuery`] / [`SceneModel`] (crate::model). [`FieldBackend`] is not a
+//! second seam: it is the one internal trait by which [`KernelModel`] is generic over its field,
+//! the part of a field the kernel's [`RenderField`] does not cover (optimiser, checkpoint, point
+//! queries). It stays because two fields plug in (the tri-plane field and the analytic sphere);
+//! everything the pipeline calls goes through [`SceneModel`].
 
-use crate::model::{PassLoss, PassMode, SceneModel, SlotLoss};
-use crate::sampler::RayBatchBuf;
+use crate::model::{PassLoss, PassMode, SceneModel, SceneQuery, SlotLoss};
 use crate::{SlamConfig, SlamError};
 use s3slam_field::{Field, FieldGrads, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Tangent6};
-use s3slam_render::{AnalyticField, BatchKernel, Mode, RayBatch, RenderConfig, RenderError, RenderField};
+use s3slam_render::{AnalyticField, BatchKernel, Mode, RayBatch, RenderConfig, RenderError, RenderField, RenderedView};
 use std::path::Path;
 use std::time::Instant;
 
-/// What the kernel glue needs from a field beyond [`RenderField`]: its optimiser, checkpoint and
+/// What [`KernelModel`] needs from a field beyond [`RenderField`]: its optimiser, checkpoint and
 /// batch queries.
 pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Sized {
     /// Optimiser state.
@@ -34,9 +39,7 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     /// Replaces the parameters and optimiser state with a checkpoint's (same config and box).
     fn load(&mut self, opt: &mut Self::Optimizer, path: &Path) -> Result<(), SlamError>;
     /// Bytes of the optimiser state and of the gradient buffers.
-    fn state_bytes(_opt: &Self::Optimizer, _grads: &Self::Grads) -> (usize, usize) {
-        (0, 0)
-    }
+    fn state_bytes(opt: &Self::Optimizer, grads: &Self::Grads) -> (usize, usize);
     /// SDF in units of tr at world points.
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
     /// Colour at world points.
@@ -70,16 +73,12 @@ impl FieldBackend for Field {
     fn load(&mut self, opt: &mut FieldOptimizer, path: &Path) -> Result<(), SlamError> {
         let ck = s3slam_field::load_checkpoint(path, Some(self.config())).map_err(|e| SlamError::model("resume", e))?;
         if ck.field.scene_box() != self.scene_box() {
-            return Err(SlamError::Model {
-                stage: "resume",
-                msg: format!("{}: the checkpoint's scene box differs from this run's", path.display()),
-            });
+            let msg = format!("{}: the checkpoint's scene box differs from this run's", path.display());
+            return Err(SlamError::model("resume", msg));
         }
         let Some(saved_opt) = ck.optimizer else {
-            return Err(SlamError::Model {
-                stage: "resume",
-                msg: format!("{}: the checkpoint holds no optimiser state", path.display()),
-            });
+            let msg = format!("{}: the checkpoint holds no optimiser state", path.display());
+            return Err(SlamError::model("resume", msg));
         };
         *self = ck.field;
         *opt = saved_opt;
@@ -96,7 +95,8 @@ impl FieldBackend for Field {
     }
 }
 
-/// The analytic sphere field is frozen: it has no optimiser and writes no checkpoint.
+/// The analytic sphere field is frozen: it has no optimiser, and its checkpoint is its parameter
+/// list as text (nothing to restore).
 impl FieldBackend for AnalyticField {
     type Optimizer = ();
     fn new_optimizer(&self) {}
@@ -118,23 +118,27 @@ impl FieldBackend for AnalyticField {
     fn load(&mut self, _: &mut (), _: &Path) -> Result<(), SlamError> {
         Ok(()) // frozen: nothing to restore
     }
+    fn state_bytes(_: &(), grads: &Self::Grads) -> (usize, usize) {
+        (0, size_of_val(grads))
+    }
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
-        let mut samples = s3slam_render::FieldSamples::default();
-        samples.resize(points_world.len());
-        let mut scratch = RenderField::<f32>::new_scratch(self);
-        RenderField::<f32>::forward(self, points_world, &mut scratch, s3slam_render::GradNeeds::NONE, &mut samples)
-            .map_err(|e| SlamError::model("SDF query", e))?;
-        out.copy_from_slice(&samples.sdf);
+        check_query_len("SDF query", points_world.len(), out.len())?;
+        out.iter_mut().zip(points_world).for_each(|(o, p)| *o = self.sdf_at(p));
         Ok(())
     }
     fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
-        let mut samples = s3slam_render::FieldSamples::default();
-        samples.resize(points_world.len());
-        let mut scratch = RenderField::<f32>::new_scratch(self);
-        RenderField::<f32>::forward(self, points_world, &mut scratch, s3slam_render::GradNeeds::NONE, &mut samples)
-            .map_err(|e| SlamError::model("colour query", e))?;
-        out.copy_from_slice(&samples.rgb);
+        check_query_len("colour query", points_world.len(), out.len())?;
+        out.iter_mut().zip(points_world).for_each(|(o, p)| *o = self.rgb_at(p));
         Ok(())
+    }
+}
+
+/// A query's output must have one slot per point.
+fn check_query_len(stage: &'static str, points: usize, out: usize) -> Result<(), SlamError> {
+    if points == out {
+        Ok(())
+    } else {
+        Err(SlamError::model(stage, format!("{points} points but room for {out} outputs")))
     }
 }
 
@@ -144,9 +148,7 @@ pub struct KernelModel<F: FieldBackend> {
     kernel: BatchKernel<f32, F>,
     optimizer: F::Optimizer,
     grads: F::Grads,
-    cam: PinholeCamera,
     trunc_m: f64,
-    batch: RayBatch,
     pose_grads: Vec<[f64; 6]>,
     rng: Rng,
     passes: u64,
@@ -157,21 +159,22 @@ pub struct KernelModel<F: FieldBackend> {
 pub type NeuralModel = KernelModel<Field>;
 
 impl NeuralModel {
-    /// A fresh field over `scene_box` for `cam`, configured and seeded by `cfg`.
-    pub fn new(cfg: &SlamConfig, scene_box: &Aabb, cam: &PinholeCamera) -> Result<Self, SlamError> {
+    /// A fresh field over `scene_box`, configured and seeded by `cfg`. No camera: the ray batches
+    /// carry their directions.
+    pub fn new(cfg: &SlamConfig, scene_box: &Aabb) -> Result<Self, SlamError> {
         let field = Field::new(cfg.field.clone(), *scene_box, cfg.seed).map_err(|e| SlamError::model("field", e))?;
-        KernelModel::with_field(field, cfg.render, cam, cfg.seed)
+        KernelModel::with_field(field, cfg.render, cfg.seed)
     }
 
     /// [`NeuralModel::new`], boxed for the pipeline's model factory.
-    pub fn boxed(cfg: &SlamConfig, scene_box: &Aabb, cam: &PinholeCamera) -> Result<Box<dyn SceneModel>, SlamError> {
-        Ok(Box::new(Self::new(cfg, scene_box, cam)?))
+    pub fn boxed(cfg: &SlamConfig, scene_box: &Aabb) -> Result<Box<dyn SceneModel>, SlamError> {
+        Ok(Box::new(Self::new(cfg, scene_box)?))
     }
 }
 
 impl<F: FieldBackend> KernelModel<F> {
-    /// Wraps `field` with a kernel for `render` and camera `cam`; `seed` drives the ray samples.
-    pub fn with_field(field: F, render: RenderConfig, cam: &PinholeCamera, seed: u64) -> Result<Self, SlamError> {
+    /// Wraps `field` with a kernel for `render`; `seed` drives the ray samples.
+    pub fn with_field(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
         let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
         let optimizer = field.new_optimizer();
         let grads = field.new_grads();
@@ -180,9 +183,7 @@ impl<F: FieldBackend> KernelModel<F> {
             kernel,
             optimizer,
             grads,
-            cam: *cam,
             trunc_m: render.trunc_m,
-            batch: RayBatch::default(),
             pose_grads: Vec::new(),
             rng: Rng::new(seed).fork(0x5A3F),
             passes: 0,
@@ -207,28 +208,17 @@ impl<F: FieldBackend> KernelModel<F> {
     pub fn field(&self) -> &F {
         &self.field
     }
-
-    fn fill_batch(&mut self, rays: &RayBatchBuf) {
-        self.batch.clear();
-        let (fx, fy, cx, cy) = (self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy);
-        for i in 0..rays.len() {
-            let [u, v] = rays.pixel[i];
-            let dir = [((u as f64 - cx) / fx) as f32, ((v as f64 - cy) / fy) as f32, 1.0];
-            self.batch.push(dir, rays.depth_m[i], rays.rgb[i], rays.pose_slot[i]);
-        }
-    }
 }
 
 impl<F: FieldBackend> SceneModel for KernelModel<F> {
     fn forward_backward(
         &mut self,
-        rays: &RayBatchBuf,
+        rays: &RayBatch,
         world_from_cam: &[Se3],
         mode: PassMode,
         pose_grads: &mut [Tangent6],
         slot_losses: &mut [SlotLoss],
     ) -> Result<PassLoss, SlamError> {
-        self.fill_batch(rays);
         self.pose_grads.clear();
         self.pose_grads.resize(world_from_cam.len(), [0.0; 6]);
         let rng = self.rng.fork(self.passes);
@@ -236,11 +226,11 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         let (stage, report) = match mode {
             PassMode::Tracking => {
                 let m = Mode::Tracking { pose_grads: &mut self.pose_grads };
-                ("tracking pass", self.kernel.run(&self.field, &self.batch, world_from_cam, &rng, m))
+                ("tracking pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
             PassMode::Mapping => {
                 let m = Mode::Mapping { field_grads: &mut self.grads, pose_grads: Some(&mut self.pose_grads) };
-                ("mapping pass", self.kernel.run(&self.field, &self.batch, world_from_cam, &rng, m))
+                ("mapping pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
         };
         let report = match report {
@@ -276,15 +266,6 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         Ok(applied)
     }
 
-    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
-        let (optimizer, grads) = F::state_bytes(&self.optimizer, &self.grads);
-        let b = &self.batch;
-        let batch = (b.dir_cam.capacity() + b.rgb.capacity()) * size_of::<[f32; 3]>()
-            + (b.depth_m.capacity() + b.pose_index.capacity()) * size_of::<f32>()
-            + self.pose_grads.capacity() * size_of::<[f64; 6]>();
-        vec![("optimizer_state", optimizer), ("gradient_buffers", grads), ("kernel_batch", batch)]
-    }
-
     fn resume_counter(&self) -> u64 {
         self.passes
     }
@@ -296,27 +277,18 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         Ok(())
     }
 
+    fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
+        self.field.save(&self.optimizer, path)
+    }
+}
+
+impl<F: FieldBackend> SceneQuery for KernelModel<F> {
     fn param_count(&self) -> usize {
         self.field.param_count()
     }
 
     fn param_bytes(&self) -> usize {
         self.field.param_bytes()
-    }
-
-    fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
-        self.field.save(&self.optimizer, path)
-    }
-
-    fn render_view(
-        &self,
-        camera: &PinholeCamera,
-        world_from_cam: &Se3,
-    ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
-        let cfg = s3slam_render::ImageRenderConfig::default();
-        s3slam_render::render_image(&self.field, camera, world_from_cam, self.kernel.config(), &cfg)
-            .map(Some)
-            .map_err(|e| SlamError::model("live view render", e))
     }
 
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
@@ -328,6 +300,20 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
 
     fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
         self.field.rgb_batch(points_world, out)
+    }
+
+    fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError> {
+        let cfg = s3slam_render::ImageRenderConfig::default();
+        s3slam_render::render_image(&self.field, camera, world_from_cam, self.kernel.config(), &cfg)
+            .map_err(|e| SlamError::model("live view render", e))
+    }
+
+    /// The kernel's own per-pass buffer (pose gradients) is reported as `kernel_batch`; the ray
+    /// batches belong to the tracker and the mapper.
+    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+        let (optimizer, grads) = F::state_bytes(&self.optimizer, &self.grads);
+        let kernel = self.pose_grads.capacity() * size_of::<[f64; 6]>();
+        vec![("optimizer_state", optimizer), ("gradient_buffers", grads), ("kernel_batch", kernel)]
     }
 
     fn phase_times_s(&self) -> Vec<(&'static str, f64)> {

@@ -93,8 +93,8 @@ pub fn run(
     out_dir: &Path,
     hooks: &mut dyn RunObserver,
 ) -> Result<RunSummary, SlamError> {
-    run_with_model(dataset, cfg, out_dir, hooks, &mut |scene_box, cam| {
-        crate::neural::NeuralModel::boxed(cfg, scene_box, cam)
+    run_with_model(dataset, cfg, out_dir, hooks, &mut |scene_box, _cam| {
+        crate::neural::NeuralModel::boxed(cfg, scene_box)
     })
 }
 
@@ -126,7 +126,7 @@ pub fn resume(
         &cfg,
         out_dir,
         hooks,
-        &mut |scene_box, cam| crate::neural::NeuralModel::boxed(&cfg, scene_box, cam),
+        &mut |scene_box, _cam| crate::neural::NeuralModel::boxed(&cfg, scene_box),
         Some(resumed),
     )
 }
@@ -476,8 +476,8 @@ impl<'a> Pipeline<'a> {
             cam,
             model,
             store: KeyframeStore::new(),
-            tracker: Tracker::new(),
-            mapper: Mapper::new(),
+            tracker: Tracker::new(cam),
+            mapper: Mapper::new(cam),
             detector: FailureDetector::new(
                 cfg.tracking.loss_jump_factor,
                 cfg.tracking.loss_ema_alpha,
@@ -881,7 +881,7 @@ impl<'a> Pipeline<'a> {
         let mut view = None;
         if let Some(camera) = &camera {
             match self.model.render_view(camera, &world_from_cam) {
-                Ok(v) => view = v,
+                Ok(v) => view = Some(v),
                 Err(e) => log.warn(hooks, &format!("frame {frame_index}: live render failed: {e}"))?,
             }
         }

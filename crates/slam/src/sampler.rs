@@ -6,56 +6,26 @@
 
 use crate::keyframe::{KeyframeStore, StoredRay};
 use s3slam_io::Frame;
-use s3slam_math::Rng;
+use s3slam_math::{PinholeCamera, Rng};
+use s3slam_render::RayBatch;
 
-/// A batch of rays as flat arrays, one entry per ray (`[n_rays]`), reused across iterations.
-#[derive(Clone, Debug, Default)]
-pub struct RayBatchBuf {
-    /// Pose slot of each ray: keyframe index, or the current-frame slot.
-    pub pose_slot: Vec<u32>,
-    /// Pixel centre (u, v) = (col, row) in image coordinates.
-    pub pixel: Vec<[f32; 2]>,
-    /// Observed colour in [0, 1].
-    pub rgb: Vec<[f32; 3]>,
-    /// Observed depth along z, metres (0 or ≥ depth_max: invalid, colour loss only).
-    pub depth_m: Vec<f32>,
-}
-
-impl RayBatchBuf {
-    /// Number of rays.
-    pub fn len(&self) -> usize {
-        self.pose_slot.len()
-    }
-
-    /// True when the batch has no ray.
-    pub fn is_empty(&self) -> bool {
-        self.pose_slot.is_empty()
-    }
-
-    /// Empties the batch, keeping capacity (no allocation in the iteration loop).
-    pub fn clear(&mut self) {
-        self.pose_slot.clear();
-        self.pixel.clear();
-        self.rgb.clear();
-        self.depth_m.clear();
-    }
-
-    fn push(&mut self, slot: u32, col: u32, row: u32, rgb: [u8; 3], depth_m: f32) {
-        const INV_255: f32 = 1.0 / 255.0;
-        self.pose_slot.push(slot);
-        self.pixel.push([col as f32, row as f32]);
-        self.rgb.push([rgb[0] as f32 * INV_255, rgb[1] as f32 * INV_255, rgb[2] as f32 * INV_255]);
-        self.depth_m.push(depth_m);
-    }
-
-    fn push_stored(&mut self, slot: u32, r: &StoredRay) {
-        self.push(slot, r.col as u32, r.row as u32, r.rgb, r.depth_m);
-    }
+/// Appends the stored keyframe ray `r` tagged with pose index `pose_index`.
+fn push_stored(out: &mut RayBatch, camera: &PinholeCamera, pose_index: u32, r: &StoredRay) {
+    out.push_pixel(camera, r.col as u32, r.row as u32, r.rgb, r.depth_m, pose_index);
 }
 
 /// Appends `n` pixels of `frame` drawn uniformly (with replacement) from the image minus `border_px`
-/// on every side (the whole image if the border leaves nothing), tagged with pose `slot`.
-pub fn sample_frame_pixels(frame: &Frame, border_px: u32, n: usize, slot: u32, rng: &mut Rng, out: &mut RayBatchBuf) {
+/// on every side (the whole image if the border leaves nothing), as rays of `camera` (the frame's
+/// camera) tagged with `pose_index`.
+pub fn sample_frame_pixels(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    border_px: u32,
+    n: usize,
+    pose_index: u32,
+    rng: &mut Rng,
+    out: &mut RayBatch,
+) {
     let (w, h) = (frame.width, frame.height);
     let (b_x, b_y) = if 2 * border_px < w && 2 * border_px < h { (border_px, border_px) } else { (0, 0) };
     let (span_x, span_y) = ((w - 2 * b_x) as usize, (h - 2 * b_y) as usize);
@@ -63,7 +33,7 @@ pub fn sample_frame_pixels(frame: &Frame, border_px: u32, n: usize, slot: u32, r
         let col = b_x + rng.below(span_x) as u32;
         let row = b_y + rng.below(span_y) as u32;
         let p = (row * w + col) as usize;
-        out.push(slot, col, row, frame.rgb[p], frame.depth_m[p]);
+        out.push_pixel(camera, col, row, frame.rgb[p], frame.depth_m[p], pose_index);
     }
 }
 
@@ -143,19 +113,21 @@ impl MappingSampler {
         &self.last_counts
     }
 
-    /// Fills `out` with one mapping batch. `window` lists the window keyframes (indices into
-    /// `store`); `current` is the current frame with its loss (its rays come from the full image and
-    /// carry pose slot `current_slot`); keyframe rays carry their keyframe index as slot.
+    /// Fills `out` with one mapping batch of rays of `camera` (every frame's camera). `window` lists
+    /// the window keyframes (indices into `store`); `current` is the current frame with its loss
+    /// (its rays come from the full image and carry pose index `current_index`); keyframe rays
+    /// carry their keyframe index as pose index.
     #[allow(clippy::too_many_arguments)]
     pub fn sample(
         &mut self,
         plan: &MappingPlan,
+        camera: &PinholeCamera,
         store: &KeyframeStore,
         window: &[usize],
         current: Option<(&Frame, f64)>,
-        current_slot: u32,
+        current_index: u32,
         rng: &mut Rng,
-        out: &mut RayBatchBuf,
+        out: &mut RayBatch,
     ) {
         out.clear();
         let kfs = store.keyframes();
@@ -164,7 +136,7 @@ impl MappingSampler {
             let n_global = if has_global { (plan.global_fraction * plan.n_rays as f64).round() as usize } else { 0 };
             for _ in 0..n_global {
                 let (k, i) = store.locate(rng.below(store.total_rays()));
-                out.push_stored(k as u32, &kfs[k].rays[i]);
+                push_stored(out, camera, k as u32, &kfs[k].rays[i]);
             }
             self.losses.clear();
             self.losses.extend(window.iter().map(|&k| kfs[k].loss_ema));
@@ -185,11 +157,11 @@ impl MappingSampler {
                 continue;
             }
             for _ in 0..count {
-                out.push_stored(k as u32, &rays[rng.below(rays.len())]);
+                push_stored(out, camera, k as u32, &rays[rng.below(rays.len())]);
             }
         }
         if let (Some((frame, _)), Some(&count)) = (current, self.counts.get(window.len())) {
-            sample_frame_pixels(frame, 0, count, current_slot, rng, out);
+            sample_frame_pixels(frame, camera, 0, count, current_index, rng, out);
         }
         self.last_counts.clone_from(&self.counts);
     }
@@ -250,15 +222,36 @@ mod tests {
         }
     }
 
+    /// fx = fy = 1, c = 0: a ray's direction is (col, row, 1), so tests read the pixel back exactly.
+    fn pixel_camera(w: u32, h: u32) -> PinholeCamera {
+        PinholeCamera { width: w, height: h, fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 }
+    }
+
     #[test]
     fn tracking_pixels_avoid_the_border() {
         let f = frame(0, 60, 50);
-        let mut out = RayBatchBuf::default();
-        sample_frame_pixels(&f, 20, 500, 3, &mut Rng::new(1), &mut out);
+        let mut out = RayBatch::default();
+        sample_frame_pixels(&f, &pixel_camera(60, 50), 20, 500, 3, &mut Rng::new(1), &mut out);
         assert_eq!(out.len(), 500);
-        for (p, &s) in out.pixel.iter().zip(&out.pose_slot) {
-            assert!((20.0..40.0).contains(&p[0]) && (20.0..30.0).contains(&p[1]), "{p:?}");
+        for (d, &s) in out.dir_cam.iter().zip(&out.pose_index) {
+            assert!((20.0..40.0).contains(&d[0]) && (20.0..30.0).contains(&d[1]), "{d:?}");
             assert_eq!(s, 3);
+        }
+    }
+
+    #[test]
+    fn ray_directions_are_the_cameras_rounded_once_to_f32() {
+        let cam = PinholeCamera { width: 64, height: 48, fx: 57.3, fy: 55.1, cx: 31.7, cy: 23.2 };
+        let f = frame(0, 64, 48);
+        let mut out = RayBatch::default();
+        sample_frame_pixels(&f, &cam, 0, 300, 0, &mut Rng::new(4), &mut out);
+        for (i, d) in out.dir_cam.iter().enumerate() {
+            // Recover the pixel, then compare bit for bit with (u − cx)/fx in f64 rounded to f32.
+            let (col, row) = ((d[0] as f64 * cam.fx + cam.cx).round(), (d[1] as f64 * cam.fy + cam.cy).round());
+            let expected = [((col - cam.cx) / cam.fx) as f32, ((row - cam.cy) / cam.fy) as f32, 1.0];
+            assert_eq!(d.map(f32::to_bits), expected.map(f32::to_bits), "ray {i}");
+            let p = (row as u32 * 64 + col as u32) as usize;
+            assert_eq!(out.rgb[i][0], f.rgb[p][0] as f32 * (1.0 / 255.0));
         }
     }
 
@@ -272,31 +265,40 @@ mod tests {
         let cur = frame(9, 40, 30);
         let plan = MappingPlan { n_rays: 200, global_fraction: 0.1, rho: 0.1, hba: true };
         let mut sampler = MappingSampler::new();
-        let mut out = RayBatchBuf::default();
+        let mut out = RayBatch::default();
         let window = [2usize, 3];
-        sampler.sample(&plan, &store, &window, Some((&cur, 6.0)), 4, &mut rng, &mut out);
+        sampler.sample(&plan, &pixel_camera(40, 30), &store, &window, Some((&cur, 6.0)), 4, &mut rng, &mut out);
         assert_eq!(out.len(), 200);
         // ℓ = [3, 4, 6]: shares 0.9·ℓ/13 + 0.1/3 → 0.24103, 0.31026, 0.44872 of 180 local rays
         // = 43.38, 55.85, 80.77: floors 43 + 55 + 80, the two spare rays to remainders .85 and .77.
         assert_eq!(sampler.last_counts(), &[43, 56, 81]);
-        let from = |slot: u32| out.pose_slot[20..].iter().filter(|&&s| s == slot).count();
+        let from = |slot: u32| out.pose_index[20..].iter().filter(|&&s| s == slot).count();
         assert_eq!((from(2), from(3), from(4)), (43, 56, 81));
-        assert!(out.pose_slot[..20].iter().all(|&s| s < 4), "global rays come from keyframes");
+        assert!(out.pose_index[..20].iter().all(|&s| s < 4), "global rays come from keyframes");
         // Keyframe rays carry the keyframe's pixels (green channel = frame index).
         for i in 20..200 {
             let g = (out.rgb[i][1] * 255.0).round() as u32;
-            let expected = if out.pose_slot[i] == 4 { 9 } else { out.pose_slot[i] };
+            let expected = if out.pose_index[i] == 4 { 9 } else { out.pose_index[i] };
             assert_eq!(g, expected);
         }
         // Deterministic for a seed.
-        let mut again = RayBatchBuf::default();
+        let mut again = RayBatch::default();
         let mut rng2 = Rng::new(5);
         let mut store2 = KeyframeStore::new();
         for i in 0..4 {
             store2.add(&frame(i, 40, 30), Se3::identity(), 1.0 + i as f64, 0.1, &mut rng2).unwrap();
         }
-        MappingSampler::new().sample(&plan, &store2, &window, Some((&cur, 6.0)), 4, &mut rng2, &mut again);
-        assert_eq!(again.pixel, out.pixel);
+        MappingSampler::new().sample(
+            &plan,
+            &pixel_camera(40, 30),
+            &store2,
+            &window,
+            Some((&cur, 6.0)),
+            4,
+            &mut rng2,
+            &mut again,
+        );
+        assert_eq!(again, out);
     }
 
     #[test]
@@ -309,8 +311,8 @@ mod tests {
         let cur = frame(7, 40, 30);
         let plan = MappingPlan { n_rays: 100, global_fraction: 0.1, rho: 0.1, hba: false };
         let mut sampler = MappingSampler::new();
-        let mut out = RayBatchBuf::default();
-        sampler.sample(&plan, &store, &[0, 1, 2], Some((&cur, 99.0)), 3, &mut rng, &mut out);
+        let mut out = RayBatch::default();
+        sampler.sample(&plan, &pixel_camera(40, 30), &store, &[0, 1, 2], Some((&cur, 99.0)), 3, &mut rng, &mut out);
         assert_eq!(sampler.last_counts(), &[25, 25, 25, 25]);
         assert_eq!(out.len(), 100);
     }

@@ -3,7 +3,7 @@
 //! rendered (`s3slam render`) later at any resolution. Also the meshing step itself, shared by the
 //! pipeline's end of run and re-meshing.
 
-use crate::model::SceneModel;
+use crate::model::SceneQuery;
 use crate::{SlamConfig, SlamError};
 use s3slam_field::Field;
 use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
@@ -109,7 +109,7 @@ pub struct SceneMesh {
 /// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder; then
 /// free-space carving when `carving` is given.
 pub fn mesh_scene(
-    model: &dyn SceneModel,
+    model: &dyn SceneQuery,
     bounds: &Aabb,
     views: &[ObservedView<'_>],
     voxel_m: f64,

@@ -19,3 +19,43 @@ pub fn grad_right_fd(t: &Se3, target: &Se3) -> Tangent6 {
     }
     g
 }
+
+/// The error of a test model asked for something it does not model (geometry, checkpoints).
+pub fn not_modelled(model: &'static str, what: &str) -> crate::SlamError {
+    crate::SlamError::model("test model", format!("{model} models a pose loss only, no {what}"))
+}
+
+/// [`crate::model::SceneQuery`] for a test model with a pose loss and no scene: no parameters, no
+/// buffers or phases, and every geometric query an error saying so.
+macro_rules! scene_query_without_geometry {
+    ($model:ty) => {
+        impl $crate::model::SceneQuery for $model {
+            fn param_count(&self) -> usize {
+                0
+            }
+            fn param_bytes(&self) -> usize {
+                0
+            }
+            fn query_sdf_m(&self, _: &[[f32; 3]], _: &mut [f32]) -> Result<(), $crate::SlamError> {
+                Err($crate::test_support::not_modelled(stringify!($model), "SDF"))
+            }
+            fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), $crate::SlamError> {
+                Err($crate::test_support::not_modelled(stringify!($model), "colour"))
+            }
+            fn render_view(
+                &self,
+                _: &s3slam_math::PinholeCamera,
+                _: &s3slam_math::Se3,
+            ) -> Result<s3slam_render::RenderedView, $crate::SlamError> {
+                Err($crate::test_support::not_modelled(stringify!($model), "images"))
+            }
+            fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+                Vec::new()
+            }
+            fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
+                Vec::new()
+            }
+        }
+    };
+}
+pub(crate) use scene_query_without_geometry;

@@ -7,9 +7,10 @@
 use crate::SlamError;
 use crate::model::{PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
-use crate::sampler::{RayBatchBuf, sample_frame_pixels};
+use crate::sampler::sample_frame_pixels;
 use s3slam_io::Frame;
-use s3slam_math::{Rng, Se3, Tangent6};
+use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
+use s3slam_render::RayBatch;
 use serde::{Deserialize, Serialize};
 
 /// The constant-velocity prediction `prev · (prev2⁻¹ · prev)`, re-orthonormalised (the product
@@ -40,33 +41,31 @@ pub struct TrackResult {
     pub best_loss: f64,
     /// Loss at the initial guess.
     pub initial_loss: f64,
+    /// Iterations whose pass gave a non-finite loss: no pose step was tried, the pose stayed.
+    pub skipped_iterations: u32,
+    /// Iterations with a finite loss whose pose step the optimiser refused because the pose
+    /// gradient was not finite (the pose stayed).
+    pub refused_pose_steps: u32,
 }
 
 /// Reusable buffers of the tracking loop (nothing is allocated per iteration).
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Tracker {
-    batch: RayBatchBuf,
+    camera: PinholeCamera,
+    batch: RayBatch,
     grads: Vec<Tangent6>,
     slot_loss: Vec<SlotLoss>,
 }
 
-/// Bytes allocated by a ray batch's buffers.
-pub(crate) fn batch_bytes(b: &RayBatchBuf) -> usize {
-    b.pose_slot.capacity() * size_of::<u32>()
-        + b.pixel.capacity() * size_of::<[f32; 2]>()
-        + b.rgb.capacity() * size_of::<[f32; 3]>()
-        + b.depth_m.capacity() * size_of::<f32>()
-}
-
 impl Tracker {
-    /// Empty buffers.
-    pub fn new() -> Self {
-        Self::default()
+    /// Empty buffers for frames seen through `camera`.
+    pub fn new(camera: PinholeCamera) -> Self {
+        Self { camera, batch: RayBatch::default(), grads: Vec::new(), slot_loss: Vec::new() }
     }
 
     /// Bytes held by the reusable buffers.
     pub fn memory_bytes(&self) -> usize {
-        batch_bytes(&self.batch)
+        self.batch.allocated_bytes()
             + self.grads.capacity() * size_of::<Tangent6>()
             + self.slot_loss.capacity() * size_of::<SlotLoss>()
     }
@@ -81,13 +80,19 @@ impl Tracker {
         rng: &mut Rng,
     ) -> Result<TrackResult, SlamError> {
         let mut opt = PoseAdam::new(init);
-        let mut best = TrackResult { world_from_cam: init, best_loss: f64::INFINITY, initial_loss: f64::NAN };
+        let mut best = TrackResult {
+            world_from_cam: init,
+            best_loss: f64::INFINITY,
+            initial_loss: f64::NAN,
+            skipped_iterations: 0,
+            refused_pose_steps: 0,
+        };
         self.grads.resize(1, Tangent6::zeros());
         self.slot_loss.resize(1, SlotLoss::default());
         for it in 0..p.iters {
             let pose = opt.pose();
             self.batch.clear();
-            sample_frame_pixels(frame, p.border_px, p.rays, 0, rng, &mut self.batch);
+            sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
             self.grads[0] = Tangent6::zeros();
             let loss = model.forward_backward(
                 &self.batch,
@@ -100,13 +105,16 @@ impl Tracker {
                 best.initial_loss = loss.total;
             }
             if !loss.total.is_finite() {
+                best.skipped_iterations += 1;
                 continue; // a bad pass: keep the best so far, do not step
             }
             if loss.total < best.best_loss {
                 best.best_loss = loss.total;
                 best.world_from_cam = pose;
             }
-            let _ = opt.step(&self.grads[0], &p.adam);
+            if !opt.step(&self.grads[0], &p.adam) {
+                best.refused_pose_steps += 1;
+            }
         }
         Ok(best)
     }
@@ -240,12 +248,14 @@ mod tests {
         }
     }
 
-    use crate::test_support::{grad_right_fd, pose_well as well};
+    use crate::test_support::{grad_right_fd, not_modelled, pose_well as well, scene_query_without_geometry};
+
+    scene_query_without_geometry!(PoseWell);
 
     impl SceneModel for PoseWell {
         fn forward_backward(
             &mut self,
-            rays: &RayBatchBuf,
+            rays: &RayBatch,
             poses: &[Se3],
             mode: PassMode,
             grads: &mut [Tangent6],
@@ -265,20 +275,21 @@ mod tests {
             Ok(PassLoss { total, ..PassLoss::default() })
         }
         fn step_field(&mut self) -> Result<bool, SlamError> {
-            Ok(true)
-        }
-        fn param_count(&self) -> usize {
-            0
+            Ok(true) // no field: nothing to step
         }
         fn save_checkpoint(&self, _: &Path) -> Result<(), SlamError> {
-            Ok(())
+            Err(not_modelled("PoseWell", "checkpoint"))
         }
-        fn query_sdf_m(&self, _: &[[f32; 3]], _: &mut [f32]) -> Result<(), SlamError> {
-            Ok(())
+        fn resume_counter(&self) -> u64 {
+            self.passes as u64
         }
-        fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), SlamError> {
-            Ok(())
+        fn restore(&mut self, _: &Path, _: u64) -> Result<(), SlamError> {
+            Err(not_modelled("PoseWell", "checkpoint"))
         }
+    }
+
+    fn camera() -> PinholeCamera {
+        PinholeCamera { width: 64, height: 48, fx: 50.0, fy: 50.0, cx: 31.5, cy: 23.5 }
     }
 
     fn frame() -> Frame {
@@ -326,8 +337,9 @@ mod tests {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
         let mut model = PoseWell::new(target);
         let p = TrackParams { iters: 30, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
-        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
         assert_eq!(model.passes, 30);
+        assert_eq!((r.skipped_iterations, r.refused_pose_steps), (0, 0));
         assert!(r.best_loss < 0.2 * r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
         assert!((well(&r.world_from_cam, &target) - r.best_loss).abs() < 1e-15, "best pose matches best loss");
     }
@@ -339,15 +351,17 @@ mod tests {
         // Every pass NaN: nothing moves, the guess is kept with an infinite loss (flagged upstream).
         let mut model = PoseWell::new(target);
         model.nan_loss = (0..12).collect();
-        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, Se3::identity());
         assert!(r.best_loss.is_infinite() && r.initial_loss.is_nan());
+        assert_eq!((r.skipped_iterations, r.refused_pose_steps), (12, 0));
         // Some NaN losses and NaN gradients: those steps are skipped, the others descend, and the
         // kept pose is the best of the finite passes (never one whose loss was NaN).
         let mut model = PoseWell::new(target);
         model.nan_loss = vec![3, 4, 9];
         model.nan_grad = vec![0, 5];
-        let r = Tracker::new().track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        assert_eq!((r.skipped_iterations, r.refused_pose_steps), (3, 2), "NaN losses skip, NaN gradients refuse");
         assert!(r.best_loss.is_finite() && r.best_loss < r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
         assert!(r.world_from_cam.is_finite());
         assert!((well(&r.world_from_cam, &target) - r.best_loss).abs() < 1e-15);
@@ -358,7 +372,7 @@ mod tests {
         let mut model = PoseWell::new(Se3::identity());
         let init = Se3::new(So3::identity(), Vec3::new(0.3, 0.0, 0.0));
         let p = TrackParams { iters: 0, rays: 16, border_px: 0, adam: PoseAdamParams::new(0.01, 0.01) };
-        let r = Tracker::new().track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, init);
         assert!(r.best_loss.is_infinite());
     }

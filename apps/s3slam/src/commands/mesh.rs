@@ -32,7 +32,7 @@ pub fn run(args: MeshArgs) -> Result<()> {
             c.views.len()
         );
     }
-    let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
+    let model = NeuralModel::with_field(run.field, cfg.render, cfg.seed)?;
     let t = Instant::now();
     let scene = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m, carve.as_ref())?;
     let mesh = scene.mesh;

@@ -8,7 +8,8 @@ use crate::box_room::BoxRoom;
 use crate::pipeline::{EditedFrames, assert_complete, metrics, out_dir, sequence, tiny_camera, tiny_config};
 use s3slam_io::{Dataset, Frame, IoError, ReaderOptions, open_dataset};
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
-use s3slam_slam::sampler::RayBatchBuf;
+use s3slam_render::{RayBatch, RenderedView};
+use s3slam_slam::model::SceneQuery;
 use s3slam_slam::{
     NeuralModel, NullObserver, PassLoss, PassMode, SceneModel, SlamError, SlotLoss, resume, run, run_with_model,
 };
@@ -150,7 +151,7 @@ struct NanTracking {
 impl SceneModel for NanTracking {
     fn forward_backward(
         &mut self,
-        rays: &RayBatchBuf,
+        rays: &RayBatch,
         world_from_cam: &[Se3],
         mode: PassMode,
         pose_grads: &mut [Tangent6],
@@ -169,17 +170,39 @@ impl SceneModel for NanTracking {
     fn step_field(&mut self) -> Result<bool, SlamError> {
         self.inner.step_field()
     }
+    fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
+        self.inner.save_checkpoint(path)
+    }
+    fn resume_counter(&self) -> u64 {
+        self.inner.resume_counter()
+    }
+    fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError> {
+        self.inner.restore(checkpoint, counter)
+    }
+}
+
+/// Queries go to the neural model unchanged.
+impl SceneQuery for NanTracking {
     fn param_count(&self) -> usize {
         self.inner.param_count()
     }
-    fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
-        self.inner.save_checkpoint(path)
+    fn param_bytes(&self) -> usize {
+        self.inner.param_bytes()
     }
     fn query_sdf_m(&self, p: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
         self.inner.query_sdf_m(p, out)
     }
     fn query_rgb(&self, p: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
         self.inner.query_rgb(p, out)
+    }
+    fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError> {
+        self.inner.render_view(camera, world_from_cam)
+    }
+    fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+        self.inner.memory_bytes()
+    }
+    fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
+        self.inner.phase_times_s()
     }
 }
 
@@ -190,8 +213,8 @@ fn outliers_nan_loss_and_missing_depth_are_flagged_and_the_run_goes_on() {
     let dir = out_dir("faults");
     let iters = cfg.tracking.iters as usize;
     let nan = (NAN_FRAME - 1) * iters..NAN_FRAME * iters;
-    let summary = run_with_model(&seq, &cfg, &dir, &mut NullObserver, &mut |scene_box, cam| {
-        let inner = NeuralModel::new(&cfg, scene_box, cam)?;
+    let summary = run_with_model(&seq, &cfg, &dir, &mut NullObserver, &mut |scene_box, _cam| {
+        let inner = NeuralModel::new(&cfg, scene_box)?;
         Ok(Box::new(NanTracking { inner, tracking_passes: 0, nan: nan.clone() }))
     })
     .unwrap();

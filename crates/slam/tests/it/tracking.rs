@@ -72,32 +72,33 @@ fn tracking_pulls_a_perturbed_pose_back_to_the_truth() {
     let truth = Se3::new(So3::exp(&Vec3::new(0.3, -0.5, 0.2)), Vec3::new(0.4, -0.3, 0.2));
     let frame = render_frame(&field, &cam, &truth);
     let render = test_render_config();
-    let mut model = KernelModel::with_field(field, render, &cam, 3).unwrap();
+    let mut model = KernelModel::with_field(field, render, 3).unwrap();
     let delta = Tangent6::new(0.03, -0.02, 0.02, 0.02, -0.02, 0.015);
     let init = truth * Se3::exp(&delta);
     let (t0, r0) = pose_error(&truth, &init);
     let params = TrackParams { iters: 60, rays: 1024, border_px: 4, adam: PoseAdamParams::new(0.003, 0.003) };
-    let result = Tracker::new().track(&mut model, &frame, init, &params, &mut Rng::new(9)).unwrap();
+    let result = Tracker::new(cam).track(&mut model, &frame, init, &params, &mut Rng::new(9)).unwrap();
     let (t1, r1) = pose_error(&truth, &result.world_from_cam);
     assert!(result.best_loss < result.initial_loss);
     assert!(t1 < 0.3 * t0 && r1 < 0.3 * r0, "translation {t0:.4} -> {t1:.4} m, rotation {r0:.4} -> {r1:.4} rad");
 }
 
-/// The glue (pixels → camera rays → kernel → pose gradient per slot) gives the gradient of the
+/// The glue (pixels → camera rays → kernel → pose gradient per pose) gives the gradient of the
 /// loss it reports, by central differences on the right increment with the same ray samples.
 #[test]
 fn pose_gradient_through_the_glue_matches_finite_differences() {
+    use s3slam_render::RayBatch;
     use s3slam_slam::model::{PassMode, SceneModel, SlotLoss};
-    use s3slam_slam::sampler::{RayBatchBuf, sample_frame_pixels};
+    use s3slam_slam::sampler::sample_frame_pixels;
     let cam = PinholeCamera::new(80, 60, 60.0, 60.0, 39.5, 29.5).unwrap();
     let truth = Se3::new(So3::exp(&Vec3::new(0.3, -0.5, 0.2)), Vec3::new(0.4, -0.3, 0.2));
     let frame = render_frame(&sphere_room(), &cam, &truth);
     let render = RenderConfig { samples_per_ray: 32, ..RenderConfig::default() };
-    let mut rays = RayBatchBuf::default();
-    sample_frame_pixels(&frame, 4, 1024, 0, &mut Rng::new(1), &mut rays);
+    let mut rays = RayBatch::default();
+    sample_frame_pixels(&frame, &cam, 4, 1024, 0, &mut Rng::new(1), &mut rays);
     let pose = truth * Se3::exp(&Tangent6::new(0.03, -0.02, 0.02, 0.02, -0.02, 0.015));
     let eval = |p: Se3| {
-        let mut m = KernelModel::with_field(sphere_room(), render, &cam, 3).unwrap();
+        let mut m = KernelModel::with_field(sphere_room(), render, 3).unwrap();
         let mut g = [Tangent6::zeros()];
         let mut sl = [SlotLoss::default()];
         let l = m.forward_backward(&rays, &[p], PassMode::Tracking, &mut g, &mut sl).unwrap();
