@@ -327,3 +327,21 @@ fn bad_input_is_an_error() {
     assert_eq!(g, [0.0; ANALYTIC_PARAMS]);
     assert!(BatchKernel::<f32, AnalyticField>::new(RenderConfig { chunk_rays: 0, ..cfg() }).is_err());
 }
+
+#[test]
+fn a_pixel_ray_is_the_cameras_direction_rounded_once() {
+    let cam = PinholeCamera::new(64, 48, 40.3, 41.7, 31.2, 23.9).unwrap();
+    let mut batch = RayBatch::default();
+    batch.push_pixel(&cam, 5, 40, [255, 0, 51], 1.25, 1);
+    batch.push_pixel(&cam, 63, 0, [1, 2, 3], 0.0, 0);
+    let d = cam.ray_dir(5.0, 40.0);
+    assert_eq!(batch.dir_cam[0], [d.x as f32, d.y as f32, 1.0]);
+    assert_eq!(batch.dir_cam[0], s3slam_render::pixel_dir_cam(&cam, 5.0, 40.0));
+    let inv_255 = 1.0f32 / 255.0;
+    assert_eq!(batch.rgb[0], [255.0 * inv_255, 0.0, 51.0 * inv_255]);
+    assert!((batch.rgb[0][0] - 1.0).abs() < 1e-6 && (batch.rgb[0][2] - 0.2).abs() < 1e-6);
+    assert_eq!((batch.depth_m[0], batch.pose_index[0]), (1.25, 1));
+    assert!(batch.validate(2).is_ok());
+    assert!(matches!(batch.validate(1), Err(RenderError::PoseIndex { ray: 0, index: 1, num_poses: 1 })));
+    assert!(batch.allocated_bytes() >= 2 * (12 + 12 + 4 + 4));
+}
