@@ -330,19 +330,37 @@ mod tests {
         }
     }
 
-    #[test]
-    fn window_poses_move_gauge_and_old_keyframes_stay() {
+    /// `n` keyframes of frames 0..n, all at `pose` with running loss `loss`.
+    fn keyframes_at(n: usize, pose: Se3, loss: f64, rng: &mut Rng) -> KeyframeStore {
         let mut store = KeyframeStore::new();
-        let mut rng = Rng::new(1);
-        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
-        for i in 0..5 {
-            store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
+        for i in 0..n {
+            store.add(&frame(i), pose, loss, 0.05, rng).unwrap();
         }
-        let mut model = SharedWell::new(Se3::identity());
-        let mut pose = off;
+        store
+    }
+
+    /// Five keyframes at [`off_pose`], mapped with a window of two for a current frame there too:
+    /// the stats, the keyframes and the current pose afterwards.
+    fn map_window_of_two(model: &mut SharedWell, seed: u64) -> (MapStats, KeyframeStore, Se3) {
+        let mut rng = Rng::new(seed);
+        let mut store = keyframes_at(5, off_pose(), 2.0, &mut rng);
+        let mut pose = off_pose();
         let cur = frame(9);
         let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
-        Mapper::new(camera()).map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        let stats = Mapper::new(camera()).map_frame(model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        (stats, store, pose)
+    }
+
+    /// 10 cm off the target of [`SharedWell::new`]`(identity)`.
+    fn off_pose() -> Se3 {
+        Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0))
+    }
+
+    #[test]
+    fn window_poses_move_gauge_and_old_keyframes_stay() {
+        let off = off_pose();
+        let mut model = SharedWell::new(Se3::identity());
+        let (_, store, pose) = map_window_of_two(&mut model, 1);
         assert_eq!(model.field_steps, 5);
         let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
         // Window = keyframes 3 and 4; keyframe 0 is the gauge; 1 and 2 are outside the window.
@@ -357,11 +375,8 @@ mod tests {
     fn non_finite_loss_or_field_gradient_rejects_the_iteration() {
         let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
         for case in ["nan loss", "refused field step"] {
-            let mut store = KeyframeStore::new();
             let mut rng = Rng::new(3);
-            for i in 0..3 {
-                store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
-            }
+            let mut store = keyframes_at(3, off, 2.0, &mut rng);
             let mut model = SharedWell::new(Se3::identity());
             if case == "nan loss" {
                 model.loss = f64::NAN;
@@ -384,12 +399,9 @@ mod tests {
 
     #[test]
     fn frozen_poses_for_known_pose_mapping() {
-        let mut store = KeyframeStore::new();
         let mut rng = Rng::new(2);
         let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
-        for i in 0..3 {
-            store.add(&frame(i), off, 1.0, 0.05, &mut rng).unwrap();
-        }
+        let mut store = keyframes_at(3, off, 1.0, &mut rng);
         let mut model = SharedWell::new(Se3::identity());
         let mut pose = off;
         let cur = frame(2);
@@ -405,23 +417,13 @@ mod tests {
 
     #[test]
     fn a_non_finite_pose_gradient_refuses_that_pose_step_only() {
-        let mut store = KeyframeStore::new();
-        let mut rng = Rng::new(4);
-        let off = Se3::new(So3::identity(), Vec3::new(0.1, 0.0, 0.0));
-        for i in 0..5 {
-            store.add(&frame(i), off, 2.0, 0.05, &mut rng).unwrap();
-        }
         let mut model = SharedWell::new(Se3::identity());
         model.nan_grad_pose = Some(3);
-        let mut pose = off;
-        let cur = frame(9);
-        let current = CurrentFrame { frame: &cur, world_from_cam: &mut pose, loss: 2.0, keyframe: None };
-        let stats =
-            Mapper::new(camera()).map_frame(&mut model, &mut store, current, &params(2, true), &mut rng).unwrap();
+        let (stats, store, pose) = map_window_of_two(&mut model, 4);
         // Window = keyframes 3 and 4 and the current frame: keyframe 3's 5 steps are refused.
         assert_eq!((stats.skipped_iterations, stats.refused_field_steps, stats.refused_pose_steps), (0, 0, 5));
         assert_eq!(model.field_steps, 5);
-        let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
+        let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off_pose()).collect();
         assert_eq!(moved, vec![false, false, false, false, true]);
         assert!(pose.translation.x < 0.1, "the current pose still moves");
     }
