@@ -5,14 +5,16 @@
 
 use crate::ReportError;
 use crate::metrics::{NumericMetrics, fmt_num, numeric};
-use crate::run_files::read_json_object;
+use crate::run_files::{read_json_object, read_metrics};
+use s3slam_slam::RunFolder;
+use s3slam_slam::run_folder::files;
 use serde::Serialize;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 /// Optional JSON results of a run folder, with the prefix their metrics get.
 pub const EXTRA_RESULTS: [(&str, &str); 3] =
-    [("demo_eval.json", "demo_eval."), ("mesh_eval.json", "mesh_eval."), ("report.json", "report.")];
+    [(files::DEMO_EVAL, "demo_eval."), (files::MESH_EVAL, "mesh_eval."), (files::REPORT_JSON, "report.")];
 
 /// One metric of both runs.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -55,11 +57,13 @@ pub struct Comparison {
 
 /// The numeric metrics of one run folder (metrics.json required).
 pub fn run_metrics(dir: &Path) -> Result<(Option<String>, NumericMetrics), ReportError> {
-    let m = read_json_object(&dir.join("metrics.json"))?;
-    let dataset = m.get("dataset").and_then(Value::as_str).map(str::to_string);
+    let folder = RunFolder::open(dir);
+    let metrics = read_metrics(&folder)?;
+    let m = serde_json::to_value(&metrics).map_err(|e| ReportError::bad(folder.path(files::METRICS), e.to_string()))?;
+    let dataset = Some(metrics.dataset).filter(|d| !d.is_empty());
     let mut out = numeric(&m, "");
     for (file, prefix) in EXTRA_RESULTS {
-        let path = dir.join(file);
+        let path = folder.path(file);
         if path.exists() {
             out.extend(numeric(&read_json_object(&path)?, prefix));
         }
@@ -140,7 +144,9 @@ mod tests {
     fn compare_by_hand() {
         let a = tmp_dir("cmp_a");
         let b = tmp_dir("cmp_b");
-        let rec = |n: usize| (0..n).map(|i| serde_json::json!({"frame": i})).collect::<Vec<_>>();
+        let rec = |n: usize| {
+            (0..n).map(|i| serde_json::json!({"frame": i, "initial_loss": 1.0, "best_loss": 0.5})).collect::<Vec<_>>()
+        };
         let ma = serde_json::json!({"dataset": "da", "ate_rmse_m": 0.02, "frames": 10, "peak_rss_bytes": 100,
             "timings": {"total_s": 4.0}, "tracking": rec(4), "gt_poses": false});
         let mb = serde_json::json!({"dataset": "db", "ate_rmse_m": 0.03, "frames": 10, "timings": {"total_s": 3.0},
@@ -166,12 +172,17 @@ mod tests {
         assert_eq!((acc.a, acc.b), (None, Some(1.5)));
         // Booleans and strings are not metrics.
         assert!(c.metrics.iter().all(|m| m.name != "gt_poses" && m.name != "dataset"));
-        assert_eq!(c.metrics.len(), 6);
+        // Keys neither run wrote read as their defaults (a typed schema), once each.
+        let keyframes = get("keyframes");
+        assert_eq!((keyframes.a, keyframes.b), (Some(0.0), Some(0.0)));
+        let mut names: Vec<&str> = c.metrics.iter().map(|m| m.name.as_str()).collect();
+        names.sort_unstable();
+        assert!(names.windows(2).all(|w| w[0] != w[1]), "{names:?}");
 
         let table = c.to_table();
         assert!(table.contains("ate_rmse_m") && table.contains("+50.0 %") && table.contains("-25.0 %"), "{table}");
         let j = c.to_json();
-        assert_eq!(j["metrics"][0]["name"], "ate_rmse_m");
+        assert!(j["metrics"].as_array().unwrap().iter().any(|m| m["name"] == "ate_rmse_m" && m["b"] == 0.03));
         assert!(j["metrics"].as_array().unwrap().iter().any(|m| m["name"] == "peak_rss_bytes" && m["b"].is_null()));
     }
 

@@ -45,7 +45,7 @@ pub mod files {
     /// The report.
     pub const REPORT_MD: &str = "report.md";
     /// The report's own numbers (for `s3slam compare`).
-    pub const REPORT_JSON: &str = "report.json";
+    pub const REPORT_JSON: &str = s3slam_slam::run_folder::files::REPORT_JSON;
 }
 
 /// What to put in the report.
@@ -154,17 +154,19 @@ pub fn write_report(run_dir: &Path, opts: &ReportOptions<'_>) -> Result<ReportSu
             .map(|a| a.est_rows.iter().zip(&a.errors_m).map(|(&r, &e)| (run.frame_of_row(r), e)).collect())
             .unwrap_or_default(),
         ate_rmse_m: ate.as_ref().map(|a| a.rmse_m),
-        loss: run.tracking.iter().map(|l| (l.frame, l.initial_loss, l.best_loss)).collect(),
+        loss: run.metrics.records.tracking.iter().map(|l| (l.frame, l.initial_loss, l.best_loss)).collect(),
         flagged: run.flagged.clone(),
         keyframes: run.keyframe_frames.clone(),
         times: run
-            .frames
+            .metrics
+            .records
+            .frame_times
             .iter()
             .filter(|f| [f.time_s, f.tracking_s, f.mapping_s].iter().all(|t| t.is_finite()))
             .map(|f| (f.frame, f.time_s, f.tracking_s, f.mapping_s, f.keyframe))
             .collect(),
     };
-    if run.frames.is_empty() {
+    if run.metrics.records.frame_times.is_empty() {
         notes.push("metrics.json has no frame_times (a run older than the report): no per-frame timings".into());
     }
     for (file, draw) in [
@@ -215,7 +217,7 @@ pub fn write_report(run_dir: &Path, opts: &ReportOptions<'_>) -> Result<ReportSu
     let run_dir_text = run_dir.display().to_string();
     let md = markdown::render_markdown(&markdown::MarkdownInput {
         run_dir: &run_dir_text,
-        metrics: &run.metrics,
+        metrics: &run.metrics_json,
         extras: &extras,
         axes_how: &summary.axes,
         has_gt: !traj.gt.is_empty(),
@@ -237,7 +239,7 @@ fn mosaic_views(
     opts: &ReportOptions<'_>,
     notes: &mut Vec<String>,
 ) -> Result<Vec<ViewMetrics>, ReportError> {
-    let saved = s3slam_slam::saved::SavedRun::load(run_dir, None)
+    let saved = s3slam_slam::SavedRun::load(run_dir, None)
         .map_err(|e| ReportError::stage("loading the saved run", e))?;
     let opened;
     let dataset: Option<&dyn Dataset> = match opts.dataset {

@@ -10,7 +10,7 @@ use s3slam_eval::{DepthL1Pixels, depth_l1, psnr};
 use s3slam_io::{Dataset, Frame};
 use s3slam_math::PinholeCamera;
 use s3slam_render::{ImageRenderConfig, render_image};
-use s3slam_slam::saved::SavedRun;
+use s3slam_slam::SavedRun;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -1,39 +1,15 @@
-//! A run folder's files read back for the report (DESIGN §5): `metrics.json` (kept as JSON, so
-//! the report names whatever metrics a run wrote, old or new), `trajectory.txt`,
-//! `gt_trajectory.txt`, `keyframes.txt`, the per-frame records, and the per-frame ATE errors of
-//! the estimate after the benchmark's Horn alignment (the errors whose RMSE is the ATE).
+//! A run folder's files read back for the report, through the run folder's owner
+//! ([`s3slam_slam::RunFolder`]): the typed `metrics.json` with its per-frame records,
+//! `trajectory.txt`, `gt_trajectory.txt`, `keyframes.txt`, and the per-frame ATE errors of the
+//! estimate after the benchmark's Horn alignment (the errors whose RMSE is the ATE).
 
 use crate::ReportError;
 use s3slam_eval::associate::{DEFAULT_MAX_DIFF_S, associate};
 use s3slam_math::{Se3, Trajectory};
+use s3slam_slam::run_folder::files;
+use s3slam_slam::{RunFolder, RunMetrics};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-
-/// One processed frame as `metrics.json`'s `frame_times` records it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameRow {
-    /// Frame index in the stream.
-    pub frame: usize,
-    /// Wall time of the whole frame, seconds.
-    pub time_s: f64,
-    /// Of which tracking, seconds.
-    pub tracking_s: f64,
-    /// Of which mapping, seconds.
-    pub mapping_s: f64,
-    /// Whether the frame became a keyframe.
-    pub keyframe: bool,
-}
-
-/// One tracked frame's losses (`metrics.json`'s `tracking`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LossRow {
-    /// Frame index.
-    pub frame: usize,
-    /// Loss at the constant-velocity guess.
-    pub initial_loss: f64,
-    /// Best loss (the kept pose).
-    pub best_loss: f64,
-}
 
 /// The estimate against the ground truth, pose by pose.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,18 +31,16 @@ pub struct AteSeries {
 pub struct RunFiles {
     /// The folder.
     pub dir: PathBuf,
-    /// `metrics.json` as written (an object).
-    pub metrics: Value,
+    /// `metrics.json`, typed (keys an older run did not write take their defaults).
+    pub metrics: RunMetrics,
+    /// The same metrics as a JSON object, for the report's metrics table.
+    pub metrics_json: Value,
     /// `trajectory.txt`.
     pub trajectory: Trajectory,
     /// `gt_trajectory.txt`, when the run had ground truth.
     pub gt: Option<Trajectory>,
     /// Frame index of each `trajectory.txt` row (from `frame_times`; `None` for runs that predate it).
     pub row_frames: Option<Vec<usize>>,
-    /// Per-frame timing records (empty for runs that predate them).
-    pub frames: Vec<FrameRow>,
-    /// Tracking losses per tracked frame.
-    pub tracking: Vec<LossRow>,
     /// Frames with flags.
     pub flagged: Vec<usize>,
     /// Frame index of each keyframe (`keyframes.txt`).
@@ -90,95 +64,41 @@ pub fn read_json_object(path: &Path) -> Result<Value, ReportError> {
     Ok(v)
 }
 
-fn usize_field(v: &Value, key: &str, path: &Path, what: &str) -> Result<usize, ReportError> {
-    v.get(key)
-        .and_then(Value::as_u64)
-        .map(|x| x as usize)
-        .ok_or_else(|| ReportError::bad(path, format!("{what}: `{key}` is not a non-negative integer")))
-}
-
-/// A number field; JSON `null` (how serde writes NaN and ±∞) reads as NaN.
-fn f64_field(v: &Value, key: &str, path: &Path, what: &str) -> Result<f64, ReportError> {
-    match v.get(key) {
-        Some(Value::Null) => Ok(f64::NAN),
-        Some(x) => x.as_f64().ok_or_else(|| ReportError::bad(path, format!("{what}: `{key}` is not a number"))),
-        None => Err(ReportError::bad(path, format!("{what}: `{key}` missing"))),
+/// The typed `metrics.json` of `folder` (missing: [`ReportError::Missing`]).
+pub fn read_metrics(folder: &RunFolder) -> Result<RunMetrics, ReportError> {
+    let path = folder.path(files::METRICS);
+    if !path.exists() {
+        return Err(ReportError::Missing { path });
     }
-}
-
-fn records<'a>(metrics: &'a Value, key: &str, path: &Path) -> Result<&'a [Value], ReportError> {
-    match metrics.get(key) {
-        None | Some(Value::Null) => Ok(&[]),
-        Some(Value::Array(a)) => Ok(a),
-        Some(_) => Err(ReportError::bad(path, format!("`{key}` is not a list"))),
-    }
+    folder.read_metrics().map_err(|e| ReportError::bad(&path, e.to_string()))
 }
 
 impl RunFiles {
     /// Reads the folder; `metrics.json` and `trajectory.txt` are required, the rest optional.
     pub fn load(dir: &Path) -> Result<Self, ReportError> {
-        let metrics_path = dir.join("metrics.json");
-        let metrics = read_json_object(&metrics_path)?;
-        let traj_path = dir.join("trajectory.txt");
+        let folder = RunFolder::open(dir);
+        let metrics = read_metrics(&folder)?;
+        let metrics_json = serde_json::to_value(&metrics)
+            .map_err(|e| ReportError::bad(folder.path(files::METRICS), e.to_string()))?;
+        let traj_path = folder.path(files::TRAJECTORY);
         if !traj_path.exists() {
             return Err(ReportError::Missing { path: traj_path });
         }
-        let trajectory =
-            s3slam_io::trajectory::read_tum(&traj_path).map_err(|e| ReportError::bad(&traj_path, e.to_string()))?;
-        let gt_path = dir.join("gt_trajectory.txt");
-        let gt = if gt_path.exists() {
-            Some(s3slam_io::trajectory::read_tum(&gt_path).map_err(|e| ReportError::bad(&gt_path, e.to_string()))?)
-        } else {
-            None
-        };
-
-        let mp = metrics_path.as_path();
-        let frames = records(&metrics, "frame_times", mp)?
-            .iter()
-            .enumerate()
-            .map(|(k, r)| {
-                let what = format!("frame_times[{k}]");
-                Ok(FrameRow {
-                    frame: usize_field(r, "frame", mp, &what)?,
-                    time_s: f64_field(r, "time_s", mp, &what)?,
-                    tracking_s: f64_field(r, "tracking_s", mp, &what)?,
-                    mapping_s: f64_field(r, "mapping_s", mp, &what)?,
-                    keyframe: r.get("keyframe").and_then(Value::as_bool).unwrap_or(false),
-                })
-            })
-            .collect::<Result<Vec<_>, ReportError>>()?;
-        let tracking = records(&metrics, "tracking", mp)?
-            .iter()
-            .enumerate()
-            .map(|(k, r)| {
-                let what = format!("tracking[{k}]");
-                Ok(LossRow {
-                    frame: usize_field(r, "frame", mp, &what)?,
-                    initial_loss: f64_field(r, "initial_loss", mp, &what)?,
-                    best_loss: f64_field(r, "best_loss", mp, &what)?,
-                })
-            })
-            .collect::<Result<Vec<_>, ReportError>>()?;
-        let flagged = records(&metrics, "flagged", mp)?
-            .iter()
-            .enumerate()
-            .map(|(k, r)| usize_field(r, "frame", mp, &format!("flagged[{k}]")))
-            .collect::<Result<Vec<_>, ReportError>>()?;
+        let trajectory = folder.read_trajectory().map_err(|e| ReportError::bad(&traj_path, e.to_string()))?;
+        let gt = folder
+            .read_gt_trajectory()
+            .map_err(|e| ReportError::bad(folder.path(files::GT_TRAJECTORY), e.to_string()))?;
+        let flagged = metrics.records.flagged.iter().map(|f| f.frame).collect();
         // Every processed frame has one trajectory row and one frame_times record, in order.
+        let frames = &metrics.records.frame_times;
         let row_frames = (frames.len() == trajectory.len()).then(|| frames.iter().map(|f| f.frame).collect());
-        let kf_path = dir.join("keyframes.txt");
-        let keyframe_frames = if kf_path.exists() { read_keyframe_frames(&kf_path)? } else { Vec::new() };
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            metrics,
-            trajectory,
-            gt,
-            row_frames,
-            frames,
-            tracking,
-            flagged,
-            keyframe_frames,
-        })
+        let keyframe_frames = if folder.path(files::KEYFRAMES).exists() {
+            let rows = folder.read_keyframes().map_err(|e| ReportError::bad(folder.path(files::KEYFRAMES), e.to_string()))?;
+            rows.iter().map(|r| r.frame_index).collect()
+        } else {
+            Vec::new()
+        };
+        Ok(Self { dir: dir.to_path_buf(), metrics, metrics_json, trajectory, gt, row_frames, flagged, keyframe_frames })
     }
 
     /// Frame index of trajectory row `row` (the row itself for runs without `frame_times`).
@@ -208,21 +128,6 @@ impl RunFiles {
             rmse_m: report.rmse_m,
         }))
     }
-}
-
-/// Frame indices (first column) of `keyframes.txt`.
-pub fn read_keyframe_frames(path: &Path) -> Result<Vec<usize>, ReportError> {
-    let text = read_text(path)?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
-        .map(|(k, l)| {
-            let first = l.split_whitespace().next().unwrap_or("");
-            first.parse::<usize>().map_err(|_| {
-                ReportError::bad(format!("{}:{}", path.display(), k + 1), format!("'{first}' is not a frame index"))
-            })
-        })
-        .collect()
 }
 
 #[cfg(test)]
@@ -262,7 +167,7 @@ mod tests {
         assert_eq!(run.frame_of_row(2), 5);
         assert_eq!(run.keyframe_frames, vec![3, 5]);
         assert_eq!(run.flagged, vec![6]);
-        assert!(run.tracking[0].best_loss.is_nan());
+        assert!(run.metrics.records.tracking[0].best_loss.is_nan());
         let s = run.ate_series().unwrap().unwrap();
         assert_eq!(s.est_rows, vec![0, 1, 2, 3, 4]);
         let want = [0.1, 0.1, 0.4, 0.1, 0.1];
@@ -286,8 +191,9 @@ mod tests {
         std::fs::write(dir.join("metrics.json"), "{\"frame_times\": [{\"frame\": -1}]}").unwrap();
         write_tum(&dir.join("trajectory.txt"), &[at(0.0, 0.0)]);
         let err = RunFiles::load(&dir).unwrap_err().to_string();
-        assert!(err.contains("metrics.json") && err.contains("frame_times[0]"), "{err}");
+        assert!(err.contains("metrics.json") && err.contains("invalid value: integer `-1`"), "{err}");
         std::fs::write(dir.join("metrics.json"), "[1]").unwrap();
-        assert!(RunFiles::load(&dir).unwrap_err().to_string().contains("object"));
+        let err = RunFiles::load(&dir).unwrap_err().to_string();
+        assert!(err.contains("metrics.json") && err.contains("invalid type"), "{err}");
     }
 }

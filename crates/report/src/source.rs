@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The file name in the run folder.
-pub const SOURCE_FILE: &str = "source.json";
+pub const SOURCE_FILE: &str = s3slam_slam::run_folder::files::SOURCE;
 
 /// Where the frames of a run came from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

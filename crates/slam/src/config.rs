@@ -250,7 +250,7 @@ impl Default for MeshConfig {
 }
 
 /// Frame range and mode of the run.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     /// Keep every pose at ground truth and only map (issue 4's `--gt-poses`).
@@ -259,6 +259,16 @@ pub struct RunConfig {
     pub start_frame: usize,
     /// Number of frames to process (0: to the end).
     pub max_frames: usize,
+    /// Write the resume state every this many new keyframes, so that a crash loses at most that
+    /// much work (`s3slam run --resume` continues from the last one); 0 turns periodic
+    /// checkpoints off. A requested stop (Ctrl-C) always writes one.
+    pub checkpoint_every_keyframes: u32,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self { gt_poses: false, start_frame: 0, max_frames: 0, checkpoint_every_keyframes: 10 }
+    }
 }
 
 impl SlamConfig {

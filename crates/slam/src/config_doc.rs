@@ -286,6 +286,11 @@ pub const KEY_DOCS: &[KeyDoc] = &[
     ),
     doc("run.start_frame", "", "Index of the first frame of the sequence to process."),
     doc("run.max_frames", "", "Number of frames to process, 0 for all (`s3slam run --max-frames`)."),
+    doc(
+        "run.checkpoint_every_keyframes",
+        "",
+        "Write the resume state every this many new keyframes, so that a crash loses at most that much work (`s3slam run --resume` continues from the last one); 0 turns periodic checkpoints off. A requested stop (Ctrl-C) always writes one.",
+    ),
 ];
 
 /// Keys whose TOML type is not what their default shows.

@@ -2,12 +2,14 @@
 //! u_ref = K·T_ref⁻¹·T_cur·K⁻¹·u_cur on a grid subsample of the current frame's valid pixels; a frame
 //! whose in-image, in-front fraction is below the threshold becomes a keyframe, and stores its pose,
 //! its best tracking loss, a running loss ℓ_k and a seeded random fraction of its pixels as rays.
-//! A second rule (not in the paper) catches views that swing out and back between keyframes: [`TurnBack`].
+//! A second rule (not in the paper) catches views that swing out and back between keyframes: [`KeyframeSelector`].
 
 use crate::SlamError;
+use crate::config::KeyframeConfig;
 use s3slam_io::Frame;
 use s3slam_io::frame::is_valid_depth;
 use s3slam_math::{PinholeCamera, Rng, Se3, Vec3};
+use serde::{Deserialize, Serialize};
 
 /// Fraction of the valid pixels on a `stride_px` grid of the current frame that, back-projected with
 /// `world_from_cur` and projected into the reference camera `world_from_ref`, land inside the image
@@ -77,34 +79,99 @@ fn grid_fraction(
     (valid > 0).then(|| passed as f64 / valid as f64)
 }
 
-/// The turn-back rule (ARCHITECTURE.md "Turn-back keyframes"): the overlap rule misses a camera that
-/// swings out to surface no keyframe covers and comes back before the overlap with the last keyframe
-/// drops below its threshold; that surface would then be trained only while its frames are current
-/// and never meshed (meshing visits keyframe frusta only). So, since the last keyframe, follow the
-/// peak of the unseen fraction u; when the peak reached `min_peak` and u has fallen to `fall · peak`
-/// (the view is turning away from that surface), the current frame, which still sees most of it,
-/// becomes a keyframe.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct TurnBack {
-    /// Largest unseen fraction since the last keyframe.
-    pub peak: f64,
+/// Why a frame became a keyframe.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeyframeReason {
+    /// The first frame: keyframe 0, the gauge of the map.
+    First,
+    /// Its reprojection overlap with the newest keyframe fell below the threshold (paper §5.2).
+    Overlap,
+    /// The turn-back rule ([`KeyframeSelector`]; not in the paper).
+    TurnBack,
 }
 
-impl TurnBack {
-    /// Feeds the unseen fraction `unseen` of a frame that the overlap rule did not make a keyframe;
-    /// true when this frame should become one. Call [`Self::reset`] whenever a keyframe is added.
-    pub fn observe(&mut self, unseen: f64, min_peak: f64, fall: f64) -> bool {
-        if !unseen.is_finite() {
-            return false;
+/// Decides which frames become keyframes (paper §5.2, docs/model.md §Keyframes) and owns the
+/// state of its rules. Two rules:
+/// - **Overlap** (the paper's): a frame whose reprojection overlap with the newest keyframe is below
+///   `keyframes.overlap_threshold`.
+/// - **Turn-back** (not in the paper; `keyframes.turn_back`): the overlap rule misses a camera that
+///   swings out to surface no keyframe covers and comes back before the overlap drops below its
+///   threshold; that surface would then be trained only while its frames are current and never
+///   meshed (meshing visits keyframe frusta only). So, since the last keyframe, follow the peak of
+///   the unseen fraction u (the share of the view that no keyframe covers); once the peak reached
+///   `keyframes.turn_back_min_unseen` and u has fallen to `overlap_threshold · peak` (the view is
+///   turning away from that surface), the current frame, which still sees most of it, becomes one.
+///
+/// A new rule is one more field here and one more branch in [`Self::decide`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct KeyframeSelector {
+    /// Largest unseen fraction since the last keyframe (the turn-back rule's memory).
+    pub turn_back_peak: f64,
+    /// Keyframes the turn-back rule made so far.
+    pub turn_back_keyframes: usize,
+}
+
+impl KeyframeSelector {
+    /// Whether the frame with depth `depth_m`, tracked to `world_from_cam`, becomes a keyframe of
+    /// `store` under `config`, and by which rule. A `flagged` frame (loss or pose jump: outlier
+    /// depth, a failure) never does, so what it saw does not stay in the map's replay for good; nor
+    /// does it feed the turn-back rule, whose unseen share a wrong pose would inflate.
+    pub fn decide(
+        &mut self,
+        config: &KeyframeConfig,
+        cam: &PinholeCamera,
+        depth_m: &[f32],
+        world_from_cam: &Se3,
+        store: &KeyframeStore,
+        depth_max_m: f32,
+        flagged: bool,
+    ) -> Option<KeyframeReason> {
+        if flagged {
+            return None;
         }
-        self.peak = self.peak.max(unseen);
-        self.peak >= min_peak && unseen <= fall * self.peak
+        let newest = store.last().map_or(*world_from_cam, |k| k.world_from_cam);
+        let stride = config.overlap_stride_px;
+        let overlap = reprojection_overlap(cam, depth_m, world_from_cam, &newest, stride, depth_max_m)?;
+        let reason = if overlap < config.overlap_threshold {
+            Some(KeyframeReason::Overlap)
+        } else if config.turn_back && self.turn_back_fires(config, cam, depth_m, world_from_cam, store, depth_max_m) {
+            Some(KeyframeReason::TurnBack)
+        } else {
+            None
+        };
+        if reason.is_some() {
+            self.turn_back_peak = 0.0;
+        }
+        self.turn_back_keyframes += usize::from(reason == Some(KeyframeReason::TurnBack));
+        reason
     }
 
-    /// Starts over after a new keyframe.
-    pub fn reset(&mut self) {
-        self.peak = 0.0;
+    /// Feeds the turn-back rule the frame's unseen share; true when the frame should become a keyframe.
+    fn turn_back_fires(
+        &mut self,
+        config: &KeyframeConfig,
+        cam: &PinholeCamera,
+        depth_m: &[f32],
+        world_from_cam: &Se3,
+        store: &KeyframeStore,
+        depth_max_m: f32,
+    ) -> bool {
+        let keyframes_newest_first = store.keyframes().iter().rev().map(|k| &k.world_from_cam);
+        let stride = config.overlap_stride_px;
+        unseen_fraction(cam, depth_m, world_from_cam, keyframes_newest_first, stride, depth_max_m)
+            .is_some_and(|u| turn_back_observe(&mut self.turn_back_peak, u, config.turn_back_min_unseen, config.overlap_threshold))
     }
+}
+
+/// The turn-back rule on one unseen share `unseen`: raises `peak`, and says whether the peak reached
+/// `min_peak` and `unseen` has fallen to `fall · peak`. Non-finite shares are ignored.
+fn turn_back_observe(peak: &mut f64, unseen: f64, min_peak: f64, fall: f64) -> bool {
+    if !unseen.is_finite() {
+        return false;
+    }
+    *peak = peak.max(unseen);
+    *peak >= min_peak && unseen <= fall * *peak
 }
 
 /// One stored pixel of a keyframe: where it is and what the sensor saw there.
@@ -346,20 +413,20 @@ mod tests {
 
     #[test]
     fn turn_back_fires_once_the_unseen_share_falls_from_its_peak() {
-        let mut t = TurnBack::default();
+        let mut peak = 0.0;
+        let mut observe = |peak: &mut f64, u: f64| turn_back_observe(peak, u, 0.05, 0.8);
         // Rising unseen share: never fires, whatever its size.
         let rising = [0.0, 0.02, 0.05, 0.07];
-        assert!(rising.iter().all(|&u| !t.observe(u, 0.05, 0.8)));
-        assert_eq!(t.peak, 0.07);
-        assert!(!t.observe(0.06, 0.05, 0.8), "0.06 > 0.8 · 0.07 = 0.056");
-        assert!(t.observe(0.056, 0.05, 0.8));
-        t.reset();
-        assert_eq!(t.peak, 0.0);
+        assert!(rising.iter().all(|&u| !observe(&mut peak, u)));
+        assert_eq!(peak, 0.07);
+        assert!(!observe(&mut peak, 0.06), "0.06 > 0.8 · 0.07 = 0.056");
+        assert!(observe(&mut peak, 0.056));
         // A small peak never fires: a jittering camera with 1–4 % new surface makes no keyframes.
+        let mut peak = 0.0;
         let small = [0.04, 0.01, 0.03, 0.0];
-        assert!(small.iter().all(|&u| !t.observe(u, 0.05, 0.8)));
-        assert!(!t.observe(f64::NAN, 0.05, 0.8));
-        assert_eq!(t.peak, 0.04, "a NaN does not touch the peak");
+        assert!(small.iter().all(|&u| !observe(&mut peak, u)));
+        assert!(!observe(&mut peak, f64::NAN));
+        assert_eq!(peak, 0.04, "a NaN does not touch the peak");
     }
 
     #[test]

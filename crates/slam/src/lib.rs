@@ -1,21 +1,28 @@
-//! The S3-SLAM loop (paper §5, DESIGN §4.7–§4.9, §5): configuration, tracking, keyframe selection
-//! and storage, the hierarchical ray sampler, hierarchical bundle adjustment, and the per-frame
-//! pipeline that writes a self-describing run folder.
+//! The S3-SLAM system (paper §5; docs/model.md): configuration, the step core [`Slam`] and its
+//! parts (tracking, keyframe selection and storage, the hierarchical ray sampler, hierarchical
+//! bundle adjustment, meshing), the session loop over a dataset, and the run folder it writes.
+//!
+//! The flow of one frame: [`session`] reads it and calls [`Slam::step`], which runs
+//! [`tracker`] → [`keyframe`] → [`mapper`] on the scene [`model`]; at the end the session writes
+//! the [`run_folder`].
 
 pub mod config;
 pub mod config_doc;
 pub mod error;
 pub mod keyframe;
 pub mod mapper;
+pub mod meshing;
 pub mod model;
 pub mod neural;
-pub mod pipeline;
+pub mod observer;
 pub mod pose_adam;
-pub mod report;
+pub mod records;
 pub mod resume;
+pub mod run_folder;
 pub mod sampler;
-pub mod saved;
 pub mod scene;
+pub mod session;
+pub mod slam;
 pub mod tracker;
 
 #[cfg(test)]
@@ -23,12 +30,12 @@ mod test_support;
 
 pub use config::{SceneBounds, SlamConfig};
 pub use error::SlamError;
-pub use keyframe::{Keyframe, KeyframeStore, StoredRay, reprojection_overlap};
+pub use keyframe::{Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore, StoredRay, reprojection_overlap};
 pub use model::{PassLoss, PassMode, SceneModel, SlotLoss};
 pub use neural::NeuralModel;
-pub use pipeline::{ModelFactory, resume, run, run_with_model};
-pub use report::{
-    FrameData, FrameProgress, KeyframePose, LiveRequest, LiveView, NullObserver, RenderedFrame, RunMetrics,
-    RunObserver, RunSummary, TeeObserver,
-};
+pub use observer::{FrameData, FrameProgress, LiveView, NullObserver, RunObserver, TeeObserver};
+pub use records::{RunMetrics, RunSummary};
+pub use run_folder::{RunFolder, SavedRun};
+pub use session::{resume, run, run_with_model};
+pub use slam::{KeyframePose, ModelFactory, Slam, StepOutcome};
 pub use tracker::FrameFlag;

@@ -1,32 +1,34 @@
-//! Interrupt and resume (issue 8; DESIGN §5 "enough to resume"): the pipeline's state between two
-//! frames, written into the run folder when a run is stopped and read back by
-//! [`crate::pipeline::resume`], so that a resumed deterministic run ends with the same trajectory
-//! as an uninterrupted one, bit for bit.
+//! Interrupt, crash and resume (docs/formats.md §Resume state): the state between two frames,
+//! written into the run folder when a run is stopped and every `run.checkpoint_every_keyframes`
+//! keyframes, and read back by [`crate::session::resume`], so that a resumed deterministic run
+//! ends with the same files as an uninterrupted one, bit for bit.
 //!
-//! - `resume.toml`: the small state — next frame, frame poses (relative to their anchor keyframes),
-//!   keyframe poses and running losses ℓ_k, the velocity history, the failure detector, the
-//!   kernel's pass counter (its ray-sample RNG stream), and the metrics records. TOML, because it
-//!   writes and reads every f64 exactly (shortest round-trip digits), NaN and ∞ included; JSON has
-//!   neither, and serde_json's default float parsing may miss the last bit.
-//! - `resume.safetensors`: the keyframes' stored rays and depth limits (bulk arrays).
-//! - `field.safetensors` (the run's checkpoint): field parameters and their Adam state.
+//! - `resume.toml`: the small state — the session's position and records, and the step core's
+//!   parts ([`SlamState`]: motion model, failure detector, keyframe rules, frame and keyframe poses,
+//!   the kernel's pass counter, the metrics records). TOML, because it writes and reads every f64
+//!   exactly (shortest round-trip digits), NaN and ∞ included; JSON has neither.
+//! - `resume-arrays.G.safetensors`: the keyframes' stored rays and depth limits (bulk arrays).
+//! - `resume-field.G.safetensors`: field parameters and their Adam state.
+//!
+//! G is a generation number. A checkpoint writes the two array files of a new generation first
+//! and then replaces `resume.toml` by a rename, which names them; only then are older generations
+//! deleted. A crash at any point (`kill -9` included) leaves a `resume.toml` naming a complete set.
 //!
 //! The root RNG needs no state: every frame's streams are forks of the seed by frame index.
 
 use crate::SlamError;
 use crate::keyframe::{Keyframe, KeyframeStore, StoredRay};
-use crate::report::{FlagRecord, FrameTiming, MemorySample, PhaseTimings, SkipRecord, TrackingRecord};
-use crate::tracker::DetectorState;
+use crate::records::MemorySample;
+use crate::run_folder::{RunFolder, files};
+use crate::slam::{Slam, SlamState};
 use s3slam_math::{Mat3, Se3, So3, Vec3};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// The small state, in the run folder.
-pub const STATE_FILE: &str = "resume.toml";
-/// The keyframes' arrays, in the run folder.
-pub const ARRAYS_FILE: &str = "resume.safetensors";
-const FORMAT: &str = "s3slam-resume-v1";
+const FORMAT: &str = "s3slam-resume-v2";
+const ARRAYS_PREFIX: &str = "resume-arrays.";
+const FIELD_PREFIX: &str = "resume-field.";
 
 /// A pose stored exactly: the rotation matrix row by row and the translation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,20 +55,6 @@ impl PoseRecord {
     }
 }
 
-/// A processed frame's pose, relative to the keyframe that was newest when it was estimated.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FrameRecord {
-    /// Timestamp, seconds.
-    pub timestamp: f64,
-    /// Index of the anchor keyframe in the store.
-    pub anchor_keyframe: usize,
-    /// Pose relative to the anchor.
-    pub kf_from_cam: PoseRecord,
-    /// Ground-truth pose, when the dataset has one.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub gt: Option<PoseRecord>,
-}
-
 /// A keyframe without its arrays (those are in [`ARRAYS_FILE`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct KeyframeRecord {
@@ -90,11 +78,9 @@ pub struct KeyframeRecord {
     pub depth_rows: u32,
 }
 
-/// Everything the pipeline holds between two frames, except the field and the keyframe arrays.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ResumeState {
-    /// File format tag.
-    pub format: String,
+/// The session loop's position and records (see [`crate::session`]).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionState {
     /// The dataset's name, checked on resume.
     pub dataset: String,
     /// The dataset's frame count, checked on resume.
@@ -105,50 +91,52 @@ pub struct ResumeState {
     pub processed: usize,
     /// Times the run was resumed before this state was written.
     pub resumed: u32,
-    /// Scene box, metres.
-    pub scene_box_min: [f64; 3],
-    /// Scene box, metres.
-    pub scene_box_max: [f64; 3],
-    /// The scene model's resume counter ([`crate::SceneModel::resume_counter`]).
-    pub model_counter: u64,
-    /// Newest pose of the velocity history.
-    pub prev: PoseRecord,
-    /// The one before, if any.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub prev2: Option<PoseRecord>,
-    /// The failure detector.
-    pub detector: DetectorState,
-    /// Wall time per phase so far.
-    pub timings: PhaseTimings,
     /// Frame-loop wall time so far, seconds.
     pub loop_s: f64,
-    /// Processed frames' poses.
-    pub frames: Vec<FrameRecord>,
-    /// Keyframes, oldest first.
-    pub keyframes: Vec<KeyframeRecord>,
-    /// Tracking losses so far.
-    pub tracking: Vec<TrackingRecord>,
-    /// Flags so far.
-    pub flagged: Vec<FlagRecord>,
-    /// Skipped frames so far.
-    pub skipped: Vec<SkipRecord>,
     /// Resident-memory samples so far.
     pub memory_samples: Vec<MemorySample>,
-    /// Per-frame wall times so far (absent in states written before they were kept).
-    #[serde(default)]
-    pub frame_times: Vec<FrameTiming>,
-    /// The turn-back rule's peak unseen share since the last keyframe (0 in older states).
-    #[serde(default)]
-    pub turn_back_peak: f64,
-    /// Keyframes the turn-back rule made so far.
-    #[serde(default)]
-    pub turn_back_keyframes: usize,
 }
 
-impl ResumeState {
-    /// A state with the current format tag; the caller fills in the rest.
-    pub fn format_tag() -> String {
-        FORMAT.to_string()
+/// `resume.toml`: everything a run holds between two frames, except the bulk arrays.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResumeState {
+    /// File format tag.
+    pub format: String,
+    /// Generation of the array files this state belongs to.
+    pub generation: u64,
+    /// The session loop.
+    pub session: SessionState,
+    /// The step core.
+    pub slam: SlamState,
+}
+
+/// Serde for an [`Se3`] stored exactly (as a [`PoseRecord`]).
+pub(crate) mod exact_pose {
+    use super::PoseRecord;
+    use s3slam_math::Se3;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(pose: &Se3, s: S) -> Result<S::Ok, S::Error> {
+        PoseRecord::from_pose(pose).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Se3, D::Error> {
+        PoseRecord::deserialize(d)?.to_pose().map_err(serde::de::Error::custom)
+    }
+}
+
+/// Serde for an optional [`Se3`] stored exactly.
+pub(crate) mod exact_pose_opt {
+    use super::PoseRecord;
+    use s3slam_math::Se3;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(pose: &Option<Se3>, s: S) -> Result<S::Ok, S::Error> {
+        pose.as_ref().map(PoseRecord::from_pose).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Se3>, D::Error> {
+        Option::<PoseRecord>::deserialize(d)?.map(|r| r.to_pose()).transpose().map_err(serde::de::Error::custom)
     }
 }
 
@@ -156,10 +144,69 @@ fn err(path: &Path, msg: impl Into<String>) -> SlamError {
     SlamError::Resume { path: path.to_path_buf(), msg: msg.into() }
 }
 
-/// Writes [`ARRAYS_FILE`] and then [`STATE_FILE`] into `dir` (the state file last: its presence
-/// means the pair is complete). `state.keyframes` must describe `store`.
-pub fn save(dir: &Path, state: &ResumeState, store: &KeyframeStore) -> Result<(), SlamError> {
-    let arrays_path = dir.join(ARRAYS_FILE);
+fn arrays_name(generation: u64) -> String {
+    format!("{ARRAYS_PREFIX}{generation:06}.safetensors")
+}
+
+fn field_name(generation: u64) -> String {
+    format!("{FIELD_PREFIX}{generation:06}.safetensors")
+}
+
+/// The generations of resume array files present in `folder` (complete or not).
+fn generations(folder: &RunFolder) -> Result<Vec<(u64, std::path::PathBuf)>, SlamError> {
+    let dir = folder.dir();
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| SlamError::os(dir, e))? {
+        let entry = entry.map_err(|e| SlamError::os(dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let generation = [ARRAYS_PREFIX, FIELD_PREFIX].iter().find_map(|prefix| {
+            name.strip_prefix(prefix)?.strip_suffix(".safetensors")?.parse::<u64>().ok()
+        });
+        if let Some(g) = generation {
+            found.push((g, entry.path()));
+        }
+    }
+    Ok(found)
+}
+
+/// Writes a resume checkpoint of `slam` and the session `session` into `folder`: the arrays and
+/// the field of a new generation, then `resume.toml` by a rename, then the older generations go.
+/// Returns the bytes written.
+pub fn save(folder: &RunFolder, session: SessionState, slam: &Slam) -> Result<u64, SlamError> {
+    let state_path = folder.path(files::RESUME_STATE);
+    let Some((slam_state, store, model)) = slam.state() else {
+        return Err(err(&state_path, "nothing to save: no frame has started the map yet"));
+    };
+    let old = generations(folder)?;
+    let generation = old.iter().map(|(g, _)| g + 1).max().unwrap_or(0);
+    let arrays_path = folder.path(&arrays_name(generation));
+    let field_path = folder.path(&field_name(generation));
+    let mut bytes = write_arrays(&arrays_path, store)?;
+    model.save_checkpoint(&field_path)?;
+    bytes += std::fs::metadata(&field_path).map_err(|e| SlamError::os(&field_path, e))?.len();
+    let state = ResumeState { format: FORMAT.to_string(), generation, session, slam: slam_state };
+    let text = toml::to_string(&state).map_err(|e| err(&state_path, format!("serialising: {e}")))?;
+    bytes += text.len() as u64;
+    // Written beside and renamed, so a crash mid-write never leaves a half state file.
+    let tmp = folder.path(&format!("{}.tmp", files::RESUME_STATE));
+    std::fs::write(&tmp, text).map_err(|e| SlamError::os(&tmp, e))?;
+    std::fs::rename(&tmp, &state_path).map_err(|e| SlamError::os(&state_path, e))?;
+    for (_, path) in old {
+        remove_file(&path)?;
+    }
+    Ok(bytes)
+}
+
+fn remove_file(path: &Path) -> Result<(), SlamError> {
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(SlamError::os(path, e)),
+    }
+}
+
+/// Writes the keyframes' stored rays and depth limits; returns the bytes written.
+fn write_arrays(arrays_path: &Path, store: &KeyframeStore) -> Result<u64, SlamError> {
     let kfs = store.keyframes();
     let n: usize = kfs.iter().map(|k| k.rays.len()).sum();
     let (mut pixel, mut rgb, mut depth) =
@@ -194,56 +241,77 @@ pub fn save(dir: &Path, state: &ResumeState, store: &KeyframeStore) -> Result<()
         .iter()
         .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.to_string(), v)))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| err(&arrays_path, format!("building tensors: {e}")))?;
+        .map_err(|e| err(arrays_path, format!("building tensors: {e}")))?;
     let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
-        .map_err(|e| err(&arrays_path, format!("serialising: {e}")))?;
-    std::fs::write(&arrays_path, bytes).map_err(|e| SlamError::os(&arrays_path, e))?;
-
-    let state_path = dir.join(STATE_FILE);
-    let text = toml::to_string(state).map_err(|e| err(&state_path, format!("serialising: {e}")))?;
-    // Written beside and renamed, so a crash mid-write never leaves a half state file.
-    let tmp = dir.join(format!("{STATE_FILE}.tmp"));
-    std::fs::write(&tmp, text).map_err(|e| SlamError::os(&tmp, e))?;
-    std::fs::rename(&tmp, &state_path).map_err(|e| SlamError::os(&state_path, e))
+        .map_err(|e| err(arrays_path, format!("serialising: {e}")))?;
+    let written = bytes.len() as u64;
+    std::fs::write(arrays_path, bytes).map_err(|e| SlamError::os(arrays_path, e))?;
+    Ok(written)
 }
 
-/// Removes the resume files of `dir` (after a run completed), if present.
-pub fn remove(dir: &Path) -> Result<(), SlamError> {
-    for name in [STATE_FILE, ARRAYS_FILE] {
-        let path = dir.join(name);
-        match std::fs::remove_file(&path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(SlamError::os(&path, e)),
-        }
+/// Removes the resume files of `folder` (after a run completed), if present.
+pub fn remove(folder: &RunFolder) -> Result<(), SlamError> {
+    remove_file(&folder.path(files::RESUME_STATE))?;
+    for (_, path) in generations(folder)? {
+        remove_file(&path)?;
     }
     Ok(())
 }
 
-/// Reads the state and rebuilds the keyframe store of `dir`.
-pub fn load(dir: &Path) -> Result<(ResumeState, KeyframeStore), SlamError> {
-    let state_path = dir.join(STATE_FILE);
+/// A resume state read back: the state, the rebuilt keyframe store and the field checkpoint's path.
+pub struct Loaded {
+    /// The state.
+    pub state: ResumeState,
+    /// The keyframes with their arrays.
+    pub store: KeyframeStore,
+    /// The field checkpoint of the same generation.
+    pub field_checkpoint: std::path::PathBuf,
+}
+
+/// Reads the state of `folder` and rebuilds its keyframe store.
+pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
+    let state_path = folder.path(files::RESUME_STATE);
     let text = match std::fs::read_to_string(&state_path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(err(
                 &state_path,
-                "missing: the folder is not an interrupted run (only a run stopped by Ctrl-C can be resumed)",
+                "missing: the folder holds no resume state (a finished run, or one stopped before its first \
+                 checkpoint)",
             ));
         }
         Err(e) => return Err(SlamError::os(&state_path, e)),
     };
-    let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
-    if state.format != FORMAT {
-        return Err(err(&state_path, format!("format `{}`, expected `{FORMAT}`", state.format)));
+    // The format tag first, so an older state says so instead of failing on a missing key.
+    #[derive(Deserialize)]
+    struct Tag {
+        format: String,
     }
-    let arrays_path = dir.join(ARRAYS_FILE);
-    let bytes = std::fs::read(&arrays_path).map_err(|e| SlamError::os(&arrays_path, e))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(&arrays_path, format!("unreadable: {e}")))?;
-    let n: usize = state.keyframes.iter().map(|k| k.rays).sum();
-    let m: usize = state.keyframes.iter().map(|k| k.depth_cols as usize * k.depth_rows as usize).sum();
+    let tag: Tag = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
+    if tag.format != FORMAT {
+        return Err(err(
+            &state_path,
+            format!("format `{}`, expected `{FORMAT}` (written by another version of s3slam)", tag.format),
+        ));
+    }
+    let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
+    let arrays_path = folder.path(&arrays_name(state.generation));
+    let keyframes = read_arrays(&arrays_path, &state_path, &state.slam.keyframes)?;
+    if let Some(bad) = state.slam.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
+        return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
+    }
+    let field_checkpoint = folder.path(&field_name(state.generation));
+    Ok(Loaded { state, store: KeyframeStore::from_keyframes(keyframes), field_checkpoint })
+}
+
+/// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays.
+fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]) -> Result<Vec<Keyframe>, SlamError> {
+    let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("unreadable: {e}")))?;
+    let n: usize = records.iter().map(|k| k.rays).sum();
+    let m: usize = records.iter().map(|k| k.depth_cols as usize * k.depth_rows as usize).sum();
     let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8], SlamError> {
-        let t = st.tensor(name).map_err(|e| err(&arrays_path, format!("tensor `{name}`: {e}")))?;
+        let t = st.tensor(name).map_err(|e| err(arrays_path, format!("tensor `{name}`: {e}")))?;
         if t.dtype() != dtype || t.shape() != shape {
             return Err(err(
                 &arrays_path,
@@ -264,10 +332,10 @@ pub fn load(dir: &Path) -> Result<(ResumeState, KeyframeStore), SlamError> {
     let u16_at = |b: &[u8], i: usize| u16::from_le_bytes([b[2 * i], b[2 * i + 1]]);
 
     let (mut ray, mut limit) = (0usize, 0usize);
-    let mut keyframes = Vec::with_capacity(state.keyframes.len());
-    for (k, rec) in state.keyframes.iter().enumerate() {
+    let mut keyframes = Vec::with_capacity(records.len());
+    for (k, rec) in records.iter().enumerate() {
         let world_from_cam =
-            rec.world_from_cam.to_pose().map_err(|e| err(&state_path, format!("keyframe {k} pose: {e}")))?;
+            rec.world_from_cam.to_pose().map_err(|e| err(state_path, format!("keyframe {k} pose: {e}")))?;
         let rays = (ray..ray + rec.rays)
             .map(|i| StoredRay {
                 col: u16_at(pixel, 2 * i),
@@ -296,13 +364,10 @@ pub fn load(dir: &Path) -> Result<(ResumeState, KeyframeStore), SlamError> {
             depth_limit,
         });
     }
-    if let Some(bad) = state.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
-        return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
-    }
-    Ok((state, KeyframeStore::from_keyframes(keyframes)))
+    Ok(keyframes)
 }
 
-/// The record of keyframe `k` for [`ResumeState::keyframes`].
+/// The record of keyframe `k` for [`SlamState::keyframes`].
 pub fn keyframe_record(k: &Keyframe) -> KeyframeRecord {
     KeyframeRecord {
         frame_index: k.frame_index,
@@ -318,8 +383,12 @@ pub fn keyframe_record(k: &Keyframe) -> KeyframeRecord {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::records::{FlagRecord, FrameTiming, PhaseTimings, RunRecords, SkipRecord, TrackingRecord};
+    use crate::slam::{FramePose, MotionModel};
+    use crate::tracker::DetectorState;
     use s3slam_io::Frame;
     use s3slam_math::Rng;
 
@@ -341,98 +410,104 @@ mod tests {
         Se3::new(So3::exp(&Vec3::new(0.1 * a, -0.37, 1.3 * a)), Vec3::new(a / 3.0, 1e-17, -2.0 / 7.0))
     }
 
+    fn dir(name: &str) -> RunFolder {
+        RunFolder::create(&std::env::temp_dir().join(format!("s3slam-resume-{name}-{}", std::process::id()))).unwrap()
+    }
+
     #[test]
-    fn state_and_keyframes_round_trip_bit_for_bit() {
+    fn state_round_trips_bit_for_bit() {
+        let tricky = [f64::NAN, f64::INFINITY, 1e-310, 0.1 + 0.2, -0.0, 1.0 / 3.0];
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(4);
         for i in 0..3 {
             store.add(&frame(i), pose(i as f64), 0.1 + i as f64, 0.05, &mut rng).unwrap();
         }
-        store.keyframes_mut()[1].loss_ema = 1.0 / 3.0;
-        let tricky = [f64::NAN, f64::INFINITY, 1e-310, 0.1 + 0.2, -0.0, 1.0 / 3.0];
-        let state = ResumeState {
-            format: ResumeState::format_tag(),
-            dataset: "test".into(),
-            dataset_frames: 9,
-            next_frame: 5,
-            processed: 4,
-            resumed: 1,
-            scene_box_min: [-6.0, -6.0, -6.0],
-            scene_box_max: [6.0, 6.0, 6.0],
-            model_counter: 1234,
-            prev: PoseRecord::from_pose(&pose(0.7)),
-            prev2: None,
-            detector: DetectorState { running_mean: Some(0.1 + 0.2), frames_seen: 3 },
+        let records = RunRecords {
             timings: PhaseTimings { tracking_s: 1.0 / 7.0, ..PhaseTimings::default() },
-            loop_s: 2.5,
-            frames: tricky
-                .iter()
-                .enumerate()
-                .map(|(i, &t)| FrameRecord {
-                    timestamp: t,
-                    anchor_keyframe: i % 3,
-                    kf_from_cam: PoseRecord::from_pose(&pose(i as f64 + 0.123)),
-                    gt: (i % 2 == 0).then(|| PoseRecord::from_pose(&pose(-(i as f64)))),
-                })
-                .collect(),
-            keyframes: store.keyframes().iter().map(keyframe_record).collect(),
             tracking: vec![TrackingRecord { frame: 3, initial_loss: f64::NAN, best_loss: f64::INFINITY }],
             flagged: vec![FlagRecord { frame: 2, flags: vec![crate::FrameFlag::NoDepth { valid_fraction: 0.0 }] }],
-            skipped: vec![SkipRecord { frame: 1, reason: "corrupt \"image\"".into() }],
-            memory_samples: vec![MemorySample { frame: 2, keyframes: 1, keyframe_store: 10, rss: None }],
-            frame_times: vec![FrameTiming {
-                frame: 3,
-                time_s: 0.1 + 0.2,
-                tracking_s: 1e-310,
-                mapping_s: 0.0,
-                keyframe: true,
-            }],
-            turn_back_peak: 0.1 + 0.2,
-            turn_back_keyframes: 2,
+            skipped_frames: vec![SkipRecord { frame: 1, reason: "corrupt \"image\"".into() }],
+            frame_times: vec![FrameTiming { frame: 3, time_s: 0.1 + 0.2, tracking_s: 1e-310, mapping_s: 0.0, keyframe: true }],
+            ..RunRecords::default()
         };
-        let dir = std::env::temp_dir().join(format!("s3slam-resume-unit-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        save(&dir, &state, &store).unwrap();
-        let (back, back_store) = load(&dir).unwrap();
-        // Bit-for-bit comparison of every f64 (NaN included) through the Debug text of the bits.
+        let state = ResumeState {
+            format: FORMAT.into(),
+            generation: 7,
+            session: SessionState {
+                dataset: "test".into(),
+                dataset_frames: 9,
+                next_frame: 5,
+                processed: 4,
+                resumed: 1,
+                loop_s: 2.5,
+                memory_samples: vec![MemorySample { frame: 2, keyframes: 1, keyframe_store: 10, rss: None }],
+            },
+            slam: SlamState {
+                scene_box_min: [-6.0, -6.0, -6.0],
+                scene_box_max: [6.0, 6.0, 6.0],
+                model_counter: 1234,
+                motion: MotionModel { prev: pose(0.7), prev2: None },
+                detector: DetectorState { running_mean: Some(0.1 + 0.2), frames_seen: 3 },
+                selector: crate::keyframe::KeyframeSelector { turn_back_peak: 0.1 + 0.2, turn_back_keyframes: 2 },
+                frames: tricky
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &t)| FramePose {
+                        timestamp: t,
+                        anchor_keyframe: i % 3,
+                        kf_from_cam: pose(i as f64 + 0.123),
+                        gt: (i % 2 == 0).then(|| pose(-(i as f64))),
+                    })
+                    .collect(),
+                keyframes: store.keyframes().iter().map(keyframe_record).collect(),
+                records,
+            },
+        };
+        let text = toml::to_string(&state).unwrap();
+        let back: ResumeState = toml::from_str(&text).unwrap();
+        // Bit for bit: NaN != NaN, so compare the bits of the NaN fields and the rest by value.
         let bits = |s: &ResumeState| {
-            let f: Vec<u64> = s.frames.iter().map(|f| f.timestamp.to_bits()).collect();
-            (f, s.tracking[0].initial_loss.is_nan(), s.tracking[0].best_loss)
+            let f: Vec<u64> = s.slam.frames.iter().map(|f| f.timestamp.to_bits()).collect();
+            (f, s.slam.records.tracking[0].initial_loss.to_bits(), s.slam.records.tracking[0].best_loss)
         };
         assert_eq!(bits(&back), bits(&state));
-        let mut a = back.clone();
-        let mut b = state.clone();
-        a.frames[0].timestamp = 0.0;
-        b.frames[0].timestamp = 0.0;
-        a.tracking.clear();
-        b.tracking.clear();
-        assert_eq!(a, b);
-        for (x, y) in back.frames.iter().zip(&state.frames) {
-            assert_eq!(x.kf_from_cam.to_pose().unwrap(), y.kf_from_cam.to_pose().unwrap());
-        }
-        assert_eq!(back_store.len(), 3);
+        let scrub = |mut s: ResumeState| {
+            s.slam.frames[0].timestamp = 0.0;
+            s.slam.records.tracking.clear();
+            s
+        };
+        assert_eq!(scrub(back), scrub(state.clone()));
+
+        // The arrays of the same store.
+        let f = dir("arrays");
+        let path = f.path(&arrays_name(7));
+        write_arrays(&path, &store).unwrap();
+        let kfs = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes).unwrap();
+        let back_store = KeyframeStore::from_keyframes(kfs);
         for (x, y) in back_store.keyframes().iter().zip(store.keyframes()) {
             assert_eq!(x.rays, y.rays);
             assert_eq!(x.depth_limit, y.depth_limit);
             assert_eq!(x.world_from_cam, y.world_from_cam);
             assert_eq!(x.loss_ema.to_bits(), y.loss_ema.to_bits());
         }
-        assert_eq!(back_store.total_rays(), store.total_rays());
         for g in [0, 59, 60, 61, store.total_rays() - 1] {
             assert_eq!(back_store.locate(g), store.locate(g));
         }
-        remove(&dir).unwrap();
-        assert!(load(&dir).unwrap_err().to_string().contains("not an interrupted run"));
-        let _ = std::fs::remove_dir_all(&dir);
+        // A folder without a state says what it is.
+        remove(&f).unwrap();
+        assert!(generations(&f).unwrap().is_empty(), "remove deletes every generation");
+        let e = load(&f).err().unwrap().to_string();
+        assert!(e.contains("no resume state"), "{e}");
     }
 
     #[test]
-    fn a_corrupt_state_is_a_clear_error() {
-        let dir = std::env::temp_dir().join(format!("s3slam-resume-bad-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join(STATE_FILE), "format = \"s3slam-resume-v1\"\nnext_frame = \"x\"\n").unwrap();
-        let e = load(&dir).unwrap_err().to_string();
-        assert!(e.contains(STATE_FILE), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
+    fn a_corrupt_or_older_state_is_a_clear_error() {
+        let f = dir("bad");
+        std::fs::write(f.path(files::RESUME_STATE), "format = \"s3slam-resume-v2\"\ngeneration = \"x\"\n").unwrap();
+        let e = load(&f).err().unwrap().to_string();
+        assert!(e.contains(files::RESUME_STATE), "{e}");
+        std::fs::write(f.path(files::RESUME_STATE), "format = \"s3slam-resume-v1\"\nnext_frame = 3\n").unwrap();
+        let e = load(&f).err().unwrap().to_string();
+        assert!(e.contains("s3slam-resume-v1") && e.contains("another version"), "{e}");
     }
 }

@@ -1,5 +1,5 @@
-//! The Rerun logger (issue 7 item 1): implements [`RunObserver`] and turns the pipeline's
-//! frames, poses, live meshes and rendered views into Rerun entities on the `frame` timeline.
+//! The Rerun logger: implements [`RunObserver`] and turns a run's frames and poses into Rerun
+//! entities on the `frame` timeline, meshing and rendering the map itself through the SLAM handle.
 //!
 //! Entities: `world/camera` (estimated pose) with `world/camera/image` (pinhole, `rgb`, `depth`),
 //! `world/gt_camera` (ground-truth frustum), `world/trajectory/{estimated,ground_truth}` (line
@@ -12,7 +12,7 @@ use crate::convert::{
 };
 use rerun::{RecordingStream, RecordingStreamError};
 use s3slam_math::{PinholeCamera, Se3};
-use s3slam_slam::{FrameData, FrameProgress, LiveRequest, LiveView, RunObserver};
+use s3slam_slam::{FrameData, FrameProgress, LiveView, RunObserver};
 use std::path::PathBuf;
 
 /// Where the recording goes.
@@ -219,17 +219,16 @@ impl RunObserver for RerunObserver {
         }
     }
 
-    fn live_request(&self) -> Option<LiveRequest> {
-        Some(LiveRequest {
-            every_frames: self.opts.every_frames,
-            mesh_voxel_m: self.opts.mesh_voxel_m,
-            render_downscale: self.opts.render_downscale,
-        })
+    fn live_every_frames(&self) -> Option<usize> {
+        Some(self.opts.every_frames)
     }
 
+    /// Trajectories and keyframes from the SLAM handle; the live mesh and the rendered view are
+    /// computed here, at this viewer's voxel and resolution (the final view carries the run's mesh).
     fn on_live(&mut self, v: &LiveView<'_>) {
         self.set_frame(v.frame_index);
-        let est: Vec<[f32; 3]> = v.trajectory.poses.iter().map(|p| position(&p.world_from_cam)).collect();
+        let trajectory = v.slam.trajectory();
+        let est: Vec<[f32; 3]> = trajectory.poses.iter().map(|p| position(&p.world_from_cam)).collect();
         let strip = rerun::LineStrips3D::new([est]).with_colors([ESTIMATE_COLOR]).with_labels(["estimate"]);
         self.log("world/trajectory/estimated", &strip);
         if !self.gt_positions.is_empty() {
@@ -238,37 +237,54 @@ impl RunObserver for RerunObserver {
                 .with_labels(["ground truth"]);
             self.log("world/trajectory/ground_truth", &gt);
         }
-        let kf: Vec<[f32; 3]> = v.keyframes.iter().map(|k| position(&k.world_from_cam)).collect();
+        let kf: Vec<[f32; 3]> = v.slam.keyframes().iter().map(|k| position(&k.world_from_cam)).collect();
         let kf = rerun::Points3D::new(kf).with_colors([KEYFRAME_COLOR]).with_radii([0.03f32]);
         self.log("world/keyframes", &kf);
-        if let Some(mesh) = v.mesh {
+        // A failed live mesh or render is logged, not fatal: the viewer must not end the run.
+        let live_mesh = match (v.final_mesh, self.opts.mesh_voxel_m) {
+            (Some(_), _) | (None, None) => None,
+            (None, Some(voxel_m)) => match v.slam.mesh(voxel_m) {
+                Ok(m) => Some(m.mesh),
+                Err(e) => {
+                    tracing::warn!("frame {}: live mesh failed: {e}", v.frame_index);
+                    None
+                }
+            },
+        };
+        if let Some(mesh) = v.final_mesh.or(live_mesh.as_ref()) {
             let m = rerun::Mesh3D::new(mesh.positions.iter().copied())
                 .with_triangle_indices(mesh.faces.iter().copied())
                 .with_vertex_colors(mesh.colors.iter().copied());
             self.log("world/mesh", &m);
         }
-        if let Some(r) = v.rendered {
-            if self.render_pinhole.as_ref() != Some(r.camera) {
-                self.log_pinhole("world/render_camera/image", r.camera, KEYFRAME_COLOR);
-                self.render_pinhole = Some(*r.camera);
+        let (Some(s), Some(world_from_cam), false) = (self.opts.render_downscale, v.slam.pose(), v.is_final) else {
+            return;
+        };
+        let cam = v.slam.camera();
+        let s = s.max(1);
+        let camera = cam.scaled((cam.width / s).max(1), (cam.height / s).max(1));
+        let view = match v.slam.render(&world_from_cam, &camera) {
+            Ok(Some(view)) => view,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!("frame {}: live render failed: {e}", v.frame_index);
+                return;
             }
-            self.log_pose("world/render_camera", &r.world_from_cam);
-            let rgb = rgb_bytes(&r.view.rgb8());
-            self.log_images(
-                "world/render_camera/image",
-                r.view.width,
-                r.view.height,
-                &rgb,
-                &depth_to_mm(&r.view.depth_m),
-            );
+        };
+        if self.render_pinhole.as_ref() != Some(&camera) {
+            self.log_pinhole("world/render_camera/image", &camera, KEYFRAME_COLOR);
+            self.render_pinhole = Some(camera);
         }
+        self.log_pose("world/render_camera", &world_from_cam);
+        let rgb = rgb_bytes(&view.rgb8());
+        self.log_images("world/render_camera/image", view.width, view.height, &rgb, &depth_to_mm(&view.depth_m));
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use s3slam_math::{StampedPose, Trajectory, TriMesh, Vec3};
+    use s3slam_math::{TriMesh, Vec3};
 
     #[test]
     fn a_saved_recording_is_a_non_empty_rrd_file() {
@@ -288,21 +304,13 @@ mod tests {
         };
         let pose = Se3::new(Se3::identity().rotation, Vec3::new(0.1, 0.0, 0.0));
         obs.on_frame_data(&FrameData { frame: &frame, camera: &cam, world_from_cam: pose, is_keyframe: true });
-        let trajectory = Trajectory::new(vec![StampedPose { timestamp: 0.0, world_from_cam: pose }]);
         let mesh = TriMesh {
             positions: vec![[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]],
             colors: vec![[255, 0, 0]; 3],
             faces: vec![[0, 1, 2]],
         };
-        let keyframes = [s3slam_slam::KeyframePose { frame_index: 0, world_from_cam: pose }];
-        obs.on_live(&LiveView {
-            frame_index: 0,
-            trajectory: &trajectory,
-            keyframes: &keyframes,
-            mesh: Some(&mesh),
-            rendered: None,
-            is_final: true,
-        });
+        let slam = s3slam_slam::Slam::new(s3slam_slam::SlamConfig::default(), cam).unwrap();
+        obs.on_live(&LiveView { frame_index: 0, slam: &slam, final_mesh: Some(&mesh), is_final: true });
         obs.finish().unwrap();
         let bytes = std::fs::read(&path).unwrap();
         assert!(bytes.len() > 1000, "{} bytes", bytes.len());

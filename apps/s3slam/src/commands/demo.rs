@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use s3slam_eval::mesh_eval::{MeshEvalOptions, evaluate_meshes};
 use s3slam_eval::{CullOptions, CullRule};
 use s3slam_io::Dataset;
+use s3slam_slam::run_folder::files;
 use s3slam_synth::{SyntheticSequence, procedural_room};
 use std::path::Path;
 
@@ -23,10 +24,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("demo: {} frames of the built-in procedural room -> {}", args.frames, out.display());
     let gt_mesh = procedural_room(SCENE_SEED);
     let sequence = SyntheticSequence::procedural(SCENE_SEED, args.frames).context("building the synthetic sequence")?;
-    let gt_mesh_path = out.join("gt_mesh.ply");
+    let gt_mesh_path = out.join(files::GT_MESH);
     s3slam_io::ply::write_ply(&gt_mesh_path, &gt_mesh)?;
     // The run writes gt_trajectory.txt itself (the ground truth of the frames it processed).
-    let gt_traj_path = out.join("gt_trajectory.txt");
+    let gt_traj_path = out.join(files::GT_TRAJECTORY);
 
     let mut observer = ProgressObserver::new(!args.no_progress);
     let summary =
@@ -34,7 +35,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     drop(observer);
     print_summary(&summary);
 
-    let rec_path = out.join("mesh.ply");
+    let rec_path = out.join(files::MESH);
     let rec_mesh = s3slam_io::ply::read_ply(&rec_path)?;
     let poses = sequence.trajectory().poses.iter().map(|p| p.world_from_cam).collect();
     let mut opts = MeshEvalOptions {
@@ -51,7 +52,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         "gt_mesh": gt_mesh_path,
         "gt_trajectory": gt_traj_path,
     });
-    let eval_path = out.join("demo_eval.json");
+    let eval_path = out.join(files::DEMO_EVAL);
     std::fs::write(&eval_path, serde_json::to_string_pretty(&eval)?)
         .with_context(|| format!("writing {}", eval_path.display()))?;
     println!("evaluation written to {}", eval_path.display());

@@ -4,7 +4,9 @@
 use crate::cli::MeshArgs;
 use anyhow::{Context, Result, bail};
 use s3slam_slam::NeuralModel;
-use s3slam_slam::saved::{SavedRun, carving, mesh_scene, observed_views};
+use s3slam_slam::SavedRun;
+use s3slam_slam::meshing::mesh_keyframes;
+use s3slam_slam::run_folder::files;
 use std::time::Instant;
 
 pub fn run(args: MeshArgs) -> Result<()> {
@@ -21,22 +23,21 @@ pub fn run(args: MeshArgs) -> Result<()> {
         tracing::warn!("{} has no keyframe depth limits: meshing whole keyframe frusta", dir.display());
     }
     let limits: Option<Vec<_>> = run.depth_limits.as_ref().map(|d| d.iter().collect());
-    let views = observed_views(&cam, &run.keyframe_poses, limits.as_deref(), cfg.mesh.depth_margin_m);
-    let carve = carving(&cfg, &cam, &run.keyframe_poses, limits.as_deref());
-    if let Some(c) = carve.as_ref().filter(|c| c.keyframes_without_minima > 0) {
-        tracing::warn!(
-            "{} of {} keyframes have no recorded depth minima (a run saved by an older version): \
-             free-space carving uses the other {}",
-            c.keyframes_without_minima,
-            run.keyframe_poses.len(),
-            c.views.len()
-        );
-    }
+    let poses = &run.keyframe_poses;
     let model = NeuralModel::with_field(run.field, cfg.render, &cam, cfg.seed)?;
     let t = Instant::now();
-    let scene = mesh_scene(&model, &bounds, &views, args.voxel, cfg.render.depth_max_m, carve.as_ref())?;
+    let scene = mesh_keyframes(&model, &cfg, &cam, poses, limits.as_deref(), &bounds, args.voxel)?;
+    if scene.keyframes_without_minima > 0 && cfg.mesh.free_space_carving {
+        tracing::warn!(
+            "{} of {} keyframes have no recorded depth minima (a run saved by an older version): \
+             free-space carving used the other {}",
+            scene.keyframes_without_minima,
+            poses.len(),
+            poses.len() - scene.keyframes_without_minima
+        );
+    }
     let mesh = scene.mesh;
-    let out = args.out.unwrap_or_else(|| dir.join("mesh.ply"));
+    let out = args.out.unwrap_or_else(|| dir.join(files::MESH));
     s3slam_io::ply::write_ply(&out, &mesh)?;
     println!(
         "mesh: {} vertices, {} faces ({} carved as seen-through free space) at {} m voxels in {:.2} s -> {}",

@@ -6,7 +6,8 @@ use crate::cli::RenderArgs;
 use anyhow::{Context, Result, bail};
 use s3slam_math::Se3;
 use s3slam_render::{ImageRenderConfig, render_image};
-use s3slam_slam::saved::SavedRun;
+use s3slam_slam::SavedRun;
+use s3slam_slam::run_folder::files;
 
 /// Depth PNGs are 16-bit millimetres (as 7-Scenes and ScanNet store them).
 const DEPTH_PNG_SCALE: f32 = 1000.0;
@@ -35,7 +36,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
     if let Some(text) = &args.pose {
         views.push(("pose".into(), parse_pose(text)?));
     } else {
-        let traj_path = args.traj.clone().unwrap_or_else(|| dir.join("trajectory.txt"));
+        let traj_path = args.traj.clone().unwrap_or_else(|| dir.join(files::TRAJECTORY));
         let traj = s3slam_io::trajectory::read_trajectory_auto(&traj_path)?;
         let frames = if args.frame.is_empty() { vec![0] } else { args.frame.clone() };
         for i in frames {

@@ -1,0 +1,291 @@
+//! The records a run keeps and `metrics.json` reports: wall time per phase, per-frame tracking
+//! losses, flags and skips, the step counters, resident memory, and the metrics record itself
+//! (schema in docs/formats.md §metrics.json). The run folder's owner ([`crate::run_folder`]) writes
+//! and reads them.
+
+use crate::tracker::FrameFlag;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Wall time per phase, seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PhaseTimings {
+    /// Reading and decoding frames.
+    pub io_s: f64,
+    /// The first frame's mapping iterations.
+    pub first_frame_mapping_s: f64,
+    /// Tracking.
+    pub tracking_s: f64,
+    /// Keyframe selection and storage.
+    pub keyframes_s: f64,
+    /// HBA mapping after the first frame.
+    pub mapping_s: f64,
+    /// Marching cubes.
+    pub mesh_s: f64,
+    /// Checkpoint and the other output files.
+    pub write_s: f64,
+    /// The whole run.
+    pub total_s: f64,
+}
+
+/// One tracked frame's losses.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrackingRecord {
+    /// Frame index.
+    pub frame: usize,
+    /// Loss at the initial (constant-velocity) guess.
+    #[serde(deserialize_with = "null_as_nan")]
+    pub initial_loss: f64,
+    /// Best loss, whose pose was kept.
+    #[serde(deserialize_with = "null_as_nan")]
+    pub best_loss: f64,
+}
+
+/// JSON writes NaN and ±∞ as `null`; they read back as NaN.
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// The flags of one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FlagRecord {
+    /// Frame index.
+    pub frame: usize,
+    /// What was flagged.
+    pub flags: Vec<FrameFlag>,
+}
+
+/// A frame the run skipped (no pose, no trajectory row), and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkipRecord {
+    /// Frame index.
+    pub frame: usize,
+    /// Why: the reader's error (corrupt or missing image), a size mismatch, or no valid depth
+    /// before the map could start.
+    pub reason: String,
+}
+
+/// Memory held at the end of the run, by owner (bytes), and resident memory along the run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MemoryAccount {
+    /// Trainable field parameters (f32).
+    pub parameters: usize,
+    /// Optimiser state of the field (Adam moments, per-entry step counts).
+    pub optimizer_state: usize,
+    /// Field gradient accumulators (allocated and zeroed in full).
+    pub gradient_buffers: usize,
+    /// Keyframe store: stored rays and per-keyframe records.
+    pub keyframe_store: usize,
+    /// Of which: the keyframes' depth limits kept for meshing.
+    pub keyframe_depth_for_meshing: usize,
+    /// Per-frame records that grow with the sequence: poses, tracking and flag records.
+    pub per_frame_records: usize,
+    /// Reusable ray and gradient buffers of the tracker, the mapper and the kernel.
+    pub buffers: usize,
+    /// Sum of the above (the depth limits counted once).
+    pub accounted: usize,
+    /// Peak resident memory of the process (VmHWM).
+    pub peak_rss: Option<u64>,
+    /// Resident memory at the end (VmRSS).
+    pub rss_at_end: Option<u64>,
+    /// Resident memory sampled along the run.
+    pub samples: Vec<MemorySample>,
+}
+
+/// Resident memory after one frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MemorySample {
+    /// Frame index.
+    pub frame: usize,
+    /// Keyframes at that point.
+    pub keyframes: usize,
+    /// Bytes of the keyframe store.
+    pub keyframe_store: usize,
+    /// Resident memory (VmRSS), bytes.
+    pub rss: Option<u64>,
+}
+
+/// What the step core records as it goes; one piece in both the resume state and `metrics.json`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RunRecords {
+    /// Wall time per phase.
+    pub timings: PhaseTimings,
+    /// Tracking losses per tracked frame.
+    pub tracking: Vec<TrackingRecord>,
+    /// Frames with flags (tracking failures, missing depth, jumps).
+    pub flagged: Vec<FlagRecord>,
+    /// Frames without a pose: leading frames without valid depth, frames the reader could not
+    /// decode (corrupt or missing files), frames of another size than the camera.
+    pub skipped_frames: Vec<SkipRecord>,
+    /// Wall time of every processed frame, in trajectory order (the run report plots it).
+    pub frame_times: Vec<FrameTiming>,
+    /// Steps the optimisers refused or skipped.
+    pub counters: StepCounters,
+}
+
+impl RunRecords {
+    /// Records `flags` for `frame`, if any.
+    pub fn flag(&mut self, frame: usize, flags: &[FrameFlag]) {
+        if !flags.is_empty() {
+            self.flagged.push(FlagRecord { frame, flags: flags.to_vec() });
+        }
+    }
+}
+
+/// Optimiser steps that did not happen because a loss or gradient was not finite: a sign of
+/// divergence that would otherwise pass silently.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StepCounters {
+    /// Mapping iterations (first frame and HBA) whose loss or field gradient was not finite; their
+    /// field and pose steps were skipped.
+    pub skipped_mapping_iterations: u64,
+}
+
+/// Contents of `metrics.json`. Every key has a default, so the metrics of older runs still load.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RunMetrics {
+    /// Dataset name.
+    pub dataset: String,
+    /// Frames processed (with a pose in `trajectory.txt`).
+    pub frames: usize,
+    /// Keyframes at the end.
+    pub keyframes: usize,
+    /// Of which the turn-back rule made (ARCHITECTURE.md "Turn-back keyframes").
+    pub turn_back_keyframes: usize,
+    /// Mapping with ground-truth poses (no tracking).
+    pub gt_poses: bool,
+    /// Trainable parameters of the field.
+    pub param_count: usize,
+    /// Their bytes (f32).
+    pub param_bytes: usize,
+    /// Bytes held by the keyframe store.
+    pub keyframe_store_bytes: usize,
+    /// Peak resident memory of the process (VmHWM), when the OS reports it.
+    pub peak_rss_bytes: Option<u64>,
+    /// Per-frame wall time of the frame loop (first-frame mapping included), seconds.
+    pub time_per_frame_s: f64,
+    /// Per-frame tracking time, seconds.
+    pub tracking_time_per_frame_s: f64,
+    /// Per-frame mapping time, seconds.
+    pub mapping_time_per_frame_s: f64,
+    /// The scene model's own phase split (kernel sampling, field, rendering, optimiser), seconds.
+    pub model_timings: std::collections::BTreeMap<String, f64>,
+    /// ATE RMSE in metres against the dataset's ground truth (Horn alignment, no scale).
+    pub ate_rmse_m: Option<f64>,
+    /// Frames that entered the ATE.
+    pub ate_frames: usize,
+    /// The scene box, metres.
+    pub scene_box_min: [f64; 3],
+    /// The scene box, metres.
+    pub scene_box_max: [f64; 3],
+    /// Mesh size.
+    pub mesh_vertices: usize,
+    /// Mesh size.
+    pub mesh_faces: usize,
+    /// Faces free-space carving removed from the mesh (`mesh.free_space_carving`).
+    pub mesh_carved_faces: usize,
+    /// Number of flagged frames.
+    pub n_flagged: usize,
+    /// The run was stopped before its last frame (Ctrl-C); the folder holds what resumes it.
+    pub interrupted: bool,
+    /// How many times this run was resumed.
+    pub resumed: u32,
+    /// Memory by owner, and resident memory along the run.
+    pub memory: MemoryAccount,
+    /// Timings, per-frame records and step counters.
+    #[serde(flatten)]
+    pub records: RunRecords,
+}
+
+/// One processed frame's wall time and its tracking / mapping parts, seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameTiming {
+    /// Frame index.
+    pub frame: usize,
+    /// The whole frame (reading included), seconds.
+    pub time_s: f64,
+    /// Of which tracking, seconds.
+    pub tracking_s: f64,
+    /// Of which mapping (HBA; the first frame's initial mapping), seconds.
+    pub mapping_s: f64,
+    /// Whether the frame became a keyframe.
+    pub keyframe: bool,
+}
+
+impl FrameTiming {
+    /// Frame `frame` with no time spent yet.
+    pub fn of(frame: usize) -> Self {
+        Self { frame, time_s: 0.0, tracking_s: 0.0, mapping_s: 0.0, keyframe: false }
+    }
+}
+
+/// What [`crate::run`] returns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunSummary {
+    /// The run folder.
+    pub out_dir: PathBuf,
+    /// Frames processed.
+    pub frames: usize,
+    /// Keyframes at the end.
+    pub keyframes: usize,
+    /// ATE RMSE in metres when the dataset has ground truth.
+    pub ate_rmse_m: Option<f64>,
+    /// Per-frame wall time of the frame loop, seconds.
+    pub time_per_frame_s: f64,
+    /// Frames flagged (tracking failure, missing depth, jump).
+    pub flagged_frames: usize,
+    /// Trainable parameter bytes.
+    pub param_bytes: usize,
+    /// Peak resident memory, bytes.
+    pub peak_rss_bytes: Option<u64>,
+    /// Stopped before the last frame (resume with the run folder).
+    pub interrupted: bool,
+}
+
+/// Peak resident set size of this process (`VmHWM` in `/proc/self/status`), if available.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    parse_vm_hwm(&status)
+}
+
+/// Current resident set size of this process (`VmRSS`), if available.
+pub fn rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    parse_status_kb(&status, "VmRSS:")
+}
+
+fn parse_vm_hwm(status: &str) -> Option<u64> {
+    parse_status_kb(status, "VmHWM:")
+}
+
+fn parse_status_kb(status: &str, key: &str) -> Option<u64> {
+    let line = status.lines().find(|l| l.starts_with(key))?;
+    let mut parts = line[key.len()..].split_whitespace();
+    let value: u64 = parts.next()?.parse().ok()?;
+    match parts.next() {
+        Some("kB") | None => Some(value * 1024),
+        Some(_) => None,
+    }
+}
+
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vm_hwm_is_parsed_in_bytes() {
+        let status = "Name:\tx\nVmPeak:\t  2000 kB\nVmHWM:\t    1536 kB\nVmRSS:\t 1000 kB\n";
+        assert_eq!(parse_vm_hwm(status), Some(1536 * 1024));
+        assert_eq!(parse_vm_hwm("VmRSS: 3 kB"), None);
+        assert_eq!(parse_status_kb(status, "VmRSS:"), Some(1000 * 1024));
+        if cfg!(target_os = "linux") {
+            assert!(peak_rss_bytes().unwrap() > 1024 * 1024);
+        }
+    }
+}

@@ -1,0 +1,458 @@
+//! A run over a dataset (docs/formats.md §Run folder): the loop around the step core that reads
+//! frames, skips unreadable ones, polls stop requests, reports progress, writes periodic resume
+//! checkpoints, and at the end writes the run folder.
+//!
+//! Defined behaviour on bad input: leading frames without valid depth are skipped (logged, listed
+//! in `metrics.json`, no trajectory row); a later frame without depth keeps the constant-velocity
+//! pose and is not mapped (flagged); a loss or pose jump is flagged and, by default, that frame is
+//! not mapped, so a failure does not corrupt the map; a run of unreadable frames longer than
+//! [`MAX_CONSECUTIVE_SKIPS`] stops the run as if interrupted, before the first of them.
+
+use crate::SlamError;
+use crate::config::SlamConfig;
+use crate::keyframe::KeyframeReason;
+use crate::observer::{FrameData, FrameProgress, LiveView, RunLog, RunObserver};
+use crate::records::{MemorySample, RunMetrics, RunSummary};
+use crate::resume::SessionState;
+use crate::run_folder::{KeyframeRow, RunFolder, RunInfo};
+use crate::slam::{ModelFactory, Slam, SkipMark, StepOutcome};
+use crate::tracker::FrameFlag;
+use s3slam_io::{Dataset, Frame};
+use s3slam_math::PinholeCamera;
+use std::path::Path;
+use std::time::Instant;
+
+/// Runs SLAM with the neural field on `dataset` and writes the run folder `out_dir`.
+pub fn run(
+    dataset: &dyn Dataset,
+    cfg: &SlamConfig,
+    out_dir: &Path,
+    hooks: &mut dyn RunObserver,
+) -> Result<RunSummary, SlamError> {
+    let slam = Slam::new(cfg.clone(), dataset.camera())?;
+    session(dataset, slam, RunFolder::create(out_dir)?, hooks, None)
+}
+
+/// [`run`] with the scene model made by `factory` (tests and benchmarks plug in other models).
+pub fn run_with_model(
+    dataset: &dyn Dataset,
+    cfg: &SlamConfig,
+    out_dir: &Path,
+    hooks: &mut dyn RunObserver,
+    factory: Box<ModelFactory>,
+) -> Result<RunSummary, SlamError> {
+    let slam = Slam::with_model(cfg.clone(), dataset.camera(), factory)?;
+    session(dataset, slam, RunFolder::create(out_dir)?, hooks, None)
+}
+
+/// Continues the run in `out_dir` from its resume state — written when it was stopped
+/// ([`RunObserver::should_stop`], Ctrl-C) or by a periodic checkpoint before a crash — on the same
+/// `dataset`, with the run's own `config.toml` plus `overrides` (`--set KEY=VALUE`; for example a
+/// larger `run.max_frames`). For a deterministic run the result equals an uninterrupted run's, bit
+/// for bit. The run folder is updated in place.
+pub fn resume(
+    dataset: &dyn Dataset,
+    out_dir: &Path,
+    overrides: &[String],
+    hooks: &mut dyn RunObserver,
+) -> Result<RunSummary, SlamError> {
+    let folder = RunFolder::open(out_dir);
+    let cfg = SlamConfig::load(Some(&folder.path(crate::run_folder::files::CONFIG)), overrides)?;
+    let loaded = crate::resume::load(&folder)?;
+    let session_state = &loaded.state.session;
+    if session_state.dataset != dataset.name() || session_state.dataset_frames != dataset.len() {
+        return Err(SlamError::Resume {
+            path: folder.path(crate::run_folder::files::RESUME_STATE),
+            msg: format!(
+                "the run was on `{}` ({} frames), not on `{}` ({} frames)",
+                session_state.dataset,
+                session_state.dataset_frames,
+                dataset.name(),
+                dataset.len()
+            ),
+        });
+    }
+    let slam = Slam::new(cfg, dataset.camera())?;
+    session(dataset, slam, folder, hooks, Some(loaded))
+}
+
+/// Consecutive unreadable frames after which the source is taken as gone: the run then stops as
+/// if interrupted, before the first of them, so a resume retries them once the files are back.
+pub const MAX_CONSECUTIVE_SKIPS: usize = 50;
+
+/// Resident memory is sampled into `metrics.json` every this many processed frames.
+const MEMORY_SAMPLE_EVERY: usize = 25;
+
+/// The start of a run of unreadable frames, with the core's state just before it.
+struct Streak {
+    first: usize,
+    mark: SkipMark,
+}
+
+/// Why a frame could not be used.
+enum FrameError {
+    /// This frame only (a corrupt or missing file, another size): skip it, log it, go on.
+    Skip(String),
+    /// The source itself is broken: the run cannot go on.
+    Fatal(SlamError),
+}
+
+/// Reads frame `index` and checks it against the camera.
+fn read_frame(dataset: &dyn Dataset, index: usize, cam: &PinholeCamera) -> Result<Frame, FrameError> {
+    match dataset.frame(index) {
+        Ok(frame) => match frame.check_size(cam) {
+            Ok(()) => Ok(frame),
+            Err(why) => Err(FrameError::Skip(why)),
+        },
+        Err(e) if e.is_frame_local() => Err(FrameError::Skip(e.to_string())),
+        Err(e) => Err(FrameError::Fatal(e.into())),
+    }
+}
+
+/// One run session: fresh, or continuing `resumed`.
+fn session(
+    dataset: &dyn Dataset,
+    mut slam: Slam,
+    folder: RunFolder,
+    hooks: &mut dyn RunObserver,
+    resumed: Option<crate::resume::Loaded>,
+) -> Result<RunSummary, SlamError> {
+    let t_start = Instant::now();
+    let cfg = slam.config().clone();
+    let cam = *slam.camera();
+    folder.write_config(&cfg)?;
+    let log_path = folder.path(crate::run_folder::files::LOG);
+    let mut log = if resumed.is_some() { RunLog::append(&log_path)? } else { RunLog::create(&log_path)? };
+    log.info(hooks, &format!("dataset {} ({} frames, {}x{})", dataset.name(), dataset.len(), cam.width, cam.height))?;
+    for note in dataset.notes() {
+        log.warn(hooks, &format!("reader: {note}"))?;
+    }
+
+    let start = cfg.run.start_frame;
+    let end = if cfg.run.max_frames == 0 {
+        dataset.len()
+    } else {
+        dataset.len().min(start.saturating_add(cfg.run.max_frames))
+    };
+    if start >= end {
+        return Err(SlamError::BadSequence {
+            dataset: dataset.name(),
+            msg: format!("no frames to process (start_frame {start}, {} frames in the sequence)", dataset.len()),
+        });
+    }
+    hooks.on_start(end - start);
+    // Live views only when an observer asks: a plain run pays nothing.
+    let live_every = hooks.live_every_frames().filter(|&n| n >= 1);
+    let mut live_s = 0.0;
+
+    let mut state = match resumed {
+        Some(loaded) => {
+            let state = loaded.state.session;
+            slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint)?;
+            log.info(
+                hooks,
+                &format!(
+                    "resumed at frame {}: {} frames processed, {} keyframes",
+                    state.next_frame,
+                    state.processed,
+                    slam.keyframe_list().len()
+                ),
+            )?;
+            SessionState { resumed: state.resumed + 1, ..state }
+        }
+        None => SessionState {
+            dataset: dataset.name(),
+            dataset_frames: dataset.len(),
+            next_frame: start,
+            ..SessionState::default()
+        },
+    };
+    let prior_loop_s = state.loop_s;
+    let t_loop = Instant::now();
+    let every_keyframes = cfg.run.checkpoint_every_keyframes as usize;
+    let mut checkpoint_s = 0.0;
+    let mut stopped_at = None;
+    // A run of unreadable frames: where it began and the state before it, so a stop on a long
+    // run rewinds to its start and a resume retries them.
+    let mut streak: Option<Streak> = None;
+    for i in state.next_frame..end {
+        if slam.is_started() && hooks.should_stop() {
+            log.warn(hooks, &format!("stop requested: stopping before frame {i}"))?;
+            stopped_at = Some(i);
+            break;
+        }
+        let t = Instant::now();
+        let read = read_frame(dataset, i, &cam);
+        let io_s = t.elapsed().as_secs_f64();
+        let frame = match read {
+            Ok(frame) => frame,
+            Err(FrameError::Fatal(e)) => return Err(e),
+            Err(FrameError::Skip(reason)) => {
+                slam.add_io_time(io_s);
+                if !slam.is_started() {
+                    log.warn(hooks, &format!("frame {i}: skipped before the map starts: {reason}"))?;
+                    slam.skip_frame(i, reason);
+                    continue;
+                }
+                log.warn(hooks, &format!("frame {i}: skipped: {reason}"))?;
+                let run = streak.get_or_insert(Streak { first: i, mark: slam.skip_mark() });
+                let (first, mark) = (run.first, run.mark);
+                slam.skip_frame(i, reason);
+                if i + 1 - first >= MAX_CONSECUTIVE_SKIPS {
+                    log.warn(
+                        hooks,
+                        &format!(
+                            "frames {first}..={i} could not be read: stopping before frame {first}; resume this run \
+                             folder once they are readable"
+                        ),
+                    )?;
+                    slam.rewind_skips(mark);
+                    stopped_at = Some(first);
+                    break;
+                }
+                continue;
+            }
+        };
+        streak = None;
+        let outcome = slam.step_timed(&frame, io_s)?;
+        if let Some(why) = &outcome.skipped {
+            log.warn(hooks, &format!("frame {i}: skipped before the map starts: {why}"))?;
+            continue;
+        }
+        state.processed += 1;
+        log_outcome(&mut log, hooks, &slam, &outcome)?;
+        hooks.on_frame(&FrameProgress {
+            frame_index: i,
+            processed: state.processed,
+            total: end - start,
+            keyframes: slam.keyframe_list().len(),
+            tracking_loss: outcome.tracking_loss(),
+            frame_time_s: outcome.timing.time_s,
+            is_keyframe: outcome.keyframe.is_some(),
+            flags: outcome.flags.clone(),
+        });
+        let world_from_cam = outcome.world_from_cam.unwrap_or_default();
+        let is_keyframe = outcome.keyframe.is_some();
+        hooks.on_frame_data(&FrameData { frame: &frame, camera: &cam, world_from_cam, is_keyframe });
+        if live_every.is_some_and(|n| state.processed.is_multiple_of(n)) {
+            let t = Instant::now();
+            hooks.on_live(&LiveView { frame_index: i, slam: &slam, final_mesh: None, is_final: false });
+            live_s += t.elapsed().as_secs_f64();
+        }
+        if state.processed.is_multiple_of(MEMORY_SAMPLE_EVERY) {
+            state.memory_samples.push(slam.sample_memory(i));
+        }
+        let keyframes = slam.keyframe_list().len();
+        if is_keyframe && every_keyframes > 0 && keyframes.is_multiple_of(every_keyframes) {
+            let t = Instant::now();
+            state.next_frame = i + 1;
+            state.loop_s = prior_loop_s + t_loop.elapsed().as_secs_f64();
+            let bytes = crate::resume::save(&folder, state.clone(), &slam)?;
+            let dt = t.elapsed().as_secs_f64();
+            checkpoint_s += dt;
+            log.info(hooks, &format!("checkpoint after frame {i}: {keyframes} keyframes, {bytes} bytes, {dt:.2} s"))?;
+        }
+    }
+    if !slam.is_started() {
+        return Err(SlamError::BadSequence {
+            dataset: dataset.name(),
+            msg: format!(
+                "none of frames {start}..{end} is readable with valid depth{}",
+                if cfg.run.gt_poses { " and a ground-truth pose" } else { "" }
+            ),
+        });
+    }
+    if live_every.is_some() {
+        log.info(hooks, &format!("live viewer: {live_s:.2} s, inside the loop time"))?;
+    }
+    if checkpoint_s > 0.0 {
+        log.info(hooks, &format!("periodic checkpoints: {checkpoint_s:.2} s, inside the loop time"))?;
+    }
+    state.loop_s = prior_loop_s + t_loop.elapsed().as_secs_f64();
+    finish(dataset, slam, &folder, &mut log, hooks, state, t_start, stopped_at)
+}
+
+/// The log lines of one processed frame.
+fn log_outcome(log: &mut RunLog, hooks: &mut dyn RunObserver, slam: &Slam, outcome: &StepOutcome) -> Result<(), SlamError> {
+    let i = outcome.frame_index;
+    if outcome.keyframe == Some(KeyframeReason::First) {
+        if let (Some(b), Some(model)) = (slam.scene_box(), slam.model()) {
+            let (bmin, bmax) = crate::scene::corners(&b);
+            log.info(hooks, &format!("scene box {bmin:?} .. {bmax:?} (side {:.2} m)", b.largest_side()))?;
+            log.info(hooks, &format!("field: {} parameters, {} bytes", model.param_count(), model.param_bytes()))?;
+        }
+        let iters = slam.config().mapping.first_frame_iters;
+        let dt = outcome.timing.mapping_s;
+        return log.info(hooks, &format!("frame {i}: map initialised ({iters} iterations, {dt:.2} s)"));
+    }
+    for flag in &outcome.flags {
+        log.warn(hooks, &format!("frame {i}: {}", describe_flag(flag)))?;
+    }
+    if let Some(reason) = outcome.keyframe {
+        let why = if reason == KeyframeReason::TurnBack { " (turn-back)" } else { "" };
+        log.info(hooks, &format!("frame {i}: keyframe {}{why}", slam.keyframe_list().len() - 1))?;
+    }
+    Ok(())
+}
+
+fn describe_flag(flag: &FrameFlag) -> String {
+    match flag {
+        FrameFlag::NoDepth { valid_fraction } => {
+            format!("only {:.2} % valid depth: constant-velocity pose kept, not mapped", 100.0 * valid_fraction)
+        }
+        FrameFlag::LossJump { loss, running_mean } => {
+            format!("tracking failure? best loss {loss:.4e} vs running mean {running_mean:.4e}")
+        }
+        FrameFlag::TrajectoryJump { step_m, step_deg } => {
+            format!("trajectory jump of {step_m:.3} m / {step_deg:.1} deg since the previous frame")
+        }
+        FrameFlag::NonFiniteLoss => "no tracking pass gave a finite loss: initial guess kept".into(),
+        FrameFlag::SkippedBeforeStart => "skipped before the map started".into(),
+        FrameFlag::NoGroundTruth => {
+            "no ground-truth pose in gt_poses mode: constant-velocity pose kept, not mapped".into()
+        }
+    }
+}
+
+/// The end of a session: mesh, outputs, resume state or its removal, ATE, metrics.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    dataset: &dyn Dataset,
+    mut slam: Slam,
+    folder: &RunFolder,
+    log: &mut RunLog,
+    hooks: &mut dyn RunObserver,
+    state: SessionState,
+    t_start: Instant,
+    stopped_at: Option<usize>,
+) -> Result<RunSummary, SlamError> {
+    let cfg = slam.config().clone();
+    let t = Instant::now();
+    let scene_mesh = slam.mesh(cfg.mesh.voxel_m)?;
+    let mesh = &scene_mesh.mesh;
+    slam.records_mut().timings.mesh_s = t.elapsed().as_secs_f64();
+    let last_frame = slam.records().frame_times.last().map_or(0, |f| f.frame);
+    hooks.on_live(&LiveView { frame_index: last_frame, slam: &slam, final_mesh: Some(mesh), is_final: true });
+    log.info(
+        hooks,
+        &format!(
+            "mesh: {} vertices, {} faces, {} faces carved as seen-through free space ({:.2} s)",
+            mesh.num_vertices(),
+            mesh.num_faces(),
+            scene_mesh.carved_faces,
+            slam.records().timings.mesh_s
+        ),
+    )?;
+
+    let t = Instant::now();
+    let trajectory = slam.trajectory();
+    folder.write_trajectory(&trajectory)?;
+    // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
+    folder.write_gt_trajectory(&slam.gt_trajectory())?;
+    let not_started = || SlamError::NonFinite { frame: last_frame, what: "map (not started)" };
+    let store = slam.store().ok_or_else(not_started)?;
+    folder.write_keyframes(&KeyframeRow::of_store(store))?;
+    let scene_box = slam.scene_box().ok_or_else(not_started)?;
+    folder.write_run_info(&RunInfo::new(slam.camera(), slam.mesh_bounds().as_ref(), &scene_box))?;
+    folder.write_keyframe_depth(store)?;
+    folder.write_mesh(mesh)?;
+    let model = slam.model().ok_or_else(not_started)?;
+    model.save_checkpoint(&folder.path(crate::run_folder::files::FIELD))?;
+    let timings = &mut slam.records_mut().timings;
+    timings.write_s = t.elapsed().as_secs_f64();
+    // A prior session's time is in the timings already (resumed runs).
+    timings.total_s += t_start.elapsed().as_secs_f64();
+    let (processed, loop_s, resumed) = (state.processed, state.loop_s, state.resumed);
+    let memory_samples: Vec<MemorySample> = state.memory_samples.clone();
+    match stopped_at {
+        Some(next) => {
+            crate::resume::save(folder, SessionState { next_frame: next, ..state }, &slam)?;
+            log.warn(
+                hooks,
+                &format!(
+                    "interrupted before frame {next}: run folder written; continue with `s3slam run DATASET --resume {}`",
+                    folder.dir().display()
+                ),
+            )?;
+        }
+        None => crate::resume::remove(folder)?,
+    }
+
+    // ATE over the frames that have ground truth.
+    let (gt, est) = slam.gt_and_estimates();
+    let ate_rmse_m = if gt.len() >= 3 {
+        match s3slam_eval::ate::compute_ate(&gt, &est, false) {
+            Ok((report, _)) => Some(report.rmse_m),
+            Err(e) => {
+                log.warn(hooks, &format!("ATE not computed: {e}"))?;
+                None
+            }
+        }
+    } else {
+        None
+    };
+    if let Some(ate) = ate_rmse_m {
+        log.info(hooks, &format!("ATE RMSE {:.2} cm over {} frames", 100.0 * ate, gt.len()))?;
+    }
+    let counters = slam.records().counters;
+    if counters.skipped_mapping_iterations > 0 {
+        log.warn(
+            hooks,
+            &format!(
+                "{} mapping iterations had a non-finite loss or gradient and were skipped",
+                counters.skipped_mapping_iterations
+            ),
+        )?;
+    }
+    let frames = trajectory.len();
+    let per_frame = |s: f64| if processed > 0 { s / processed as f64 } else { 0.0 };
+    let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
+    let model = slam.model().ok_or_else(not_started)?;
+    let mut records = slam.records().clone();
+    records.skipped_frames.sort_by_key(|r| r.frame);
+    let t = records.timings;
+    let metrics = RunMetrics {
+        dataset: dataset.name(),
+        frames,
+        keyframes: slam.keyframe_list().len(),
+        turn_back_keyframes: slam.keyframe_selector().turn_back_keyframes,
+        gt_poses: cfg.run.gt_poses,
+        param_count: model.param_count(),
+        param_bytes: model.param_bytes(),
+        keyframe_store_bytes: slam.store().map_or(0, |s| s.memory_bytes()),
+        peak_rss_bytes: crate::records::peak_rss_bytes(),
+        time_per_frame_s: per_frame(loop_s),
+        tracking_time_per_frame_s: per_frame(t.tracking_s),
+        mapping_time_per_frame_s: per_frame(t.mapping_s + t.first_frame_mapping_s),
+        model_timings: model.phase_times_s().into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+        ate_rmse_m,
+        ate_frames: gt.len(),
+        scene_box_min,
+        scene_box_max,
+        mesh_vertices: mesh.num_vertices(),
+        mesh_faces: mesh.num_faces(),
+        mesh_carved_faces: scene_mesh.carved_faces,
+        n_flagged: records.flagged.len(),
+        interrupted: stopped_at.is_some(),
+        resumed,
+        memory: slam.memory_account(memory_samples),
+        records,
+    };
+    folder.write_metrics(&metrics)?;
+    log.info(
+        hooks,
+        &format!("done: {frames} frames, {} keyframes, {:.3} s per frame", metrics.keyframes, metrics.time_per_frame_s),
+    )?;
+    log.flush()?;
+    Ok(RunSummary {
+        out_dir: folder.dir().to_path_buf(),
+        frames,
+        keyframes: metrics.keyframes,
+        ate_rmse_m,
+        time_per_frame_s: metrics.time_per_frame_s,
+        flagged_frames: metrics.n_flagged,
+        param_bytes: metrics.param_bytes,
+        peak_rss_bytes: metrics.peak_rss_bytes,
+        interrupted: stopped_at.is_some(),
+    })
+}

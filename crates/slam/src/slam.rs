@@ -1,0 +1,669 @@
+//! The SLAM step core (paper §5; docs/model.md §Per-frame flow): [`Slam::step`] takes one RGB-D
+//! frame and returns its pose. The first frame with valid depth starts the map (ground-truth pose
+//! if any, else identity; `mapping.first_frame_iters` mapping iterations, paper §5.3); every later
+//! frame goes constant-velocity guess → tracking (§5.1) → failure checks → keyframe decision
+//! (§5.2) → hierarchical BA (§5.3).
+//!
+//! The core composes parts that own their state: the [`MotionModel`], the [`Tracker`] and its
+//! [`FailureDetector`], the [`KeyframeSelector`], the [`Mapper`] with the [`KeyframeStore`], and the
+//! scene model. Each part's state serialises as one piece into the resume state
+//! ([`crate::resume`]); the [`RunRecords`] feed both the resume state and `metrics.json`.
+//!
+//! Frame poses are stored relative to the newest keyframe at the time they were estimated, so
+//! later HBA refinements of that keyframe carry over to the frames it anchors (as Co-SLAM does).
+
+use crate::SlamError;
+use crate::config::{SceneBounds, SlamConfig};
+use crate::keyframe::{Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore};
+use crate::mapper::{CurrentFrame, MapParams, Mapper};
+use crate::meshing::SceneMesh;
+use crate::model::SceneModel;
+use crate::pose_adam::PoseAdamParams;
+use crate::records::{FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunRecords, SkipRecord, TrackingRecord};
+use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
+use crate::sampler::MappingPlan;
+use crate::scene::{auto_scene_box, observed_bounds};
+use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
+use s3slam_io::Frame;
+use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, Vec3};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Builds the scene model once the scene box (from the first frame) and the camera are known.
+pub type ModelFactory = dyn FnMut(&Aabb, &PinholeCamera) -> Result<Box<dyn SceneModel>, SlamError> + Send;
+
+/// RNG sub-streams, one per purpose and frame, so that a skipped step does not shift the others.
+#[derive(Clone, Copy)]
+enum Stream {
+    Tracking = 0,
+    Mapping = 1,
+    KeyframePixels = 2,
+}
+
+fn stream(root: &Rng, frame: usize, s: Stream) -> Rng {
+    root.fork(frame as u64 * 4 + s as u64)
+}
+
+/// The constant-velocity motion model's memory: the newest two poses.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionModel {
+    /// Newest pose.
+    #[serde(with = "exact_pose")]
+    pub prev: Se3,
+    /// The one before, if any.
+    #[serde(with = "exact_pose_opt", default, skip_serializing_if = "Option::is_none")]
+    pub prev2: Option<Se3>,
+}
+
+impl MotionModel {
+    /// The guess for the next frame: `prev · (prev2⁻¹ · prev)` when `constant_velocity` is on and
+    /// two poses are known, else the newest pose.
+    pub fn predict(&self, constant_velocity_on: bool) -> Se3 {
+        match (constant_velocity_on, self.prev2) {
+            (true, Some(prev2)) => constant_velocity(&prev2, &self.prev),
+            _ => self.prev,
+        }
+    }
+
+    /// Shifts the history by one pose.
+    pub fn advance(&mut self, pose: Se3) {
+        self.prev2 = Some(self.prev);
+        self.prev = pose;
+    }
+}
+
+/// Where a processed frame's pose lives: relative to the keyframe that was newest when it was estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FramePose {
+    /// Timestamp, seconds.
+    pub timestamp: f64,
+    /// Index of the anchor keyframe in the store.
+    pub anchor_keyframe: usize,
+    /// Pose relative to the anchor.
+    #[serde(with = "exact_pose")]
+    pub kf_from_cam: Se3,
+    /// Ground-truth pose, when the input has one.
+    #[serde(with = "exact_pose_opt", default, skip_serializing_if = "Option::is_none")]
+    pub gt: Option<Se3>,
+}
+
+/// What happened to one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepOutcome {
+    /// Index of the frame in the stream.
+    pub frame_index: usize,
+    /// Its estimated pose; `None` when the frame was skipped before the map could start.
+    pub world_from_cam: Option<Se3>,
+    /// Whether, and by which rule, the frame became a keyframe.
+    pub keyframe: Option<KeyframeReason>,
+    /// Flags raised (tracking failure, missing depth, jumps).
+    pub flags: Vec<FrameFlag>,
+    /// Tracking losses (`None` when not tracked: first frame, no depth, ground-truth poses).
+    pub tracking: Option<TrackingRecord>,
+    /// Why the frame was skipped before the map started, if it was.
+    pub skipped: Option<String>,
+    /// Wall time of this step's parts, seconds.
+    pub timing: FrameTiming,
+}
+
+impl StepOutcome {
+    /// The best tracking loss, when finite.
+    pub fn tracking_loss(&self) -> Option<f64> {
+        self.tracking.map(|t| t.best_loss).filter(|l| l.is_finite())
+    }
+}
+
+/// A keyframe's current (HBA-refined) pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyframePose {
+    /// Index of the keyframe's frame in the stream.
+    pub frame_index: usize,
+    /// Its pose.
+    pub world_from_cam: Se3,
+}
+
+/// The map once started: the scene model, the keyframes and every part with state.
+struct Map {
+    scene_box: Aabb,
+    model: Box<dyn SceneModel>,
+    store: KeyframeStore,
+    tracker: Tracker,
+    mapper: Mapper,
+    selector: KeyframeSelector,
+    detector: FailureDetector,
+    motion: MotionModel,
+    poses: Vec<FramePose>,
+}
+
+/// The core's state between frames, for the resume state (the model's parameters and the keyframes'
+/// arrays go to their own files).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SlamState {
+    /// Scene box, metres.
+    pub scene_box_min: [f64; 3],
+    /// Scene box, metres.
+    pub scene_box_max: [f64; 3],
+    /// The scene model's resume counter ([`SceneModel::resume_counter`]).
+    pub model_counter: u64,
+    /// The motion model.
+    pub motion: MotionModel,
+    /// The failure detector.
+    pub detector: crate::tracker::DetectorState,
+    /// The keyframe rules.
+    pub selector: KeyframeSelector,
+    /// Processed frames' poses.
+    pub frames: Vec<FramePose>,
+    /// Keyframes without their arrays, oldest first.
+    pub keyframes: Vec<KeyframeRecord>,
+    /// The records so far.
+    pub records: RunRecords,
+}
+
+/// Where the core stands before a run of unreadable frames, to rewind to it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SkipMark {
+    motion: Option<MotionModel>,
+    skipped: usize,
+}
+
+/// The SLAM system, driven one frame at a time.
+pub struct Slam {
+    cfg: SlamConfig,
+    cam: PinholeCamera,
+    rng: Rng,
+    depth_max_m: f32,
+    factory: Box<ModelFactory>,
+    map: Option<Map>,
+    records: RunRecords,
+}
+
+impl Slam {
+    /// A system for frames of `cam` with the S3-SLAM neural field.
+    pub fn new(cfg: SlamConfig, cam: PinholeCamera) -> Result<Self, SlamError> {
+        let field_cfg = cfg.clone();
+        Self::with_model(cfg, cam, Box::new(move |scene_box, cam| crate::neural::NeuralModel::boxed(&field_cfg, scene_box, cam)))
+    }
+
+    /// A system whose scene model `factory` makes (tests and benchmarks plug in other models).
+    pub fn with_model(cfg: SlamConfig, cam: PinholeCamera, factory: Box<ModelFactory>) -> Result<Self, SlamError> {
+        cfg.validate()?;
+        cam.validate()?;
+        Ok(Self {
+            rng: Rng::new(cfg.seed),
+            depth_max_m: cfg.render.depth_max_m as f32,
+            cfg,
+            cam,
+            factory,
+            map: None,
+            records: RunRecords::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SlamConfig {
+        &self.cfg
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> &PinholeCamera {
+        &self.cam
+    }
+
+    /// True once a frame has started the map.
+    pub fn is_started(&self) -> bool {
+        self.map.is_some()
+    }
+
+    /// Processes one frame (of the camera's size; an error otherwise).
+    pub fn step(&mut self, frame: &Frame) -> Result<StepOutcome, SlamError> {
+        self.step_timed(frame, 0.0)
+    }
+
+    /// [`Self::step`] for a frame that took `io_s` seconds to read (counted in the timings).
+    pub(crate) fn step_timed(&mut self, frame: &Frame, io_s: f64) -> Result<StepOutcome, SlamError> {
+        let t = Instant::now();
+        frame
+            .check_size(&self.cam)
+            .map_err(|msg| SlamError::BadSequence { dataset: format!("frame {}", frame.index), msg })?;
+        self.records.timings.io_s += io_s;
+        let n = frame.depth_m.len().max(1);
+        let valid_fraction = frame.num_valid_depth(self.depth_max_m) as f64 / n as f64;
+        let mut outcome = match self.map {
+            None => self.start(frame, valid_fraction)?,
+            Some(_) => self.track_and_map(frame, valid_fraction)?,
+        };
+        outcome.timing.time_s = io_s + t.elapsed().as_secs_f64();
+        if outcome.world_from_cam.is_some() {
+            self.records.frame_times.push(outcome.timing);
+        }
+        Ok(outcome)
+    }
+
+    /// A frame that could not be read (`reason`): listed, no trajectory row. Once the map runs, the
+    /// camera is taken to keep moving meanwhile, so the velocity history advances by the predicted
+    /// step and the next frame's guess spans both intervals.
+    pub fn skip_frame(&mut self, frame_index: usize, reason: String) {
+        self.records.skipped_frames.push(SkipRecord { frame: frame_index, reason });
+        let constant_velocity_on = self.cfg.tracking.constant_velocity;
+        if let Some(map) = &mut self.map {
+            let predicted = map.motion.predict(constant_velocity_on);
+            map.motion.advance(predicted);
+        }
+    }
+
+    /// Adds `io_s` seconds of reading (a frame that was then skipped) to the timings.
+    pub(crate) fn add_io_time(&mut self, io_s: f64) {
+        self.records.timings.io_s += io_s;
+    }
+
+    pub(crate) fn skip_mark(&self) -> SkipMark {
+        SkipMark { motion: self.map.as_ref().map(|m| m.motion), skipped: self.records.skipped_frames.len() }
+    }
+
+    /// Undoes the skips since `mark` (the session stops before them, so a resume retries them).
+    pub(crate) fn rewind_skips(&mut self, mark: SkipMark) {
+        if let (Some(map), Some(motion)) = (&mut self.map, mark.motion) {
+            map.motion = motion;
+        }
+        self.records.skipped_frames.truncate(mark.skipped);
+    }
+
+    /// The first usable frame starts the map; frames before it are skipped with a reason.
+    fn start(&mut self, frame: &Frame, valid_fraction: f64) -> Result<StepOutcome, SlamError> {
+        let cfg = &self.cfg;
+        let usable_depth = valid_fraction >= cfg.tracking.min_valid_depth_fraction && valid_fraction > 0.0;
+        let usable_pose = !cfg.run.gt_poses || frame.world_from_cam_gt.is_some();
+        if !(usable_depth && usable_pose) {
+            let why = if usable_depth { "no ground-truth pose (gt_poses mode)" } else { "no valid depth" };
+            let reason = format!("{why} before the map started");
+            self.records.skipped_frames.push(SkipRecord { frame: frame.index, reason });
+            self.records.flagged.push(FlagRecord { frame: frame.index, flags: vec![FrameFlag::SkippedBeforeStart] });
+            return Ok(StepOutcome {
+                frame_index: frame.index,
+                world_from_cam: None,
+                keyframe: None,
+                flags: vec![FrameFlag::SkippedBeforeStart],
+                tracking: None,
+                skipped: Some(why.to_string()),
+                timing: FrameTiming::of(frame.index),
+            });
+        }
+        // Ground-truth files can be off SO(3) by 1e-4 (7-Scenes): project before anything builds on it.
+        let pose0 = crate::pose_adam::reorthonormalize(&frame.world_from_cam_gt.unwrap_or_else(Se3::identity));
+        let scene_box = match &cfg.scene.bounds {
+            SceneBounds::Fixed { min, max } => Aabb::new(Vec3::from(*min), Vec3::from(*max)),
+            SceneBounds::Auto => auto_scene_box(frame, &self.cam, &pose0, cfg.scene.min_side_m, self.depth_max_m)
+                .ok_or_else(|| SlamError::BadSequence {
+                    dataset: format!("frame {}", frame.index),
+                    msg: "no valid depth for the auto box".into(),
+                })?,
+        };
+        let model = (self.factory)(&scene_box, &self.cam)?;
+        let map = self.map.insert(Map {
+            scene_box,
+            model,
+            store: KeyframeStore::new(),
+            tracker: Tracker::new(),
+            mapper: Mapper::new(),
+            selector: KeyframeSelector::default(),
+            detector: failure_detector(&self.cfg),
+            motion: MotionModel { prev: pose0, prev2: None },
+            poses: Vec::new(),
+        });
+
+        // Keyframe 0 (the gauge) and the first frame's mapping iterations.
+        let t = Instant::now();
+        let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
+        let k = map.store.add(frame, pose0, f64::NAN, self.cfg.keyframes.ray_fraction, &mut rng)?;
+        let mut pose = pose0;
+        let params = map_params(&self.cfg, self.cfg.mapping.first_frame_iters, true);
+        let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
+        let current = CurrentFrame { frame, world_from_cam: &mut pose, loss: f64::NAN, keyframe: Some(k) };
+        let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
+        self.records.counters.skipped_mapping_iterations += u64::from(stats.skipped_iters);
+        let kf = &mut map.store.keyframes_mut()[k];
+        kf.best_loss = kf.loss_ema;
+        record(map, frame, pose0);
+        let mapping_s = t.elapsed().as_secs_f64();
+        self.records.timings.first_frame_mapping_s = mapping_s;
+        Ok(StepOutcome {
+            frame_index: frame.index,
+            world_from_cam: Some(pose0),
+            keyframe: Some(KeyframeReason::First),
+            flags: Vec::new(),
+            tracking: None,
+            skipped: None,
+            timing: FrameTiming { mapping_s, keyframe: true, ..FrameTiming::of(frame.index) },
+        })
+    }
+
+    /// One frame after the first: track, check, decide on a keyframe, map.
+    fn track_and_map(&mut self, frame: &Frame, valid_fraction: f64) -> Result<StepOutcome, SlamError> {
+        let cfg = &self.cfg;
+        let map = self.map.as_mut().ok_or(SlamError::NonFinite { frame: frame.index, what: "map (not started)" })?;
+        let records = &mut self.records;
+        let predicted = map.motion.predict(cfg.tracking.constant_velocity);
+        let mut outcome = StepOutcome {
+            frame_index: frame.index,
+            world_from_cam: Some(predicted),
+            keyframe: None,
+            flags: Vec::new(),
+            tracking: None,
+            skipped: None,
+            timing: FrameTiming::of(frame.index),
+        };
+        // Frames that cannot be judged keep the prediction and are not mapped.
+        let unmapped = |map: &mut Map, records: &mut RunRecords, mut outcome: StepOutcome, pose: Se3, flags| {
+            outcome.flags = flags;
+            outcome.world_from_cam = Some(pose);
+            records.flag(frame.index, &outcome.flags);
+            record(map, frame, pose);
+            outcome
+        };
+        if valid_fraction < cfg.tracking.min_valid_depth_fraction || valid_fraction == 0.0 {
+            return Ok(unmapped(map, records, outcome, predicted, vec![FrameFlag::NoDepth { valid_fraction }]));
+        }
+
+        // Pose: ground truth, or tracking from the prediction.
+        let mut flags = Vec::new();
+        let (mut pose, loss) = if cfg.run.gt_poses {
+            match frame.world_from_cam_gt {
+                Some(gt) => (gt, f64::NAN),
+                None => return Ok(unmapped(map, records, outcome, predicted, vec![FrameFlag::NoGroundTruth])),
+            }
+        } else {
+            let t = Instant::now();
+            let params = TrackParams {
+                iters: cfg.tracking.iters,
+                rays: cfg.tracking.rays as usize,
+                border_px: cfg.tracking.border_px,
+                adam: PoseAdamParams::new(cfg.tracking.lr_trans, cfg.tracking.lr_rot),
+            };
+            let mut rng = stream(&self.rng, frame.index, Stream::Tracking);
+            let r = map.tracker.track(map.model.as_mut(), frame, predicted, &params, &mut rng)?;
+            outcome.timing.tracking_s = t.elapsed().as_secs_f64();
+            records.timings.tracking_s += outcome.timing.tracking_s;
+            let tracking = TrackingRecord { frame: frame.index, initial_loss: r.initial_loss, best_loss: r.best_loss };
+            records.tracking.push(tracking);
+            outcome.tracking = Some(tracking);
+            map.detector.check(r.best_loss, &map.motion.prev, &r.world_from_cam, &mut flags);
+            (r.world_from_cam, r.best_loss)
+        };
+        // No finite loss at all: the model cannot judge this frame, so it is not mapped either
+        // (its loss would poison the window shares); the guess is kept.
+        let unjudged = flags.contains(&FrameFlag::NonFiniteLoss);
+        if !flags.is_empty() && (cfg.tracking.skip_mapping_on_failure || unjudged) {
+            return Ok(unmapped(map, records, outcome, pose, flags));
+        }
+
+        let t = Instant::now();
+        let reason = map.selector.decide(
+            &cfg.keyframes,
+            &self.cam,
+            &frame.depth_m,
+            &pose,
+            &map.store,
+            self.depth_max_m,
+            !flags.is_empty(),
+        );
+        let keyframe = match reason {
+            Some(_) => {
+                let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
+                Some(map.store.add(frame, pose, loss, cfg.keyframes.ray_fraction, &mut rng)?)
+            }
+            None => None,
+        };
+        records.timings.keyframes_s += t.elapsed().as_secs_f64();
+
+        // HBA.
+        let t = Instant::now();
+        let params = map_params(cfg, cfg.mapping.iters, false);
+        let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
+        let current = CurrentFrame { frame, world_from_cam: &mut pose, loss, keyframe };
+        let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
+        records.counters.skipped_mapping_iterations += u64::from(stats.skipped_iters);
+        outcome.timing.mapping_s = t.elapsed().as_secs_f64();
+        records.timings.mapping_s += outcome.timing.mapping_s;
+        if !pose.is_finite() {
+            return Err(SlamError::NonFinite { frame: frame.index, what: "pose after mapping" });
+        }
+        records.flag(frame.index, &flags);
+        record(map, frame, pose);
+        outcome.world_from_cam = Some(pose);
+        outcome.keyframe = reason;
+        outcome.timing.keyframe = reason.is_some();
+        outcome.flags = flags;
+        Ok(outcome)
+    }
+
+    /// The newest frame's pose (`None` before the map started).
+    pub fn pose(&self) -> Option<Se3> {
+        self.map.as_ref().map(|m| m.motion.prev)
+    }
+
+    /// Every processed frame's pose, through its anchor keyframe's refined pose.
+    pub fn trajectory(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        if let Some(map) = &self.map {
+            for fp in &map.poses {
+                t.push(fp.timestamp, map.store.keyframes()[fp.anchor_keyframe].world_from_cam * fp.kf_from_cam);
+            }
+        }
+        t
+    }
+
+    /// The ground-truth poses of the processed frames that had one.
+    pub fn gt_trajectory(&self) -> Trajectory {
+        let mut t = Trajectory::default();
+        for fp in self.map.iter().flat_map(|m| &m.poses) {
+            if let Some(gt) = fp.gt {
+                t.push(fp.timestamp, gt);
+            }
+        }
+        t
+    }
+
+    /// Pairs (ground truth, estimate) of the processed frames that have ground truth.
+    pub fn gt_and_estimates(&self) -> (Vec<Se3>, Vec<Se3>) {
+        let trajectory = self.trajectory();
+        self.map
+            .iter()
+            .flat_map(|m| &m.poses)
+            .zip(&trajectory.poses)
+            .filter_map(|(fp, sp)| fp.gt.map(|g| (g, sp.world_from_cam)))
+            .unzip()
+    }
+
+    /// The keyframes' current poses.
+    pub fn keyframes(&self) -> Vec<KeyframePose> {
+        self.keyframe_list()
+            .iter()
+            .map(|k| KeyframePose { frame_index: k.frame_index, world_from_cam: k.world_from_cam })
+            .collect()
+    }
+
+    /// The keyframes with their stored rays.
+    pub fn keyframe_list(&self) -> &[Keyframe] {
+        self.map.as_ref().map_or(&[], |m| m.store.keyframes())
+    }
+
+    pub(crate) fn store(&self) -> Option<&KeyframeStore> {
+        self.map.as_ref().map(|m| &m.store)
+    }
+
+    /// The scene model (`None` before the map started).
+    pub fn model(&self) -> Option<&dyn SceneModel> {
+        self.map.as_ref().map(|m| m.model.as_ref())
+    }
+
+    /// The field's scene box (`None` before the map started).
+    pub fn scene_box(&self) -> Option<Aabb> {
+        self.map.as_ref().map(|m| m.scene_box)
+    }
+
+    /// The keyframe rules' state.
+    pub fn keyframe_selector(&self) -> KeyframeSelector {
+        self.map.as_ref().map(|m| m.selector).unwrap_or_default()
+    }
+
+    /// What has been recorded so far.
+    pub fn records(&self) -> &RunRecords {
+        &self.records
+    }
+
+    pub(crate) fn records_mut(&mut self) -> &mut RunRecords {
+        &mut self.records
+    }
+
+    /// The box around what the keyframes observed (padded by 2·tr and a voxel), clipped to the
+    /// scene box; `None` when nothing was observed.
+    pub fn mesh_bounds(&self) -> Option<Aabb> {
+        let map = self.map.as_ref()?;
+        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
+        observed_bounds(&map.store, &self.cam, &map.scene_box, pad, self.depth_max_m)
+    }
+
+    /// The mesh of the map at `voxel_m` (docs/model.md §Meshing); empty before the map started or
+    /// when nothing was observed.
+    pub fn mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
+        let (Some(map), Some(bounds)) = (&self.map, self.mesh_bounds()) else {
+            return Ok(SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 });
+        };
+        let kfs = map.store.keyframes();
+        let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
+        let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
+        crate::meshing::mesh_keyframes(map.model.as_ref(), &self.cfg, &self.cam, &poses, Some(&limits), &bounds, voxel_m)
+    }
+
+    /// Colour and depth rendered through `camera` at `world_from_cam`; `None` before the map started.
+    pub fn render(
+        &self,
+        world_from_cam: &Se3,
+        camera: &PinholeCamera,
+    ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
+        match &self.map {
+            Some(map) => map.model.render_view(camera, world_from_cam),
+            None => Ok(None),
+        }
+    }
+
+    /// Appends a resident-memory sample after `frame`.
+    pub(crate) fn sample_memory(&self, frame: usize) -> MemorySample {
+        let store = self.store();
+        MemorySample {
+            frame,
+            keyframes: store.map_or(0, KeyframeStore::len),
+            keyframe_store: store.map_or(0, KeyframeStore::memory_bytes),
+            rss: crate::records::rss_bytes(),
+        }
+    }
+
+    /// Memory by owner at this point; `samples` are the session's resident-memory samples.
+    pub fn memory_account(&self, samples: Vec<MemorySample>) -> MemoryAccount {
+        let Some(map) = &self.map else {
+            return MemoryAccount { samples, ..MemoryAccount::default() };
+        };
+        let model: std::collections::BTreeMap<&str, usize> = map.model.memory_bytes().into_iter().collect();
+        let get = |k: &str| model.get(k).copied().unwrap_or(0);
+        let r = &self.records;
+        let per_frame_records = map.poses.capacity() * size_of::<FramePose>()
+            + r.tracking.capacity() * size_of::<TrackingRecord>()
+            + r.flagged.iter().map(|f| size_of::<FlagRecord>() + f.flags.capacity() * size_of::<FrameFlag>()).sum::<usize>()
+            + r.skipped_frames.iter().map(|s| size_of::<SkipRecord>() + s.reason.capacity()).sum::<usize>()
+            + samples.capacity() * size_of::<MemorySample>();
+        let buffers = map.tracker.memory_bytes() + map.mapper.memory_bytes() + get("kernel_batch");
+        let mut m = MemoryAccount {
+            parameters: map.model.param_bytes(),
+            optimizer_state: get("optimizer_state"),
+            gradient_buffers: get("gradient_buffers"),
+            keyframe_store: map.store.memory_bytes(),
+            keyframe_depth_for_meshing: map.store.depth_limit_bytes(),
+            per_frame_records,
+            buffers,
+            accounted: 0,
+            peak_rss: crate::records::peak_rss_bytes(),
+            rss_at_end: crate::records::rss_bytes(),
+            samples,
+        };
+        m.accounted =
+            m.parameters + m.optimizer_state + m.gradient_buffers + m.keyframe_store + m.per_frame_records + m.buffers;
+        m
+    }
+
+    /// The core's state (`None` before the map started), with the keyframe store for its arrays.
+    pub(crate) fn state(&self) -> Option<(SlamState, &KeyframeStore, &dyn SceneModel)> {
+        let map = self.map.as_ref()?;
+        let (scene_box_min, scene_box_max) = crate::scene::corners(&map.scene_box);
+        let state = SlamState {
+            scene_box_min,
+            scene_box_max,
+            model_counter: map.model.resume_counter(),
+            motion: map.motion,
+            detector: map.detector.state(),
+            selector: map.selector,
+            frames: map.poses.clone(),
+            keyframes: map.store.keyframes().iter().map(crate::resume::keyframe_record).collect(),
+            records: self.records.clone(),
+        };
+        Some((state, &map.store, map.model.as_ref()))
+    }
+
+    /// Continues from `state` and `store`, with the model restored from `checkpoint`.
+    pub(crate) fn restore(
+        &mut self,
+        state: SlamState,
+        store: KeyframeStore,
+        checkpoint: &std::path::Path,
+    ) -> Result<(), SlamError> {
+        let scene_box = Aabb::new(Vec3::from(state.scene_box_min), Vec3::from(state.scene_box_max));
+        let mut model = (self.factory)(&scene_box, &self.cam)?;
+        model.restore(checkpoint, state.model_counter)?;
+        let mut detector = failure_detector(&self.cfg);
+        detector.restore(&state.detector);
+        self.map = Some(Map {
+            scene_box,
+            model,
+            store,
+            tracker: Tracker::new(),
+            mapper: Mapper::new(),
+            selector: state.selector,
+            detector,
+            motion: state.motion,
+            poses: state.frames,
+        });
+        self.records = state.records;
+        Ok(())
+    }
+}
+
+/// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
+fn record(map: &mut Map, frame: &Frame, pose: Se3) {
+    let anchor = map.store.len() - 1; // never empty once started
+    let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;
+    map.poses.push(FramePose { timestamp: frame.timestamp, anchor_keyframe: anchor, kf_from_cam, gt: frame.world_from_cam_gt });
+    map.motion.advance(pose);
+}
+
+fn failure_detector(cfg: &SlamConfig) -> FailureDetector {
+    let t = &cfg.tracking;
+    FailureDetector::new(t.loss_jump_factor, t.loss_ema_alpha, t.max_step_m, t.max_step_deg)
+}
+
+fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams {
+    let m = &cfg.mapping;
+    let gt = cfg.run.gt_poses;
+    MapParams {
+        iters,
+        plan: MappingPlan {
+            n_rays: m.rays as usize,
+            global_fraction: if first_frame { 0.0 } else { m.global_fraction },
+            rho: m.rho,
+            hba: m.hba,
+        },
+        window: m.window as usize,
+        optimize_keyframe_poses: m.optimize_keyframe_poses && !gt && !first_frame,
+        optimize_current_pose: m.optimize_current_pose && !gt && !first_frame,
+        adam: PoseAdamParams::new(m.lr_trans, m.lr_rot),
+        loss_ema_alpha: m.loss_ema_alpha,
+    }
+}
