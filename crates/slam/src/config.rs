@@ -266,7 +266,7 @@ impl Default for MeshConfig {
 }
 
 /// Frame range and mode of the run.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     /// Keep every pose at ground truth and only map (`s3slam run --gt-poses`): separates mapping problems
@@ -276,6 +276,16 @@ pub struct RunConfig {
     pub start_frame: usize,
     /// Number of frames to process, 0 for all (`s3slam run --max-frames`).
     pub max_frames: usize,
+    /// Write the resume state every this many new keyframes, so that a crash loses at most that
+    /// much work (`s3slam run --resume` continues from the last one); 0 turns periodic
+    /// checkpoints off. A requested stop (Ctrl-C) always writes one.
+    pub checkpoint_every_keyframes: u32,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self { gt_poses: false, start_frame: 0, max_frames: 0, checkpoint_every_keyframes: 10 }
+    }
 }
 
 impl SlamConfig {

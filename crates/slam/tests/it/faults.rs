@@ -213,10 +213,17 @@ fn outliers_nan_loss_and_missing_depth_are_flagged_and_the_run_goes_on() {
     let dir = out_dir("faults");
     let iters = cfg.tracking.iters as usize;
     let nan = (NAN_FRAME - 1) * iters..NAN_FRAME * iters;
-    let summary = run_with_model(&seq, &cfg, &dir, &mut NullObserver, &mut |scene_box, _cam| {
-        let inner = NeuralModel::new(&cfg, scene_box)?;
-        Ok(Box::new(NanTracking { inner, tracking_passes: 0, nan: nan.clone() }))
-    })
+    let model_cfg = cfg.clone();
+    let summary = run_with_model(
+        &seq,
+        &cfg,
+        &dir,
+        &mut NullObserver,
+        Box::new(move |scene_box, _cam| {
+            let inner = NeuralModel::new(&model_cfg, scene_box)?;
+            Ok(Box::new(NanTracking { inner, tracking_passes: 0, nan: nan.clone() }))
+        }),
+    )
     .unwrap();
     assert_complete(&dir);
     let m = metrics(&dir);

@@ -211,7 +211,7 @@ fn a_trajectory_jump_is_flagged() {
 /// What a viewer-like observer was sent: per-frame data and the live views.
 #[derive(Default)]
 struct LiveRecorder {
-    request: Option<s3slam_slam::LiveRequest>,
+    every: Option<usize>,
     data: Vec<(usize, bool)>,
     views: Vec<LiveSeen>,
 }
@@ -232,20 +232,26 @@ impl RunObserver for LiveRecorder {
         assert_eq!(d.frame.rgb.len(), d.camera.num_pixels());
         self.data.push((d.frame.index, d.is_keyframe));
     }
-    fn live_request(&self) -> Option<s3slam_slam::LiveRequest> {
-        self.request
+    fn live_every_frames(&self) -> Option<usize> {
+        self.every
     }
+    /// Meshes at 0.1 m and renders at 1/4 resolution through the handle, as the viewer does.
     fn on_live(&mut self, v: &s3slam_slam::LiveView<'_>) {
-        if let Some(r) = &v.rendered {
-            assert_eq!((r.camera.width, r.camera.height), (r.view.width, r.view.height));
+        let live_mesh = (!v.is_final).then(|| v.slam.mesh(0.1).unwrap().mesh);
+        let mesh = v.final_mesh.or(live_mesh.as_ref());
+        let cam = v.slam.camera();
+        let small = cam.scaled(cam.width / 4, cam.height / 4);
+        let view = (!v.is_final).then(|| v.slam.render(&v.slam.pose().unwrap(), &small).unwrap().unwrap());
+        if let Some(view) = &view {
+            assert_eq!((small.width, small.height), (view.width, view.height));
         }
         self.views.push(LiveSeen {
             frame: v.frame_index,
-            trajectory_len: v.trajectory.len(),
-            keyframes: v.keyframes.len(),
-            mesh: v.mesh.is_some_and(|m| m.num_faces() > 0),
-            rendered: v.rendered.map(|r| (r.view.width, r.view.height)),
-            surface_pixels: v.rendered.map_or(0, |r| r.view.depth_m.iter().filter(|&&d| d > 0.0).count()),
+            trajectory_len: v.slam.trajectory().len(),
+            keyframes: v.slam.keyframes().len(),
+            mesh: mesh.is_some_and(|m| m.num_faces() > 0),
+            rendered: view.as_ref().map(|r| (r.width, r.height)),
+            surface_pixels: view.as_ref().map_or(0, |r| r.depth_m.iter().filter(|&&d| d > 0.0).count()),
             is_final: v.is_final,
         });
     }
@@ -256,8 +262,7 @@ fn live_views_come_every_n_frames_only_when_asked() {
     let seq = sequence(default_trajectory(5));
     let cfg = tiny_config();
     let dir = out_dir("live");
-    let request = s3slam_slam::LiveRequest { every_frames: 2, mesh_voxel_m: Some(0.1), render_downscale: Some(4) };
-    let mut rec = LiveRecorder { request: Some(request), ..LiveRecorder::default() };
+    let mut rec = LiveRecorder { every: Some(2), ..LiveRecorder::default() };
     run(&seq, &cfg, &dir, &mut rec).unwrap();
     assert_eq!(rec.data.iter().map(|d| d.0).collect::<Vec<_>>(), (0..5).collect::<Vec<_>>());
     assert!(rec.data[0].1, "the first frame is keyframe 0");
@@ -275,7 +280,7 @@ fn live_views_come_every_n_frames_only_when_asked() {
     assert!(last.is_final && last.mesh && last.rendered.is_none(), "{last:?}");
     assert_eq!((last.trajectory_len, last.keyframes), (5, n_keyframes));
     let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
-    assert!(log.contains("live viewer extras"));
+    assert!(log.contains("live viewer:"));
 
     // Without a request: the final view only, and no live work logged.
     let dir2 = out_dir("live-off");
@@ -284,7 +289,7 @@ fn live_views_come_every_n_frames_only_when_asked() {
     assert_eq!(plain.data.len(), 5);
     assert_eq!(plain.views.len(), 1);
     assert!(plain.views[0].is_final && plain.views[0].rendered.is_none());
-    assert!(!std::fs::read_to_string(dir2.join("log.txt")).unwrap().contains("live viewer extras"));
+    assert!(!std::fs::read_to_string(dir2.join("log.txt")).unwrap().contains("live viewer:"));
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&dir2);
 }

@@ -6,6 +6,7 @@
 use crate::pipeline::{
     assert_complete, keyframe_frames, metrics, out_dir, sequence, swing_config, swing_trajectory, tiny_config,
 };
+use s3slam_slam::run_folder::files;
 use s3slam_slam::{FrameProgress, NullObserver, RunObserver, resume, run};
 use s3slam_synth::default_trajectory;
 use safetensors::SafeTensors;
@@ -77,6 +78,14 @@ fn one_and_two_threads_give_bit_identical_runs() {
     }
 }
 
+/// Files in `dir` whose names start with `prefix`.
+fn resume_files(dir: &Path, prefix: &str) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with(prefix))
+        .count()
+}
+
 #[test]
 fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     let seq = sequence(default_trajectory(8));
@@ -90,8 +99,9 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     assert!(stopped.interrupted);
     assert_eq!(stopped.frames, 4);
     assert_complete(&dir);
-    for f in [s3slam_slam::resume::STATE_FILE, s3slam_slam::resume::ARRAYS_FILE] {
-        assert!(dir.join(f).is_file(), "{f} missing");
+    assert!(dir.join(files::RESUME_STATE).is_file(), "resume.toml missing");
+    for prefix in ["resume-arrays.", "resume-field."] {
+        assert_eq!(resume_files(&dir, prefix), 1, "one {prefix}N.safetensors");
     }
     let m = metrics(&dir);
     assert_eq!(m["interrupted"], true);
@@ -121,12 +131,13 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
         m["frame_times"].as_array().unwrap().iter().map(|t| t["frame"].as_u64().unwrap()).collect()
     };
     assert_eq!(frames_of(&m), frames_of(&metrics(&full)), "per-frame times carried over");
-    assert!(!dir.join(s3slam_slam::resume::STATE_FILE).exists(), "a finished run holds no resume state");
+    assert!(!dir.join(files::RESUME_STATE).exists(), "a finished run holds no resume state");
+    assert_eq!(resume_files(&dir, "resume-"), 0, "nor resume arrays");
     let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
     assert!(log.contains("resumed at frame 4") && log.contains("resumed at frame 6"), "the log is continued");
     // Nothing left to resume now; a folder of another dataset is refused.
     let e = resume(&seq, &dir, &[], &mut NullObserver).unwrap_err();
-    assert!(e.to_string().contains("not an interrupted run"), "{e}");
+    assert!(e.to_string().contains("no resume state"), "{e}");
     let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&dir);
 }
