@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use s3slam_field::bench::ray_samples;
-use s3slam_field::{BackwardNeeds, Field, FieldConfig, FieldGrads, FieldScratch};
+use s3slam_field::{BackwardNeeds, Field, FieldConfig, FieldScratch};
 use s3slam_math::{Aabb, Vec3};
 
 fn main() -> Result<(), s3slam_field::FieldError> {
@@ -24,7 +24,7 @@ fn main() -> Result<(), s3slam_field::FieldError> {
     let field = Field::new(FieldConfig { log2_table_size: t, ..FieldConfig::default() }, b, 1)?;
     let pts = ray_samples(&b, 1024, 7);
     let mut sc = FieldScratch::new();
-    let mut grads = FieldGrads::new(&field);
+    let mut grads = field.new_grads();
     let chunk = 512;
     let mut dp = vec![[0.0f32; 3]; chunk];
     let (d_sdf, d_rgb) = (vec![1e-3f32; chunk], vec![[1e-3f32; 3]; chunk]);

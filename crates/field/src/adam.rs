@@ -8,9 +8,9 @@
 use rayon::prelude::*;
 
 use crate::FieldError;
-use crate::encoding::{BLOCK_ENTRIES, TriPlaneEncoding};
+use crate::encoding::TriPlaneEncoding;
 use crate::field::Field;
-use crate::grads::{FieldGrads, TableGrads};
+use crate::grads::{BLOCK_ENTRIES, FieldGrads, TableGrads};
 use crate::hugemem::huge_vec;
 use crate::mlp::Mlp;
 
@@ -208,7 +208,7 @@ impl FieldOptimizer {
     /// the result does not depend on the thread count).
     pub fn step(&mut self, field: &mut Field, grads: &FieldGrads) -> Result<(), FieldError> {
         self.check_shape(field)?;
-        grads.check_shape(field)?;
+        grads.check_shape(&field.grad_shape())?;
         // A non-finite gradient would poison the parameters and both moments for good: refuse the
         // whole step before touching anything, so the caller keeps the last good state.
         if !grads.is_finite() {

@@ -250,7 +250,7 @@ fn bench_in_pool(threads: usize, side: f64) -> FieldBenchReport {
     let mut states: Vec<ThreadState> = (0..threads)
         .map(|_| ThreadState {
             scratch: FieldScratch::new(),
-            grads: FieldGrads::new(&field),
+            grads: field.new_grads(),
             d_points: vec![[0.0; 3]; chunk],
             d_sdf: vec![0.0; chunk],
             d_rgb: vec![[0.0; 3]; chunk],

@@ -19,9 +19,6 @@ use crate::grads::TableGrads;
 use crate::hugemem::{huge_copy, huge_vec};
 use crate::simd::{Isa, TILE};
 
-/// Entries per accumulation block of the sparse table gradients (one 64-byte line for F = 2).
-pub(crate) const BLOCK_ENTRIES: usize = 8;
-
 /// One multi-resolution sparse tri-plane encoding: layout plus its feature table.
 #[derive(Debug)]
 pub struct TriPlaneEncoding {
@@ -368,9 +365,8 @@ unsafe fn scatter_pair_avx512_f2(
                 ga.g[2 * e + 1] += cur.sum[2 * c + 1][r];
                 gb.g[2 * e] += cur.sum[8 + 2 * c][r];
                 gb.g[2 * e + 1] += cur.sum[8 + 2 * c + 1][r];
-                let b = e / BLOCK_ENTRIES;
-                ga.marks[b >> 6] |= 1u64 << (b & 63);
-                gb.marks[b >> 6] |= 1u64 << (b & 63);
+                ga.mark(e);
+                gb.mark(e);
             }
         }
     }

@@ -12,7 +12,7 @@ use s3slam_math::{Aabb, Rng};
 use crate::FieldError;
 use crate::config::{FieldConfig, HIDDEN, PLANE_AXES};
 use crate::encoding::{TriPlaneEncoding, backward_tile_tables_pair};
-use crate::grads::FieldGrads;
+use crate::grads::{FieldGrads, GradShape};
 use crate::mlp::{Mlp, OutputActivation};
 use crate::simd::{Isa, TILE};
 
@@ -319,6 +319,22 @@ impl Field {
         RefSample { sdf, rgb: [c[0], c[1], c[2]], inside: x.is_some() }
     }
 
+    /// The sizes of this field's gradient buffers.
+    pub fn grad_shape(&self) -> GradShape {
+        GradShape {
+            geometry_entries: self.geometry.layout.total_entries,
+            colour_entries: self.colour.layout.total_entries,
+            features: self.cfg.features_per_level,
+            sdf_decoder_params: self.sdf_mlp.param_count(),
+            colour_decoder_params: self.colour_mlp.param_count(),
+        }
+    }
+
+    /// Zero (f32) gradient accumulators shaped for this field.
+    pub fn new_grads(&self) -> FieldGrads {
+        FieldGrads::zeros(&self.grad_shape())
+    }
+
     /// Zero reference gradients shaped for this field.
     pub fn ref_grads(&self) -> RefGrads {
         RefGrads {
@@ -539,7 +555,7 @@ impl Field {
             if !sc.needs.params {
                 return Err(FieldError::NotPrepared("parameter"));
             }
-            g.check_shape(self)?;
+            g.check_shape(&self.grad_shape())?;
         }
         if param_grads.is_none() && d_points.is_none() {
             return Ok(());

@@ -1,15 +1,17 @@
-//! Gradient accumulators of the field (DESIGN §4.2 backward, §6): sparse table gradients that never
-//! zero a whole table, and dense decoder gradients; deterministic merging.
+//! Gradient accumulators of the field's parameters (the backward of paper eq. 1–2 and §3.3): sparse
+//! table gradients that never zero a whole table, and dense decoder gradients; deterministic merging.
 //!
-//! A table accumulator is a dense f32 buffer the size of the table (allocated zeroed, so the OS maps
-//! pages only where touched) plus a bitset over blocks of [`BLOCK_ENTRIES`] entries. Scatters set the
-//! block's bit unconditionally (no branch); clearing, merging and the lazy Adam visit only marked
+//! A table accumulator is a dense f32 buffer the size of the table plus a bitset over blocks of
+//! [`BLOCK_ENTRIES`] entries. The buffer is written in full once, when it is made (every page resident
+//! from then on, advised as huge pages, crates/field/NOTES.md "Huge pages"); after that, scatters set the
+//! block's bit unconditionally (no branch), and clearing, merging and the lazy Adam visit only marked
 //! blocks. Gradients are sums over samples (the caller scales by its loss normalisation).
 
 use crate::FieldError;
-use crate::encoding::BLOCK_ENTRIES;
-use crate::field::Field;
 use crate::hugemem::{huge_copy, huge_vec};
+
+/// Entries per accumulation block of the sparse table gradients (one 64-byte line for F = 2).
+pub(crate) const BLOCK_ENTRIES: usize = 8;
 
 /// Sparse gradient accumulator of one encoding's table.
 #[derive(Debug)]
@@ -41,9 +43,15 @@ impl TableGrads {
             for f in 0..F {
                 self.g[base + f] += acc[c][f];
             }
-            let b = e[c] / BLOCK_ENTRIES;
-            self.marks[b >> 6] |= 1u64 << (b & 63);
+            self.mark(e[c]);
         }
+    }
+
+    /// Marks the block of `entry` as possibly non-zero (every scatter calls this, without a branch).
+    #[inline(always)]
+    pub(crate) fn mark(&mut self, entry: usize) {
+        let b = entry / BLOCK_ENTRIES;
+        self.marks[b >> 6] |= 1u64 << (b & 63);
     }
 
     /// Calls `visit(first_entry, entry_count)` for every marked block, in increasing order.
@@ -94,7 +102,7 @@ impl TableGrads {
         finite
     }
 
-    /// Bytes allocated (the buffer is mapped lazily by the OS: resident only where touched).
+    /// Bytes allocated (all resident: the buffer is written in full when made).
     fn allocated_bytes(&self) -> usize {
         self.g.capacity() * size_of::<f32>() + self.marks.capacity() * size_of::<u64>()
     }
@@ -110,9 +118,24 @@ impl TableGrads {
     }
 }
 
+/// Sizes of a field's gradient buffers: what [`FieldGrads::zeros`] needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct GradShape {
+    /// Entries of the geometry table.
+    pub geometry_entries: usize,
+    /// Entries of the colour table.
+    pub colour_entries: usize,
+    /// Features per table entry F (both tables).
+    pub features: usize,
+    /// Parameters of the SDF decoder.
+    pub sdf_decoder_params: usize,
+    /// Parameters of the colour decoder.
+    pub colour_decoder_params: usize,
+}
+
 /// Gradients of every field parameter: sparse for both tables, dense for both decoders.
 ///
-/// Make one per thread (or, for results independent of the thread count, one per fixed chunk group),
+/// Make one per thread ([`crate::Field::new_grads`]) (or, for results independent of the thread count, one per fixed chunk group),
 /// pass it to [`Field::backward`], then [`FieldGrads::merge`] them in a fixed order and hand the sum
 /// to [`crate::FieldOptimizer::step`]. [`FieldGrads::clear`] costs O(touched entries).
 #[derive(Clone, Debug)]
@@ -124,32 +147,36 @@ pub struct FieldGrads {
 }
 
 impl FieldGrads {
-    /// Zero gradients shaped for `field`.
-    pub fn new(field: &Field) -> Self {
-        let f_n = field.config().features_per_level;
+    /// Zero gradients of the given shape (for a field's, [`crate::Field::new_grads`]).
+    pub fn zeros(shape: &GradShape) -> Self {
         Self {
-            geo: TableGrads::new(field.geometry.layout.total_entries, f_n),
-            col: TableGrads::new(field.colour.layout.total_entries, f_n),
-            sdf_mlp: vec![0.0; field.sdf_mlp.param_count()],
-            col_mlp: vec![0.0; field.colour_mlp.param_count()],
+            geo: TableGrads::new(shape.geometry_entries, shape.features),
+            col: TableGrads::new(shape.colour_entries, shape.features),
+            sdf_mlp: vec![0.0; shape.sdf_decoder_params],
+            col_mlp: vec![0.0; shape.colour_decoder_params],
         }
     }
 
-    pub(crate) fn check_shape(&self, field: &Field) -> Result<(), FieldError> {
-        let ok = self.geo.g.len() == field.geometry.table.len()
-            && self.col.g.len() == field.colour.table.len()
-            && self.sdf_mlp.len() == field.sdf_mlp.param_count()
-            && self.col_mlp.len() == field.colour_mlp.param_count();
-        if ok { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldGrads" }) }
+    /// The sizes of these accumulators.
+    pub fn shape(&self) -> GradShape {
+        GradShape {
+            geometry_entries: self.geo.entries(),
+            colour_entries: self.col.entries(),
+            features: self.geo.features,
+            sdf_decoder_params: self.sdf_mlp.len(),
+            colour_decoder_params: self.col_mlp.len(),
+        }
+    }
+
+    /// `Incompatible` unless these accumulators have shape `want` (the field's, for a backward pass or
+    /// an optimiser step).
+    pub(crate) fn check_shape(&self, want: &GradShape) -> Result<(), FieldError> {
+        if self.shape() == *want { Ok(()) } else { Err(FieldError::Incompatible { what: "FieldGrads" }) }
     }
 
     /// Adds `other` into `self`. Merging a fixed list in a fixed order is deterministic.
     pub fn merge(&mut self, other: &FieldGrads) -> Result<(), FieldError> {
-        let same = self.geo.g.len() == other.geo.g.len()
-            && self.col.g.len() == other.col.g.len()
-            && self.sdf_mlp.len() == other.sdf_mlp.len()
-            && self.col_mlp.len() == other.col_mlp.len();
-        if !same {
+        if self.shape() != other.shape() {
             return Err(FieldError::Incompatible { what: "FieldGrads in merge" });
         }
         self.geo.merge(&other.geo);
@@ -180,8 +207,8 @@ impl FieldGrads {
             && self.col_mlp.iter().all(|v| v.is_finite())
     }
 
-    /// Bytes allocated by the accumulators (the table buffers are allocated zeroed, so only the
-    /// pages that batches touched become resident).
+    /// Bytes allocated by the accumulators, all of them resident (the table buffers are written in
+    /// full when made).
     pub fn allocated_bytes(&self) -> usize {
         self.geo.allocated_bytes()
             + self.col.allocated_bytes()

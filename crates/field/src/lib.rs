@@ -7,7 +7,7 @@
 //! # use s3slam_field::*;
 //! # fn demo(field: &Field, points: &[[f32; 3]], d_sdf: &[f32], d_rgb: &[[f32; 3]]) -> Result<(), FieldError> {
 //! let mut scratch = FieldScratch::new();
-//! let mut grads = FieldGrads::new(field);
+//! let mut grads = field.new_grads();
 //! let mut d_points = vec![[0.0f32; 3]; points.len()];
 //! field.forward(points, &mut scratch, BackwardNeeds::ALL);
 //! // ... render with scratch.sdf(), scratch.rgb(), scratch.inside(); compute d_sdf, d_rgb ...
@@ -37,7 +37,7 @@ pub use config::{EncodingLayout, FieldConfig, HIDDEN, LevelInfo};
 pub use encoding::TriPlaneEncoding;
 pub use error::FieldError;
 pub use field::{BackwardNeeds, Field, FieldScratch, RefGrads, RefSample};
-pub use grads::FieldGrads;
+pub use grads::{FieldGrads, GradShape};
 pub use mlp::{Mlp, OutputActivation};
 pub use simd::{Isa, TILE};
 

@@ -69,7 +69,7 @@ fn fast_path_matches_reference() {
     for isa in Isa::available() {
         field.set_isa(isa).unwrap();
         let mut sc = FieldScratch::new();
-        let mut grads = FieldGrads::new(&field);
+        let mut grads = field.new_grads();
         let mut dp = vec![[9.0f32; 3]; n];
         field.forward(&pts32, &mut sc, BackwardNeeds::ALL);
         field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), Some(&mut dp)).unwrap();
@@ -198,7 +198,7 @@ fn bad_points_get_zero_features_and_no_gradient() {
         assert!((sc.sdf()[i] as f64 - sdf0).abs() < 1e-5);
         assert!((0..3).all(|c| (sc.rgb()[i][c] as f64 - rgb0[c]).abs() < 1e-5));
     }
-    let mut grads = FieldGrads::new(&field);
+    let mut grads = field.new_grads();
     let mut dp = vec![[1.0; 3]; pts.len()];
     field.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], Some(&mut grads), Some(&mut dp)).unwrap();
     assert!(dp.iter().all(|d| *d == [0.0; 3]));
@@ -221,6 +221,31 @@ fn bad_points_get_zero_features_and_no_gradient() {
     ));
     let bad_box = Aabb::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(f64::NAN, 1.0, 1.0));
     assert!(matches!(Field::new(small_cfg(), bad_box, 0), Err(FieldError::BadSceneBox(_))));
+}
+
+/// Gradient accumulators take the field's shape; a backward pass or merge with another shape is an
+/// error, not a panic or a silent mix.
+#[test]
+fn grads_of_another_shape_are_refused() {
+    let field = Field::new(small_cfg(), small_box(), 1).unwrap();
+    let other = Field::new(FieldConfig { levels: 5, ..small_cfg() }, small_box(), 1).unwrap();
+    let shape = field.grad_shape();
+    assert_eq!(FieldGrads::zeros(&shape).shape(), shape);
+    assert_eq!(shape.geometry_entries * shape.features, field.geometry().table().len());
+    assert_ne!(other.grad_shape(), shape);
+    let mut grads = field.new_grads();
+    assert!(matches!(grads.merge(&other.new_grads()), Err(FieldError::Incompatible { .. })));
+    let pts = [[0.1f32, 0.2, 0.3]; 4];
+    let mut sc = FieldScratch::new();
+    other.forward(&pts, &mut sc, BackwardNeeds::ALL);
+    let mut wrong = field.new_grads();
+    assert!(matches!(
+        other.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], Some(&mut wrong), None),
+        Err(FieldError::Incompatible { .. })
+    ));
+    let mut right = other.new_grads();
+    other.backward(&mut sc, &[1.0; 4], &[[1.0; 3]; 4], Some(&mut right), None).unwrap();
+    assert!(right.touched_entries() > 0);
 }
 
 /// Parameter accounting against hand computation (paper config, 2 cm finest cell, T = 18).
@@ -269,7 +294,7 @@ fn fit_batch(field: &Field, rng: &mut Rng, n: usize) -> (Vec<[f32; 3]>, Vec<f32>
 fn fit(field: &mut Field, mode: TableAdamMode, steps: usize) -> f64 {
     let mut opt = FieldOptimizer::new(field);
     opt.mode = mode;
-    let mut grads = FieldGrads::new(field);
+    let mut grads = field.new_grads();
     let mut sc = FieldScratch::new();
     let mut rng = Rng::new(21);
     for _ in 0..steps {
@@ -326,7 +351,7 @@ fn lazy_and_dense_adam_fit_alike() {
 fn non_finite_gradients_are_refused_and_change_nothing() {
     let mut f = Field::new(small_cfg(), small_box(), 5).unwrap();
     let mut opt = FieldOptimizer::new(&f);
-    let mut g = FieldGrads::new(&f);
+    let mut g = f.new_grads();
     let mut sc = FieldScratch::new();
     let pts = [[0.1f32, 0.2, 0.3], [-0.2, 0.1, 0.4]];
     f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
@@ -366,7 +391,7 @@ fn lazy_adam_equals_dense_when_all_touched() {
         let mut f = init.clone();
         let mut opt = FieldOptimizer::new(&f);
         opt.mode = mode;
-        let mut g = FieldGrads::new(&f);
+        let mut g = f.new_grads();
         let mut sc = FieldScratch::new();
         for _ in 0..5 {
             f.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
@@ -388,9 +413,9 @@ fn grads_merge_is_deterministic() {
     let (pts, st, _) = fit_batch(&field, &mut Rng::new(1), 500);
     let run = |parts: usize| {
         let per = pts.len().div_ceil(parts);
-        let mut all = FieldGrads::new(&field);
+        let mut all = field.new_grads();
         for (chunk, d_sdf) in pts.chunks(per).zip(st.chunks(per)) {
-            let mut g = FieldGrads::new(&field);
+            let mut g = field.new_grads();
             let mut sc = FieldScratch::new();
             field.forward(chunk, &mut sc, BackwardNeeds::PARAMS);
             let n = chunk.len();
@@ -420,7 +445,7 @@ fn checkpoint_round_trip_and_errors() {
     fit(&mut field, TableAdamMode::Lazy, 3);
     // An optimiser with non-trivial state.
     let mut opt = FieldOptimizer::new(&field);
-    let mut g = FieldGrads::new(&field);
+    let mut g = field.new_grads();
     let mut sc = FieldScratch::new();
     let pts = [[0.1f32, 0.2, 0.3], [0.5, -0.3, 1.0]];
     field.forward(&pts, &mut sc, BackwardNeeds::PARAMS);
@@ -435,7 +460,7 @@ fn checkpoint_round_trip_and_errors() {
     let keys = ["adam.colour.step", "adam.colour_decoder.step", "adam.geometry.step", "config", "format", "scene_box"];
     let at: Vec<usize> = keys.iter().map(|k| header.find(&format!("\"{k}\":")).unwrap()).collect();
     assert!(at.windows(2).all(|w| w[0] < w[1]), "{header}");
-    assert!(header.trim_end().ends_with('}') && header.len() % 8 == 0);
+    assert!(header.trim_end().ends_with('}') && header.len().is_multiple_of(8));
     for _ in 0..3 {
         save_checkpoint(&path, &field, Some(&opt)).unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), bytes);
@@ -510,7 +535,7 @@ fn fits_analytic_sdf() {
         }
     };
     let mut opt = FieldOptimizer::new(&field);
-    let mut grads = FieldGrads::new(&field);
+    let mut grads = field.new_grads();
     let mut sc = FieldScratch::new();
     let n = 2048;
     for _ in 0..300 {

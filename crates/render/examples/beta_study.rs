@@ -3,7 +3,7 @@
 //! `cargo run --release -p s3slam-render --example beta_study [iterations] [out_dir]`.
 
 use s3slam_eval::image_metrics::psnr_f32 as psnr;
-use s3slam_field::{Field, FieldConfig, FieldGrads, FieldOptimizer};
+use s3slam_field::{Field, FieldConfig, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_colour, sphere_depth, sphere_room};
 use s3slam_render::{BatchKernel, ImageRenderConfig, Mode, RayBatch, RenderConfig, render_image};
@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut field = Field::new(FieldConfig::default(), Aabb::cube(centre, 6.0), 1)?;
         let mut opt = FieldOptimizer::new(&field);
         let mut kernel = BatchKernel::<f32, Field>::new(cfg)?;
-        let mut grads = FieldGrads::new(&field);
+        let mut grads = field.new_grads();
         let mut batch = RayBatch::with_capacity(2048);
         let mut rng = Rng::new(7);
         let t0 = std::time::Instant::now();

@@ -5,7 +5,7 @@
 
 use crate::synthetic::{push_sphere_rays, sphere_room};
 use crate::{BatchKernel, Mode, PhaseTimes, RayBatch, RenderConfig, RenderError};
-use s3slam_field::{Field, FieldConfig, FieldGrads, FieldOptimizer};
+use s3slam_field::{Field, FieldConfig, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Vec3};
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -146,7 +146,7 @@ pub fn bench_iteration(cfg: &BenchConfig) -> Result<BenchReport, RenderError> {
     let pose = Se3::new(So3::exp(&Vec3::new(0.2, -0.4, 0.1)), Vec3::new(0.4, -0.2, 0.3));
     let poses = [pose];
     let mut kernel = BatchKernel::<f32, Field>::new(cfg.render)?;
-    let mut grads = FieldGrads::new(&field);
+    let mut grads = field.new_grads();
     let mut batch = RayBatch::with_capacity(cfg.mapping_rays.max(cfg.tracking_rays));
     let mut rng = Rng::new(cfg.seed);
     let mut pose_grads = vec![[0.0; 6]; 1];

@@ -14,7 +14,7 @@ impl RenderField<f32> for Field {
     }
 
     fn new_grads(&self) -> FieldGrads {
-        FieldGrads::new(self)
+        Field::new_grads(self)
     }
 
     fn forward(

@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use s3slam_field::{Field, FieldConfig, FieldGrads, RefGrads, load_checkpoint, save_checkpoint};
+use s3slam_field::{Field, FieldConfig, RefGrads, load_checkpoint, save_checkpoint};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::synthetic::{push_sphere_rays, sphere_room};
 use s3slam_render::{BatchKernel, Mode, RayBatch, RenderConfig};
@@ -160,7 +160,7 @@ fn f32_kernel_on_the_real_field_matches_the_f64_reference() {
     let field = small_field();
     let (batch, poses, cfg) = setup();
     let rng = Rng::new(1);
-    let mut g32 = FieldGrads::new(&field);
+    let mut g32 = field.new_grads();
     let mut g64 = field.ref_grads();
     let (mut p32, mut p64) = (vec![[0.0; 6]], vec![[0.0; 6]]);
     let r32 = BatchKernel::<f32, Field>::new(cfg)
