@@ -71,6 +71,19 @@ impl FieldConfig {
         if !(4..=26).contains(&self.log2_table_size) {
             return bad(format!("log2_table_size = {} (must be 4..=26)", self.log2_table_size));
         }
+        // Every plane holds at most 2^T entries (a dense one has N² ≤ 2^T, a hashed one 2^T), so no
+        // scene box can give a table larger than L·3·2^T; the bound is reached when every level is hashed.
+        let most_entries = self.levels as u64 * 3 * (1u64 << self.log2_table_size);
+        let (limit, index) = table_entry_limit(self.features_per_level);
+        if most_entries > limit {
+            return bad(format!(
+                "levels = {l} and log2_table_size = {t} allow up to {l} x 3 planes x 2^{t} = {most_entries} \
+                 table entries, more than the {limit} that {index} can address (lower levels or \
+                 log2_table_size)",
+                l = self.levels,
+                t = self.log2_table_size
+            ));
+        }
         if !(2..=1 << 20).contains(&self.base_resolution) {
             return bad(format!("base_resolution = {} (must be >= 2)", self.base_resolution));
         }
@@ -101,6 +114,20 @@ impl FieldConfig {
     /// Length of one encoding's output, L·3·F (96 for the paper).
     pub fn encoding_dim(&self) -> usize {
         self.levels * 3 * self.features_per_level
+    }
+}
+
+/// Most table entries of one encoding that the kernels of encoding.rs can index with `features` per
+/// entry, and why. Corner entries are held as u32 (the cell batches of the table backward; the AVX-512
+/// corner arithmetic wraps in i32 lanes but is stored as u32), so the largest entry, total − 1, must
+/// be ≤ u32::MAX. With F = 2 the AVX-512 encoding also gathers one 8-byte entry per lane with
+/// `_mm512_i32gather_epi64`, whose 32-bit lane index is sign-extended: the largest entry must be
+/// ≤ i32::MAX.
+fn table_entry_limit(features: usize) -> (u64, &'static str) {
+    if features == 2 {
+        (1 << 31, "the F = 2 AVX-512 gathers' i32 entry indices")
+    } else {
+        (1 << 32, "the kernels' u32 corner entries")
     }
 }
 
@@ -207,5 +234,42 @@ mod tests {
         assert!(serde_json::from_str::<FieldConfig>(r#"{"levelz": 8}"#).is_err());
         let bad = FieldConfig { beta2: 1.0, ..FieldConfig::default() };
         assert!(matches!(bad.validate(), Err(FieldError::BadConfig(m)) if m.contains("beta2")));
+    }
+
+    /// The table-size bound of `validate`: L·3·2^T entries must fit the kernels' entry indices
+    /// (2^31 with F = 2, 2^32 otherwise). Just under passes, just over is refused with the numbers.
+    /// (The built-in presets set no `[field]` key, so they validate as the default; the slam crate's
+    /// preset test loads each of them through this check.)
+    #[test]
+    fn validate_refuses_tables_the_kernels_cannot_index() {
+        let with = |levels, log2_table_size, features_per_level| FieldConfig {
+            levels,
+            log2_table_size,
+            features_per_level,
+            ..FieldConfig::default()
+        };
+        FieldConfig::default().validate().unwrap();
+        // 21 · 3 · 2^25 = 2_113_929_216 ≤ 2^31; 22 · 3 · 2^25 = 2_214_592_512 > 2^31.
+        with(21, 25, 2).validate().unwrap();
+        with(10, 26, 2).validate().unwrap();
+        with(32, 24, 2).validate().unwrap();
+        for (levels, t, entries) in [(22, 25, "2214592512"), (11, 26, "2214592512")] {
+            let err = with(levels, t, 2).validate().unwrap_err().to_string();
+            assert!(err.contains(entries) && err.contains("2147483648") && err.contains("i32"), "{err}");
+        }
+        // Other F: only the u32 entries bind. 21 · 3 · 2^26 = 4_227_858_432 ≤ 2^32 < 22 · 3 · 2^26.
+        with(21, 26, 1).validate().unwrap();
+        with(21, 26, 4).validate().unwrap();
+        let err = with(22, 26, 1).validate().unwrap_err().to_string();
+        assert!(err.contains("4429185024") && err.contains("4294967296"), "{err}");
+        // The bound is reached: with every level hashed (N_min² > 2^T) a layout just under the limit
+        // has L·3·2^T entries and its largest entry index is still a valid i32 (no table is allocated).
+        let all_hashed = FieldConfig { base_resolution: 5793, finest_cell_m: 1.0 / 6000.0, ..with(21, 25, 2) };
+        let layout = EncodingLayout::new(&all_hashed, 1.0).unwrap();
+        assert!(layout.levels.iter().all(|l| l.hashed));
+        assert_eq!(layout.total_entries, (21 * 3) << 25);
+        assert!(i32::try_from(layout.total_entries - 1).is_ok());
+        let over = FieldConfig { levels: 22, ..all_hashed };
+        assert!(matches!(EncodingLayout::new(&over, 1.0), Err(FieldError::BadConfig(_))));
     }
 }

@@ -134,7 +134,8 @@ impl TriPlaneEncoding {
         #[cfg(target_arch = "x86_64")]
         if isa == Isa::Avx512 && self.layout.features == 2 {
             // SAFETY: AVX-512F was detected at runtime (Isa); buffer sizes checked above; every
-            // gathered index is clamped into the table inside the kernel.
+            // gathered index is clamped into the table inside the kernel and fits its i32 lane
+            // (FieldConfig::validate bounds an F = 2 table to 2^31 entries).
             unsafe { encode_tiles_avx512_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d])) };
             return;
         }
