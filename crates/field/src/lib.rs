@@ -1,6 +1,7 @@
 //! The neural field of S3-SLAM on the CPU (paper §3, DESIGN §4.2, §4.3, §4.6, §6): multi-resolution
 //! sparse tri-plane encodings, tiny MLP decoders, Adam (lazy on the tables), safetensors checkpoints,
-//! and fused chunk forward/backward kernels with runtime AVX-512 / AVX2 dispatch.
+//! and fused chunk forward/backward kernels with runtime AVX-512 / AVX2 dispatch. The `bench` feature
+//! adds the `s3slam bench field` measurement.
 //!
 //! Renderer loop, per thread:
 //! ```no_run
@@ -20,6 +21,7 @@
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
 pub mod adam;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

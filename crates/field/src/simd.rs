@@ -393,7 +393,9 @@ pub(crate) fn wgrad_tiles(isa: Isa, dy: &[f32], m_dim: usize, x: &[f32], k_dim: 
 }
 
 /// FMA throughput loop: `chains` independent accumulators per lane, `iters` rounds. Returns the FLOPs
-/// done (2 per lane per FMA) and a value to keep the optimiser honest.
+/// done (2 per lane per FMA) and a value to keep the optimiser honest. The FMA-peak functions serve
+/// only the `bench` feature's measurement.
+#[cfg(feature = "bench")]
 #[inline(always)]
 unsafe fn fma_loop<V: Vf>(iters: usize) -> (f64, f32) {
     unsafe {
@@ -414,19 +416,20 @@ unsafe fn fma_loop<V: Vf>(iters: usize) -> (f64, f32) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", feature = "bench"))]
 #[target_feature(enable = "avx512f")]
 unsafe fn fma_loop_avx512(iters: usize) -> (f64, f32) {
     unsafe { fma_loop::<V512>(iters) }
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", feature = "bench"))]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn fma_loop_avx2(iters: usize) -> (f64, f32) {
     unsafe { fma_loop::<V256>(iters) }
 }
 
 /// Runs the FMA peak loop on `isa`; returns (flops, checksum).
+#[cfg(feature = "bench")]
 pub(crate) fn fma_peak_loop(isa: Isa, iters: usize) -> (f64, f32) {
     match isa {
         // SAFETY: the ISA was detected at runtime.

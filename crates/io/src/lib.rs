@@ -1,18 +1,24 @@
 //! Input and output of everything that crosses a file boundary: RGB-D dataset readers (one file per
-//! format, DESIGN §5), trajectory files, PLY meshes, and the shared-test-data locator.
+//! format, DESIGN §5), trajectory files, PLY meshes. Behind features, for tools and tests only:
+//! `bench` (the `s3slam bench io` measurement), `testing` (the parser fuzz harness), and with either
+//! the shared-test-data locator.
 
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod dataset;
 pub mod error;
 pub mod formats;
 pub mod frame;
+#[cfg(feature = "testing")]
 pub mod fuzzing;
 pub mod ply;
 pub mod prefetch;
 pub mod resample;
+#[cfg(any(feature = "testing", feature = "bench"))]
 pub mod testdata;
 pub mod trajectory;
 
+#[cfg(feature = "bench")]
 pub use bench::{IoBenchReport, bench_io};
 pub use dataset::Dataset;
 pub use error::IoError;

@@ -630,7 +630,7 @@ mod tests {
 
     #[test]
     fn reads_replica_office0_mesh() {
-        let path = shared_data_dir().join("replica-office0/office0_mesh.ply");
+        let path = shared_data_dir().unwrap().join("replica-office0/office0_mesh.ply");
         let mesh = read_ply(&path).unwrap();
         assert_eq!(mesh.num_vertices(), 25149);
         assert_eq!(mesh.num_faces(), 50000);
@@ -657,7 +657,7 @@ mod tests {
 
     #[test]
     fn round_trip_of_replica_mesh_is_exact() {
-        let m = read_ply(&shared_data_dir().join("replica-office0/office0_mesh.ply")).unwrap();
+        let m = read_ply(&shared_data_dir().unwrap().join("replica-office0/office0_mesh.ply")).unwrap();
         let p = tmp("office0-rt.ply");
         write_ply(&p, &m).unwrap();
         assert_eq!(read_ply(&p).unwrap(), m);

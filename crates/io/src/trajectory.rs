@@ -322,7 +322,7 @@ mod tests {
 
     #[test]
     fn reads_the_replica_office0_trajectory() {
-        let path = crate::testdata::shared_data_dir().join("replica-office0/office0/traj.txt");
+        let path = crate::testdata::shared_data_dir().unwrap().join("replica-office0/office0/traj.txt");
         let t = read_replica_traj(&path, None).unwrap();
         assert_eq!(t.len(), 2000);
         assert_eq!(t.poses[1999].timestamp, 1999.0);

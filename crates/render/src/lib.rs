@@ -1,9 +1,11 @@
 //! Ray sampling, SDF→weight volume rendering, the four RGB-D losses and the fused ray-batch
 //! forward/backward shared by tracking and mapping (paper §4, eq. (4)–(5); DESIGN §4.4–§4.7, §6),
-//! plus rendering colour and depth images from a field.
+//! plus rendering colour and depth images from a field. The `bench` feature adds the `s3slam bench
+//! render` measurement.
 
 pub mod analytic;
 pub mod batch;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod composite;
 pub mod config;
@@ -17,6 +19,7 @@ pub mod view;
 
 pub use analytic::AnalyticField;
 pub use batch::{BatchKernel, LossReport, Mode, PhaseTimes, PoseLoss, RayBatch};
+#[cfg(feature = "bench")]
 pub use bench::{BenchConfig, BenchReport, bench_iteration};
 pub use config::{LossWeights, RenderConfig};
 pub use error::RenderError;

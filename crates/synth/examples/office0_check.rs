@@ -30,7 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let arg = |name: &str| std::env::args().skip_while(|a| a != name).nth(1);
     let frames: usize = arg("--frames").map_or(Ok(0), |s| s.parse())?;
     let write_dir = arg("--write");
-    let root = shared_data_dir().join("replica-office0");
+    let root = shared_data_dir()?.join("replica-office0");
     let t0 = Instant::now();
     let mesh = s3slam_io::read_ply(&root.join("office0_mesh.ply"))?;
     let traj = load_trajectory(&root.join("office0/traj.txt"))?;

@@ -22,7 +22,7 @@ fn median_abs_diff_m(a: &[f32], b: &[f32]) -> (f64, usize) {
 
 #[test]
 fn office0_mesh_reproduces_the_dataset_depth_at_pose_0() {
-    let root = shared_data_dir().join("replica-office0");
+    let root = shared_data_dir().unwrap().join("replica-office0");
     let mesh = s3slam_io::read_ply(&root.join("office0_mesh.ply")).unwrap();
     let traj = load_trajectory(&root.join("office0/traj.txt")).unwrap();
     assert_eq!(traj.len(), 2000);

@@ -76,7 +76,9 @@ fn field(args: BenchArgs, threads: Option<usize>) -> Result<()> {
 fn io(args: BenchIoArgs) -> Result<()> {
     let path = match args.dataset {
         Some(p) => p,
-        None => s3slam_io::testdata::shared_data_dir().join("7scenes-redkitchen"),
+        None => s3slam_io::testdata::shared_data_dir()
+            .context("no --dataset given, and the default (the shared data's 7scenes-redkitchen) is missing")?
+            .join("7scenes-redkitchen"),
     };
     let dataset = s3slam_io::open_dataset(&path, None, &s3slam_io::ReaderOptions::default())
         .with_context(|| format!("opening {}", path.display()))?;

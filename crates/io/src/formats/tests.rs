@@ -67,7 +67,7 @@ fn assert_poses_close(a: &Se3, b: &Se3) {
 
 #[test]
 fn seven_scenes_redkitchen() {
-    let dir = shared_data_dir().join("7scenes-redkitchen");
+    let dir = shared_data_dir().unwrap().join("7scenes-redkitchen");
     assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::SevenScenes);
     let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
     assert_eq!(ds.len(), 300);
@@ -93,7 +93,7 @@ fn seven_scenes_redkitchen() {
 
 #[test]
 fn sun3d_studyroom_keeps_frame_numbers_and_finds_the_intrinsics_one_level_up() {
-    let dir = shared_data_dir().join("sun3d-studyroom/seq-01");
+    let dir = shared_data_dir().unwrap().join("sun3d-studyroom/seq-01");
     let ds = open_dataset(&dir, Some(DatasetFormat::SevenScenes), &ReaderOptions::default()).unwrap();
     assert_eq!(ds.len(), 5);
     let cam = ds.camera();
@@ -109,7 +109,7 @@ fn sun3d_studyroom_keeps_frame_numbers_and_finds_the_intrinsics_one_level_up() {
 
 #[test]
 fn replica_office0_with_a_longer_trajectory() {
-    let dir = shared_data_dir().join("replica-office0/office0");
+    let dir = shared_data_dir().unwrap().join("replica-office0/office0");
     assert_eq!(detect_format(&dir).unwrap(), DatasetFormat::Replica);
     let ds = open_dataset(&dir, None, &ReaderOptions::default()).unwrap();
     assert_eq!(ds.len(), 4);
@@ -130,7 +130,7 @@ fn replica_office0_with_a_longer_trajectory() {
 
 #[test]
 fn prefetched_frames_equal_direct_reads_and_bench_reports() {
-    let dir = shared_data_dir().join("sun3d-studyroom/seq-01");
+    let dir = shared_data_dir().unwrap().join("sun3d-studyroom/seq-01");
     let ds: Arc<dyn Dataset> = Arc::from(open_dataset(&dir, None, &ReaderOptions::default()).unwrap());
     let pre: Vec<Frame> = Prefetcher::all(ds.clone(), 2).unwrap().map(|r| r.unwrap()).collect();
     assert_eq!(pre.len(), 5);
@@ -310,7 +310,7 @@ fn missing_folder_and_unknown_layout_are_errors() {
         &["TUM camera"],
     );
     // The parent of a sequence gets a hint towards the sequence.
-    let parent = shared_data_dir().join("replica-office0");
+    let parent = shared_data_dir().unwrap().join("replica-office0");
     assert_err_mentions(err_of(detect_format(&parent)), &["unknown dataset layout", "office0 looks like replica"]);
     let file = dir.join("readme.txt");
     assert_err_mentions(err_of(open_dataset(&file, None, &ReaderOptions::default())), &["readme.txt", "not a folder"]);
