@@ -1,14 +1,14 @@
 //! The neural field of S3-SLAM on the CPU (paper §3, docs/model.md §Encoding, §Decoders, §Optimisation,
 //! §Performance model): multi-resolution sparse tri-plane encodings, tiny MLP decoders, Adam (lazy on the
 //! tables), safetensors checkpoints, and fused chunk forward/backward kernels with runtime AVX-512 / AVX2
-//! dispatch.
+//! dispatch. The `bench` feature adds the `s3slam bench field` measurement.
 //!
 //! Renderer loop, per thread:
 //! ```no_run
 //! # use s3slam_field::*;
 //! # fn demo(field: &Field, points: &[[f32; 3]], d_sdf: &[f32], d_rgb: &[[f32; 3]]) -> Result<(), FieldError> {
 //! let mut scratch = FieldScratch::new();
-//! let mut grads = FieldGrads::new(field);
+//! let mut grads = field.new_grads();
 //! let mut d_points = vec![[0.0f32; 3]; points.len()];
 //! field.forward(points, &mut scratch, BackwardNeeds::ALL);
 //! // ... render with scratch.sdf(), scratch.rgb(), scratch.inside(); compute d_sdf, d_rgb ...
@@ -21,6 +21,7 @@
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
 pub mod adam;
+#[cfg(feature = "bench")]
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
@@ -38,7 +39,7 @@ pub use config::{EncodingLayout, FieldConfig, HIDDEN, LevelInfo};
 pub use encoding::TriPlaneEncoding;
 pub use error::FieldError;
 pub use field::{BackwardNeeds, Field, FieldScratch, RefGrads, RefSample};
-pub use grads::FieldGrads;
+pub use grads::{FieldGrads, GradShape};
 pub use mlp::{Mlp, OutputActivation};
 pub use simd::{Isa, TILE};
 
