@@ -13,7 +13,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// The files that define the config structs, relative to this crate's manifest directory.
-const SOURCES: [&str; 3] = ["src/config.rs", "../render/src/config.rs", "../field/src/config.rs"];
+const SOURCES: [&str; 4] = ["src/config.rs", "src/keyframe.rs", "../render/src/config.rs", "../field/src/config.rs"];
 /// The struct whose fields are the top level of the config file.
 pub const ROOT: &str = "SlamConfig";
 

@@ -9,6 +9,8 @@ use s3slam_render::RenderConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+pub use crate::keyframe::KeyframeConfig;
+
 /// Everything a run needs to know, grouped by pipeline stage.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -207,38 +209,6 @@ impl Default for MappingConfig {
     }
 }
 
-/// Keyframe selection and storage (paper §5.2, eq. (6); docs/model.md §Keyframes).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct KeyframeConfig {
-    /// A frame whose reprojected pixels land inside the last keyframe (in front of it) less often than this
-    /// fraction becomes a keyframe.
-    pub overlap_threshold: f64,
-    /// Grid step of the pixel subsample used for that overlap test.
-    pub overlap_stride_px: u32,
-    /// Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.
-    pub ray_fraction: f64,
-    /// Turn-back keyframes (not in the paper; ARCHITECTURE.md, "Turn-back keyframes"): also make a keyframe
-    /// when the camera turns away from surface no keyframe covers, which the overlap rule misses when the
-    /// view swings out and back. `false` keeps the paper's rule alone.
-    pub turn_back: bool,
-    /// The turn-back rule fires once the share of a view that lies outside every keyframe has peaked at this
-    /// or more since the last keyframe and fallen to `overlap_threshold` times that peak.
-    pub turn_back_min_unseen: f64,
-}
-
-impl Default for KeyframeConfig {
-    fn default() -> Self {
-        Self {
-            overlap_threshold: 0.8,
-            overlap_stride_px: 8,
-            ray_fraction: 0.05,
-            turn_back: true,
-            turn_back_min_unseen: 0.05,
-        }
-    }
-}
-
 /// Mesh extraction (docs/model.md §Meshing).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -247,11 +217,11 @@ pub struct MeshConfig {
     pub voxel_m: f64,
     /// A cell counts as observed only if no deeper than what a keyframe measured there plus this margin
     /// (NICE-SLAM's mesher rule). Negative: frustum test only. Off: it lowered Completion on the demo
-    /// (ARCHITECTURE.md); 0.1 is the value to try against floaters behind surfaces.
+    /// (crates/mesh/NOTES.md); 0.1 is the value to try against floaters behind surfaces.
     pub depth_margin_m: f64,
     /// Drop mesh faces with a vertex that a keyframe's depth saw through: closer to that keyframe than the
     /// nearest depth measured in its 8×8-pixel block minus `render.trunc_m` (where the free-space loss
-    /// starts), in blocks without holes. Removes floaters in observed empty space (ARCHITECTURE.md,
+    /// starts), in blocks without holes. Removes floaters in observed empty space (crates/mesh/NOTES.md,
     /// "Free-space carving"). Runs saved before keyframe depth minima were recorded are meshed without it.
     pub free_space_carving: bool,
 }
@@ -390,18 +360,7 @@ impl SlamConfig {
         unit("mapping.global_fraction", self.mapping.global_fraction)?;
         unit("mapping.rho", self.mapping.rho)?;
         unit("mapping.loss_ema_alpha", self.mapping.loss_ema_alpha)?;
-        unit("keyframes.overlap_threshold", self.keyframes.overlap_threshold)?;
-        let min_unseen = self.keyframes.turn_back_min_unseen;
-        if !(min_unseen > 0.0 && min_unseen <= 1.0) {
-            // 0 would fire on every frame: a zero unseen share is "fallen from" a zero peak.
-            return Err(bad("keyframes.turn_back_min_unseen", min_unseen, "must lie in (0, 1]"));
-        }
-        if self.keyframes.overlap_stride_px == 0 {
-            return Err(bad("keyframes.overlap_stride_px", 0, "must be at least 1"));
-        }
-        if !(self.keyframes.ray_fraction > 0.0 && self.keyframes.ray_fraction <= 1.0) {
-            return Err(bad("keyframes.ray_fraction", self.keyframes.ray_fraction, "must lie in (0, 1]"));
-        }
+        self.keyframes.validate()?;
         positive("mesh.voxel_m", self.mesh.voxel_m)?;
         if !self.mesh.depth_margin_m.is_finite() {
             return Err(bad("mesh.depth_margin_m", self.mesh.depth_margin_m, "must be finite"));

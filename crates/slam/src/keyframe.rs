@@ -5,7 +5,6 @@
 //! A second rule (not in the paper) catches views that swing out and back between keyframes: [`KeyframeSelector`].
 
 use crate::SlamError;
-use crate::config::KeyframeConfig;
 use s3slam_io::Frame;
 use s3slam_io::frame::is_valid_depth;
 use s3slam_math::{PinholeCamera, Rng, Se3, Vec3};
@@ -79,6 +78,63 @@ fn grid_fraction(
     (valid > 0).then(|| passed as f64 / valid as f64)
 }
 
+/// Keyframe selection and storage (paper §5.2, eq. (6); docs/model.md §Keyframes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KeyframeConfig {
+    /// A frame whose reprojected pixels land inside the last keyframe (in front of it) less often than this
+    /// fraction becomes a keyframe.
+    pub overlap_threshold: f64,
+    /// Grid step of the pixel subsample used for that overlap test.
+    pub overlap_stride_px: u32,
+    /// Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.
+    pub ray_fraction: f64,
+    /// Turn-back keyframes (not in the paper; docs/model.md §Turn-back keyframes): also make a keyframe
+    /// when the camera turns away from surface no keyframe covers, which the overlap rule misses when the
+    /// view swings out and back. `false` keeps the paper's rule alone.
+    pub turn_back: bool,
+    /// The turn-back rule fires once the share of a view that lies outside every keyframe has peaked at this
+    /// or more since the last keyframe and fallen to `overlap_threshold` times that peak.
+    pub turn_back_min_unseen: f64,
+}
+
+impl Default for KeyframeConfig {
+    fn default() -> Self {
+        Self {
+            overlap_threshold: 0.8,
+            overlap_stride_px: 8,
+            ray_fraction: 0.05,
+            turn_back: true,
+            turn_back_min_unseen: 0.05,
+        }
+    }
+}
+
+impl KeyframeConfig {
+    /// Range checks that serde cannot express.
+    pub fn validate(&self) -> Result<(), SlamError> {
+        let bad = |key: &str, value: f64, msg: &str| SlamError::InvalidValue {
+            key: format!("keyframes.{key}"),
+            value: value.to_string(),
+            msg: msg.into(),
+        };
+        if !(0.0..=1.0).contains(&self.overlap_threshold) {
+            return Err(bad("overlap_threshold", self.overlap_threshold, "must lie in [0, 1]"));
+        }
+        // 0 would fire on every frame: a zero unseen share is "fallen from" a zero peak.
+        if !(self.turn_back_min_unseen > 0.0 && self.turn_back_min_unseen <= 1.0) {
+            return Err(bad("turn_back_min_unseen", self.turn_back_min_unseen, "must lie in (0, 1]"));
+        }
+        if self.overlap_stride_px == 0 {
+            return Err(bad("overlap_stride_px", 0.0, "must be at least 1"));
+        }
+        if !(self.ray_fraction > 0.0 && self.ray_fraction <= 1.0) {
+            return Err(bad("ray_fraction", self.ray_fraction, "must lie in (0, 1]"));
+        }
+        Ok(())
+    }
+}
+
 /// Why a frame became a keyframe.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -89,6 +145,16 @@ pub enum KeyframeReason {
     Overlap,
     /// The turn-back rule ([`KeyframeSelector`]; not in the paper).
     TurnBack,
+}
+
+impl KeyframeReason {
+    /// How the run log marks a keyframe made by this rule (empty for the paper's rules).
+    pub fn log_note(self) -> &'static str {
+        match self {
+            Self::First | Self::Overlap => "",
+            Self::TurnBack => " (turn-back)",
+        }
+    }
 }
 
 /// Decides which frames become keyframes (paper §5.2, eq. (6); docs/model.md §Keyframes and
@@ -134,9 +200,18 @@ impl KeyframeSelector {
         let newest = store.last().map_or(*world_from_cam, |k| k.world_from_cam);
         let stride = config.overlap_stride_px;
         let overlap = reprojection_overlap(cam, depth_m, world_from_cam, &newest, stride, depth_max_m)?;
-        let reason = if overlap < config.overlap_threshold {
+        let by_overlap = overlap < config.overlap_threshold;
+        // The share of the view no keyframe covers, newest keyframe first (most points land in it).
+        let unseen = (!by_overlap && config.turn_back)
+            .then(|| {
+                let keyframes = store.keyframes().iter().rev().map(|k| &k.world_from_cam);
+                unseen_fraction(cam, depth_m, world_from_cam, keyframes, stride, depth_max_m)
+            })
+            .flatten();
+        let (min_peak, fall) = (config.turn_back_min_unseen, config.overlap_threshold);
+        let reason = if by_overlap {
             Some(KeyframeReason::Overlap)
-        } else if config.turn_back && self.turn_back_fires(config, cam, depth_m, world_from_cam, store, depth_max_m) {
+        } else if unseen.is_some_and(|u| turn_back_observe(&mut self.turn_back_peak, u, min_peak, fall)) {
             Some(KeyframeReason::TurnBack)
         } else {
             None
@@ -146,23 +221,6 @@ impl KeyframeSelector {
         }
         self.turn_back_keyframes += usize::from(reason == Some(KeyframeReason::TurnBack));
         reason
-    }
-
-    /// Feeds the turn-back rule the frame's unseen share; true when the frame should become a keyframe.
-    fn turn_back_fires(
-        &mut self,
-        config: &KeyframeConfig,
-        cam: &PinholeCamera,
-        depth_m: &[f32],
-        world_from_cam: &Se3,
-        store: &KeyframeStore,
-        depth_max_m: f32,
-    ) -> bool {
-        let keyframes_newest_first = store.keyframes().iter().rev().map(|k| &k.world_from_cam);
-        let stride = config.overlap_stride_px;
-        unseen_fraction(cam, depth_m, world_from_cam, keyframes_newest_first, stride, depth_max_m).is_some_and(|u| {
-            turn_back_observe(&mut self.turn_back_peak, u, config.turn_back_min_unseen, config.overlap_threshold)
-        })
     }
 }
 
@@ -371,6 +429,50 @@ mod tests {
         let pose = Se3::new(So3::exp(&Vec3::new(0.1, -0.2, 0.3)), Vec3::new(1.0, 2.0, 3.0));
         let o = reprojection_overlap(&cam(), &flat_depth(2.0), &pose, &pose, 4, 10.0).unwrap();
         assert_eq!(o, 1.0);
+    }
+
+    fn frame_at(depth_m: f32) -> Frame {
+        Frame {
+            index: 0,
+            timestamp: 0.0,
+            width: 64,
+            height: 48,
+            rgb: vec![[0; 3]; 64 * 48],
+            depth_m: flat_depth(depth_m),
+            world_from_cam_gt: None,
+        }
+    }
+
+    #[test]
+    fn the_selector_applies_its_rules_in_order_and_keeps_their_state() {
+        let config = KeyframeConfig::default();
+        let mut store = KeyframeStore::new();
+        store.add(&frame_at(2.0), Se3::identity(), 0.1, 0.01, &mut Rng::new(1)).unwrap();
+        let depth = flat_depth(2.0);
+        let yaw = |deg: f64| Se3::new(So3::exp(&Vec3::new(0.0, deg.to_radians(), 0.0)), Vec3::zeros());
+        let mut sel = KeyframeSelector::default();
+        let decide = |sel: &mut KeyframeSelector, pose: &Se3, flagged: bool| {
+            sel.decide(&config, &cam(), &depth, pose, &store, 10.0, flagged)
+        };
+        // 6° of yaw uncovers a little: above the overlap threshold, below the turn-back peak.
+        assert_eq!(decide(&mut sel, &yaw(6.0), false), None);
+        let peak = sel.turn_back_peak;
+        assert!(peak > config.turn_back_min_unseen, "{peak}");
+        // A flagged frame is never a keyframe and does not feed the turn-back rule.
+        assert_eq!(decide(&mut sel, &Se3::identity(), true), None);
+        assert_eq!(sel.turn_back_peak, peak);
+        // Back to the keyframe's view: the unseen share fell from its peak.
+        assert_eq!(decide(&mut sel, &Se3::identity(), false), Some(KeyframeReason::TurnBack));
+        assert_eq!((sel.turn_back_peak, sel.turn_back_keyframes), (0.0, 1));
+        // A large turn: the paper's overlap rule, which comes first.
+        assert_eq!(decide(&mut sel, &yaw(40.0), false), Some(KeyframeReason::Overlap));
+        assert_eq!((sel.turn_back_peak, sel.turn_back_keyframes), (0.0, 1));
+        // With the turn-back rule off, the swing makes no keyframe.
+        let paper = KeyframeConfig { turn_back: false, ..KeyframeConfig::default() };
+        let mut sel = KeyframeSelector::default();
+        for pose in [yaw(6.0), Se3::identity()] {
+            assert_eq!(sel.decide(&paper, &cam(), &depth, &pose, &store, 10.0, false), None);
+        }
     }
 
     #[test]

@@ -137,11 +137,7 @@ pub fn mesh_scene(
 mod tests {
     use super::*;
 
-    fn limit(seed: f32) -> DepthLimit {
-        let depth: Vec<f32> =
-            (0..40 * 30).map(|i| if i == 5 { 0.0 } else { 1.0 + seed + (i % 7) as f32 * 0.1 }).collect();
-        DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap()
-    }
+    use crate::test_support::depth_limit as limit;
 
     #[test]
     fn carving_leaves_out_keyframes_without_depth_minima_and_says_so() {

@@ -188,6 +188,8 @@ pub struct RunMetrics {
     pub keyframes: usize,
     /// Of which the turn-back rule made (docs/model.md §Turn-back keyframes).
     pub turn_back_keyframes: usize,
+    /// The keyframe rules' state at the end (their counters; [`crate::KeyframeSelector`]).
+    pub keyframe_selector: crate::keyframe::KeyframeSelector,
     /// Mapping with ground-truth poses (no tracking).
     pub gt_poses: bool,
     /// Trainable parameters of the field.

@@ -450,11 +450,7 @@ mod tests {
     use super::*;
     use s3slam_math::So3;
 
-    fn limit(seed: f32) -> DepthLimit {
-        let depth: Vec<f32> =
-            (0..40 * 30).map(|i| if i == 5 { 0.0 } else { 1.0 + seed + (i % 7) as f32 * 0.1 }).collect();
-        DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).unwrap()
-    }
+    use crate::test_support::depth_limit as limit;
 
     fn folder(name: &str) -> RunFolder {
         RunFolder::create(&std::env::temp_dir().join(format!("s3slam-run-folder-{name}-{}", std::process::id())))

@@ -294,8 +294,7 @@ fn log_outcome(
         log.warn(hooks, &format!("frame {i}: {}", describe_flag(flag)))?;
     }
     if let Some(reason) = outcome.keyframe {
-        let why = if reason == KeyframeReason::TurnBack { " (turn-back)" } else { "" };
-        log.info(hooks, &format!("frame {i}: keyframe {}{why}", slam.keyframe_list().len() - 1))?;
+        log.info(hooks, &format!("frame {i}: keyframe {}{}", slam.keyframe_list().len() - 1, reason.log_note()))?;
     }
     Ok(())
 }
@@ -426,6 +425,7 @@ fn finish(
         frames,
         keyframes: slam.keyframe_list().len(),
         turn_back_keyframes: slam.keyframe_selector().turn_back_keyframes,
+        keyframe_selector: slam.keyframe_selector(),
         gt_poses: cfg.run.gt_poses,
         param_count: model.param_count(),
         param_bytes: model.param_bytes(),

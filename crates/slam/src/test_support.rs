@@ -20,6 +20,12 @@ pub fn grad_right_fd(t: &Se3, target: &Se3) -> Tangent6 {
     g
 }
 
+/// A 40×30 depth map's limits in 8-pixel blocks, with one pixel without depth (its block has no minimum).
+pub fn depth_limit(seed: f32) -> s3slam_mesh::DepthLimit {
+    let depth: Vec<f32> = (0..40 * 30).map(|i| if i == 5 { 0.0 } else { 1.0 + seed + (i % 7) as f32 * 0.1 }).collect();
+    s3slam_mesh::DepthLimit::from_depth(&depth, 40, 30, 8, 10.0).expect("a valid depth map")
+}
+
 /// The error of a test model asked for something it does not model (geometry, checkpoints).
 pub fn not_modelled(model: &'static str, what: &str) -> crate::SlamError {
     crate::SlamError::model("test model", format!("{model} models a pose loss only, no {what}"))
