@@ -539,9 +539,43 @@ pub fn builtin_preset(name: &str) -> Option<&'static str> {
     BUILTIN_PRESETS.iter().find(|(n, _)| *n == name).map(|(_, text)| *text)
 }
 
+/// Defaults, then `preset` (a TOML file, else the name of a built-in preset), then `overrides`
+/// (`KEY=VALUE`); the result is validated.
+pub fn load_preset(preset: Option<&str>, overrides: &[String]) -> Result<SlamConfig, SlamError> {
+    let Some(preset) = preset else {
+        return SlamConfig::load(None, overrides);
+    };
+    let path = Path::new(preset);
+    if path.is_file() {
+        return SlamConfig::load(Some(path), overrides);
+    }
+    match builtin_preset(preset) {
+        Some(text) => SlamConfig::load_text(Some((&format!("preset {preset}"), text)), overrides),
+        None => Err(SlamError::Config {
+            source_name: preset.to_string(),
+            msg: format!(
+                "neither a file nor a built-in preset ({})",
+                BUILTIN_PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+            ),
+        }),
+    }
+}
+
 #[cfg(test)]
 mod builtin_preset_tests {
     use super::*;
+
+    #[test]
+    fn presets_load_by_name_or_file_and_unknown_names_say_what_exists() {
+        let tum = load_preset(Some("tum"), &["tracking.iters=3".into()]).unwrap();
+        assert_eq!(tum.tracking.iters, 3);
+        let e = load_preset(Some("nope"), &[]).unwrap_err().to_string();
+        assert!(e.contains("nope") && e.contains("replica") && e.contains("fast"), "{e}");
+        let path = std::env::temp_dir().join(format!("s3slam-preset-{}.toml", std::process::id()));
+        std::fs::write(&path, "[mapping]\niters = 4\n").unwrap();
+        assert_eq!(load_preset(path.to_str(), &[]).unwrap().mapping.iters, 4);
+        assert_eq!(load_preset(None, &[]).unwrap(), SlamConfig::default());
+    }
 
     #[test]
     fn every_builtin_preset_loads_and_scannet_overrides_samples() {

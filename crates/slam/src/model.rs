@@ -60,7 +60,7 @@ impl SlotLoss {
 
 /// The read-only side of a scene model: what meshing, live views and the run's metrics ask of it.
 /// Observers get this handle, so they can look at the scene but not train it.
-pub trait SceneQuery: Sync {
+pub trait SceneQuery: Send + Sync {
     /// Number of trainable parameters.
     fn param_count(&self) -> usize;
 

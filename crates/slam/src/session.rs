@@ -12,10 +12,10 @@ use crate::SlamError;
 use crate::config::SlamConfig;
 use crate::keyframe::KeyframeReason;
 use crate::observer::{FrameData, FrameProgress, LiveView, RunLog, RunObserver};
-use crate::records::{MemorySample, RunMetrics, RunSummary};
+use crate::records::RunSummary;
 use crate::resume::SessionState;
-use crate::run_folder::{KeyframeRow, RunFolder, RunInfo};
-use crate::slam::{ModelFactory, SkipMark, Slam, StepOutcome};
+use crate::run_folder::RunFolder;
+use crate::slam::{ModelFactory, RunContext, SkipMark, Slam, StepOutcome};
 use crate::tracker::FrameFlag;
 use s3slam_io::{Dataset, Frame};
 use s3slam_math::PinholeCamera;
@@ -318,7 +318,7 @@ fn describe_flag(flag: &FrameFlag) -> String {
     }
 }
 
-/// The end of a session: mesh, outputs, resume state or its removal, ATE, metrics.
+/// The end of a session: outputs, resume state or its removal, ATE, metrics.
 #[allow(clippy::too_many_arguments)]
 fn finish(
     dataset: &dyn Dataset,
@@ -330,12 +330,9 @@ fn finish(
     t_start: Instant,
     stopped_at: Option<usize>,
 ) -> Result<RunSummary, SlamError> {
-    let cfg = slam.config().clone();
-    let t = Instant::now();
-    let scene_mesh = slam.mesh(cfg.mesh.voxel_m)?;
-    let mesh = &scene_mesh.mesh;
-    slam.records_mut().timings.mesh_s = t.elapsed().as_secs_f64();
+    let outputs = slam.write_outputs(folder)?;
     let last_frame = slam.records().frame_times.last().map_or(0, |f| f.frame);
+    let mesh = &outputs.mesh.mesh;
     hooks.on_live(&LiveView { frame_index: last_frame, slam: &slam, final_mesh: Some(mesh), is_final: true });
     log.info(
         hooks,
@@ -343,30 +340,20 @@ fn finish(
             "mesh: {} vertices, {} faces, {} faces carved as seen-through free space ({:.2} s)",
             mesh.num_vertices(),
             mesh.num_faces(),
-            scene_mesh.carved_faces,
+            outputs.mesh.carved_faces,
             slam.records().timings.mesh_s
         ),
     )?;
-
-    let t = Instant::now();
-    let trajectory = slam.trajectory();
-    folder.write_trajectory(&trajectory)?;
-    // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
-    folder.write_gt_trajectory(&slam.gt_trajectory())?;
-    let not_started = || SlamError::NonFinite { frame: last_frame, what: "map (not started)" };
-    let store = slam.store().ok_or_else(not_started)?;
-    folder.write_keyframes(&KeyframeRow::of_store(store))?;
-    let scene_box = slam.scene_box().ok_or_else(not_started)?;
-    folder.write_run_info(&RunInfo::new(slam.camera(), slam.mesh_bounds().as_ref(), &scene_box))?;
-    folder.write_keyframe_depth(store)?;
-    folder.write_mesh(mesh)?;
-    slam.save_field(&folder.path(crate::run_folder::files::FIELD))?;
-    let timings = &mut slam.records_mut().timings;
-    timings.write_s = t.elapsed().as_secs_f64();
     // A prior session's time is in the timings already (resumed runs).
-    timings.total_s += t_start.elapsed().as_secs_f64();
-    let (processed, loop_s, resumed) = (state.processed, state.loop_s, state.resumed);
-    let memory_samples: Vec<MemorySample> = state.memory_samples.clone();
+    slam.records_mut().timings.total_s += t_start.elapsed().as_secs_f64();
+    let run = RunContext {
+        dataset: dataset.name(),
+        processed: state.processed,
+        loop_s: state.loop_s,
+        resumed: state.resumed,
+        interrupted: stopped_at.is_some(),
+        memory_samples: state.memory_samples.clone(),
+    };
     match stopped_at {
         Some(next) => {
             crate::resume::save(folder, SessionState { next_frame: next, ..state }, &slam)?;
@@ -380,24 +367,14 @@ fn finish(
         }
         None => crate::resume::remove(folder)?,
     }
-
-    // ATE over the frames that have ground truth.
-    let (gt, est) = slam.gt_and_estimates();
-    let ate_rmse_m = if gt.len() >= 3 {
-        match s3slam_eval::ate::compute_ate(&gt, &est, false) {
-            Ok((report, _)) => Some(report.rmse_m),
-            Err(e) => {
-                log.warn(hooks, &format!("ATE not computed: {e}"))?;
-                None
-            }
-        }
-    } else {
-        None
-    };
-    if let Some(ate) = ate_rmse_m {
-        log.info(hooks, &format!("ATE RMSE {:.2} cm over {} frames", 100.0 * ate, gt.len()))?;
+    let (metrics, ate_error) = slam.metrics(run, &outputs);
+    if let Some(e) = ate_error {
+        log.warn(hooks, &format!("ATE not computed: {e}"))?;
     }
-    let c = slam.records().counters;
+    if let Some(ate) = metrics.ate_rmse_m {
+        log.info(hooks, &format!("ATE RMSE {:.2} cm over {} frames", 100.0 * ate, metrics.ate_frames))?;
+    }
+    let c = metrics.records.counters;
     if c.total() > 0 {
         log.warn(
             hooks,
@@ -413,52 +390,20 @@ fn finish(
             ),
         )?;
     }
-    let frames = trajectory.len();
-    let per_frame = |s: f64| if processed > 0 { s / processed as f64 } else { 0.0 };
-    let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
-    let model = slam.model().ok_or_else(not_started)?;
-    let mut records = slam.records().clone();
-    records.skipped_frames.sort_by_key(|r| r.frame);
-    let t = records.timings;
-    let metrics = RunMetrics {
-        dataset: dataset.name(),
-        frames,
-        keyframes: slam.keyframe_list().len(),
-        turn_back_keyframes: slam.keyframe_selector().turn_back_keyframes,
-        keyframe_selector: slam.keyframe_selector(),
-        gt_poses: cfg.run.gt_poses,
-        param_count: model.param_count(),
-        param_bytes: model.param_bytes(),
-        keyframe_store_bytes: slam.store().map_or(0, |s| s.memory_bytes()),
-        peak_rss_bytes: crate::records::peak_rss_bytes(),
-        time_per_frame_s: per_frame(loop_s),
-        tracking_time_per_frame_s: per_frame(t.tracking_s),
-        mapping_time_per_frame_s: per_frame(t.mapping_s + t.first_frame_mapping_s),
-        model_timings: model.phase_times_s().into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
-        ate_rmse_m,
-        ate_frames: gt.len(),
-        scene_box_min,
-        scene_box_max,
-        mesh_vertices: mesh.num_vertices(),
-        mesh_faces: mesh.num_faces(),
-        mesh_carved_faces: scene_mesh.carved_faces,
-        n_flagged: records.flagged.len(),
-        interrupted: stopped_at.is_some(),
-        resumed,
-        memory: slam.memory_account(memory_samples),
-        records,
-    };
     folder.write_metrics(&metrics)?;
     log.info(
         hooks,
-        &format!("done: {frames} frames, {} keyframes, {:.3} s per frame", metrics.keyframes, metrics.time_per_frame_s),
+        &format!(
+            "done: {} frames, {} keyframes, {:.3} s per frame",
+            metrics.frames, metrics.keyframes, metrics.time_per_frame_s
+        ),
     )?;
     log.flush()?;
     Ok(RunSummary {
         out_dir: folder.dir().to_path_buf(),
-        frames,
+        frames: metrics.frames,
         keyframes: metrics.keyframes,
-        ate_rmse_m,
+        ate_rmse_m: metrics.ate_rmse_m,
         time_per_frame_s: metrics.time_per_frame_s,
         flagged_frames: metrics.n_flagged,
         param_bytes: metrics.param_bytes,

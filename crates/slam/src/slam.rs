@@ -19,8 +19,11 @@ use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::meshing::SceneMesh;
 use crate::model::{SceneModel, SceneQuery};
 use crate::pose_adam::PoseAdamParams;
-use crate::records::{FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunRecords, SkipRecord, TrackingRecord};
+use crate::records::{
+    FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunMetrics, RunRecords, SkipRecord, TrackingRecord,
+};
 use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
+use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
 use crate::sampler::MappingPlan;
 use crate::scene::{auto_scene_box, observed_bounds};
 use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
@@ -28,6 +31,9 @@ use s3slam_io::Frame;
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, Vec3};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+
+/// The `dataset` name of a run folder written by [`Slam::save`].
+pub const LIBRARY_DATASET: &str = "frames fed to Slam::step";
 
 /// Builds the scene model once the scene box (from the first frame) and the camera are known.
 pub type ModelFactory = dyn FnMut(&Aabb, &PinholeCamera) -> Result<Box<dyn SceneModel>, SlamError> + Send;
@@ -111,6 +117,24 @@ impl StepOutcome {
     pub fn tracking_loss(&self) -> Option<f64> {
         self.tracking.map(|t| t.best_loss).filter(|l| l.is_finite())
     }
+}
+
+/// What a run folder's outputs hold besides the files themselves.
+pub struct Outputs {
+    /// The mesh written to `mesh.ply`.
+    pub mesh: SceneMesh,
+    /// The box it was extracted in (`None` when nothing was observed).
+    pub mesh_bounds: Option<Aabb>,
+}
+
+/// What `metrics.json` needs from whoever drove the core.
+pub(crate) struct RunContext {
+    pub dataset: String,
+    pub processed: usize,
+    pub loop_s: f64,
+    pub resumed: u32,
+    pub interrupted: bool,
+    pub memory_samples: Vec<MemorySample>,
 }
 
 /// A keyframe's current (HBA-refined) pose.
@@ -501,14 +525,6 @@ impl Slam {
         self.map.as_ref().map(|m| m.model.as_ref() as &dyn SceneQuery)
     }
 
-    /// Writes the scene model's checkpoint (parameters and optimiser state) to `path`.
-    pub fn save_field(&self, path: &std::path::Path) -> Result<(), SlamError> {
-        match &self.map {
-            Some(map) => map.model.save_checkpoint(path),
-            None => Err(SlamError::model("checkpoint", "no frame has started the map yet")),
-        }
-    }
-
     /// The field's scene box (`None` before the map started).
     pub fn scene_box(&self) -> Option<Aabb> {
         self.map.as_ref().map(|m| m.scene_box)
@@ -566,6 +582,122 @@ impl Slam {
             Some(map) => map.model.render_view(camera, world_from_cam).map(Some),
             None => Ok(None),
         }
+    }
+
+    /// Meshes the map at `mesh.voxel_m` and writes the run folder's outputs: `trajectory.txt`,
+    /// `gt_trajectory.txt`, `keyframes.txt`, `run_info.json`, `keyframe_depth.safetensors`,
+    /// `mesh.ply` and `field.safetensors` (the mesh and write times go into the records).
+    pub(crate) fn write_outputs(&mut self, folder: &RunFolder) -> Result<Outputs, SlamError> {
+        let not_started = || SlamError::model("run folder", "no frame has started the map yet");
+        let t = Instant::now();
+        let mesh = self.mesh(self.cfg.mesh.voxel_m)?;
+        self.records.timings.mesh_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let map = self.map.as_ref().ok_or_else(not_started)?;
+        folder.write_trajectory(&self.trajectory())?;
+        // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
+        folder.write_gt_trajectory(&self.gt_trajectory())?;
+        folder.write_keyframes(&KeyframeRow::of_store(&map.store))?;
+        let mesh_bounds = self.mesh_bounds();
+        folder.write_run_info(&RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box))?;
+        folder.write_keyframe_depth(&map.store)?;
+        folder.write_mesh(&mesh.mesh)?;
+        map.model.save_checkpoint(&folder.path(files::FIELD))?;
+        self.records.timings.write_s = t.elapsed().as_secs_f64();
+        Ok(Outputs { mesh, mesh_bounds })
+    }
+
+    /// The run's `metrics.json` record, and the reason when ATE could not be computed.
+    pub(crate) fn metrics(&self, run: RunContext, outputs: &Outputs) -> (RunMetrics, Option<String>) {
+        let (gt, est) = self.gt_and_estimates();
+        let (ate_rmse_m, ate_error) = if gt.len() >= 3 {
+            match s3slam_eval::ate::compute_ate(&gt, &est, false) {
+                Ok((report, _)) => (Some(report.rmse_m), None),
+                Err(e) => (None, Some(e.to_string())),
+            }
+        } else {
+            (None, None)
+        };
+        let per_frame = |s: f64| if run.processed > 0 { s / run.processed as f64 } else { 0.0 };
+        let scene_box = self.scene_box().unwrap_or_else(|| Aabb::new(Vec3::zeros(), Vec3::zeros()));
+        let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
+        let mut records = self.records.clone();
+        records.skipped_frames.sort_by_key(|r| r.frame);
+        let t = records.timings;
+        let selector = self.keyframe_selector();
+        let mesh = &outputs.mesh;
+        let metrics = RunMetrics {
+            dataset: run.dataset,
+            frames: self.map.as_ref().map_or(0, |m| m.poses.len()),
+            keyframes: self.keyframe_list().len(),
+            turn_back_keyframes: selector.turn_back_keyframes,
+            keyframe_selector: selector,
+            gt_poses: self.cfg.run.gt_poses,
+            param_count: self.model().map_or(0, |m| m.param_count()),
+            param_bytes: self.model().map_or(0, |m| m.param_bytes()),
+            keyframe_store_bytes: self.store().map_or(0, KeyframeStore::memory_bytes),
+            peak_rss_bytes: crate::records::peak_rss_bytes(),
+            time_per_frame_s: per_frame(run.loop_s),
+            tracking_time_per_frame_s: per_frame(t.tracking_s),
+            mapping_time_per_frame_s: per_frame(t.mapping_s + t.first_frame_mapping_s),
+            model_timings: self
+                .model()
+                .map(|m| m.phase_times_s().into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+                .unwrap_or_default(),
+            ate_rmse_m,
+            ate_frames: gt.len(),
+            scene_box_min,
+            scene_box_max,
+            mesh_vertices: mesh.mesh.num_vertices(),
+            mesh_faces: mesh.mesh.num_faces(),
+            mesh_carved_faces: mesh.carved_faces,
+            n_flagged: records.flagged.len(),
+            interrupted: run.interrupted,
+            resumed: run.resumed,
+            memory: self.memory_account(run.memory_samples),
+            records,
+        };
+        (metrics, ate_error)
+    }
+
+    /// Writes a complete run folder at `dir` that every `s3slam` command reads (`mesh`, `render`,
+    /// `report`, `eval`, `compare`), with the resume state, so that [`Slam::resume`] continues from
+    /// it. The frames fed so far count as one session (`metrics.json` `dataset`: `frames fed to
+    /// Slam::step`).
+    pub fn save(&mut self, dir: &std::path::Path) -> Result<(), SlamError> {
+        let folder = RunFolder::create(dir)?;
+        folder.write_config(&self.cfg)?;
+        let outputs = self.write_outputs(&folder)?;
+        let processed = self.records.frame_times.len();
+        let session = crate::resume::SessionState {
+            dataset: LIBRARY_DATASET.into(),
+            next_frame: self.records.frame_times.last().map_or(0, |f| f.frame + 1),
+            processed,
+            loop_s: self.records.frame_times.iter().map(|f| f.time_s).sum(),
+            ..crate::resume::SessionState::default()
+        };
+        let run = RunContext {
+            dataset: LIBRARY_DATASET.into(),
+            processed,
+            loop_s: session.loop_s,
+            resumed: 0,
+            interrupted: false,
+            memory_samples: Vec::new(),
+        };
+        crate::resume::save(&folder, session, self)?;
+        folder.write_metrics(&self.metrics(run, &outputs).0)
+    }
+
+    /// The system saved in `dir` by [`Slam::save`] (or a run stopped or checkpointed by `s3slam
+    /// run`), ready for the next [`Slam::step`]: its config, camera, map and state.
+    pub fn resume(dir: &std::path::Path) -> Result<Self, SlamError> {
+        let folder = RunFolder::open(dir);
+        let cfg = folder.read_config()?;
+        let cam = folder.read_run_info()?.camera;
+        let loaded = crate::resume::load(&folder)?;
+        let mut slam = Self::new(cfg, cam)?;
+        slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint)?;
+        Ok(slam)
     }
 
     /// Appends a resident-memory sample after `frame`.
@@ -694,5 +826,17 @@ fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams {
         optimize_current_pose: m.optimize_current_pose && !gt && !first_frame,
         adam: PoseAdamParams::new(m.lr_trans, m.lr_rot),
         loss_ema_alpha: m.loss_ema_alpha,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A capture thread and SLAM on another (the Python binding releases the GIL in `step`).
+    #[test]
+    fn slam_can_move_to_another_thread() {
+        fn assert_send<T: Send>() {}
+        assert_send::<Slam>();
     }
 }

@@ -81,20 +81,8 @@ impl Drop for ProgressObserver {
 /// Loads the config: defaults, then the preset (a TOML file, or the name of a built-in preset:
 /// replica, scannet, tum, 7scenes, fast), then the overrides.
 pub fn load_config(preset: Option<&Path>, overrides: &[String]) -> Result<SlamConfig> {
-    let Some(preset) = preset else {
-        return SlamConfig::load(None, overrides).context("loading the configuration");
-    };
-    if preset.is_file() {
-        return SlamConfig::load(Some(preset), overrides).context("loading the configuration");
-    }
-    let name = preset.to_string_lossy();
-    match s3slam_slam::config::builtin_preset(&name) {
-        Some(text) => SlamConfig::load_text(Some((&format!("preset {name}"), text)), overrides)
-            .context("loading the configuration"),
-        None => anyhow::bail!(
-            "config preset '{name}' is neither a file nor a built-in preset (replica, scannet, tum, 7scenes, fast)"
-        ),
-    }
+    let preset = preset.map(|p| p.to_string_lossy().into_owned());
+    s3slam_slam::config::load_preset(preset.as_deref(), overrides).context("loading the configuration")
 }
 
 /// The built-in preset for a dataset format (the paper's per-dataset settings).

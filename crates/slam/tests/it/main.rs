@@ -8,6 +8,7 @@
 mod box_room;
 mod configs;
 mod faults;
+mod library;
 mod pipeline;
 mod resume;
 mod tracking;

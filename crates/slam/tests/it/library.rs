@@ -1,0 +1,68 @@
+//! The step core driven frame by frame, as a library user does: `Slam::step` gives the same run as
+//! `run` over the dataset, and `save` + `Slam::resume` continue it bit for bit.
+
+use crate::pipeline::{out_dir, sequence, tiny_config};
+use s3slam_io::Dataset;
+use s3slam_slam::run_folder::files;
+use s3slam_slam::{NullObserver, Slam, SlamConfig, run};
+use s3slam_synth::default_trajectory;
+
+fn bytes(dir: &std::path::Path, name: &str) -> Vec<u8> {
+    std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn stepping_by_hand_equals_the_dataset_run_and_save_resume_continues_it() {
+    let seq = sequence(default_trajectory(8));
+    let cfg = tiny_config();
+    let full = out_dir("lib-full");
+    run(&seq, &cfg, &full, &mut NullObserver).unwrap();
+
+    // Frame by frame through the core, in one go.
+    let mut slam = Slam::new(cfg.clone(), seq.camera()).unwrap();
+    for i in 0..seq.len() {
+        slam.step(&seq.frame(i).unwrap()).unwrap();
+    }
+    let by_hand = out_dir("lib-by-hand");
+    slam.save(&by_hand).unwrap();
+    for f in [files::TRAJECTORY, files::KEYFRAMES, files::MESH, files::FIELD, files::KEYFRAME_DEPTH] {
+        assert!(bytes(&full, f) == bytes(&by_hand, f), "{f}: Slam::step differs from run()");
+    }
+    // The saved folder is a complete run folder: metrics read back, and it can be resumed.
+    let m = s3slam_slam::RunFolder::open(&by_hand).read_metrics().unwrap();
+    assert_eq!((m.frames, m.dataset.as_str()), (8, s3slam_slam::slam::LIBRARY_DATASET));
+
+    // Four frames, save, resume in a new system, the other four.
+    let mut first = Slam::new(cfg.clone(), seq.camera()).unwrap();
+    for i in 0..4 {
+        first.step(&seq.frame(i).unwrap()).unwrap();
+    }
+    let half = out_dir("lib-half");
+    first.save(&half).unwrap();
+    drop(first);
+    let mut second = Slam::resume(&half).unwrap();
+    assert_eq!(second.trajectory().len(), 4);
+    for i in 4..8 {
+        second.step(&seq.frame(i).unwrap()).unwrap();
+    }
+    assert_eq!(second.trajectory(), slam.trajectory(), "poses after save + resume");
+    let resumed = out_dir("lib-resumed");
+    second.save(&resumed).unwrap();
+    for f in [files::TRAJECTORY, files::KEYFRAMES, files::MESH, files::FIELD] {
+        assert!(bytes(&full, f) == bytes(&resumed, f), "{f}: save + resume differs from one run");
+    }
+    for d in [full, by_hand, half, resumed] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_frame_of_the_wrong_size_is_an_error_not_a_panic() {
+    let seq = sequence(default_trajectory(2));
+    let mut slam = Slam::new(SlamConfig::default(), seq.camera()).unwrap();
+    let mut frame = seq.frame(0).unwrap();
+    frame.depth_m.pop();
+    let e = slam.step(&frame).unwrap_err().to_string();
+    assert!(e.contains("frame 0"), "{e}");
+    assert!(Slam::resume(std::path::Path::new("/nonexistent/run")).is_err());
+}
