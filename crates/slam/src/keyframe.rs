@@ -179,21 +179,33 @@ pub struct KeyframeSelector {
     pub turn_back_keyframes: usize,
 }
 
+/// A tracked frame as the keyframe rules see it.
+#[derive(Clone, Copy, Debug)]
+pub struct Candidate<'a> {
+    /// The camera.
+    pub cam: &'a PinholeCamera,
+    /// The frame's depth, metres.
+    pub depth_m: &'a [f32],
+    /// Its tracked pose.
+    pub world_from_cam: &'a Se3,
+    /// Depths at or beyond this are invalid (`render.depth_max_m`).
+    pub depth_max_m: f32,
+    /// Tracking flagged the frame (loss or pose jump).
+    pub flagged: bool,
+}
+
 impl KeyframeSelector {
-    /// Whether the frame with depth `depth_m`, tracked to `world_from_cam`, becomes a keyframe of
-    /// `store` under `config`, and by which rule. A `flagged` frame (loss or pose jump: outlier
-    /// depth, a failure) never does, so what it saw does not stay in the map's replay for good; nor
-    /// does it feed the turn-back rule, whose unseen share a wrong pose would inflate.
+    /// Whether `frame` becomes a keyframe of `store` under `config`, and by which rule. A flagged
+    /// frame (loss or pose jump: outlier depth, a failure) never does, so what it saw does not stay
+    /// in the map's replay for good; nor does it feed the turn-back rule, whose unseen share a wrong
+    /// pose would inflate.
     pub fn decide(
         &mut self,
         config: &KeyframeConfig,
-        cam: &PinholeCamera,
-        depth_m: &[f32],
-        world_from_cam: &Se3,
+        frame: &Candidate<'_>,
         store: &KeyframeStore,
-        depth_max_m: f32,
-        flagged: bool,
     ) -> Option<KeyframeReason> {
+        let &Candidate { cam, depth_m, world_from_cam, depth_max_m, flagged } = frame;
         if flagged {
             return None;
         }
@@ -451,8 +463,10 @@ mod tests {
         let depth = flat_depth(2.0);
         let yaw = |deg: f64| Se3::new(So3::exp(&Vec3::new(0.0, deg.to_radians(), 0.0)), Vec3::zeros());
         let mut sel = KeyframeSelector::default();
+        let cam = cam();
         let decide = |sel: &mut KeyframeSelector, pose: &Se3, flagged: bool| {
-            sel.decide(&config, &cam(), &depth, pose, &store, 10.0, flagged)
+            let frame = Candidate { cam: &cam, depth_m: &depth, world_from_cam: pose, depth_max_m: 10.0, flagged };
+            sel.decide(&config, &frame, &store)
         };
         // 6° of yaw uncovers a little: above the overlap threshold, below the turn-back peak.
         assert_eq!(decide(&mut sel, &yaw(6.0), false), None);
@@ -471,7 +485,9 @@ mod tests {
         let paper = KeyframeConfig { turn_back: false, ..KeyframeConfig::default() };
         let mut sel = KeyframeSelector::default();
         for pose in [yaw(6.0), Se3::identity()] {
-            assert_eq!(sel.decide(&paper, &cam(), &depth, &pose, &store, 10.0, false), None);
+            let frame =
+                Candidate { cam: &cam, depth_m: &depth, world_from_cam: &pose, depth_max_m: 10.0, flagged: false };
+            assert_eq!(sel.decide(&paper, &frame, &store), None);
         }
     }
 

@@ -314,7 +314,7 @@ fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]
         let t = st.tensor(name).map_err(|e| err(arrays_path, format!("tensor `{name}`: {e}")))?;
         if t.dtype() != dtype || t.shape() != shape {
             return Err(err(
-                &arrays_path,
+                arrays_path,
                 format!("tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?}", t.dtype(), t.shape()),
             ));
         }

@@ -14,7 +14,7 @@
 
 use crate::SlamError;
 use crate::config::{SceneBounds, SlamConfig};
-use crate::keyframe::{Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore};
+use crate::keyframe::{Candidate, Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore};
 use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::meshing::SceneMesh;
 use crate::model::{SceneModel, SceneQuery};
@@ -426,15 +426,14 @@ impl Slam {
         }
 
         let t = Instant::now();
-        let reason = map.selector.decide(
-            &cfg.keyframes,
-            &self.cam,
-            &frame.depth_m,
-            &pose,
-            &map.store,
-            self.depth_max_m,
-            !flags.is_empty(),
-        );
+        let candidate = Candidate {
+            cam: &self.cam,
+            depth_m: &frame.depth_m,
+            world_from_cam: &pose,
+            depth_max_m: self.depth_max_m,
+            flagged: !flags.is_empty(),
+        };
+        let reason = map.selector.decide(&cfg.keyframes, &candidate, &map.store);
         let keyframe = match reason {
             Some(_) => {
                 let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
