@@ -18,7 +18,7 @@ use s3slam_slam::keyframe::{KeyframeStore, reprojection_overlap};
 use s3slam_slam::mapper::{CurrentFrame, MapParams, Mapper};
 use s3slam_slam::model::{PassMode, SceneModel, SceneQuery, SlotLoss};
 use s3slam_slam::pose_adam::{PoseAdam, PoseAdamParams};
-use s3slam_slam::sampler::{MappingPlan, sample_frame_pixels};
+use s3slam_slam::sampler::sample_frame_pixels;
 use s3slam_slam::{NeuralModel, SlamConfig};
 use std::time::Instant;
 
@@ -325,19 +325,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut mapper = Mapper::new(cam);
     let root = Rng::new(cfg.seed);
     let m = &cfg.mapping;
+    // The run's mapping settings, at ground-truth poses (no pose optimisation).
     let map_params = |iters: u32, first: bool| MapParams {
-        iters,
-        plan: MappingPlan {
-            n_rays: m.rays as usize,
-            global_fraction: if first { 0.0 } else { m.global_fraction },
-            rho: m.rho,
-            hba: m.hba,
-        },
-        window: m.window as usize,
         optimize_keyframe_poses: false,
         optimize_current_pose: false,
-        adam: PoseAdamParams::new(m.lr_trans, m.lr_rot),
-        loss_ema_alpha: m.loss_ema_alpha,
+        ..s3slam_slam::slam::map_params(&cfg, iters, first)
     };
     let t = Instant::now();
     let k = store.add(&f0, gt0, f64::NAN, cfg.keyframes.ray_fraction, &mut root.fork(1))?;

@@ -809,7 +809,9 @@ fn failure_detector(cfg: &SlamConfig) -> FailureDetector {
     FailureDetector::new(t.loss_jump_factor, t.loss_ema_alpha, t.max_step_m, t.max_step_deg)
 }
 
-fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams {
+/// The mapper's settings for `iters` iterations of a frame under `cfg` (the first frame maps its
+/// own rays only and moves no pose).
+pub fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams {
     let m = &cfg.mapping;
     let gt = cfg.run.gt_poses;
     MapParams {
