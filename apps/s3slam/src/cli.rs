@@ -77,8 +77,9 @@ pub struct RunArgs {
     /// No progress bar.
     #[arg(long)]
     pub no_progress: bool,
-    /// Continue the run folder DIR that Ctrl-C interrupted, on the same dataset, with the run's
-    /// own config (plus any --set and --max-frames); results equal an uninterrupted run's.
+    /// Continue the run folder DIR from its resume state (written when Ctrl-C stopped it, and every
+    /// run.checkpoint_every_keyframes keyframes, so also after a crash), on the same dataset, with
+    /// the run's own config (plus any --set and --max-frames); results equal an uninterrupted run's.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "gt_poses"])]
     pub resume: Option<PathBuf>,
     /// Live viewer: `spawn` (starts Rerun's viewer), `save FILE.rrd` (headless recording, open it
@@ -274,6 +275,49 @@ pub enum BenchCommand {
     Io(BenchIoArgs),
     /// Tracking and mapping iterations at paper settings, per phase.
     Slam(BenchArgs),
+    /// End to end: SLAM on fixed workloads (the 7-Scenes sample, office0 rendered by `synth`);
+    /// median time per frame, first frame, tracking/mapping split, ATE, FMA peak.
+    Run(BenchRunArgs),
+}
+
+/// Which workloads `bench run` runs.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BenchWorkload {
+    /// Both.
+    All,
+    /// The first frames of the shared 7-Scenes redkitchen sample, `7scenes` preset.
+    #[value(name = "7scenes")]
+    Redkitchen,
+    /// Replica office0 rendered from its mesh along its trajectory, `replica` preset.
+    Office0,
+}
+
+#[derive(Args, Debug)]
+pub struct BenchRunArgs {
+    /// Workload.
+    #[arg(long, value_enum, default_value = "all")]
+    pub workload: BenchWorkload,
+    /// Frames per workload.
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Preset or TOML file instead of each workload's default preset.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one config value (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Shared data folder (default: $S3SLAM_DATA, else ../shared/data).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Where the run folders (and the rendered office0 frames, kept for the next run) go.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// One JSON object per workload.
+    #[arg(long)]
+    pub json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
 }
 
 #[derive(Args, Debug)]

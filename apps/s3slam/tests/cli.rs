@@ -175,3 +175,57 @@ fn demo_is_bit_identical_on_one_and_two_threads() {
         assert!(one == two, "{name} differs between 1 and 2 threads");
     }
 }
+
+/// `bench run --json` on a few frames of the 7-Scenes sample with tiny settings: one object with
+/// the contract keys, times that add up, and the ATE of the run it made.
+#[test]
+fn bench_run_json_has_the_contract_keys() {
+    let dir = tmp_dir("bench-run");
+    let data = std::env::var_os("S3SLAM_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    let out = run(bin()
+        .args([
+            "--threads",
+            "2",
+            "bench",
+            "run",
+            "--workload",
+            "7scenes",
+            "--frames",
+            "4",
+            "--config",
+            "fast",
+            "--json",
+        ])
+        .args(["--set", "field.levels=8", "--set", "field.log2_table_size=14"])
+        .args(TINY_SETS)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&dir));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    for key in [
+        "workload",
+        "frames",
+        "time_per_frame_s",
+        "frames_per_s",
+        "first_frame_s",
+        "tracking_s_per_frame",
+        "mapping_s_per_frame",
+        "ate_rmse_m",
+        "fma_peak_gflops",
+    ] {
+        assert!(v.get(key).is_some(), "missing key {key} in {v}");
+    }
+    assert_eq!((v["workload"].as_str(), v["frames"].as_u64()), (Some("7scenes-redkitchen"), Some(4)));
+    let (t, fps) = (v["time_per_frame_s"].as_f64().unwrap(), v["frames_per_s"].as_f64().unwrap());
+    assert!(t > 0.0 && (t * fps - 1.0).abs() < 1e-9, "{v}");
+    assert!(v["tracking_s_per_frame"].as_f64().unwrap() + v["mapping_s_per_frame"].as_f64().unwrap() <= t * 4.0);
+    assert!(v["fma_peak_gflops"].as_f64().unwrap() > 1.0, "{v}");
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("7scenes-redkitchen/metrics.json")).unwrap()).unwrap();
+    assert_eq!(v["ate_rmse_m"], metrics["ate_rmse_m"], "the ATE of the run folder it wrote");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,4 +1,4 @@
-//! `s3slam bench field|io|slam`: benchmarks that print numbers (docs/model.md §Engineering rules: performance
+//! `s3slam bench field|io|slam` (`bench run`, end to end, is in `bench_run.rs`): benchmarks that print numbers (docs/model.md §Engineering rules: performance
 //! claims are benchmarks, never timed unit tests). Each prints the machine's measured FMA peak alongside, so
 //! ratios survive noisy shared machines.
 
@@ -11,6 +11,7 @@ pub fn run(cmd: BenchCommand, threads: Option<usize>) -> Result<()> {
         BenchCommand::Field(args) => field(args, threads),
         BenchCommand::Io(args) => io(args),
         BenchCommand::Slam(args) => slam(args, threads),
+        BenchCommand::Run(args) => super::bench_run::run(args),
     }
 }
 

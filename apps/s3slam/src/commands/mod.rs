@@ -1,6 +1,7 @@
 //! Subcommand implementations: thin adapters from the CLI to the library crates.
 
 mod bench;
+mod bench_run;
 mod compare;
 mod config;
 mod demo;
