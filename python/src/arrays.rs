@@ -9,7 +9,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use pyo3::{IntoPyObjectExt, Py};
-use s3slam_math::{PinholeCamera, Se3, So3};
+use s3slam::{PinholeCamera, Se3, So3};
 
 /// The camera as the six numbers of the Python `camera=` dict: (w, h, fx, fy, cx, cy).
 pub type CameraTuple = (u32, u32, f64, f64, f64, f64);
@@ -53,8 +53,9 @@ pub fn checked_array<'py, T: Element>(
     let shape_ok = shape.len() == want.len() && shape.iter().zip(want).all(|(s, w)| w.is_none_or(|w| *s == w));
     if !arr.dtype().is_equiv_to(&expected_dtype) || !shape_ok {
         return Err(PyValueError::new_err(format!(
-            "{what}: expected a {expected}, got {} of shape {shape:?}",
-            arr.dtype().str()?
+            "{what}: expected a {expected}, got {} of shape ({})",
+            arr.dtype().str()?,
+            shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")
         )));
     }
     Ok(arr.cast::<PyArrayDyn<T>>()?.clone())

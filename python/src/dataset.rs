@@ -41,10 +41,7 @@ impl DatasetReader {
     /// gt_pose float64[4,4] or None}.
     fn frame<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         if index >= self.dataset.len() {
-            return Err(PyIndexError::new_err(format!(
-                "frame {index} out of range ({} frames)",
-                self.dataset.len()
-            )));
+            return Err(PyIndexError::new_err(format!("frame {index} out of range ({} frames)", self.dataset.len())));
         }
         let frame = py.detach(|| self.dataset.frame(index)).map_err(|e| s3slam_err(&e))?;
         let d = PyDict::new(py);

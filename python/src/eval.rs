@@ -1,7 +1,9 @@
 //! Trajectory (ATE/RPE, paper §6 metrics) and mesh (accuracy, completion, F-score) evaluation
 //! through the same library functions as `s3slam eval ate|mesh`, reports as the `--json` dicts.
 
-use crate::arrays::{CameraTuple, camera_from_tuple, checked_array, json_to_py, pose_from_values, poses_to_array, row_major};
+use crate::arrays::{
+    CameraTuple, camera_from_tuple, checked_array, json_to_py, pose_from_values, poses_to_array, row_major,
+};
 use crate::s3slam_err;
 use numpy::{PyArray1, PyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -23,7 +25,13 @@ fn ate_options(max_diff: f64, rpe_delta: usize) -> PyResult<TrajectoryEvalOption
 /// `s3slam eval ate --gt GT --est EST --json` as a dict.
 #[pyfunction]
 #[pyo3(signature = (gt, est, max_diff, rpe_delta))]
-pub fn eval_ate_files(py: Python<'_>, gt: PathBuf, est: PathBuf, max_diff: f64, rpe_delta: usize) -> PyResult<Py<PyAny>> {
+pub fn eval_ate_files(
+    py: Python<'_>,
+    gt: PathBuf,
+    est: PathBuf,
+    max_diff: f64,
+    rpe_delta: usize,
+) -> PyResult<Py<PyAny>> {
     let opts = ate_options(max_diff, rpe_delta)?;
     let report = py.detach(|| s3slam::eval::eval_ate_files(&gt, &est, &opts)).map_err(|e| s3slam_err(&e))?;
     json_to_py(py, &report.to_json())

@@ -147,7 +147,12 @@ impl Slam {
         let kfs = self.with_state(py, |s| s.slam.keyframes())?;
         let items = kfs
             .iter()
-            .map(|k| PyTuple::new(py, [k.frame_index.into_pyobject(py)?.into_any(), pose_to_array(py, &k.world_from_cam)?.into_any()]))
+            .map(|k| {
+                PyTuple::new(
+                    py,
+                    [k.frame_index.into_pyobject(py)?.into_any(), pose_to_array(py, &k.world_from_cam)?.into_any()],
+                )
+            })
             .collect::<PyResult<Vec<_>>>()?;
         PyList::new(py, items)
     }
@@ -227,7 +232,11 @@ impl Slam {
     #[staticmethod]
     fn resume(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
         let slam = py.detach(|| s3slam::Slam::resume(&dir)).map_err(|e| s3slam_err(&e))?;
-        let next = slam.next_frame_index();
+        // As `Slam::save` counts: the frame after the newest one processed or skipped.
+        let records = slam.records();
+        let after = |frame: Option<usize>| frame.map_or(0, |f| f + 1);
+        let next = after(records.frame_times.last().map(|f| f.frame))
+            .max(after(records.skipped_frames.iter().map(|s| s.frame).max()));
         Ok(Self::wrap(slam, next))
     }
 }
