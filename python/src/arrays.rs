@@ -11,6 +11,13 @@ use pyo3::types::{PyDict, PyList};
 use pyo3::{IntoPyObjectExt, Py};
 use s3slam::{PinholeCamera, Se3, So3};
 
+/// Timestamps float64[K] and poses float64[K,4,4].
+pub type StampedPoses<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray3<f64>>);
+/// Vertices float32[N,3], faces int32[M,3], colours uint8[N,3].
+pub type MeshArrays<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<i32>>, Bound<'py, PyArray2<u8>>);
+/// Colour uint8[H,W,3] and depth float32[H,W].
+pub type ViewArrays<'py> = (Bound<'py, PyArray3<u8>>, Bound<'py, PyArray2<f32>>);
+
 /// The camera as the six numbers of the Python `camera=` dict: (w, h, fx, fy, cx, cy).
 pub type CameraTuple = (u32, u32, f64, f64, f64, f64);
 

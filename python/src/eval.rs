@@ -2,10 +2,11 @@
 //! through the same library functions as `s3slam eval ate|mesh`, reports as the `--json` dicts.
 
 use crate::arrays::{
-    CameraTuple, camera_from_tuple, checked_array, json_to_py, pose_from_values, poses_to_array, row_major,
+    CameraTuple, StampedPoses, camera_from_tuple, checked_array, json_to_py, pose_from_values, poses_to_array,
+    row_major,
 };
 use crate::s3slam_err;
-use numpy::{PyArray1, PyArray3, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use s3slam::eval::mesh_eval::MeshEvalFileOptions;
@@ -74,11 +75,7 @@ pub fn eval_ate_arrays(
 /// (timestamps float64[K], poses float64[K,4,4]); `skip_missing` drops `-inf` rows (ground truth).
 #[pyfunction]
 #[pyo3(signature = (path, skip_missing))]
-pub fn read_trajectory<'py>(
-    py: Python<'py>,
-    path: PathBuf,
-    skip_missing: bool,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray3<f64>>)> {
+pub fn read_trajectory<'py>(py: Python<'py>, path: PathBuf, skip_missing: bool) -> PyResult<StampedPoses<'py>> {
     let opts = TrajectoryReadOptions {
         format: None,
         fps: TrajectoryEvalOptions::default().matrix_fps,

@@ -3,8 +3,8 @@
 //! threads (a camera reader) keep running; the state sits behind a mutex taken without the GIL.
 
 use crate::arrays::{
-    CameraTuple, camera_dict, camera_from_tuple, checked_array, depth_to_array, pose_from_array, pose_to_array,
-    poses_to_array, rgb_to_array, row_major,
+    CameraTuple, MeshArrays, ViewArrays, camera_dict, camera_from_tuple, checked_array, depth_to_array,
+    pose_from_array, pose_to_array, poses_to_array, rgb_to_array, row_major,
 };
 use crate::s3slam_err;
 use numpy::{PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
@@ -160,11 +160,7 @@ impl Slam {
     /// The mesh at `voxel_m` (None: the config's mesh.voxel_m): vertices float32[N,3],
     /// faces int32[M,3], colours uint8[N,3].
     #[pyo3(signature = (voxel_m=None))]
-    fn mesh<'py>(
-        &self,
-        py: Python<'py>,
-        voxel_m: Option<f64>,
-    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<i32>>, Bound<'py, PyArray2<u8>>)> {
+    fn mesh<'py>(&self, py: Python<'py>, voxel_m: Option<f64>) -> PyResult<MeshArrays<'py>> {
         if let Some(v) = voxel_m.filter(|v| !(v.is_finite() && *v > 0.0)) {
             return Err(PyValueError::new_err(format!("voxel_m must be positive, got {v}")));
         }
@@ -191,7 +187,7 @@ impl Slam {
         py: Python<'py>,
         pose: &Bound<'py, PyAny>,
         camera: Option<CameraTuple>,
-    ) -> PyResult<(Bound<'py, PyArray3<u8>>, Bound<'py, PyArray2<f32>>)> {
+    ) -> PyResult<ViewArrays<'py>> {
         let world_from_cam = pose_from_array(pose, "pose")?;
         let cam = camera.map(camera_from_tuple).transpose()?;
         let view = self

@@ -39,9 +39,10 @@ def test_step_trajectory_is_the_cli_run_bit_for_bit(redkitchen, cli_run, tmp_pat
     assert np.array_equal(traj[:, :3, 3], cli_rows[:, :3])
     # The saved trajectory file is the CLI's, byte for byte (same quaternion conversion).
     assert (tmp_path / "py" / "trajectory.txt").read_bytes() == (cli_run / "trajectory.txt").read_bytes()
-    # step's answers are the poses at the time; the last one is not refined yet.
-    assert np.array_equal(stepped[-1], traj[-1])
-    assert np.array_equal(slam.pose(), traj[-1])
+    # step's answers are the poses at the time; the newest one is not refined yet (the
+    # trajectory holds it relative to its keyframe, so equal up to rounding).
+    assert np.array_equal(slam.pose(), stepped[-1])
+    assert np.allclose(stepped[-1], traj[-1], rtol=0, atol=1e-12)
     # Keyframes: frame 0 first, poses are trajectory rows' frames.
     kfs = slam.keyframes()
     assert kfs[0][0] == 0 and all(k[1].shape == (4, 4) for k in kfs)
