@@ -228,11 +228,7 @@ impl Slam {
     #[staticmethod]
     fn resume(py: Python<'_>, dir: PathBuf) -> PyResult<Self> {
         let slam = py.detach(|| s3slam::Slam::resume(&dir)).map_err(|e| s3slam_err(&e))?;
-        // As `Slam::save` counts: the frame after the newest one processed or skipped.
-        let records = slam.records();
-        let after = |frame: Option<usize>| frame.map_or(0, |f| f + 1);
-        let next = after(records.frame_times.last().map(|f| f.frame))
-            .max(after(records.skipped_frames.iter().map(|s| s.frame).max()));
+        let next = slam.next_frame_index();
         Ok(Self::wrap(slam, next))
     }
 }

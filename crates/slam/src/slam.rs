@@ -670,7 +670,7 @@ impl Slam {
         let processed = self.records.frame_times.len();
         let session = crate::resume::SessionState {
             dataset: LIBRARY_DATASET.into(),
-            next_frame: self.records.frame_times.last().map_or(0, |f| f.frame + 1),
+            next_frame: self.next_frame_index(),
             processed,
             loop_s: self.records.frame_times.iter().map(|f| f.time_s).sum(),
             ..crate::resume::SessionState::default()
@@ -685,6 +685,14 @@ impl Slam {
         };
         crate::resume::save(&folder, session, self)?;
         folder.write_metrics(&self.metrics(run, &outputs).0)
+    }
+
+    /// The index after the newest frame stepped (processed or skipped): where a resumed stream
+    /// goes on.
+    pub fn next_frame_index(&self) -> usize {
+        let after = |frame: Option<usize>| frame.map_or(0, |f| f + 1);
+        let r = &self.records;
+        after(r.frame_times.last().map(|f| f.frame)).max(after(r.skipped_frames.iter().map(|s| s.frame).max()))
     }
 
     /// The system saved in `dir` by [`Slam::save`] (or a run stopped or checkpointed by `s3slam
