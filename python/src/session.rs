@@ -166,8 +166,7 @@ impl Slam {
         }
         let mesh = self
             .with_state(py, |s| s.slam.mesh(voxel_m.unwrap_or(s.slam.config().mesh.voxel_m)))?
-            .map_err(|e| s3slam_err(&e))?
-            .mesh;
+            .map_err(|e| s3slam_err(&e))?;
         let faces: Vec<i32> = mesh.faces.as_flattened().iter().map(|&i| i as i32).collect();
         if mesh.positions.len() > i32::MAX as usize {
             return Err(crate::S3slamError::new_err("mesh has more vertices than int32 indices can address"));

@@ -30,7 +30,7 @@
 //!     println!("frame {index}: pose {:?}, keyframe {:?}", outcome.world_from_cam, outcome.keyframe);
 //! }
 //! assert_eq!(slam.trajectory().len(), 3);
-//! let mesh = slam.mesh(0.1)?.mesh;
+//! let mesh = slam.mesh(0.1)?;
 //! println!("{} vertices, {} faces", mesh.num_vertices(), mesh.num_faces());
 //! # Ok(())
 //! # }

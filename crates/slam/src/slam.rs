@@ -28,7 +28,7 @@ use crate::sampler::MappingPlan;
 use crate::scene::{auto_scene_box, observed_bounds};
 use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
-use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, Vec3};
+use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -551,9 +551,14 @@ impl Slam {
         observed_bounds(&map.store, &self.cam, &map.scene_box, pad, self.depth_max_m)
     }
 
-    /// The mesh of the map at `voxel_m` (docs/model.md §Meshing); empty before the map started or
-    /// when nothing was observed.
-    pub fn mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
+    /// The mesh of the map at `voxel_m` (docs/model.md §Meshing): coloured, over the observed
+    /// space, free-space carved; empty before the map started or when nothing was observed.
+    pub fn mesh(&self, voxel_m: f64) -> Result<TriMesh, SlamError> {
+        Ok(self.scene_mesh(voxel_m)?.mesh)
+    }
+
+    /// [`Self::mesh`] with how it was made (faces carved).
+    pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
         let (Some(map), Some(bounds)) = (&self.map, self.mesh_bounds()) else {
             return Ok(SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 });
         };
@@ -589,7 +594,7 @@ impl Slam {
     pub(crate) fn write_outputs(&mut self, folder: &RunFolder) -> Result<Outputs, SlamError> {
         let not_started = || SlamError::model("run folder", "no frame has started the map yet");
         let t = Instant::now();
-        let mesh = self.mesh(self.cfg.mesh.voxel_m)?;
+        let mesh = self.scene_mesh(self.cfg.mesh.voxel_m)?;
         self.records.timings.mesh_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
         let map = self.map.as_ref().ok_or_else(not_started)?;

@@ -244,7 +244,7 @@ impl RunObserver for RerunObserver {
         let live_mesh = match (v.final_mesh, self.opts.mesh_voxel_m) {
             (Some(_), _) | (None, None) => None,
             (None, Some(voxel_m)) => match v.slam.mesh(voxel_m) {
-                Ok(m) => Some(m.mesh),
+                Ok(m) => Some(m),
                 Err(e) => {
                     tracing::warn!("frame {}: live mesh failed: {e}", v.frame_index);
                     None

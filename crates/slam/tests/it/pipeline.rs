@@ -237,7 +237,7 @@ impl RunObserver for LiveRecorder {
     }
     /// Meshes at 0.1 m and renders at 1/4 resolution through the handle, as the viewer does.
     fn on_live(&mut self, v: &s3slam_slam::LiveView<'_>) {
-        let live_mesh = (!v.is_final).then(|| v.slam.mesh(0.1).unwrap().mesh);
+        let live_mesh = (!v.is_final).then(|| v.slam.mesh(0.1).unwrap());
         let mesh = v.final_mesh.or(live_mesh.as_ref());
         let cam = v.slam.camera();
         let small = cam.scaled(cam.width / 4, cam.height / 4);
