@@ -237,6 +237,10 @@ pub struct SynthArgs {
     /// Apply the depth-noise model.
     #[arg(long)]
     pub noise: bool,
+    /// Add a fast yaw/pitch look-around to the trajectory (peaks 1.26 and 1.10 rad/s, like a
+    /// hand-held roll/pitch/yaw sequence); positions unchanged, no motion blur.
+    #[arg(long)]
+    pub fast_rotation: bool,
     /// Seed for the scene and the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

@@ -6,8 +6,8 @@
 //! `frame-%06d.pose.txt` files is 7-Scenes. Formats without timestamps get `index / 30` s.
 
 use crate::{
-    DepthNoise, Layout, SynthError, SyntheticSequence, WriteOptions, WriteSummary, default_camera, default_trajectory,
-    procedural_room, write_sequence_with_progress,
+    DepthNoise, Layout, RotationSweep, SynthError, SyntheticSequence, WriteOptions, WriteSummary, default_camera,
+    default_trajectory, procedural_room, write_sequence_with_progress,
 };
 use s3slam_io::IoError;
 use s3slam_io::trajectory::{TrajectoryReadOptions, read_trajectory};
@@ -33,6 +33,8 @@ pub struct SynthOptions {
     pub camera: PinholeCamera,
     /// Depth noise; `None` (the default) renders exact depth.
     pub noise: Option<DepthNoise>,
+    /// A fast yaw/pitch look-around added to the trajectory; `None` (the default) renders it as is.
+    pub rotation_sweep: Option<RotationSweep>,
     /// Output layout.
     pub layout: Layout,
     /// Output folder (created).
@@ -56,6 +58,7 @@ impl SynthOptions {
             stride: 1,
             camera: default_camera(),
             noise: None,
+            rotation_sweep: None,
             layout,
             out_dir: out_dir.into(),
             write: WriteOptions::default(),
@@ -150,6 +153,10 @@ pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)
                 "default trajectory",
             )?
         }
+    };
+    let trajectory = match &options.rotation_sweep {
+        Some(sweep) => sweep.apply(&trajectory),
+        None => trajectory,
     };
     let sequence = SyntheticSequence::new(&source, &mesh, options.camera, trajectory, options.noise)?;
     write_sequence_with_progress(&sequence, &options.out_dir, options.layout, &options.write, on_frame)

@@ -15,5 +15,7 @@ pub use from_mesh::{DEFAULT_NUM_FRAMES, SynthOptions, load_trajectory, synth_fro
 pub use noise::{DepthNoise, Quantisation};
 pub use scene::procedural_room;
 pub use sequence::SyntheticSequence;
-pub use trajectory::{FPS, camera_preset, default_camera, default_pose, default_trajectory, look_rotation};
+pub use trajectory::{
+    FPS, RotationSweep, camera_preset, default_camera, default_pose, default_trajectory, look_rotation,
+};
 pub use writer::{Layout, WriteOptions, WriteSummary, write_sequence, write_sequence_with_progress};

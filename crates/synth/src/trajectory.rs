@@ -54,6 +54,48 @@ pub fn default_pose(t_s: f64) -> Se3 {
     Se3::new(look_rotation(yaw, pitch, roll), position)
 }
 
+/// A fast look-around on top of any trajectory, as a hand-held sensor swung by roll/pitch/yaw
+/// (TUM fr1/rpy turns at up to about 1 rad/s): yaw and pitch sweeps about the camera's own axes,
+/// sinusoids from zero at the first pose. The defaults peak at 2π·0.4·0.5 = 1.26 rad/s in yaw and
+/// 2π·0.7·0.25 = 1.10 rad/s in pitch. Positions are unchanged. No motion blur is modelled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RotationSweep {
+    /// Yaw amplitude (about the camera's y axis, image "down"), radians.
+    pub yaw_amplitude_rad: f64,
+    /// Yaw frequency, Hz.
+    pub yaw_hz: f64,
+    /// Pitch amplitude (about the camera's x axis), radians.
+    pub pitch_amplitude_rad: f64,
+    /// Pitch frequency, Hz.
+    pub pitch_hz: f64,
+}
+
+impl Default for RotationSweep {
+    fn default() -> Self {
+        Self { yaw_amplitude_rad: 0.5, yaw_hz: 0.4, pitch_amplitude_rad: 0.25, pitch_hz: 0.7 }
+    }
+}
+
+impl RotationSweep {
+    /// The camera-frame rotation added at `t_s` seconds after the first pose.
+    pub fn offset(&self, t_s: f64) -> So3 {
+        let yaw = self.yaw_amplitude_rad * (TAU * self.yaw_hz * t_s).sin();
+        let pitch = self.pitch_amplitude_rad * (TAU * self.pitch_hz * t_s).sin();
+        So3::exp(&Vec3::new(0.0, yaw, 0.0)) * So3::exp(&Vec3::new(pitch, 0.0, 0.0))
+    }
+
+    /// `trajectory` with the sweep applied: `world_from_cam · offset(t − t₀)` per pose.
+    pub fn apply(&self, trajectory: &Trajectory) -> Trajectory {
+        let t0 = trajectory.poses.first().map_or(0.0, |p| p.timestamp);
+        let mut out = Trajectory::default();
+        for p in &trajectory.poses {
+            let pose = p.world_from_cam;
+            out.push(p.timestamp, Se3::new(pose.rotation * self.offset(p.timestamp - t0), pose.translation));
+        }
+        out
+    }
+}
+
 /// `n_frames` poses of the default path at 30 Hz, timestamps `i / 30` s. A full turn of the
 /// room takes about 900 frames; 300 frames sweep about 120°.
 pub fn default_trajectory(n_frames: usize) -> Trajectory {
@@ -78,6 +120,30 @@ mod tests {
         let f = r.rotate(&Vec3::z());
         assert!((f - Vec3::new(0.0, 0.3f64.cos(), 0.3f64.sin())).norm() < 1e-12, "{f:?}");
         assert!((r.matrix().determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_rotation_sweep_turns_faster_than_a_radian_per_second_and_keeps_positions() {
+        let base = default_trajectory(120);
+        let swept = RotationSweep::default().apply(&base);
+        assert_eq!(swept.len(), base.len());
+        assert_eq!(swept.poses[0].world_from_cam, base.poses[0].world_from_cam, "no offset at the start");
+        let mut w_max = 0.0f64;
+        for (w, b) in swept.poses.windows(2).zip(&base.poses) {
+            let rel = w[0].world_from_cam.inverse() * w[1].world_from_cam;
+            w_max = w_max.max(rel.rotation.angle() * FPS);
+            assert_eq!(w[0].world_from_cam.translation, b.world_from_cam.translation);
+        }
+        // Yaw and pitch peak at 1.26 and 1.10 rad/s; the base path adds a little.
+        assert!(w_max > 1.2 && w_max < 1.9, "peak angular rate {w_max} rad/s");
+        // The largest excursion from the base orientation stays near the amplitudes (0.5, 0.25 rad).
+        let dev = swept
+            .poses
+            .iter()
+            .zip(&base.poses)
+            .map(|(s, b)| (b.world_from_cam.inverse() * s.world_from_cam).rotation.angle());
+        let max_dev = dev.fold(0.0f64, f64::max);
+        assert!(max_dev > 0.45 && max_dev < 0.56, "{max_dev}");
     }
 
     #[test]
