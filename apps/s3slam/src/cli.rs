@@ -241,6 +241,10 @@ pub struct SynthArgs {
     /// hand-held roll/pitch/yaw sequence); positions unchanged, no motion blur.
     #[arg(long)]
     pub fast_rotation: bool,
+    /// Motion-blur the colour over an exposure of this many milliseconds (5 renders averaged per
+    /// frame; depth stays sharp). 30 is a typical indoor exposure.
+    #[arg(long, value_name = "MS")]
+    pub motion_blur_ms: Option<f64>,
     /// Seed for the scene and the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

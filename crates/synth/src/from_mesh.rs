@@ -6,8 +6,8 @@
 //! `frame-%06d.pose.txt` files is 7-Scenes. Formats without timestamps get `index / 30` s.
 
 use crate::{
-    DepthNoise, Layout, RotationSweep, SynthError, SyntheticSequence, WriteOptions, WriteSummary, default_camera,
-    default_trajectory, procedural_room, write_sequence_with_progress,
+    DepthNoise, Layout, MotionBlur, RotationSweep, SynthError, SyntheticSequence, WriteOptions, WriteSummary,
+    default_camera, default_trajectory, procedural_room, write_sequence_with_progress,
 };
 use s3slam_io::IoError;
 use s3slam_io::trajectory::{TrajectoryReadOptions, read_trajectory};
@@ -35,6 +35,8 @@ pub struct SynthOptions {
     pub noise: Option<DepthNoise>,
     /// A fast yaw/pitch look-around added to the trajectory; `None` (the default) renders it as is.
     pub rotation_sweep: Option<RotationSweep>,
+    /// Motion-blurred colour; `None` (the default) renders sharp frames.
+    pub motion_blur: Option<MotionBlur>,
     /// Output layout.
     pub layout: Layout,
     /// Output folder (created).
@@ -59,6 +61,7 @@ impl SynthOptions {
             camera: default_camera(),
             noise: None,
             rotation_sweep: None,
+            motion_blur: None,
             layout,
             out_dir: out_dir.into(),
             write: WriteOptions::default(),
@@ -158,7 +161,10 @@ pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)
         Some(sweep) => sweep.apply(&trajectory),
         None => trajectory,
     };
-    let sequence = SyntheticSequence::new(&source, &mesh, options.camera, trajectory, options.noise)?;
+    let mut sequence = SyntheticSequence::new(&source, &mesh, options.camera, trajectory, options.noise)?;
+    if let Some(blur) = options.motion_blur {
+        sequence = sequence.with_motion_blur(blur)?;
+    }
     write_sequence_with_progress(&sequence, &options.out_dir, options.layout, &options.write, on_frame)
 }
 

@@ -14,7 +14,7 @@ pub use error::SynthError;
 pub use from_mesh::{DEFAULT_NUM_FRAMES, SynthOptions, load_trajectory, synth_from_mesh};
 pub use noise::{DepthNoise, Quantisation};
 pub use scene::procedural_room;
-pub use sequence::SyntheticSequence;
+pub use sequence::{MotionBlur, SyntheticSequence};
 pub use trajectory::{
     FPS, RotationSweep, camera_preset, default_camera, default_pose, default_trajectory, look_rotation,
 };

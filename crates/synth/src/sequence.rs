@@ -4,7 +4,7 @@
 
 use crate::{DepthNoise, SynthError, default_camera, default_trajectory, procedural_room};
 use s3slam_io::{Dataset, Frame, IoError};
-use s3slam_math::{PinholeCamera, Trajectory, TriMesh};
+use s3slam_math::{PinholeCamera, Se3, Trajectory, TriMesh};
 use s3slam_mesh::MeshRaycaster;
 use std::path::PathBuf;
 
@@ -16,6 +16,26 @@ pub struct SyntheticSequence {
     camera: PinholeCamera,
     trajectory: Trajectory,
     noise: Option<DepthNoise>,
+    blur: Option<MotionBlur>,
+}
+
+/// Motion blur of a rolling exposure: the colour of frame i averages `samples` renders at poses
+/// spread evenly over `exposure_s` centred on the frame's time, interpolated on SE(3) towards the
+/// neighbouring poses (`T_i · exp(s · log(T_i⁻¹ · T_j))`). Depth stays the centre pose's: a
+/// depth sensor's own blur is of another kind and is not modelled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionBlur {
+    /// Exposure time, seconds (30 ms is a typical indoor RGB exposure).
+    pub exposure_s: f64,
+    /// Renders averaged per frame (at least 1).
+    pub samples: usize,
+}
+
+impl MotionBlur {
+    /// A `exposure_ms` exposure with 5 renders per frame.
+    pub fn from_ms(exposure_ms: f64) -> Self {
+        Self { exposure_s: exposure_ms / 1000.0, samples: 5 }
+    }
 }
 
 impl SyntheticSequence {
@@ -38,7 +58,52 @@ impl SyntheticSequence {
         }
         let raycaster = MeshRaycaster::new(mesh)
             .map_err(|source_err| SynthError::Mesh { path: PathBuf::from(source), source: source_err })?;
-        Ok(Self { name: format!("synthetic:{source}"), raycaster, camera, trajectory, noise })
+        Ok(Self { name: format!("synthetic:{source}"), raycaster, camera, trajectory, noise, blur: None })
+    }
+
+    /// The same sequence with motion-blurred colour (see [`MotionBlur`]).
+    pub fn with_motion_blur(mut self, blur: MotionBlur) -> Result<Self, SynthError> {
+        if !(blur.exposure_s.is_finite() && blur.exposure_s >= 0.0) || blur.samples == 0 {
+            return Err(SynthError::BadOptions(format!(
+                "motion blur needs a finite exposure >= 0 and at least one sample, got {blur:?}"
+            )));
+        }
+        self.blur = Some(blur);
+        Ok(self)
+    }
+
+    /// The pose `offset_s` seconds after frame `index`'s, interpolated towards the next (or, for a
+    /// negative offset, the previous) pose; held at the ends of the trajectory.
+    fn pose_at(&self, index: usize, offset_s: f64) -> Se3 {
+        let poses = &self.trajectory.poses;
+        let here = &poses[index];
+        let neighbour = if offset_s >= 0.0 { poses.get(index + 1) } else { index.checked_sub(1).map(|j| &poses[j]) };
+        let Some(there) = neighbour else { return here.world_from_cam };
+        let dt = (there.timestamp - here.timestamp).abs();
+        if dt <= 0.0 {
+            return here.world_from_cam;
+        }
+        let s = (offset_s.abs() / dt).min(1.0);
+        let step = (here.world_from_cam.inverse() * there.world_from_cam).log();
+        here.world_from_cam * Se3::exp(&(step * s))
+    }
+
+    /// Frame `index`'s colour averaged over the exposure.
+    fn blurred_rgb(&self, index: usize, blur: &MotionBlur) -> Vec<[u8; 3]> {
+        let rc = &self.raycaster;
+        let mut sum = vec![[0.0f32; 3]; self.camera.num_pixels()];
+        for k in 0..blur.samples {
+            let offset_s = ((k as f64 + 0.5) / blur.samples as f64 - 0.5) * blur.exposure_s;
+            let pose = self.pose_at(index, offset_s);
+            let rgb = rc.render_with(&self.camera, &pose, |_, _, _, hit| hit.map_or([0u8; 3], |h| rc.hit_color(&h)));
+            for (acc, c) in sum.iter_mut().zip(&rgb) {
+                for ch in 0..3 {
+                    acc[ch] += f32::from(c[ch]);
+                }
+            }
+        }
+        let n = blur.samples as f32;
+        sum.iter().map(|c| c.map(|v| (v / n).round().clamp(0.0, 255.0) as u8)).collect()
     }
 
     /// The built-in demo: the procedural room of `seed` along the default trajectory with the
@@ -87,7 +152,10 @@ impl Dataset for SyntheticSequence {
             }
             None => ([0u8; 3], 0.0f32, 0.0f32),
         });
-        let rgb = pixels.iter().map(|p| p.0).collect();
+        let rgb = match &self.blur {
+            Some(blur) => self.blurred_rgb(index, blur),
+            None => pixels.iter().map(|p| p.0).collect(),
+        };
         let mut depth_m: Vec<f32> = pixels.iter().map(|p| p.1).collect();
         if let Some(noise) = &self.noise {
             let cos: Vec<f32> = pixels.iter().map(|p| p.2).collect();
@@ -111,6 +179,55 @@ impl Dataset for SyntheticSequence {
 mod tests {
     use super::*;
     use s3slam_math::Vec3;
+
+    /// Sum of squared horizontal colour differences: lower for a blurrier image.
+    fn sharpness(f: &Frame) -> f64 {
+        let w = f.width as usize;
+        f.rgb
+            .chunks(w)
+            .flat_map(|row| row.windows(2))
+            .map(|p| (0..3).map(|c| (f64::from(p[1][c]) - f64::from(p[0][c])).powi(2)).sum::<f64>())
+            .sum()
+    }
+
+    #[test]
+    fn motion_blur_smears_a_turning_view_and_leaves_a_still_one_and_the_depth_alone() {
+        let room = procedural_room(0);
+        let turning = crate::RotationSweep::default().apply(&default_trajectory(12));
+        let sharp = SyntheticSequence::new("room", &room, default_camera(), turning.clone(), None).unwrap();
+        let blurred = SyntheticSequence::new("room", &room, default_camera(), turning, None)
+            .unwrap()
+            .with_motion_blur(MotionBlur::from_ms(30.0))
+            .unwrap();
+        // Frame 7 turns at about 1 rad/s: 30 ms sweep about 8 pixels at f = 262.5.
+        let (a, b) = (sharp.frame(7).unwrap(), blurred.frame(7).unwrap());
+        assert_eq!(a.depth_m, b.depth_m, "depth is the centre pose's");
+        assert!(sharpness(&b) < 0.8 * sharpness(&a), "{} vs {}", sharpness(&b), sharpness(&a));
+        let mean_diff: f64 = a
+            .rgb
+            .iter()
+            .zip(&b.rgb)
+            .map(|(x, y)| (0..3).map(|c| f64::from(x[c].abs_diff(y[c]))).sum::<f64>())
+            .sum::<f64>()
+            / (3 * a.rgb.len()) as f64;
+        assert!(mean_diff > 0.5 && mean_diff < 30.0, "{mean_diff}");
+        // A camera that does not move is not blurred at all.
+        let still = Trajectory::new(
+            (0..3)
+                .map(|i| s3slam_math::StampedPose {
+                    timestamp: i as f64 / 30.0,
+                    world_from_cam: default_trajectory(1).poses[0].world_from_cam,
+                })
+                .collect(),
+        );
+        let sharp = SyntheticSequence::new("room", &room, default_camera(), still.clone(), None).unwrap();
+        let blurred = SyntheticSequence::new("room", &room, default_camera(), still, None)
+            .unwrap()
+            .with_motion_blur(MotionBlur::from_ms(30.0))
+            .unwrap();
+        assert_eq!(sharp.frame(1).unwrap().rgb, blurred.frame(1).unwrap().rgb);
+        assert!(sharp.clone().with_motion_blur(MotionBlur { exposure_s: f64::NAN, samples: 5 }).is_err());
+    }
 
     #[test]
     fn procedural_frames_are_complete_and_consistent_with_the_pose() {

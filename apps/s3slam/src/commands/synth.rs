@@ -4,7 +4,7 @@ use super::{parse_intrinsics, replica_camera};
 use crate::cli::{LayoutArg, SynthArgs};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use s3slam_synth::{DepthNoise, Layout, RotationSweep, SynthOptions, synth_from_mesh};
+use s3slam_synth::{DepthNoise, Layout, MotionBlur, RotationSweep, SynthOptions, synth_from_mesh};
 
 pub fn run(args: SynthArgs) -> Result<()> {
     let layout = match args.layout {
@@ -23,6 +23,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
     opts.trajectory = args.traj.clone();
     opts.first_frame = args.first;
     opts.num_frames = args.frames;
+    opts.motion_blur = args.motion_blur_ms.map(MotionBlur::from_ms);
     if args.fast_rotation {
         opts.rotation_sweep = Some(RotationSweep::default());
     }
