@@ -167,7 +167,8 @@ impl StepCounters {
         self.refused_mapping_pose_steps += u64::from(s.refused_pose_steps);
     }
 
-    /// The sum of all counts (0 for a run without divergence).
+    /// Steps lost in all (0 for a run without divergence); refused field steps are counted once, as
+    /// the skipped mapping iterations they are part of.
     pub fn total(&self) -> u64 {
         self.skipped_tracking_iterations
             + self.refused_tracking_pose_steps

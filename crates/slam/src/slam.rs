@@ -368,7 +368,8 @@ impl Slam {
     /// One frame after the first: track, check, decide on a keyframe, map.
     fn track_and_map(&mut self, frame: &Frame, valid_fraction: f64) -> Result<StepOutcome, SlamError> {
         let cfg = &self.cfg;
-        let map = self.map.as_mut().ok_or(SlamError::NonFinite { frame: frame.index, what: "map (not started)" })?;
+        // `step` calls this only once the map has started.
+        let map = self.map.as_mut().ok_or_else(|| SlamError::model("step", "tracking before the map started"))?;
         let records = &mut self.records;
         let predicted = map.motion.predict(cfg.tracking.constant_velocity);
         let mut outcome = StepOutcome {
@@ -712,7 +713,7 @@ impl Slam {
         Ok(slam)
     }
 
-    /// Appends a resident-memory sample after `frame`.
+    /// A resident-memory sample after `frame`.
     pub(crate) fn sample_memory(&self, frame: usize) -> MemorySample {
         let store = self.store();
         MemorySample {

@@ -112,7 +112,8 @@ fn office0_frames(data: &Path, frames: usize, out_root: &Path) -> Result<PathBuf
     opts.mesh = Some(src.join("office0_mesh.ply"));
     opts.trajectory = Some(src.join("office0").join("traj.txt"));
     opts.num_frames = Some(frames);
-    println!("bench run: rendering {frames} frames of office0 into {} (once)", dir.display());
+    // On stderr: with --json, stdout holds only the result objects.
+    eprintln!("bench run: rendering {frames} frames of office0 into {} (once)", dir.display());
     synth_from_mesh(&opts, &|_| {}).with_context(|| format!("rendering office0 into {}", dir.display()))?;
     std::fs::write(&done, "").with_context(|| format!("writing {}", done.display()))?;
     Ok(dir)
