@@ -102,15 +102,67 @@ impl Default for SceneConfig {
     }
 }
 
+/// The pose optimiser of tracking (docs/model.md §Tracking).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackingMethod {
+    /// Levenberg-Marquardt on point-to-SDF residuals of `tracking.points` depth points, whitened by
+    /// `tracking.depth_noise` and robustified by Huber's loss; stops once converged.
+    GaussNewton,
+    /// The paper's tracker: `tracking.iters` Adam steps on rendering losses of fresh random rays, keeping
+    /// the lowest-loss pose.
+    Adam,
+}
+
+/// Depth noise σ(z) = base_m + quad_per_m·(z − z0_m)² of the sensor (docs/model.md §Tracking). The
+/// defaults are Nguyen et al.'s Kinect v1 model (3DIMPVT 2012); only the ratio of σ between depths
+/// matters to the tracker, since the Huber threshold follows a robust scale of the residuals.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthNoiseConfig {
+    /// σ at depth `z0_m`, metres.
+    pub base_m: f64,
+    /// Growth of σ with (z − z0)², metres per square metre.
+    pub quad_per_m: f64,
+    /// Depth of the smallest σ, metres.
+    pub z0_m: f64,
+}
+
+impl Default for DepthNoiseConfig {
+    fn default() -> Self {
+        Self { base_m: 0.0012, quad_per_m: 0.0019, z0_m: 0.4 }
+    }
+}
+
 /// Pose tracking (paper §5.1; docs/model.md §Tracking).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackingConfig {
-    /// Pose-optimisation iterations per frame; the pose with the lowest loss is kept. The paper uses 10
-    /// (Replica, TUM, 7-Scenes) and 15 (ScanNet).
+    /// Pose optimiser: `"gauss_newton"` (point-to-SDF Levenberg-Marquardt, the default) or `"adam"` (the
+    /// paper's tracker, for ablation).
+    pub method: TrackingMethod,
+    /// Pose-optimisation iterations per frame: Adam steps (the lowest-loss pose is kept), or at most this
+    /// many Gauss-Newton steps (it stops earlier once converged). The paper uses 10 Adam steps (Replica,
+    /// TUM, 7-Scenes) and 15 (ScanNet).
     pub iters: u32,
-    /// Random pixels sampled per tracking iteration.
+    /// Random pixels per rendering pass: every Adam iteration draws this many; Gauss-Newton renders them
+    /// once at the guess and once at its solution, for the tracking loss.
     pub rays: u32,
+    /// Depth points per frame for Gauss-Newton, drawn once and kept for all its steps.
+    pub points: u32,
+    /// Depth noise model that whitens Gauss-Newton's residuals.
+    pub depth_noise: DepthNoiseConfig,
+    /// Huber threshold of Gauss-Newton, in units of the robust (MAD) scale of the whitened residuals; 1.345
+    /// is the textbook value (95 % efficiency on Gaussian residuals).
+    pub huber_k: f64,
+    /// Gauss-Newton residuals at or above this fraction of `render.trunc_m` count as saturated (the SDF is
+    /// truncated there, so it no longer measures distance).
+    pub max_residual_tr: f64,
+    /// Gauss-Newton has converged once an accepted step moves less than this, in metres and in radians.
+    pub stop_step: f64,
+    /// Gauss-Newton also fits each depth point's observed intensity to the map's (a photometric residual,
+    /// balanced against the SDF residual by the two kinds' robust scales).
+    pub photometric: bool,
     /// Pixels excluded at every image side when sampling (dark, distorted borders).
     pub border_px: u32,
     /// Adam learning rate of the rotation part of the se(3) pose increment.
@@ -140,8 +192,15 @@ pub struct TrackingConfig {
 impl Default for TrackingConfig {
     fn default() -> Self {
         Self {
+            method: TrackingMethod::GaussNewton,
             iters: 10,
             rays: 1024,
+            points: 4096,
+            depth_noise: DepthNoiseConfig::default(),
+            huber_k: 1.345,
+            max_residual_tr: 0.8,
+            stop_step: 1e-5,
+            photometric: true,
             border_px: 20,
             lr_rot: 0.005,
             lr_trans: 0.005,
@@ -160,8 +219,11 @@ impl Default for TrackingConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MappingConfig {
-    /// Hierarchical BA iterations after every tracked frame (the paper uses the tracking count).
+    /// Hierarchical BA iterations per mapped frame (the paper uses the tracking count).
     pub iters: u32,
+    /// Map (run HBA on) every this many frames, counted from the first, and on every new keyframe. 1 maps
+    /// every frame, as the paper does.
+    pub every_frames: u32,
     /// Rays per BA iteration.
     pub rays: u32,
     /// Mapping iterations on the first frame before tracking starts. Its pose is the ground truth when the
@@ -194,6 +256,7 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             iters: 10,
+            every_frames: 1,
             rays: 2048,
             first_frame_iters: 500,
             window: 20,
@@ -336,6 +399,20 @@ impl SlamConfig {
         if self.tracking.rays == 0 {
             return Err(bad("tracking.rays", 0, "must be at least 1"));
         }
+        if self.tracking.points < 6 {
+            return Err(bad("tracking.points", self.tracking.points, "must be at least 6 (six pose unknowns)"));
+        }
+        positive("tracking.depth_noise.base_m", self.tracking.depth_noise.base_m)?;
+        positive("tracking.huber_k", self.tracking.huber_k)?;
+        positive("tracking.max_residual_tr", self.tracking.max_residual_tr)?;
+        positive("tracking.stop_step", self.tracking.stop_step)?;
+        let noise = &self.tracking.depth_noise;
+        if !(noise.quad_per_m >= 0.0 && noise.quad_per_m.is_finite()) {
+            return Err(bad("tracking.depth_noise.quad_per_m", noise.quad_per_m, "must be >= 0 and finite"));
+        }
+        if !noise.z0_m.is_finite() {
+            return Err(bad("tracking.depth_noise.z0_m", noise.z0_m, "must be finite"));
+        }
         positive("tracking.loss_jump_factor", self.tracking.loss_jump_factor)?;
         unit("tracking.loss_ema_alpha", self.tracking.loss_ema_alpha)?;
         positive("tracking.max_step_m", self.tracking.max_step_m)?;
@@ -353,6 +430,9 @@ impl SlamConfig {
         }
         if self.mapping.rays == 0 {
             return Err(bad("mapping.rays", 0, "must be at least 1"));
+        }
+        if self.mapping.every_frames == 0 {
+            return Err(bad("mapping.every_frames", 0, "must be at least 1"));
         }
         if self.mapping.window == 0 {
             return Err(bad("mapping.window", 0, "must be at least 1"));
@@ -526,12 +606,13 @@ mod tests {
 }
 
 /// The presets of `configs/`, built into the binary so it works outside the source tree.
-pub const BUILTIN_PRESETS: [(&str, &str); 5] = [
+pub const BUILTIN_PRESETS: [(&str, &str); 6] = [
     ("replica", include_str!("../../../configs/replica.toml")),
     ("scannet", include_str!("../../../configs/scannet.toml")),
     ("tum", include_str!("../../../configs/tum.toml")),
     ("7scenes", include_str!("../../../configs/7scenes.toml")),
     ("fast", include_str!("../../../configs/fast.toml")),
+    ("paper", include_str!("../../../configs/paper.toml")),
 ];
 
 /// The built-in preset called `name`, if any.

@@ -273,7 +273,19 @@ mod tests {
         let prefixes: Vec<&str> = section_docs().map(|s| s.prefix).collect();
         assert_eq!(
             prefixes,
-            ["", "scene", "field", "render", "render.loss_weights", "tracking", "mapping", "keyframes", "mesh", "run"]
+            [
+                "",
+                "scene",
+                "field",
+                "render",
+                "render.loss_weights",
+                "tracking",
+                "tracking.depth_noise",
+                "mapping",
+                "keyframes",
+                "mesh",
+                "run"
+            ]
         );
         let unit = |key: &str| key_doc(key).map(KeyDoc::unit);
         assert_eq!(unit("scene.bounds"), Some("m"));

@@ -58,6 +58,22 @@ impl SlotLoss {
     }
 }
 
+/// The field at one point with the spatial gradients the Gauss-Newton tracker needs, as
+/// [`SceneQuery::query_point_grads`] returns it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PointSample {
+    /// Signed distance (metres, positive in free space).
+    pub sdf_m: f32,
+    /// ∂sdf_m/∂p_world (dimensionless; about unit length near a well-fitted surface).
+    pub grad_world: [f32; 3],
+    /// Intensity: the mean of the decoded colour's channels, in [0, 1].
+    pub intensity: f32,
+    /// ∂intensity/∂p_world (per metre).
+    pub intensity_grad_world: [f32; 3],
+    /// The point lies where the model has features (inside its scene box).
+    pub inside: bool,
+}
+
 /// The read-only side of a scene model: what meshing, live views and the run's metrics ask of it.
 /// Observers get this handle, so they can look at the scene but not train it.
 pub trait SceneQuery: Send + Sync {
@@ -72,6 +88,11 @@ pub trait SceneQuery: Send + Sync {
 
     /// Colour in [0, 1] at world points (the colour decoder), for vertex colours.
     fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+
+    /// Metric SDF and intensity with their world-space gradients at world points, for the
+    /// Gauss-Newton tracker (docs/model.md §Tracking). Each point's value depends on that point alone, so the result
+    /// does not depend on how the work is split between threads.
+    fn query_point_grads(&self, points_world: &[[f32; 3]], out: &mut [PointSample]) -> Result<(), SlamError>;
 
     /// Colour and depth rendered through `camera` at `world_from_cam` (live views; paper eq. (4)).
     fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError>;

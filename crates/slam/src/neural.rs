@@ -11,11 +11,15 @@
 //! queries). It stays because two fields plug in (the tri-plane field and the analytic sphere);
 //! everything the pipeline calls goes through [`SceneModel`].
 
-use crate::model::{PassLoss, PassMode, SceneModel, SceneQuery, SlotLoss};
+use crate::model::{PassLoss, PassMode, PointSample, SceneModel, SceneQuery, SlotLoss};
 use crate::{SlamConfig, SlamError};
+use rayon::prelude::*;
 use s3slam_field::{Field, FieldGrads, FieldOptimizer};
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Tangent6};
-use s3slam_render::{AnalyticField, BatchKernel, Mode, RayBatch, RenderConfig, RenderError, RenderField, RenderedView};
+use s3slam_render::{
+    AnalyticField, BatchKernel, FieldSamples, GradNeeds, Mode, RayBatch, RenderConfig, RenderError, RenderField,
+    RenderedView,
+};
 use std::path::Path;
 use std::time::Instant;
 
@@ -300,6 +304,47 @@ impl<F: FieldBackend> SceneQuery for KernelModel<F> {
 
     fn query_rgb(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
         self.field.rgb_batch(points_world, out)
+    }
+
+    fn query_point_grads(&self, points_world: &[[f32; 3]], out: &mut [PointSample]) -> Result<(), SlamError> {
+        check_query_len("point gradient query", points_world.len(), out.len())?;
+        // Chunks of the kernel's size keep the field's activations in cache; every point's value
+        // depends on that point only, so the split does not change the result.
+        const CHUNK: usize = 512;
+        let tr = self.trunc_m as f32;
+        points_world.par_chunks(CHUNK).zip(out.par_chunks_mut(CHUNK)).try_for_each_init(
+            || (self.field.new_scratch(), FieldSamples::default(), Vec::new(), Vec::new(), Vec::new()),
+            |(scratch, samples, d_sdf, d_rgb, d_points), (points, out)| {
+                let n = points.len();
+                samples.resize(n);
+                d_sdf.resize(n, 0.0f32);
+                d_rgb.resize(n, [0.0f32; 3]);
+                d_points.resize(n, [0.0f32; 3]);
+                let needs = GradNeeds { params: false, points: true };
+                self.field.forward(points, scratch, needs, samples).map_err(|e| SlamError::model("point query", e))?;
+                // Two point backwards over the same forward: ∂sdf/∂p, then ∂intensity/∂p.
+                let mut backward = |dsdf: f32, drgb: f32, d_points: &mut [[f32; 3]]| {
+                    d_sdf[..n].fill(dsdf);
+                    d_rgb[..n].fill([drgb; 3]);
+                    self.field
+                        .backward(scratch, &d_sdf[..n], &d_rgb[..n], None, Some(d_points))
+                        .map_err(|e| SlamError::model("point gradient", e))
+                };
+                backward(1.0, 0.0, &mut d_points[..n])?;
+                for (o, g) in out.iter_mut().zip(d_points.iter()) {
+                    o.grad_world = [g[0] * tr, g[1] * tr, g[2] * tr];
+                }
+                backward(0.0, 1.0 / 3.0, &mut d_points[..n])?;
+                for (i, o) in out.iter_mut().enumerate() {
+                    let c = samples.rgb[i];
+                    o.sdf_m = samples.sdf[i] * tr;
+                    o.intensity = (c[0] + c[1] + c[2]) / 3.0;
+                    o.intensity_grad_world = d_points[i];
+                    o.inside = samples.inside[i];
+                }
+                Ok(())
+            },
+        )
     }
 
     fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError> {

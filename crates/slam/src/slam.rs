@@ -13,12 +13,14 @@
 //! later HBA refinements of that keyframe carry over to the frames it anchors (as Co-SLAM does).
 
 use crate::SlamError;
+use crate::config::TrackingMethod;
 use crate::config::{SceneBounds, SlamConfig};
 use crate::keyframe::{Candidate, Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore};
 use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::meshing::SceneMesh;
 use crate::model::{SceneModel, SceneQuery};
 use crate::pose_adam::PoseAdamParams;
+use crate::pose_gn::{DepthNoise, GnParams};
 use crate::records::{
     FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunMetrics, RunRecords, SkipRecord, TrackingRecord,
 };
@@ -26,7 +28,7 @@ use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
 use crate::sampler::MappingPlan;
 use crate::scene::{auto_scene_box, observed_bounds};
-use crate::tracker::{FailureDetector, FrameFlag, TrackParams, Tracker, constant_velocity};
+use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
 use serde::{Deserialize, Serialize};
@@ -402,12 +404,7 @@ impl Slam {
             }
         } else {
             let t = Instant::now();
-            let params = TrackParams {
-                iters: cfg.tracking.iters,
-                rays: cfg.tracking.rays as usize,
-                border_px: cfg.tracking.border_px,
-                adam: PoseAdamParams::new(cfg.tracking.lr_trans, cfg.tracking.lr_rot),
-            };
+            let params = track_params(cfg);
             let mut rng = stream(&self.rng, frame.index, Stream::Tracking);
             let r = map.tracker.track(map.model.as_mut(), frame, predicted, &params, &mut rng)?;
             records.counters.add_tracking(&r);
@@ -444,15 +441,19 @@ impl Slam {
         };
         records.timings.keyframes_s += t.elapsed().as_secs_f64();
 
-        // HBA.
-        let t = Instant::now();
-        let params = map_params(cfg, cfg.mapping.iters, false);
-        let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
-        let current = CurrentFrame { frame, world_from_cam: &mut pose, loss, keyframe };
-        let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
-        records.counters.add_mapping(&stats);
-        outcome.timing.mapping_s = t.elapsed().as_secs_f64();
-        records.timings.mapping_s += outcome.timing.mapping_s;
+        // HBA, on keyframes and every `mapping.every_frames`-th frame (counted from the first, so
+        // the schedule needs no state of its own).
+        let every = cfg.mapping.every_frames.max(1) as usize;
+        if keyframe.is_some() || map.poses.len() % every == 0 {
+            let t = Instant::now();
+            let params = map_params(cfg, cfg.mapping.iters, false);
+            let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
+            let current = CurrentFrame { frame, world_from_cam: &mut pose, loss, keyframe };
+            let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
+            records.counters.add_mapping(&stats);
+            outcome.timing.mapping_s = t.elapsed().as_secs_f64();
+            records.timings.mapping_s += outcome.timing.mapping_s;
+        }
         if !pose.is_finite() {
             return Err(SlamError::NonFinite { frame: frame.index, what: "pose after mapping" });
         }
@@ -821,6 +822,36 @@ fn record(map: &mut Map, frame: &Frame, pose: Se3) {
 fn failure_detector(cfg: &SlamConfig) -> FailureDetector {
     let t = &cfg.tracking;
     FailureDetector::new(t.loss_jump_factor, t.loss_ema_alpha, t.max_step_m, t.max_step_deg)
+}
+
+/// The tracker's settings under `cfg`.
+pub fn track_params(cfg: &SlamConfig) -> TrackParams {
+    let t = &cfg.tracking;
+    let method = match t.method {
+        TrackingMethod::Adam => TrackMethod::Adam(PoseAdamParams::new(t.lr_trans, t.lr_rot)),
+        TrackingMethod::GaussNewton => TrackMethod::GaussNewton {
+            points: t.points as usize,
+            noise: DepthNoise {
+                base_m: t.depth_noise.base_m,
+                quad_per_m: t.depth_noise.quad_per_m,
+                z0_m: t.depth_noise.z0_m,
+            },
+            solver: GnParams {
+                max_steps: t.iters,
+                huber_k: t.huber_k,
+                max_residual_m: t.max_residual_tr * cfg.render.trunc_m,
+                stop_step: t.stop_step,
+                photometric: t.photometric,
+            },
+        },
+    };
+    TrackParams {
+        iters: t.iters,
+        rays: t.rays as usize,
+        border_px: t.border_px,
+        depth_max_m: cfg.render.depth_max_m,
+        method,
+    }
 }
 
 /// The mapper's settings for `iters` iterations of a frame under `cfg` (the first frame maps its

@@ -48,6 +48,13 @@ macro_rules! scene_query_without_geometry {
             fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), $crate::SlamError> {
                 Err($crate::test_support::not_modelled(stringify!($model), "colour"))
             }
+            fn query_point_grads(
+                &self,
+                _: &[[f32; 3]],
+                _: &mut [$crate::model::PointSample],
+            ) -> Result<(), $crate::SlamError> {
+                Err($crate::test_support::not_modelled(stringify!($model), "SDF"))
+            }
             fn render_view(
                 &self,
                 _: &s3slam_math::PinholeCamera,

@@ -1,13 +1,18 @@
 //! Camera tracking (paper §5.1, docs/model.md §Tracking): a constant-velocity initial guess
-//! T_t = T_{t−1}·(T_{t−2}⁻¹·T_{t−1}), then per iteration a fresh set of random pixels (border
-//! excluded), one pose-only pass of the frozen field, and an Adam step on the right se(3)
-//! increment; the lowest-loss pose seen is kept. Also the failure detector: a best loss far above
-//! the running mean, or a frame-to-frame jump of the estimate, is flagged (paper §5.1;
-//! docs/model.md §Tracking).
+//! T_t = T_{t−1}·(T_{t−2}⁻¹·T_{t−1}), then one of two pose optimisers with the field frozen:
+//! - `gauss_newton` (the default): Levenberg-Marquardt on point-to-SDF residuals of a fixed set of
+//!   the frame's depth points, whitened by the sensor's noise and robustified (crate::pose_gn);
+//! - `adam` (the paper's): per iteration a fresh set of random pixels (border excluded), one
+//!   pose-only rendering pass, and an Adam step on the right se(3) increment; the lowest-loss pose
+//!   seen is kept.
+//!
+//! Also the failure detector: a best loss far above the running mean, or a frame-to-frame jump of
+//! the estimate, is flagged (paper §5.1; docs/model.md §Tracking).
 
 use crate::SlamError;
 use crate::model::{PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
+use crate::pose_gn::{DepthNoise, DepthPoint, GnParams, PoseGaussNewton};
 use crate::sampler::sample_frame_pixels;
 use s3slam_io::Frame;
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
@@ -20,28 +25,51 @@ pub fn constant_velocity(prev2: &Se3, prev: &Se3) -> Se3 {
     reorthonormalize(&(*prev * (prev2.inverse() * *prev)))
 }
 
+/// Which pose optimiser tracks a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrackMethod {
+    /// The paper's: Adam steps on rendering losses of fresh random rays.
+    Adam(PoseAdamParams),
+    /// Levenberg-Marquardt on point-to-SDF residuals of fixed depth points.
+    GaussNewton {
+        /// Depth points per frame.
+        points: usize,
+        /// The sensor's depth noise, which whitens the residuals.
+        noise: DepthNoise,
+        /// Solver settings (`max_steps` is the frame's iteration count).
+        solver: GnParams,
+    },
+}
+
 /// Tracking settings for one frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackParams {
-    /// Iterations.
+    /// Iterations (Adam steps, or at most this many Gauss-Newton steps).
     pub iters: u32,
-    /// Rays per iteration.
+    /// Rays per rendering pass.
     pub rays: usize,
     /// Border excluded from pixel sampling.
     pub border_px: u32,
-    /// Pose Adam settings.
-    pub adam: PoseAdamParams,
+    /// Depths at or beyond this are invalid (metres).
+    pub depth_max_m: f64,
+    /// The optimiser.
+    pub method: TrackMethod,
 }
 
 /// The outcome of tracking one frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackResult {
-    /// The lowest-loss pose seen.
+    /// The tracked pose: Adam's lowest-loss pose, or the Gauss-Newton solution.
     pub world_from_cam: Se3,
-    /// Its loss (infinite when no pass gave a finite loss).
+    /// Its rendering loss (infinite when no pass gave a finite loss). With Gauss-Newton it is
+    /// measured on the same rays as `initial_loss`, so the two compare.
     pub best_loss: f64,
-    /// Loss at the initial guess.
+    /// Rendering loss at the initial guess.
     pub initial_loss: f64,
+    /// Pose-optimiser iterations used (Adam steps, or Gauss-Newton SDF evaluations).
+    pub iterations: u32,
+    /// Gauss-Newton stopped on a step below its threshold (always false for Adam).
+    pub converged: bool,
     /// Iterations whose pass gave a non-finite loss: no pose step was tried, the pose stayed.
     pub skipped_iterations: u32,
     /// Iterations with a finite loss whose pose step the optimiser refused because the pose
@@ -56,12 +84,21 @@ pub struct Tracker {
     batch: RayBatch,
     grads: Vec<Tangent6>,
     slot_loss: Vec<SlotLoss>,
+    points: Vec<DepthPoint>,
+    solver: PoseGaussNewton,
 }
 
 impl Tracker {
     /// Empty buffers for frames seen through `camera`.
     pub fn new(camera: PinholeCamera) -> Self {
-        Self { camera, batch: RayBatch::default(), grads: Vec::new(), slot_loss: Vec::new() }
+        Self {
+            camera,
+            batch: RayBatch::default(),
+            grads: Vec::new(),
+            slot_loss: Vec::new(),
+            points: Vec::new(),
+            solver: PoseGaussNewton::default(),
+        }
     }
 
     /// Bytes held by the reusable buffers.
@@ -69,6 +106,8 @@ impl Tracker {
         self.batch.allocated_bytes()
             + self.grads.capacity() * size_of::<Tangent6>()
             + self.slot_loss.capacity() * size_of::<SlotLoss>()
+            + self.points.capacity() * size_of::<DepthPoint>()
+            + self.solver.memory_bytes()
     }
 
     /// Tracks `frame` from `init` with the field frozen.
@@ -80,44 +119,145 @@ impl Tracker {
         p: &TrackParams,
         rng: &mut Rng,
     ) -> Result<TrackResult, SlamError> {
-        let mut opt = PoseAdam::new(init);
-        let mut best = TrackResult {
+        let mut result = TrackResult {
             world_from_cam: init,
             best_loss: f64::INFINITY,
             initial_loss: f64::NAN,
+            iterations: 0,
+            converged: false,
             skipped_iterations: 0,
             refused_pose_steps: 0,
         };
         self.grads.resize(1, Tangent6::zeros());
         self.slot_loss.resize(1, SlotLoss::default());
+        match p.method {
+            TrackMethod::Adam(adam) => self.track_adam(model, frame, p, &adam, rng, &mut result)?,
+            TrackMethod::GaussNewton { points, noise, solver } => {
+                self.track_gauss_newton(model, frame, p, points, &noise, &solver, rng, &mut result)?
+            }
+        }
+        Ok(result)
+    }
+
+    /// One pose-only rendering pass of the current batch at `pose`; its loss.
+    fn render_loss(&mut self, model: &mut dyn SceneModel, pose: &Se3) -> Result<f64, SlamError> {
+        self.grads[0] = Tangent6::zeros();
+        let loss = model.forward_backward(
+            &self.batch,
+            std::slice::from_ref(pose),
+            PassMode::Tracking,
+            &mut self.grads,
+            &mut self.slot_loss,
+        )?;
+        Ok(loss.total)
+    }
+
+    /// Gauss-Newton on the depth points, bracketed by two rendering passes on the same rays (the
+    /// loss the failure detector and the keyframes' running losses are measured in).
+    #[allow(clippy::too_many_arguments)]
+    fn track_gauss_newton(
+        &mut self,
+        model: &mut dyn SceneModel,
+        frame: &Frame,
+        p: &TrackParams,
+        n_points: usize,
+        noise: &DepthNoise,
+        solver: &GnParams,
+        rng: &mut Rng,
+        result: &mut TrackResult,
+    ) -> Result<(), SlamError> {
+        let init = result.world_from_cam;
+        self.batch.clear();
+        sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
+        result.initial_loss = self.render_loss(model, &init)?;
+        sample_depth_points(frame, &self.camera, p.border_px, n_points, p.depth_max_m, noise, rng, &mut self.points);
+        let gn = self.solver.refine(&*model, &self.points, init, solver)?;
+        result.iterations = gn.evaluations;
+        result.converged = gn.converged;
+        if !gn.world_from_cam.is_finite() {
+            result.refused_pose_steps += 1;
+            return Ok(());
+        }
+        let loss = self.render_loss(model, &gn.world_from_cam)?;
+        if loss.is_finite() {
+            result.world_from_cam = gn.world_from_cam;
+            result.best_loss = loss;
+        } else if result.initial_loss.is_finite() {
+            result.skipped_iterations += 1;
+            result.best_loss = result.initial_loss; // the guess is kept: only it was judged
+        } else {
+            result.skipped_iterations += 2;
+        }
+        Ok(())
+    }
+
+    /// The paper's tracker: Adam steps on fresh random rays; the lowest-loss pose is kept.
+    fn track_adam(
+        &mut self,
+        model: &mut dyn SceneModel,
+        frame: &Frame,
+        p: &TrackParams,
+        adam: &PoseAdamParams,
+        rng: &mut Rng,
+        best: &mut TrackResult,
+    ) -> Result<(), SlamError> {
+        let mut opt = PoseAdam::new(best.world_from_cam);
         for it in 0..p.iters {
             let pose = opt.pose();
             self.batch.clear();
             sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
-            self.grads[0] = Tangent6::zeros();
-            let loss = model.forward_backward(
-                &self.batch,
-                std::slice::from_ref(&pose),
-                PassMode::Tracking,
-                &mut self.grads,
-                &mut self.slot_loss,
-            )?;
+            let loss = self.render_loss(model, &pose)?;
+            best.iterations += 1;
             if it == 0 {
-                best.initial_loss = loss.total;
+                best.initial_loss = loss;
             }
-            if !loss.total.is_finite() {
+            if !loss.is_finite() {
                 best.skipped_iterations += 1;
                 continue; // a bad pass: keep the best so far, do not step
             }
-            if loss.total < best.best_loss {
-                best.best_loss = loss.total;
+            if loss < best.best_loss {
+                best.best_loss = loss;
                 best.world_from_cam = pose;
             }
-            if !opt.step(&self.grads[0], &p.adam) {
+            if !opt.step(&self.grads[0], adam) {
                 best.refused_pose_steps += 1;
             }
         }
-        Ok(best)
+        Ok(())
+    }
+}
+
+/// Up to `n` pixels with valid depth (0 < z < `depth_max_m`) drawn uniformly from the image minus
+/// `border_px`, back-projected into the camera frame with their noise σ(z). Draws stop after 4·n
+/// tries, so a frame with little depth gives fewer points.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_depth_points(
+    frame: &Frame,
+    camera: &PinholeCamera,
+    border_px: u32,
+    n: usize,
+    depth_max_m: f64,
+    noise: &DepthNoise,
+    rng: &mut Rng,
+    out: &mut Vec<DepthPoint>,
+) {
+    out.clear();
+    let (w, h) = (frame.width, frame.height);
+    let (b_x, b_y) = if 2 * border_px < w && 2 * border_px < h { (border_px, border_px) } else { (0, 0) };
+    let (span_x, span_y) = ((w - 2 * b_x) as usize, (h - 2 * b_y) as usize);
+    for _ in 0..4 * n {
+        if out.len() == n {
+            break;
+        }
+        let col = b_x + rng.below(span_x) as u32;
+        let row = b_y + rng.below(span_y) as u32;
+        let z = f64::from(frame.depth_m[(row * w + col) as usize]);
+        if z > 0.0 && z < depth_max_m {
+            let p_cam = camera.backproject(f64::from(col), f64::from(row), z);
+            let rgb = frame.rgb[(row * w + col) as usize];
+            let intensity = (f64::from(rgb[0]) + f64::from(rgb[1]) + f64::from(rgb[2])) / (3.0 * 255.0);
+            out.push(DepthPoint { p_cam, sigma_m: noise.sigma_m(z), intensity });
+        }
     }
 }
 
@@ -289,6 +429,16 @@ mod tests {
         }
     }
 
+    fn adam_params(iters: u32, lr: f64) -> TrackParams {
+        TrackParams {
+            iters,
+            rays: 16,
+            border_px: 20,
+            depth_max_m: 10.0,
+            method: TrackMethod::Adam(PoseAdamParams::new(lr, lr)),
+        }
+    }
+
     fn camera() -> PinholeCamera {
         PinholeCamera { width: 64, height: 48, fx: 50.0, fy: 50.0, cx: 31.5, cy: 23.5 }
     }
@@ -337,7 +487,7 @@ mod tests {
     fn tracking_descends_and_keeps_the_best_pose() {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
         let mut model = PoseWell::new(target);
-        let p = TrackParams { iters: 30, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
+        let p = adam_params(30, 0.002);
         let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
         assert_eq!(model.passes, 30);
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (0, 0));
@@ -348,7 +498,7 @@ mod tests {
     #[test]
     fn non_finite_passes_are_rejected_and_the_best_good_pose_kept() {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
-        let p = TrackParams { iters: 12, rays: 16, border_px: 20, adam: PoseAdamParams::new(0.002, 0.002) };
+        let p = adam_params(12, 0.002);
         // Every pass NaN: nothing moves, the guess is kept with an infinite loss (flagged upstream).
         let mut model = PoseWell::new(target);
         model.nan_loss = (0..12).collect();
@@ -372,7 +522,7 @@ mod tests {
     fn zero_iterations_keep_the_initial_guess() {
         let mut model = PoseWell::new(Se3::identity());
         let init = Se3::new(So3::identity(), Vec3::new(0.3, 0.0, 0.0));
-        let p = TrackParams { iters: 0, rays: 16, border_px: 0, adam: PoseAdamParams::new(0.01, 0.01) };
+        let p = adam_params(0, 0.01);
         let r = Tracker::new(camera()).track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, init);
         assert!(r.best_loss.is_infinite());

@@ -10,7 +10,7 @@ fn configs_dir() -> PathBuf {
 #[test]
 fn every_preset_loads_and_differs_from_defaults_only_where_it_says() {
     let defaults = SlamConfig::default();
-    for name in ["replica", "scannet", "tum", "7scenes", "fast"] {
+    for name in ["replica", "scannet", "tum", "7scenes", "fast", "paper"] {
         let path = configs_dir().join(format!("{name}.toml"));
         let cfg = SlamConfig::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
         cfg.validate().unwrap();

@@ -9,7 +9,8 @@ use crate::pipeline::{EditedFrames, assert_complete, metrics, out_dir, sequence,
 use s3slam_io::{Dataset, Frame, IoError, ReaderOptions, open_dataset};
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
 use s3slam_render::{RayBatch, RenderedView};
-use s3slam_slam::model::SceneQuery;
+use s3slam_slam::config::TrackingMethod;
+use s3slam_slam::model::{PointSample, SceneQuery};
 use s3slam_slam::{
     NeuralModel, NullObserver, PassLoss, PassMode, SceneModel, SlamError, SlotLoss, resume, run, run_with_model,
 };
@@ -195,6 +196,9 @@ impl SceneQuery for NanTracking {
     fn query_rgb(&self, p: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
         self.inner.query_rgb(p, out)
     }
+    fn query_point_grads(&self, p: &[[f32; 3]], out: &mut [PointSample]) -> Result<(), SlamError> {
+        self.inner.query_point_grads(p, out)
+    }
     fn render_view(&self, camera: &PinholeCamera, world_from_cam: &Se3) -> Result<RenderedView, SlamError> {
         self.inner.render_view(camera, world_from_cam)
     }
@@ -211,8 +215,13 @@ fn outliers_nan_loss_and_missing_depth_are_flagged_and_the_run_goes_on() {
     let seq = faulty(sequence(default_trajectory(10)));
     let cfg = tiny_config();
     let dir = out_dir("faults");
-    let iters = cfg.tracking.iters as usize;
-    let nan = (NAN_FRAME - 1) * iters..NAN_FRAME * iters;
+    // Rendering passes per tracked frame: one per Adam step, or Gauss-Newton's two (at the guess
+    // and at its solution).
+    let passes = match cfg.tracking.method {
+        TrackingMethod::Adam => cfg.tracking.iters as usize,
+        TrackingMethod::GaussNewton => 2,
+    };
+    let nan = (NAN_FRAME - 1) * passes..NAN_FRAME * passes;
     let model_cfg = cfg.clone();
     let summary = run_with_model(
         &seq,

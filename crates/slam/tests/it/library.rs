@@ -66,3 +66,20 @@ fn a_frame_of_the_wrong_size_is_an_error_not_a_panic() {
     assert!(e.contains("frame 0"), "{e}");
     assert!(Slam::resume(std::path::Path::new("/nonexistent/run")).is_err());
 }
+
+#[test]
+fn mapping_every_third_frame_maps_keyframes_and_every_third_frame_only() {
+    let seq = sequence(default_trajectory(9));
+    let mut cfg = tiny_config();
+    cfg.mapping.every_frames = 3;
+    let mut slam = Slam::new(cfg, seq.camera()).unwrap();
+    let mut mapped = Vec::new();
+    for i in 0..seq.len() {
+        let o = slam.step(&seq.frame(i).unwrap()).unwrap();
+        let is_mapped = o.timing.mapping_s > 0.0;
+        // The schedule: the first frame, every keyframe, and frames 3, 6, ... counted from the first.
+        assert_eq!(is_mapped, i % 3 == 0 || o.keyframe.is_some(), "frame {i}: mapped {is_mapped}, {o:?}");
+        mapped.push(is_mapped);
+    }
+    assert!(mapped.iter().filter(|m| !**m).count() >= 3, "some frames are not mapped: {mapped:?}");
+}

@@ -9,7 +9,7 @@ use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, So3, Tangent6, Vec3};
 use s3slam_render::{AnalyticField, RenderConfig};
 use s3slam_slam::neural::KernelModel;
 use s3slam_slam::pose_adam::PoseAdamParams;
-use s3slam_slam::tracker::{TrackParams, Tracker};
+use s3slam_slam::tracker::{TrackMethod, TrackParams, Tracker};
 
 const RADIUS: f64 = 2.0;
 
@@ -76,7 +76,8 @@ fn tracking_pulls_a_perturbed_pose_back_to_the_truth() {
     let delta = Tangent6::new(0.03, -0.02, 0.02, 0.02, -0.02, 0.015);
     let init = truth * Se3::exp(&delta);
     let (t0, r0) = pose_error(&truth, &init);
-    let params = TrackParams { iters: 60, rays: 1024, border_px: 4, adam: PoseAdamParams::new(0.003, 0.003) };
+    let adam = TrackMethod::Adam(PoseAdamParams::new(0.003, 0.003));
+    let params = TrackParams { iters: 60, rays: 1024, border_px: 4, depth_max_m: 10.0, method: adam };
     let result = Tracker::new(cam).track(&mut model, &frame, init, &params, &mut Rng::new(9)).unwrap();
     let (t1, r1) = pose_error(&truth, &result.world_from_cam);
     assert!(result.best_loss < result.initial_loss);
@@ -117,5 +118,53 @@ fn pose_gradient_through_the_glue_matches_finite_differences() {
             "component {i}: analytic {:.5e}, finite difference {fd:.5e}",
             g[i]
         );
+    }
+}
+
+/// The model's point query (one field forward, two point backwards) matches central differences
+/// of its SDF and colour queries, and agrees with them on the values.
+#[test]
+fn point_gradient_query_matches_finite_differences() {
+    use s3slam_slam::model::{PointSample, SceneQuery};
+    let model = KernelModel::with_field(sphere_room(), test_render_config(), 3).unwrap();
+    let points: Vec<[f32; 3]> = (0..700)
+        .map(|i| {
+            let a = i as f32 * 0.37;
+            [1.2 * a.cos(), 0.9 * (1.3 * a).sin(), 0.5 + 0.001 * i as f32]
+        })
+        .collect();
+    let mut out = vec![PointSample::default(); points.len()];
+    model.query_point_grads(&points, &mut out).unwrap();
+    let mut sdf = vec![0.0f32; points.len()];
+    model.query_sdf_m(&points, &mut sdf).unwrap();
+    let mut rgb = vec![[0.0f32; 3]; points.len()];
+    model.query_rgb(&points, &mut rgb).unwrap();
+    let h = 1e-3f32;
+    let intensity = |p: [f32; 3]| {
+        let mut c = [[0.0f32; 3]];
+        model.query_rgb(&[p], &mut c).unwrap();
+        (c[0][0] + c[0][1] + c[0][2]) / 3.0
+    };
+    for (i, p) in points.iter().enumerate() {
+        assert!(out[i].inside);
+        assert!((out[i].intensity - (rgb[i][0] + rgb[i][1] + rgb[i][2]) / 3.0).abs() < 1e-6);
+        assert!((out[i].sdf_m - sdf[i]).abs() < 1e-6, "point {i}: {} vs {}", out[i].sdf_m, sdf[i]);
+        for a in 0..3 {
+            let (mut lo, mut hi) = (*p, *p);
+            lo[a] -= h;
+            hi[a] += h;
+            let mut v = [0.0f32; 2];
+            model.query_sdf_m(&[lo, hi], &mut v).unwrap();
+            let fd = (v[1] - v[0]) / (2.0 * h);
+            // f32 differences at 1 mm: about 1e-4 of absolute error.
+            assert!(
+                (fd - out[i].grad_world[a]).abs() < 2e-3,
+                "point {i}, axis {a}: fd {fd} vs {}",
+                out[i].grad_world[a]
+            );
+            let fd_i = (intensity(hi) - intensity(lo)) / (2.0 * h);
+            let g_i = out[i].intensity_grad_world[a];
+            assert!((fd_i - g_i).abs() < 2e-3, "point {i}, axis {a}: intensity fd {fd_i} vs {g_i}");
+        }
     }
 }

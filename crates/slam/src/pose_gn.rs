@@ -1,0 +1,504 @@
+//! Levenberg-Marquardt pose refinement on point-to-SDF residuals, the default tracker step
+//! (docs/model.md §Tracking). A frame's depth points p_c back-projected through the current pose T
+//! should lie on the map's zero level set, so each gives the residual r = sdf(T·p_c) (metres) with
+//! the Jacobian, for a right increment T·exp(δ), δ = [ρ; φ],
+//! `∂r/∂δ = [g_cᵀ, (p_c × g_c)ᵀ]`, where `g_c = Rᵀ·∇sdf(T·p_c)`.
+//!
+//! SDF residuals are whitened by the depth sensor's noise σ(z) (it grows with z², so near points
+//! count more). Optionally each point also gives a photometric residual, the field's intensity at
+//! T·p_c minus the observed one, with the Jacobian of the same form from ∇intensity. Each residual
+//! kind is robustified by Huber's loss at its own MAD scale, in iteratively reweighted least
+//! squares, so the two kinds are balanced by their measured spread, not by a hand-set weight.
+//! Points whose residual reaches the truncation (the SDF saturates there and says "far") or that
+//! the model cannot evaluate count with a constant cost, so every candidate pose is judged on the
+//! same point set: a step is kept only if it lowers that cost.
+
+use crate::SlamError;
+use crate::model::{PointSample, SceneQuery};
+use s3slam_math::{Mat6, Se3, Tangent6, Vec3};
+
+/// Depth noise σ(z) = base + quad·(z − z0)² of a structured-light sensor (Nguyen, Izadi and
+/// Lovell, 3DIMPVT 2012, for the Kinect v1: base 1.2 mm, quad 1.9 mm/m², z0 0.4 m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthNoise {
+    /// σ at z0, metres.
+    pub base_m: f64,
+    /// Growth of σ with (z − z0)², metres per square metre.
+    pub quad_per_m: f64,
+    /// Depth of the smallest σ, metres.
+    pub z0_m: f64,
+}
+
+impl DepthNoise {
+    /// σ(z) in metres.
+    pub fn sigma_m(&self, depth_m: f64) -> f64 {
+        let dz = depth_m - self.z0_m;
+        self.base_m + self.quad_per_m * dz * dz
+    }
+}
+
+/// Huber's loss ρ(u) = u²/2 for |u| ≤ c, c·(|u| − c/2) beyond.
+pub fn huber_cost(u: f64, c: f64) -> f64 {
+    let a = u.abs();
+    if a <= c { 0.5 * u * u } else { c * (a - 0.5 * c) }
+}
+
+/// The IRLS weight ψ(u)/u of Huber's loss: 1 inside ±c, c/|u| beyond.
+pub fn huber_weight(u: f64, c: f64) -> f64 {
+    let a = u.abs();
+    if a <= c { 1.0 } else { c / a }
+}
+
+/// The least-squares weight of one residual r (metres) of a point at depth z: ω(r/σ)/σ², with
+/// ω the Huber weight at threshold `c` (in units of σ).
+pub fn point_weight(residual_m: f64, sigma_m: f64, c: f64) -> f64 {
+    huber_weight(residual_m / sigma_m, c) / (sigma_m * sigma_m)
+}
+
+/// Robust scale of whitened residuals: 1.4826 × their median absolute value (the normal
+/// distribution's σ for Gaussian data). `values` is reordered.
+pub fn mad_scale(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    let (_, median, _) = values.select_nth_unstable_by(mid, |a, b| a.abs().total_cmp(&b.abs()));
+    Some(1.4826 * median.abs())
+}
+
+/// One depth point of the frame, in the camera frame, with its noise σ and observed intensity.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthPoint {
+    /// Back-projected point, camera frame (metres).
+    pub p_cam: Vec3,
+    /// Depth noise σ(z) of its measurement (metres).
+    pub sigma_m: f64,
+    /// Observed intensity (mean of the pixel's channels) in [0, 1].
+    pub intensity: f64,
+}
+
+/// Settings of one refinement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GnParams {
+    /// Candidate steps at most (each costs one evaluation of all points).
+    pub max_steps: u32,
+    /// Huber threshold in robust-scale units (1.345: 95 % efficiency on Gaussian residuals).
+    pub huber_k: f64,
+    /// |SDF residual| at or above this counts as saturated (metres; below the SDF truncation).
+    pub max_residual_m: f64,
+    /// Converged once an accepted step moves less than this in translation (m) and rotation (rad).
+    pub stop_step: f64,
+    /// Add the intensity residual (field intensity at the point − observed intensity) per point.
+    pub photometric: bool,
+}
+
+/// What a refinement did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GnResult {
+    /// The refined pose (the start when no step lowered the cost).
+    pub world_from_cam: Se3,
+    /// Evaluations of all points, the start's included.
+    pub evaluations: u32,
+    /// Accepted steps.
+    pub accepted_steps: u32,
+    /// An accepted step fell below `stop_step`.
+    pub converged: bool,
+    /// Points with a usable residual at the start and at the end.
+    pub usable_points: (usize, usize),
+    /// Robust cost at the end, at the final scales (dimensionless; for logs).
+    pub cost: f64,
+}
+
+/// The two residual kinds of a point.
+const TERMS: usize = 2;
+/// Geometric: the SDF at the point, whitened by the depth noise σ(z).
+const SDF: usize = 0;
+/// Photometric: intensity difference, unit σ (its robust scale sets its weight).
+const PHOTO: usize = 1;
+
+/// The residuals of all points at one pose: per term, the residual divided by its σ (`None` when
+/// unusable) and the gradient of the raw residual in the camera frame.
+#[derive(Debug, Default)]
+struct Evaluation {
+    whitened: [Vec<Option<f64>>; TERMS],
+    grad_cam: [Vec<Vec3>; TERMS],
+}
+
+impl Evaluation {
+    fn usable(&self) -> usize {
+        self.whitened[SDF].iter().filter(|r| r.is_some()).count()
+    }
+}
+
+/// Smallest robust scale per term: the sensor's σ(z) for the SDF (residuals cannot be trusted
+/// below the depth noise), and 2/255 for the intensity (8-bit quantisation).
+const SCALE_FLOOR: [f64; TERMS] = [1.0, 2.0 / 255.0];
+
+/// The whitened value an unusable residual counts with: a saturated SDF, an intensity off by 1.
+fn saturated(term: usize, d: &DepthPoint, p: &GnParams) -> f64 {
+    if term == SDF { p.max_residual_m / d.sigma_m } else { 1.0 }
+}
+
+/// σ of a term's raw residual for point `d`.
+fn sigma(term: usize, d: &DepthPoint) -> f64 {
+    if term == SDF { d.sigma_m } else { 1.0 }
+}
+
+/// Reusable buffers of the refinement.
+#[derive(Debug, Default)]
+pub struct PoseGaussNewton {
+    points_world: Vec<[f32; 3]>,
+    samples: Vec<PointSample>,
+    abs_whitened: Vec<f64>,
+}
+
+impl PoseGaussNewton {
+    /// Bytes held by the buffers.
+    pub fn memory_bytes(&self) -> usize {
+        self.points_world.capacity() * size_of::<[f32; 3]>()
+            + self.samples.capacity() * size_of::<PointSample>()
+            + self.abs_whitened.capacity() * size_of::<f64>()
+    }
+
+    fn evaluate(
+        &mut self,
+        model: &dyn SceneQuery,
+        points: &[DepthPoint],
+        pose: &Se3,
+        p: &GnParams,
+        out: &mut Evaluation,
+    ) -> Result<(), SlamError> {
+        self.points_world.clear();
+        self.points_world.extend(points.iter().map(|d| {
+            let w = pose.transform_point(&d.p_cam);
+            [w.x as f32, w.y as f32, w.z as f32]
+        }));
+        self.samples.resize(points.len(), PointSample::default());
+        model.query_point_grads(&self.points_world, &mut self.samples)?;
+        let r_t = pose.rotation.matrix().transpose();
+        let vec3 = |g: [f32; 3]| Vec3::new(f64::from(g[0]), f64::from(g[1]), f64::from(g[2]));
+        for t in 0..TERMS {
+            out.whitened[t].clear();
+            out.grad_cam[t].clear();
+        }
+        for (s, d) in self.samples.iter().zip(points) {
+            let r = f64::from(s.sdf_m);
+            let (g, gi) = (vec3(s.grad_world), vec3(s.intensity_grad_world));
+            let on_surface = s.inside && r.is_finite() && r.abs() < p.max_residual_m && g.iter().all(|x| x.is_finite());
+            let ri = f64::from(s.intensity) - d.intensity;
+            let photo = p.photometric && on_surface && ri.is_finite() && gi.iter().all(|x| x.is_finite());
+            out.whitened[SDF].push(on_surface.then(|| r / d.sigma_m));
+            out.grad_cam[SDF].push(if on_surface { r_t * g } else { Vec3::zeros() });
+            out.whitened[PHOTO].push(photo.then_some(ri));
+            out.grad_cam[PHOTO].push(if photo { r_t * gi } else { Vec3::zeros() });
+        }
+        Ok(())
+    }
+
+    /// Per term, the robust scale of its usable whitened residuals, floored at the measurement's
+    /// own resolution (so that a near-perfect fit of one term does not silence the other).
+    fn scales(&mut self, e: &Evaluation) -> [f64; TERMS] {
+        std::array::from_fn(|t| {
+            self.abs_whitened.clear();
+            self.abs_whitened.extend(e.whitened[t].iter().flatten());
+            mad_scale(&mut self.abs_whitened).map_or(SCALE_FLOOR[t], |s| s.max(SCALE_FLOOR[t]))
+        })
+    }
+
+    /// Refines `init` so that `points` (camera frame) land on the zero level set of `model` (and,
+    /// with `photometric`, match its intensity).
+    pub fn refine(
+        &mut self,
+        model: &dyn SceneQuery,
+        points: &[DepthPoint],
+        init: Se3,
+        p: &GnParams,
+    ) -> Result<GnResult, SlamError> {
+        let mut current = Evaluation::default();
+        self.evaluate(model, points, &init, p, &mut current)?;
+        let mut result = GnResult {
+            world_from_cam: init,
+            evaluations: 1,
+            accepted_steps: 0,
+            converged: false,
+            usable_points: (current.usable(), current.usable()),
+            cost: f64::NAN,
+        };
+        if current.usable() < 6 {
+            return Ok(result); // too few constraints for six unknowns: keep the guess
+        }
+        let mut scales = self.scales(&current);
+        let mut cost = robust_cost(points, &current, &scales, p);
+        let mut lambda = 0.0f64;
+        let mut candidate = Evaluation::default();
+        for _ in 0..p.max_steps {
+            let (h, b) = normal_equations(points, &current, &scales, p.huber_k);
+            let Some(delta) = solve_damped(&h, &b, lambda) else {
+                lambda = (lambda * 10.0).max(1e-4);
+                continue;
+            };
+            let pose = result.world_from_cam * Se3::exp(&delta);
+            self.evaluate(model, points, &pose, p, &mut candidate)?;
+            result.evaluations += 1;
+            let new_cost = robust_cost(points, &candidate, &scales, p);
+            if new_cost < cost {
+                result.world_from_cam = pose;
+                result.accepted_steps += 1;
+                std::mem::swap(&mut current, &mut candidate);
+                // The new pose's scales; both poses were compared at the old ones.
+                scales = self.scales(&current);
+                cost = robust_cost(points, &current, &scales, p);
+                lambda = if lambda <= 1e-4 { 0.0 } else { lambda * 0.1 };
+                let (rho, phi) = (delta.fixed_rows::<3>(0).norm(), delta.fixed_rows::<3>(3).norm());
+                if rho < p.stop_step && phi < p.stop_step {
+                    result.converged = true;
+                    break;
+                }
+            } else {
+                lambda = (lambda * 10.0).max(1e-4);
+            }
+        }
+        result.usable_points.1 = current.usable();
+        result.cost = cost;
+        Ok(result)
+    }
+}
+
+/// Σ over terms and points of ρ_k(u/ŝ) for the whitened residual u and the term's scale ŝ;
+/// unusable residuals count as saturated.
+fn robust_cost(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], p: &GnParams) -> f64 {
+    let terms = if p.photometric { TERMS } else { 1 };
+    (0..terms)
+        .map(|t| {
+            let u = |(d, w): (&DepthPoint, &Option<f64>)| w.unwrap_or_else(|| saturated(t, d, p)) / scales[t];
+            points.iter().zip(&e.whitened[t]).map(|x| huber_cost(u(x), p.huber_k)).sum::<f64>()
+        })
+        .sum()
+}
+
+/// H = Σ w JᵀJ and b = Σ w Jᵀr over the usable residuals, summed in point order, with the IRLS
+/// weight w = ω_k(u/ŝ)/(σ·ŝ)² of the raw residual r = u·σ.
+fn normal_equations(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], k: f64) -> (Mat6, Tangent6) {
+    let (mut h, mut b) = (Mat6::zeros(), Tangent6::zeros());
+    for t in 0..TERMS {
+        for ((d, u), g) in points.iter().zip(&e.whitened[t]).zip(&e.grad_cam[t]) {
+            let Some(u) = *u else { continue };
+            let s = sigma(t, d) * scales[t];
+            let r = u * sigma(t, d);
+            let w = point_weight(r, s, k);
+            let pxg = d.p_cam.cross(g);
+            let j = Tangent6::new(g.x, g.y, g.z, pxg.x, pxg.y, pxg.z);
+            h += w * j * j.transpose();
+            b += (w * r) * j;
+        }
+    }
+    (h, b)
+}
+/// δ = −(H + λ·diag(H))⁻¹·b, `None` when the damped system is not positive definite.
+fn solve_damped(h: &Mat6, b: &Tangent6, lambda: f64) -> Option<Tangent6> {
+    let mut a = *h;
+    for i in 0..6 {
+        a[(i, i)] *= 1.0 + lambda;
+    }
+    let delta = a.cholesky()?.solve(&-b);
+    delta.iter().all(|x| x.is_finite()).then_some(delta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use s3slam_math::{PinholeCamera, So3};
+    use s3slam_render::RenderedView;
+
+    /// Three balls at non-collinear centres (together they fix all six degrees of freedom), with
+    /// the exact SDF of the nearest ball and its gradient, evaluated in f64.
+    struct Balls {
+        centres: [Vec3; 3],
+        radius: f64,
+    }
+
+    impl Balls {
+        fn sdf(&self, p: &Vec3) -> (f64, Vec3) {
+            let c = self.centres.iter().min_by(|a, b| (p - *a).norm().total_cmp(&(p - *b).norm())).unwrap();
+            let u = p - c;
+            (u.norm() - self.radius, u / u.norm())
+        }
+    }
+
+    impl SceneQuery for Balls {
+        fn param_count(&self) -> usize {
+            0
+        }
+        fn param_bytes(&self) -> usize {
+            0
+        }
+        fn query_sdf_m(&self, p: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
+            for (o, q) in out.iter_mut().zip(p) {
+                *o = self.sdf(&Vec3::new(q[0].into(), q[1].into(), q[2].into())).0 as f32;
+            }
+            Ok(())
+        }
+        fn query_rgb(&self, _: &[[f32; 3]], _: &mut [[f32; 3]]) -> Result<(), SlamError> {
+            Err(crate::test_support::not_modelled("Balls", "colour"))
+        }
+        fn query_point_grads(&self, p: &[[f32; 3]], out: &mut [PointSample]) -> Result<(), SlamError> {
+            for (o, q) in out.iter_mut().zip(p) {
+                let (s, g) = self.sdf(&Vec3::new(q[0].into(), q[1].into(), q[2].into()));
+                let q = Vec3::new(q[0].into(), q[1].into(), q[2].into());
+                *o = PointSample {
+                    sdf_m: s as f32,
+                    grad_world: [g.x as f32, g.y as f32, g.z as f32],
+                    intensity: intensity(&q) as f32,
+                    intensity_grad_world: INTENSITY_SLOPE.map(|x| x as f32),
+                    inside: true,
+                };
+            }
+            Ok(())
+        }
+        fn render_view(&self, _: &PinholeCamera, _: &Se3) -> Result<RenderedView, SlamError> {
+            Err(crate::test_support::not_modelled("Balls", "images"))
+        }
+        fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+            Vec::new()
+        }
+        fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
+            Vec::new()
+        }
+    }
+
+    /// The test scene's intensity: a linear ramp (exact gradient).
+    const INTENSITY_SLOPE: [f64; 3] = [0.3, -0.2, 0.1];
+
+    fn intensity(p: &Vec3) -> f64 {
+        0.5 + INTENSITY_SLOPE[0] * p.x + INTENSITY_SLOPE[1] * p.y + INTENSITY_SLOPE[2] * p.z
+    }
+
+    fn balls() -> Balls {
+        Balls {
+            centres: [Vec3::new(0.0, 0.0, 2.0), Vec3::new(0.7, -0.2, 2.6), Vec3::new(-0.5, 0.5, 2.4)],
+            radius: 0.35,
+        }
+    }
+
+    /// Points on the balls' surfaces seen from `world_from_cam`, as camera-frame points.
+    fn surface_points(b: &Balls, world_from_cam: &Se3) -> Vec<DepthPoint> {
+        let cam_from_world = world_from_cam.inverse();
+        let mut pts = Vec::new();
+        for (k, c) in b.centres.iter().enumerate() {
+            for i in 0..60 {
+                // A spiral on the cap that faces the camera (−z of the world, where it sits).
+                let a = i as f64 * 2.399963 + k as f64;
+                let polar = 1.2 * ((i as f64 + 0.5) / 60.0).sqrt();
+                let n = Vec3::new(polar.sin() * a.cos(), polar.sin() * a.sin(), -polar.cos());
+                let p_world = c + b.radius * n;
+                let p_cam = cam_from_world.transform_point(&p_world);
+                pts.push(DepthPoint { p_cam, sigma_m: DEFAULT_NOISE.sigma_m(p_cam.z), intensity: intensity(&p_world) });
+            }
+        }
+        pts
+    }
+
+    const DEFAULT_NOISE: DepthNoise = DepthNoise { base_m: 0.0012, quad_per_m: 0.0019, z0_m: 0.4 };
+
+    fn params() -> GnParams {
+        GnParams { max_steps: 20, huber_k: 1.345, max_residual_m: 0.09, stop_step: 1e-9, photometric: false }
+    }
+
+    #[test]
+    fn sigma_and_weights_match_hand_computed_values() {
+        // σ(1.4) = 0.0012 + 0.0019·1² = 0.0031 m; σ(0.4) = 0.0012; σ(2.4) = 0.0012 + 0.0019·4 = 0.0088.
+        assert!((DEFAULT_NOISE.sigma_m(1.4) - 0.0031).abs() < 1e-15);
+        assert!((DEFAULT_NOISE.sigma_m(0.4) - 0.0012).abs() < 1e-15);
+        assert!((DEFAULT_NOISE.sigma_m(2.4) - 0.0088).abs() < 1e-15);
+        // Inside the Huber threshold the weight is 1/σ²: r = 2 mm at σ = 3.1 mm (u = 0.645 < 1.345).
+        assert!((point_weight(0.002, 0.0031, 1.345) - 1.0 / (0.0031 * 0.0031)).abs() < 1e-6);
+        // Beyond it, c/|u|/σ²: r = −1 cm at σ = 3.1 mm, u = −3.2258, weight = 1.345/3.2258/σ².
+        let expected = 1.345 / (0.01 / 0.0031) / (0.0031 * 0.0031);
+        assert!((point_weight(-0.01, 0.0031, 1.345) - expected).abs() < 1e-6 * expected);
+        // A far point weighs less than a near one with the same residual: (3.1/8.8)² = 0.124.
+        let ratio = point_weight(0.001, DEFAULT_NOISE.sigma_m(2.4), 1.345) / point_weight(0.001, 0.0031, 1.345);
+        assert!((ratio - (0.0031f64 / 0.0088).powi(2)).abs() < 1e-12);
+        assert_eq!(huber_cost(3.0, 1.0), 2.5);
+        assert_eq!(huber_cost(-0.5, 1.0), 0.125);
+        assert!((mad_scale(&mut [1.0, -2.0, 3.0]).unwrap() - 2.0 * 1.4826).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_jacobian_matches_finite_differences_of_the_residual() {
+        let b = balls();
+        let pose = Se3::new(So3::exp(&Vec3::new(0.05, -0.1, 0.02)), Vec3::new(0.03, 0.01, -0.02));
+        let p_cam = Vec3::new(0.1, -0.05, 1.7);
+        let (_, g_world) = b.sdf(&pose.transform_point(&p_cam));
+        let g = pose.rotation.matrix().transpose() * g_world;
+        let pxg = p_cam.cross(&g);
+        let j = Tangent6::new(g.x, g.y, g.z, pxg.x, pxg.y, pxg.z);
+        for i in 0..6 {
+            let mut d = Tangent6::zeros();
+            d[i] = 1e-6;
+            let r = |d: &Tangent6| b.sdf(&(pose * Se3::exp(d)).transform_point(&p_cam)).0;
+            let fd = (r(&d) - r(&-d)) / 2e-6;
+            assert!((fd - j[i]).abs() < 1e-7, "component {i}: fd {fd} vs {}", j[i]);
+        }
+    }
+
+    #[test]
+    fn gauss_newton_recovers_a_known_pose_offset() {
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
+        let points = surface_points(&b, &truth);
+        // 3 cm and 2° off, as a constant-velocity guess of a fast frame may be.
+        let offset = Se3::exp(&Tangent6::new(0.02, -0.015, 0.01, 0.02, 0.025, -0.015));
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params()).unwrap();
+        let err = (truth.inverse() * r.world_from_cam).log();
+        assert!(err.norm() < 1e-6, "pose error {err:?} after {} evaluations", r.evaluations);
+        assert!(r.converged && r.accepted_steps >= 2, "{r:?}");
+        assert_eq!(r.usable_points.1, points.len());
+    }
+
+    #[test]
+    fn with_the_photometric_term_it_still_recovers_the_pose_exactly() {
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(-0.01, 0.02, 0.03)), Vec3::new(-0.03, 0.04, 0.02));
+        let points = surface_points(&b, &truth);
+        let offset = Se3::exp(&Tangent6::new(-0.015, 0.02, 0.01, -0.02, 0.01, 0.02));
+        let p = GnParams { photometric: true, ..params() };
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p).unwrap();
+        let err = (truth.inverse() * r.world_from_cam).log();
+        assert!(err.norm() < 1e-6, "pose error {err:?}: {r:?}");
+        // A wrong observed intensity moves the photometric optimum, so the term is really used:
+        // with every observation 0.05 too bright the solution is pulled off the truth.
+        let brighter: Vec<DepthPoint> =
+            points.iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
+        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+        assert!((truth.inverse() * r.world_from_cam).log().norm() > 1e-4, "{r:?}");
+    }
+
+    #[test]
+    fn outliers_do_not_pull_the_pose_and_unusable_points_are_ignored() {
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.0, 0.05, 0.0)), Vec3::new(0.0, 0.0, 0.05));
+        let mut points = surface_points(&b, &truth);
+        // 10 % of the points 3 cm in front of the surface (a moving object), 5 far off in free space.
+        for d in points.iter_mut().step_by(10) {
+            d.p_cam *= 1.0 - 0.03 / d.p_cam.norm();
+        }
+        for k in 0..5 {
+            points.push(DepthPoint { p_cam: Vec3::new(0.1 * k as f64, 0.0, 0.5), sigma_m: 0.002, intensity: 0.0 });
+        }
+        let offset = Se3::exp(&Tangent6::new(0.01, 0.01, -0.01, 0.01, -0.01, 0.01));
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params()).unwrap();
+        let err = (truth.inverse() * r.world_from_cam).log();
+        // Least squares would be pulled by about the outliers' share of 3 cm; Huber stays within 2 mm.
+        assert!(err.fixed_rows::<3>(0).norm() < 2e-3, "{err:?}");
+        assert!(r.usable_points.1 <= points.len() - 5, "the free-space points saturate: {r:?}");
+    }
+
+    #[test]
+    fn too_few_points_keep_the_guess() {
+        let b = balls();
+        let points = surface_points(&b, &Se3::identity())[..5].to_vec();
+        let init = Se3::exp(&Tangent6::new(0.01, 0.0, 0.0, 0.0, 0.0, 0.0));
+        let r = PoseGaussNewton::default().refine(&b, &points, init, &params()).unwrap();
+        assert_eq!((r.world_from_cam, r.evaluations, r.accepted_steps), (init, 1, 0));
+    }
+}
