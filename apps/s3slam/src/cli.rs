@@ -108,7 +108,7 @@ pub struct DemoArgs {
     /// Number of frames of the built-in sequence.
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
-    /// Use the paper's settings instead of the `fast` preset (several times slower).
+    /// Use the `paper` preset (the paper's tracker and schedule) instead of `fast` (several times slower).
     #[arg(long)]
     pub paper: bool,
     /// Depth views for the Depth L1 metric (NICE-SLAM uses 1000; fewer keep the demo quick).

@@ -18,7 +18,7 @@ const SCENE_SEED: u64 = 0;
 pub fn run(args: DemoArgs) -> Result<()> {
     let out = &args.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let preset = if args.paper { None } else { Some(Path::new("fast")) };
+    let preset = Some(Path::new(if args.paper { "paper" } else { "fast" }));
     let cfg = load_config(preset, &args.overrides)?;
 
     println!("demo: {} frames of the built-in procedural room -> {}", args.frames, out.display());
