@@ -222,12 +222,13 @@ pub struct MappingConfig {
     /// Hierarchical BA iterations per mapped frame (the paper uses the tracking count).
     pub iters: u32,
     /// Map (run HBA on) every this many frames, counted from the first, and on every new keyframe. 1 maps
-    /// every frame, as the paper does.
+    /// every frame, as the paper does; 4 (as peers map every few frames) cuts mapping, the largest cost, by
+    /// about 3× (crates/slam/NOTES.md, "Speed and tracking").
     pub every_frames: u32,
     /// Rays per BA iteration.
     pub rays: u32,
-    /// Mapping iterations on the first frame before tracking starts. Its pose is the ground truth when the
-    /// dataset has one, else identity.
+    /// Mapping iterations on the first frame before tracking starts (the paper: 500; 100 brings the first
+    /// frame under 10 s on 2 cores). Its pose is the ground truth when the dataset has one, else identity.
     pub first_frame_iters: u32,
     /// Newest keyframes in the local BA window (the current frame is added).
     pub window: u32,
@@ -256,9 +257,9 @@ impl Default for MappingConfig {
     fn default() -> Self {
         Self {
             iters: 10,
-            every_frames: 1,
+            every_frames: 4,
             rays: 2048,
-            first_frame_iters: 500,
+            first_frame_iters: 100,
             window: 20,
             global_fraction: 0.1,
             rho: 0.1,
@@ -533,14 +534,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn defaults_are_the_papers_settings() {
+    fn defaults_are_the_papers_settings_except_the_speed_schedule() {
         let c = SlamConfig::default();
         assert_eq!(c.render.trunc_m, 0.1);
         assert_eq!(c.render.samples_per_ray, 64);
         assert_eq!(c.render.depth_max_m, 10.0);
         assert_eq!((c.field.levels, c.field.log2_table_size, c.field.finest_cell_m), (16, 18, 0.02));
         assert_eq!((c.tracking.rays, c.tracking.iters, c.tracking.border_px), (1024, 10, 20));
-        assert_eq!((c.mapping.rays, c.mapping.window, c.mapping.first_frame_iters), (2048, 20, 500));
+        assert_eq!((c.mapping.rays, c.mapping.window), (2048, 20));
+        // The speed defaults differ from the paper's; the `paper` preset restores them.
+        assert_eq!(
+            (c.tracking.method, c.mapping.every_frames, c.mapping.first_frame_iters),
+            (TrackingMethod::GaussNewton, 4, 100)
+        );
+        let paper = load_preset(Some("paper"), &[]).unwrap();
+        assert_eq!(
+            (paper.tracking.method, paper.mapping.every_frames, paper.mapping.first_frame_iters),
+            (TrackingMethod::Adam, 1, 500)
+        );
         assert_eq!((c.mapping.global_fraction, c.mapping.rho), (0.1, 0.1));
         assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
         assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
