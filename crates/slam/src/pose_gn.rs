@@ -280,10 +280,10 @@ fn robust_cost(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], p: 
 /// weight w = ω_k(u/ŝ)/(σ·ŝ)² of the raw residual r = u·σ.
 fn normal_equations(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], k: f64) -> (Mat6, Tangent6) {
     let (mut h, mut b) = (Mat6::zeros(), Tangent6::zeros());
-    for t in 0..TERMS {
+    for (t, &scale) in scales.iter().enumerate() {
         for ((d, u), g) in points.iter().zip(&e.whitened[t]).zip(&e.grad_cam[t]) {
             let Some(u) = *u else { continue };
-            let s = sigma(t, d) * scales[t];
+            let s = sigma(t, d) * scale;
             let r = u * sigma(t, d);
             let w = point_weight(r, s, k);
             let pxg = d.p_cam.cross(g);
@@ -294,6 +294,7 @@ fn normal_equations(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS]
     }
     (h, b)
 }
+
 /// δ = −(H + λ·diag(H))⁻¹·b, `None` when the damped system is not positive definite.
 fn solve_damped(h: &Mat6, b: &Tangent6, lambda: f64) -> Option<Tangent6> {
     let mut a = *h;
