@@ -1,5 +1,6 @@
-//! Scene-box geometry (docs/model.md §Scene box, §Meshing): the `auto` box from the first frame, and the
-//! tight box around everything the keyframes observed, which bounds marching cubes.
+//! Scene-box geometry (docs/model.md §Scene box, §Meshing): the `auto` box from the first frame, the
+//! share of a frame's view that lies inside the box, and the tight box around everything the keyframes
+//! observed, which bounds marching cubes.
 
 use crate::keyframe::KeyframeStore;
 use s3slam_io::Frame;
@@ -31,6 +32,38 @@ pub fn auto_scene_box(
         return None;
     }
     Some(Aabb::cube(points_box.center(), (2.0 * farthest).max(min_side_m)))
+}
+
+/// Below this share of a frame's valid depth points inside the scene box the frame is flagged
+/// `OutsideSceneBox`: the field has no features outside the box, so that part of the view is neither
+/// tracked against nor mapped. Half the view is where tracking starts to lean on too little of it.
+pub const MIN_INSIDE_FRACTION: f64 = 0.5;
+
+/// The share of `frame`'s valid depth points, back-projected under `world_from_cam`, that lie inside
+/// `scene_box`, over every `stride`-th pixel of every `stride`-th row. `None` without valid depth there.
+pub fn inside_fraction(
+    frame: &Frame,
+    cam: &PinholeCamera,
+    world_from_cam: &Se3,
+    scene_box: &Aabb,
+    depth_max_m: f32,
+    stride: usize,
+) -> Option<f64> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let stride = stride.max(1);
+    let (mut valid, mut inside) = (0usize, 0usize);
+    for row in (0..h).step_by(stride) {
+        for col in (0..w).step_by(stride) {
+            let d = frame.depth_m[row * w + col];
+            if !is_valid_depth(d, depth_max_m) {
+                continue;
+            }
+            valid += 1;
+            let p_cam = cam.backproject(col as f64, row as f64, d as f64);
+            inside += usize::from(scene_box.contains(&world_from_cam.transform_point(&p_cam)));
+        }
+    }
+    (valid > 0).then(|| inside as f64 / valid as f64)
 }
 
 /// The box around the keyframes' stored rays with valid depth, back-projected with the keyframes'
@@ -101,6 +134,27 @@ mod tests {
         assert!((b.center() - Vec3::new(1.0, 2.0, 5.0)).norm() < 1e-12);
         let (empty, _) = wall(0.0);
         assert!(auto_scene_box(&empty, &cam, &Se3::identity(), 3.0, 10.0).is_none());
+    }
+
+    #[test]
+    fn inside_fraction_counts_the_wall_points_in_the_box() {
+        // The 2 m wall: column c lies at x = 2·(c − 19.5)/20, so columns 20..40 have x > 0. A box
+        // holding x > 0 holds 20 of 40 columns; the hole (pixel 0, column 0) is not counted.
+        let (frame, cam) = wall(2.0);
+        let right = Aabb::new(Vec3::new(0.0, -5.0, 0.0), Vec3::new(5.0, 5.0, 5.0));
+        let f = inside_fraction(&frame, &cam, &Se3::identity(), &right, 10.0, 1).unwrap();
+        assert_eq!(f, 600.0 / 1199.0);
+        // Every other pixel of every other row: columns 0, 2, .., 38 (10 of 20 with x > 0), rows
+        // 0, 2, .., 28, less the hole.
+        let f = inside_fraction(&frame, &cam, &Se3::identity(), &right, 10.0, 2).unwrap();
+        assert_eq!(f, 150.0 / 299.0);
+        // Moved 3 m to the right the whole wall is inside; 10 m up none of it.
+        let pose = Se3::new(So3::identity(), Vec3::new(3.0, 0.0, 0.0));
+        assert_eq!(inside_fraction(&frame, &cam, &pose, &right, 10.0, 1), Some(1.0));
+        let pose = Se3::new(So3::identity(), Vec3::new(0.0, 10.0, 0.0));
+        assert_eq!(inside_fraction(&frame, &cam, &pose, &right, 10.0, 1), Some(0.0));
+        let (empty, _) = wall(0.0);
+        assert_eq!(inside_fraction(&empty, &cam, &Se3::identity(), &right, 10.0, 1), None);
     }
 
     #[test]

@@ -291,12 +291,24 @@ fn log_outcome(
         return log.info(hooks, &format!("frame {i}: map initialised ({iters} iterations, {dt:.2} s)"));
     }
     for flag in &outcome.flags {
+        if matches!(flag, FrameFlag::OutsideSceneBox { .. }) && outside_before(slam, i) {
+            continue;
+        }
         log.warn(hooks, &format!("frame {i}: {}", describe_flag(flag)))?;
     }
     if let Some(reason) = outcome.keyframe {
         log.info(hooks, &format!("frame {i}: keyframe {}{}", slam.keyframe_list().len() - 1, reason.log_note()))?;
     }
     Ok(())
+}
+
+/// Whether the frame before `i` was flagged outside the scene box too: the log warns once per
+/// stretch of such frames (metrics.json lists every one).
+fn outside_before(slam: &Slam, i: usize) -> bool {
+    let mut earlier = slam.records().flagged.iter().rev().filter(|r| r.frame < i);
+    earlier
+        .next()
+        .is_some_and(|r| r.frame + 1 == i && r.flags.iter().any(|f| matches!(f, FrameFlag::OutsideSceneBox { .. })))
 }
 
 fn describe_flag(flag: &FrameFlag) -> String {
@@ -315,6 +327,12 @@ fn describe_flag(flag: &FrameFlag) -> String {
         FrameFlag::NoGroundTruth => {
             "no ground-truth pose in gt_poses mode: constant-velocity pose kept, not mapped".into()
         }
+        FrameFlag::OutsideSceneBox { inside_fraction } => format!(
+            "only {:.0} % of the view lies inside the scene box: the camera is leaving the region the map \
+             holds, so tracking and mapping use the rest (set a larger box with scene.min_side_m or \
+             scene.bounds)",
+            100.0 * inside_fraction
+        ),
     }
 }
 

@@ -27,7 +27,7 @@ use crate::records::{
 use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
 use crate::sampler::MappingPlan;
-use crate::scene::{auto_scene_box, observed_bounds};
+use crate::scene::{MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
 use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
@@ -39,6 +39,10 @@ pub const LIBRARY_DATASET: &str = "frames fed to Slam::step";
 
 /// Builds the scene model once the scene box (from the first frame) and the camera are known.
 pub type ModelFactory = dyn FnMut(&Aabb, &PinholeCamera) -> Result<Box<dyn SceneModel>, SlamError> + Send;
+
+/// Pixel stride of the inside-the-box check: 1/16 of a frame's pixels judge the share well enough
+/// (about 0.1 ms on a 640×480 frame).
+const INSIDE_STRIDE_PX: usize = 4;
 
 /// RNG sub-streams, one per purpose and frame, so that a skipped step does not shift the others.
 #[derive(Clone, Copy)]
@@ -456,6 +460,11 @@ impl Slam {
         }
         if !pose.is_finite() {
             return Err(SlamError::NonFinite { frame: frame.index, what: "pose after mapping" });
+        }
+        // After every decision above, so that it informs without changing the run.
+        let inside = inside_fraction(frame, &self.cam, &pose, &map.scene_box, self.depth_max_m, INSIDE_STRIDE_PX);
+        if let Some(inside_fraction) = inside.filter(|&f| f < MIN_INSIDE_FRACTION) {
+            flags.push(FrameFlag::OutsideSceneBox { inside_fraction });
         }
         records.flag(frame.index, &flags);
         record(map, frame, pose);

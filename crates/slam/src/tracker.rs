@@ -290,6 +290,13 @@ pub enum FrameFlag {
     SkippedBeforeStart,
     /// The frame has no ground-truth pose in `gt_poses` mode: not mapped.
     NoGroundTruth,
+    /// Less than half of the frame's valid depth points lie inside the scene box (docs/model.md §Scene
+    /// box): the field has nothing there, so the camera is leaving what the map can hold. Informational:
+    /// the frame was tracked and mapped as usual.
+    OutsideSceneBox {
+        /// Share of the frame's valid depth points inside the box, under the final pose.
+        inside_fraction: f64,
+    },
 }
 
 /// Loss-jump and trajectory-jump detection over the stream of tracked frames.

@@ -344,3 +344,41 @@ fn a_view_that_swings_out_and_back_gets_a_turn_back_keyframe() {
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&dir_off);
 }
+
+#[test]
+fn a_view_that_leaves_the_scene_box_is_flagged_and_warned_once_and_the_run_goes_on() {
+    // A fixed box just around the room (0.3 m margin). From frame 4 on every depth is tripled, so
+    // most of each view (1–4 m away before, 3–10 m after) lies outside the room, as if the camera
+    // looked out of the box; the depth limit (10 m) drops the farthest.
+    let mut cfg = tiny_config();
+    cfg.run.gt_poses = true;
+    cfg.mapping.first_frame_iters = 20;
+    cfg.scene.bounds = s3slam_slam::SceneBounds::Fixed { min: [-2.8, -2.3, -0.3], max: [2.8, 2.3, 2.9] };
+    let edit = |index: usize, f: &mut Frame| {
+        if index >= 4 {
+            f.depth_m.iter_mut().for_each(|d| *d *= 3.0);
+        }
+    };
+    let seq = EditedFrames { inner: sequence(default_trajectory(8)), what: "looking out of the box", edit };
+    let dir = out_dir("outside-box");
+    run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
+    assert_complete(&dir);
+    let m = metrics(&dir);
+    let mut outside = Vec::new();
+    for r in m["flagged"].as_array().unwrap() {
+        for f in r["flags"].as_array().unwrap().iter().filter(|f| f["kind"] == "outside_scene_box") {
+            let share = f["inside_fraction"].as_f64().unwrap();
+            assert!((0.0..0.5).contains(&share), "frame {}: inside share {share}", r["frame"]);
+            outside.push(r["frame"].as_u64().unwrap());
+        }
+    }
+    assert_eq!(outside, vec![4, 5, 6, 7], "{}", m["flagged"]);
+    // One warning for the stretch, at its first frame; the frames are still mapped and written.
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    let warnings: Vec<&str> = log.lines().filter(|l| l.contains("inside the scene box")).collect();
+    assert_eq!(warnings.len(), 1, "{log}");
+    assert!(warnings[0].contains("frame 4:"), "{}", warnings[0]);
+    let traj = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
+    assert_eq!(traj.len(), 8);
+    let _ = std::fs::remove_dir_all(&dir);
+}
