@@ -139,12 +139,20 @@ impl TriPlaneEncoding {
             unsafe { encode_tiles_avx512_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d])) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 && self.layout.features == 2 {
+            // SAFETY: AVX2 and FMA were detected at runtime (Isa); buffer sizes checked above; the
+            // gathered entries are in range by construction (clamped cells) and fit their i32 lane
+            // (FieldConfig::validate bounds an F = 2 table to 2^31 entries).
+            unsafe { encode_tiles_avx2_f2::<1>(&self.layout, [&self.table], pts, [feat], dfeat.map(|d| [d])) };
+            return;
+        }
         let _ = isa;
         self.encode_tile_portable(pts, feat, dfeat);
     }
 
-    /// Encodes one tile with two encodings of the same layout (geometry and colour): with AVX-512 and
-    /// F = 2 the corners and weights are computed once and both tables gathered; otherwise
+    /// Encodes one tile with two encodings of the same layout (geometry and colour): with AVX-512 or
+    /// AVX2 and F = 2 the corners and weights are computed once and both tables gathered; otherwise
     /// [`TriPlaneEncoding::encode_tile`] per encoding. Arguments as there, one per encoding.
     pub(crate) fn encode_tile_pair(
         isa: Isa,
@@ -164,6 +172,15 @@ impl TriPlaneEncoding {
             unsafe {
                 encode_tiles_avx512_f2::<2>(&encs[0].layout, [&encs[0].table, &encs[1].table], pts, feats, dfeats)
             };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx2 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
+            assert!(pts.len() >= 3 * TILE && feats.iter().all(|f| f.len() >= d * TILE));
+            assert!(dfeats.as_ref().is_none_or(|df| df.iter().all(|x| x.len() >= 2 * d * TILE)));
+            // SAFETY: AVX2 and FMA detected at runtime; sizes checked above; gathered entries are in
+            // range by construction in the (equal-sized) tables.
+            unsafe { encode_tiles_avx2_f2::<2>(&encs[0].layout, [&encs[0].table, &encs[1].table], pts, feats, dfeats) };
             return;
         }
         let _ = d;
@@ -224,48 +241,33 @@ impl TriPlaneEncoding {
         d_feat: &[f32],
         grads: &mut TableGrads,
     ) {
-        let f_n = self.layout.features;
-        let n_lp = self.layout.levels.len() * 3;
-        // Double buffer on the stack (no allocation per call): level-plane lp uses bufs[lp % 2].
-        let mut bufs = [CellBatch::default(), CellBatch::default()];
-        self.cells(isa, 0, pts, &mut bufs[0], &grads.g);
-        for lp in 0..n_lp {
-            let (b0, b1) = bufs.split_at_mut(1);
-            let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
-            if lp + 1 < n_lp {
-                self.cells(isa, lp + 1, pts, next, &grads.g);
-            }
-            let k0 = lp * f_n;
-            // One instantiation per F (validated 1..=8) so the accumulators live in registers.
-            match f_n {
-                1 => scatter_cells::<1>(cur, k0, active, d_feat, grads),
-                2 => scatter_cells::<2>(cur, k0, active, d_feat, grads),
-                3 => scatter_cells::<3>(cur, k0, active, d_feat, grads),
-                4 => scatter_cells::<4>(cur, k0, active, d_feat, grads),
-                5 => scatter_cells::<5>(cur, k0, active, d_feat, grads),
-                6 => scatter_cells::<6>(cur, k0, active, d_feat, grads),
-                7 => scatter_cells::<7>(cur, k0, active, d_feat, grads),
-                _ => scatter_cells::<8>(cur, k0, active, d_feat, grads),
-            }
-        }
+        backward_tiles_shared_cells(isa, [self], pts, active, [d_feat], [grads]);
     }
 
-    /// Cells, corner entries and bilinear weights of level-plane `lp` for a tile; with AVX-512 also
-    /// prefetches the gradient lines of the corners (`grad` is the accumulator buffer).
-    fn cells(&self, isa: Isa, lp: usize, pts: &[f32], out: &mut CellBatch, grad: &[f32]) {
+    /// Cells, corner entries and bilinear weights of level-plane `lp` for a tile; with AVX-512 or
+    /// AVX2 also prefetches the corners' lines in every accumulator buffer of `grads`.
+    fn cells<const N: usize>(&self, isa: Isa, lp: usize, pts: &[f32], out: &mut CellBatch, grads: [&[f32]; N]) {
         let (l, p) = (lp / 3, lp % 3);
         let lv = &self.layout.levels[l];
         let (a, b) = PLANE_AXES[p];
         let plane_off = lv.offset + p * lv.entries_per_plane;
         #[cfg(target_arch = "x86_64")]
-        if isa == Isa::Avx512 {
-            // SAFETY: AVX-512F detected at runtime; `pts` holds 3 rows of TILE (checked by the caller's
-            // encode path invariant, re-checked here), and prefetches never fault.
+        if isa == Isa::Avx512 || isa == Isa::Avx2 {
+            // SAFETY: the ISA was detected at runtime; `pts` holds 3 rows of TILE (checked by the
+            // caller's encode path invariant, re-checked here), and prefetches never fault.
             assert!(pts.len() >= 3 * TILE);
-            unsafe { cells_avx512(&self.layout, l, plane_off, &pts[a * TILE..], &pts[b * TILE..], out, grad) };
+            let (pu, pv) = (&pts[a * TILE..], &pts[b * TILE..]);
+            unsafe {
+                if isa == Isa::Avx512 {
+                    cells_avx512(&self.layout, l, plane_off, pu, pv, out);
+                } else {
+                    cells_avx2(&self.layout, l, plane_off, pu, pv, out);
+                }
+            }
+            prefetch_corners(out, self.layout.features, grads);
             return;
         }
-        let _ = (isa, grad);
+        let _ = (isa, grads);
         let scale = (lv.resolution - 1) as f32;
         let max_cell = lv.resolution - 2;
         for s in 0..TILE {
@@ -314,8 +316,54 @@ pub(crate) fn backward_tile_tables_pair(
         unsafe { scatter_pair_avx512_f2(&encs[0].layout, pts, act, d_feats, [ga, gb]) };
         return;
     }
-    encs[0].backward_tile_table(isa, pts, active, d_feats[0], ga);
-    encs[1].backward_tile_table(isa, pts, active, d_feats[1], gb);
+    if encs[0].layout == encs[1].layout {
+        backward_tiles_shared_cells(isa, encs, pts, active, d_feats, [ga, gb]);
+    } else {
+        encs[0].backward_tile_table(isa, pts, active, d_feats[0], ga);
+        encs[1].backward_tile_table(isa, pts, active, d_feats[1], gb);
+    }
+}
+
+/// Table backward of one tile for `N` encodings of the same layout: per level-plane, a vector stage
+/// computes every sample's cell, corner entries and weights once for all of them and prefetches the
+/// touched gradient lines one level-plane ahead; the scalar stage then combines consecutive samples in
+/// the same cell (the common case along a ray) before each read-modify-write, so its branches no longer
+/// stall on cache misses. Each encoding's accumulator sees the same adds in the same order as alone.
+fn backward_tiles_shared_cells<const N: usize>(
+    isa: Isa,
+    encs: [&TriPlaneEncoding; N],
+    pts: &[f32],
+    active: &[bool],
+    d_feats: [&[f32]; N],
+    mut grads: [&mut TableGrads; N],
+) {
+    let enc = encs[0];
+    let f_n = enc.layout.features;
+    let n_lp = enc.layout.levels.len() * 3;
+    // Double buffer on the stack (no allocation per call): level-plane lp uses bufs[lp % 2].
+    let mut bufs = [CellBatch::default(), CellBatch::default()];
+    enc.cells(isa, 0, pts, &mut bufs[0], grads.each_ref().map(|g| &g.g[..]));
+    for lp in 0..n_lp {
+        let (b0, b1) = bufs.split_at_mut(1);
+        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+        if lp + 1 < n_lp {
+            enc.cells(isa, lp + 1, pts, next, grads.each_ref().map(|g| &g.g[..]));
+        }
+        let k0 = lp * f_n;
+        for (d_feat, g) in d_feats.iter().zip(grads.iter_mut()) {
+            // One instantiation per F (validated 1..=8) so the accumulators live in registers.
+            match f_n {
+                1 => scatter_cells::<1>(cur, k0, active, d_feat, g),
+                2 => scatter_cells::<2>(cur, k0, active, d_feat, g),
+                3 => scatter_cells::<3>(cur, k0, active, d_feat, g),
+                4 => scatter_cells::<4>(cur, k0, active, d_feat, g),
+                5 => scatter_cells::<5>(cur, k0, active, d_feat, g),
+                6 => scatter_cells::<6>(cur, k0, active, d_feat, g),
+                7 => scatter_cells::<7>(cur, k0, active, d_feat, g),
+                _ => scatter_cells::<8>(cur, k0, active, d_feat, g),
+            }
+        }
+    }
 }
 
 /// Runs of equal cells of one level-plane of a tile, compacted: corner entries and, per encoding,
@@ -564,7 +612,6 @@ unsafe fn cells_avx512(
     pu: &[f32],
     pv: &[f32],
     out: &mut CellBatch,
-    grad: &[f32],
 ) {
     use std::arch::x86_64::*;
     let lv = &layout.levels[l];
@@ -585,17 +632,50 @@ unsafe fn cells_avx512(
             }
         }
     }
-    // Prefetch each distinct corner line once per run of equal cells (f_n = 2 → 8 bytes per entry).
-    let f_n = layout.features;
-    let g = grad.as_ptr();
+}
+
+/// The AVX2 twin of [`cells_avx512`], 8 samples per step, same arithmetic.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn cells_avx2(layout: &EncodingLayout, l: usize, plane_off: usize, pu: &[f32], pv: &[f32], out: &mut CellBatch) {
+    use std::arch::x86_64::*;
+    let lv = &layout.levels[l];
+    let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
+    let one = _mm256_set1_ps(1.0);
+    for v0 in (0..TILE).step_by(8) {
+        unsafe {
+            let u = _mm256_mul_ps(_mm256_loadu_ps(pu.as_ptr().add(v0)), scale);
+            let v = _mm256_mul_ps(_mm256_loadu_ps(pv.as_ptr().add(v0)), scale);
+            let (e, fu, fv, iu, iv) = corners8(layout, lv, plane_off, u, v);
+            let (gu, gv) = (_mm256_sub_ps(one, fu), _mm256_sub_ps(one, fv));
+            let w = [_mm256_mul_ps(gu, gv), _mm256_mul_ps(fu, gv), _mm256_mul_ps(gu, fv), _mm256_mul_ps(fu, fv)];
+            _mm256_storeu_si256(out.iu.as_mut_ptr().add(v0) as *mut __m256i, iu);
+            _mm256_storeu_si256(out.iv.as_mut_ptr().add(v0) as *mut __m256i, iv);
+            for c in 0..4 {
+                _mm256_storeu_si256(out.e[c].as_mut_ptr().add(v0) as *mut __m256i, e[c]);
+                _mm256_storeu_ps(out.w[c].as_mut_ptr().add(v0), w[c]);
+            }
+        }
+    }
+}
+
+/// Prefetches each distinct corner line once per run of equal cells, in every accumulator buffer.
+#[cfg(target_arch = "x86_64")]
+fn prefetch_corners<const N: usize>(cells: &CellBatch, f_n: usize, grads: [&[f32]; N]) {
+    use std::arch::x86_64::*;
     let mut prev = u32::MAX;
     for s in 0..TILE {
-        let e00 = out.e[0][s];
+        let e00 = cells.e[0][s];
         if e00 != prev {
             prev = e00;
-            for c in 0..4 {
-                // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
-                _mm_prefetch::<_MM_HINT_T0>(g.wrapping_add(out.e[c][s] as usize * f_n) as *const i8);
+            for g in grads {
+                for c in 0..4 {
+                    // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
+                    // SAFETY: SSE is part of x86_64; a prefetch never faults.
+                    unsafe {
+                        _mm_prefetch::<_MM_HINT_T0>(g.as_ptr().wrapping_add(cells.e[c][s] as usize * f_n) as *const i8)
+                    };
+                }
             }
         }
     }
@@ -701,11 +781,187 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
     }
 }
 
+/// Clamped cells, fractions and corner entries (00, 10, 01, 11) of 8 samples at one level-plane: the
+/// AVX2 twin of [`corners16`], same arithmetic.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn corners8(
+    layout: &EncodingLayout,
+    lv: &crate::config::LevelInfo,
+    plane_off: usize,
+    u: std::arch::x86_64::__m256,
+    v: std::arch::x86_64::__m256,
+) -> (
+    [std::arch::x86_64::__m256i; 4],
+    std::arch::x86_64::__m256,
+    std::arch::x86_64::__m256,
+    std::arch::x86_64::__m256i,
+    std::arch::x86_64::__m256i,
+) {
+    use std::arch::x86_64::*;
+    unsafe {
+        let one = _mm256_set1_epi32(1);
+        let zero = _mm256_setzero_si256();
+        let max_cell = _mm256_set1_epi32((lv.resolution - 2) as i32);
+        let off = _mm256_set1_epi32(plane_off as i32);
+        // Truncation = floor for u ≥ 0; NaN/negative give ≤ 0 and are clamped to cell 0.
+        let iu = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(u), zero), max_cell);
+        let iv = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(v), zero), max_cell);
+        let fu = _mm256_sub_ps(u, _mm256_cvtepi32_ps(iu));
+        let fv = _mm256_sub_ps(v, _mm256_cvtepi32_ps(iv));
+        let iu1 = _mm256_add_epi32(iu, one);
+        let e = if lv.hashed {
+            let prime = _mm256_set1_epi32(crate::config::HASH_PRIME as i32);
+            let mask = _mm256_set1_epi32(layout.hash_mask as i32);
+            let h0 = _mm256_mullo_epi32(iv, prime);
+            let h1 = _mm256_mullo_epi32(_mm256_add_epi32(iv, one), prime);
+            let h = |x: __m256i, y: __m256i| _mm256_add_epi32(_mm256_and_si256(_mm256_xor_si256(x, y), mask), off);
+            [h(iu, h0), h(iu1, h0), h(iu, h1), h(iu1, h1)]
+        } else {
+            let n_i = _mm256_set1_epi32(lv.resolution as i32);
+            let e00 = _mm256_add_epi32(off, _mm256_add_epi32(iu, _mm256_mullo_epi32(iv, n_i)));
+            let e01 = _mm256_add_epi32(e00, n_i);
+            [e00, _mm256_add_epi32(e00, one), e01, _mm256_add_epi32(e01, one)]
+        };
+        (e, fu, fv, iu, iv)
+    }
+}
+
+/// AVX2 tile encoding for F = 2, 8 samples per step: clamped cell indices, dense or hashed corner
+/// entries, two 64-bit gathers per corner (4 samples each; an entry's two features in one element, half
+/// the element loads of per-feature gathers), bilinear interpolation in the interleaved (f0, f1) layout
+/// with each sample's weights duplicated, one de-interleave per output pair. The arithmetic is that of
+/// [`encode_tiles_avx512_f2`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn encode_tiles_avx2_f2<const N: usize>(
+    layout: &EncodingLayout,
+    tables: [&[f32]; N],
+    pts: &[f32],
+    feats: [&mut [f32]; N],
+    dfeats: Option<[&mut [f32]; N]>,
+) {
+    use std::arch::x86_64::*;
+    let bases = tables.map(|t| t.as_ptr() as *const i64);
+    let fps = feats.map(|f| f.as_mut_ptr());
+    let dps = dfeats.map(|d| d.map(|x| x.as_mut_ptr()));
+    let pp = pts.as_ptr();
+    let dup_lo = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+    let dup_hi = _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7);
+    let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+    // (s0f0 s0f1 .. s3f0 s3f1), (s4f0 .. s7f1) → (f0 of s0..s7), (f1 of s0..s7).
+    let deinterleave = |a: __m256, b: __m256| {
+        let (a, b) = (_mm256_permutevar8x32_ps(a, split), _mm256_permutevar8x32_ps(b, split));
+        (_mm256_permute2f128_ps::<0x20>(a, b), _mm256_permute2f128_ps::<0x31>(a, b))
+    };
+    for (l, lv) in layout.levels.iter().enumerate() {
+        let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
+        for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
+            let plane_off = lv.offset + p * lv.entries_per_plane;
+            let k0 = (l * 3 + p) * 2;
+            for v0 in (0..TILE).step_by(8) {
+                unsafe {
+                    let u = _mm256_mul_ps(_mm256_loadu_ps(pp.add(a * TILE + v0)), scale);
+                    let v = _mm256_mul_ps(_mm256_loadu_ps(pp.add(b * TILE + v0)), scale);
+                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners8(layout, lv, plane_off, u, v);
+                    let wus = [_mm256_permutevar8x32_ps(fu, dup_lo), _mm256_permutevar8x32_ps(fu, dup_hi)];
+                    let wvs = [_mm256_permutevar8x32_ps(fv, dup_lo), _mm256_permutevar8x32_ps(fv, dup_hi)];
+                    // Same corners and weights for every table: only the gathers differ.
+                    for t in 0..N {
+                        let base = bases[t];
+                        let gather = |e: __m256i| -> [__m256; 2] {
+                            let lo = _mm256_i32gather_epi64::<8>(base, _mm256_castsi256_si128(e));
+                            let hi = _mm256_i32gather_epi64::<8>(base, _mm256_extracti128_si256::<1>(e));
+                            [_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi)]
+                        };
+                        let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
+                        let mut f = [_mm256_setzero_ps(); 2];
+                        let mut du = [_mm256_setzero_ps(); 2];
+                        let mut dv = [_mm256_setzero_ps(); 2];
+                        for i in 0..2 {
+                            let d_lo = _mm256_sub_ps(c10[i], c00[i]);
+                            let d_hi = _mm256_sub_ps(c11[i], c01[i]);
+                            let lo = _mm256_fmadd_ps(wus[i], d_lo, c00[i]);
+                            let hi = _mm256_fmadd_ps(wus[i], d_hi, c01[i]);
+                            let dlh = _mm256_sub_ps(hi, lo);
+                            f[i] = _mm256_fmadd_ps(wvs[i], dlh, lo);
+                            du[i] = _mm256_mul_ps(_mm256_fmadd_ps(wvs[i], _mm256_sub_ps(d_hi, d_lo), d_lo), scale);
+                            dv[i] = _mm256_mul_ps(dlh, scale);
+                        }
+                        let (f0, f1) = deinterleave(f[0], f[1]);
+                        _mm256_storeu_ps(fps[t].add(k0 * TILE + v0), f0);
+                        _mm256_storeu_ps(fps[t].add((k0 + 1) * TILE + v0), f1);
+                        if let Some(dps) = dps {
+                            let dp = dps[t];
+                            let ((du0, du1), (dv0, dv1)) = (deinterleave(du[0], du[1]), deinterleave(dv[0], dv[1]));
+                            _mm256_storeu_ps(dp.add(2 * k0 * TILE + v0), du0);
+                            _mm256_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), dv0);
+                            _mm256_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), du1);
+                            _mm256_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), dv1);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use s3slam_math::Rng;
+
+    /// On a table of O(1) features (the trained regime; the initial ±1e-4 features hide relative
+    /// errors) every ISA's tile encoding, alone and paired, equals the portable one to 1e-6 relative:
+    /// the SIMD kernels only fuse multiply-adds the portable path rounds twice.
+    #[test]
+    fn simd_tile_encoding_matches_portable_on_unit_features() {
+        let cfg = FieldConfig {
+            levels: 6,
+            log2_table_size: 10,
+            base_resolution: 4,
+            finest_cell_m: 0.02,
+            ..FieldConfig::default()
+        };
+        let mut encs = [1u64, 2].map(|seed| TriPlaneEncoding::new(&cfg, 1.0, &mut Rng::new(seed)).unwrap());
+        let mut rng = Rng::new(3);
+        for enc in &mut encs {
+            enc.table.iter_mut().for_each(|v| *v = rng.uniform_f32(-1.0, 1.0));
+        }
+        assert!(encs[0].layout.levels.iter().any(|l| l.hashed) && encs[0].layout.levels.iter().any(|l| !l.hashed));
+        let pts: Vec<f32> = (0..3 * TILE).map(|_| rng.next_f32()).collect();
+        let d = encs[0].dim();
+        let close = |a: &[f32], r: &[f32], what: &str| {
+            for (i, (a, r)) in a.iter().zip(r).enumerate() {
+                assert!((a - r).abs() <= 1e-6 * (1.0 + r.abs()) * 8.0, "{what} {i}: {a} vs {r}");
+            }
+        };
+        let refs = encs.each_ref().map(|enc| {
+            let (mut f, mut df) = (vec![0.0; d * TILE], vec![0.0; 2 * d * TILE]);
+            enc.encode_tile_portable(&pts, &mut f, Some(&mut df));
+            (f, df)
+        });
+        for isa in Isa::available() {
+            let (mut fa, mut fb) = (vec![f32::NAN; d * TILE], vec![f32::NAN; d * TILE]);
+            let (mut da, mut db) = (vec![f32::NAN; 2 * d * TILE], vec![f32::NAN; 2 * d * TILE]);
+            TriPlaneEncoding::encode_tile_pair(
+                isa,
+                [&encs[0], &encs[1]],
+                &pts,
+                [&mut fa, &mut fb],
+                Some([&mut da, &mut db]),
+            );
+            close(&fa, &refs[0].0, &format!("{isa:?} pair feat a"));
+            close(&fb, &refs[1].0, &format!("{isa:?} pair feat b"));
+            // Derivatives carry the level's scale N − 1 (up to 49 here): relative to it.
+            close(&da, &refs[0].1, &format!("{isa:?} pair dfeat a"));
+            close(&db, &refs[1].1, &format!("{isa:?} pair dfeat b"));
+            let mut f = vec![f32::NAN; d * TILE];
+            encs[1].encode_tile(isa, &pts, &mut f, None);
+            assert_eq!(f, fb, "{isa:?}: the single-table kernel equals the paired one");
+        }
+    }
 
     /// Every ISA's tile encoding equals the portable one (features and spatial derivatives), on dense
     /// and hashed levels, including points on the box faces and on cell vertices.
