@@ -134,6 +134,14 @@ impl Default for DepthNoiseConfig {
     }
 }
 
+impl DepthNoiseConfig {
+    /// σ(z) = base + quad·(z − z0)² in metres.
+    pub fn sigma_m(&self, depth_m: f64) -> f64 {
+        let dz = depth_m - self.z0_m;
+        self.base_m + self.quad_per_m * dz * dz
+    }
+}
+
 /// Pose tracking (paper §5.1; docs/model.md §Tracking).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

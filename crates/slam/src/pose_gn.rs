@@ -17,26 +17,6 @@ use crate::SlamError;
 use crate::model::{PointSample, SceneQuery};
 use s3slam_math::{Mat6, Se3, Tangent6, Vec3};
 
-/// Depth noise σ(z) = base + quad·(z − z0)² of a structured-light sensor (Nguyen, Izadi and
-/// Lovell, 3DIMPVT 2012, for the Kinect v1: base 1.2 mm, quad 1.9 mm/m², z0 0.4 m).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DepthNoise {
-    /// σ at z0, metres.
-    pub base_m: f64,
-    /// Growth of σ with (z − z0)², metres per square metre.
-    pub quad_per_m: f64,
-    /// Depth of the smallest σ, metres.
-    pub z0_m: f64,
-}
-
-impl DepthNoise {
-    /// σ(z) in metres.
-    pub fn sigma_m(&self, depth_m: f64) -> f64 {
-        let dz = depth_m - self.z0_m;
-        self.base_m + self.quad_per_m * dz * dz
-    }
-}
-
 /// Huber's loss ρ(u) = u²/2 for |u| ≤ c, c·(|u| − c/2) beyond.
 pub fn huber_cost(u: f64, c: f64) -> f64 {
     let a = u.abs();
@@ -308,6 +288,7 @@ fn solve_damped(h: &Mat6, b: &Tangent6, lambda: f64) -> Option<Tangent6> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::DepthNoiseConfig;
     use s3slam_math::{PinholeCamera, So3};
     use s3slam_render::RenderedView;
 
@@ -399,7 +380,8 @@ mod tests {
         pts
     }
 
-    const DEFAULT_NOISE: DepthNoise = DepthNoise { base_m: 0.0012, quad_per_m: 0.0019, z0_m: 0.4 };
+    /// The config's default: Nguyen et al.'s Kinect v1 model.
+    const DEFAULT_NOISE: DepthNoiseConfig = DepthNoiseConfig { base_m: 0.0012, quad_per_m: 0.0019, z0_m: 0.4 };
 
     fn params() -> GnParams {
         GnParams { max_steps: 20, huber_k: 1.345, max_residual_m: 0.09, stop_step: 1e-9, photometric: false }

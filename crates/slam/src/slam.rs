@@ -20,7 +20,7 @@ use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::meshing::SceneMesh;
 use crate::model::{SceneModel, SceneQuery};
 use crate::pose_adam::PoseAdamParams;
-use crate::pose_gn::{DepthNoise, GnParams};
+use crate::pose_gn::GnParams;
 use crate::records::{
     FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunMetrics, RunRecords, SkipRecord, TrackingRecord,
 };
@@ -840,11 +840,7 @@ pub fn track_params(cfg: &SlamConfig) -> TrackParams {
         TrackingMethod::Adam => TrackMethod::Adam(PoseAdamParams::new(t.lr_trans, t.lr_rot)),
         TrackingMethod::GaussNewton => TrackMethod::GaussNewton {
             points: t.points as usize,
-            noise: DepthNoise {
-                base_m: t.depth_noise.base_m,
-                quad_per_m: t.depth_noise.quad_per_m,
-                z0_m: t.depth_noise.z0_m,
-            },
+            noise: t.depth_noise,
             solver: GnParams {
                 max_steps: t.iters,
                 huber_k: t.huber_k,

@@ -10,9 +10,10 @@
 //! the estimate, is flagged (paper §5.1; docs/model.md §Tracking).
 
 use crate::SlamError;
+use crate::config::DepthNoiseConfig;
 use crate::model::{PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
-use crate::pose_gn::{DepthNoise, DepthPoint, GnParams, PoseGaussNewton};
+use crate::pose_gn::{DepthPoint, GnParams, PoseGaussNewton};
 use crate::sampler::sample_frame_pixels;
 use s3slam_io::Frame;
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
@@ -35,7 +36,7 @@ pub enum TrackMethod {
         /// Depth points per frame.
         points: usize,
         /// The sensor's depth noise, which whitens the residuals.
-        noise: DepthNoise,
+        noise: DepthNoiseConfig,
         /// Solver settings (`max_steps` is the frame's iteration count).
         solver: GnParams,
     },
@@ -161,7 +162,7 @@ impl Tracker {
         frame: &Frame,
         p: &TrackParams,
         n_points: usize,
-        noise: &DepthNoise,
+        noise: &DepthNoiseConfig,
         solver: &GnParams,
         rng: &mut Rng,
         result: &mut TrackResult,
@@ -237,7 +238,7 @@ pub fn sample_depth_points(
     border_px: u32,
     n: usize,
     depth_max_m: f64,
-    noise: &DepthNoise,
+    noise: &DepthNoiseConfig,
     rng: &mut Rng,
     out: &mut Vec<DepthPoint>,
 ) {
