@@ -214,18 +214,31 @@ pub enum LayoutArg {
     SevenScenes,
 }
 
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum SceneArg {
+    /// The furnished 6 x 5 x 3 m room of the demo (300 frames by default).
+    Room,
+    /// A 30.4 x 15.2 m office floor: eight furnished rooms, doors and a corridor, and a 2000-frame
+    /// walk through every room back to its start (a loop). Two rooms are identical copies.
+    Floor,
+}
+
 #[derive(Args, Debug)]
 pub struct SynthArgs {
-    /// Mesh to render (PLY with vertex colours); default: the built-in procedural room.
-    #[arg(long)]
+    /// Mesh to render (PLY with vertex colours); default: the built-in --scene.
+    #[arg(long, conflicts_with = "scene")]
     pub mesh: Option<PathBuf>,
-    /// Trajectory (Replica traj.txt, TUM groundtruth); default: the built-in trajectory.
+    /// Built-in scene to render when no --mesh is given; its ground-truth mesh is written as
+    /// gt_mesh.ply next to the frames.
+    #[arg(long, value_enum, default_value = "room")]
+    pub scene: SceneArg,
+    /// Trajectory (Replica traj.txt, TUM groundtruth); default: the built-in scene's own path.
     #[arg(long)]
     pub traj: Option<PathBuf>,
     /// First frame of the trajectory to render.
     #[arg(long, default_value_t = 0)]
     pub first: usize,
-    /// Number of frames to render (default: all of the trajectory, 300 for the built-in one).
+    /// Number of frames to render (default: all of the trajectory; the room's path 300, the floor's 2000).
     #[arg(long)]
     pub frames: Option<usize>,
     /// Output layout.

@@ -229,3 +229,23 @@ fn bench_run_json_has_the_contract_keys() {
     assert_eq!(v["ate_rmse_m"], metrics["ate_rmse_m"], "the ATE of the run folder it wrote");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `synth --scene floor` renders the floor along its loop and writes its ground-truth mesh; a mesh
+/// file and a built-in scene together are refused.
+#[test]
+fn synth_renders_the_floor_scene_with_its_ground_truth_mesh() {
+    let dir = tmp_dir("synth-floor");
+    let out_dir = dir.join("floor");
+    let out = run(bin()
+        .args(["synth", "--scene", "floor", "--frames", "2", "--intrinsics", "32,24,26,26,15.5,11.5", "--out"])
+        .arg(&out_dir));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("gt_mesh.ply"));
+    assert!(out_dir.join("gt_mesh.ply").is_file() && out_dir.join("results/depth000001.png").is_file());
+    let traj = std::fs::read_to_string(out_dir.join("traj.txt")).unwrap();
+    assert_eq!(traj.lines().count(), 2);
+
+    let out = run(bin().args(["synth", "--scene", "floor", "--mesh", "m.ply", "--out"]).arg(dir.join("x")));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--scene"), "{}", String::from_utf8_lossy(&out.stderr));
+}

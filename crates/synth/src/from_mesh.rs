@@ -6,26 +6,77 @@
 //! `frame-%06d.pose.txt` files is 7-Scenes. Formats without timestamps get `index / 30` s.
 
 use crate::{
-    DepthNoise, Layout, MotionBlur, RotationSweep, SynthError, SyntheticSequence, WriteOptions, WriteSummary,
-    default_camera, default_trajectory, procedural_room, write_sequence_with_progress,
+    DepthNoise, FLOOR_LOOP_FRAMES, Layout, MotionBlur, RotationSweep, SynthError, SyntheticSequence, WriteOptions,
+    WriteSummary, default_camera, default_trajectory, floor_trajectory, procedural_floor, procedural_room,
+    write_sequence_with_progress,
 };
 use s3slam_io::IoError;
 use s3slam_io::trajectory::{TrajectoryReadOptions, read_trajectory};
-use s3slam_math::{PinholeCamera, Trajectory};
+use s3slam_math::{PinholeCamera, Trajectory, TriMesh};
 use std::path::{Path, PathBuf};
+
+/// The built-in scenes, rendered when no mesh file is given.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ProceduralScene {
+    /// The furnished 6 × 5 × 3 m room of the demo, along its default path (300 frames).
+    #[default]
+    Room,
+    /// The 30.4 × 15.2 m office floor of eight rooms and a corridor, along its 2000-frame loop.
+    Floor,
+}
+
+impl ProceduralScene {
+    /// The scene's mesh for `seed`.
+    pub fn mesh(&self, seed: u64) -> TriMesh {
+        match self {
+            Self::Room => procedural_room(seed),
+            Self::Floor => procedural_floor(seed),
+        }
+    }
+
+    /// `n_frames` poses of the scene's own path.
+    pub fn trajectory(&self, n_frames: usize) -> Trajectory {
+        match self {
+            Self::Room => default_trajectory(n_frames),
+            Self::Floor => floor_trajectory(n_frames),
+        }
+    }
+
+    /// Frames rendered when no count is given: the room's 300, one lap of the floor's loop.
+    pub fn default_frames(&self) -> usize {
+        match self {
+            Self::Room => DEFAULT_NUM_FRAMES,
+            Self::Floor => FLOOR_LOOP_FRAMES,
+        }
+    }
+
+    /// Name in file names and logs.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Room => "room",
+            Self::Floor => "floor",
+        }
+    }
+}
+
+/// The ground-truth mesh of a built-in scene, written next to the frames (for `eval mesh --gt`).
+pub const GT_MESH_FILE: &str = "gt_mesh.ply";
 
 /// Everything `s3slam synth` needs. [`SynthOptions::new`] fills the defaults.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SynthOptions {
-    /// PLY mesh to render (vertex colours used when present); `None`: the procedural room.
+    /// PLY mesh to render (vertex colours used when present); `None`: the built-in `scene`.
     pub mesh: Option<PathBuf>,
-    /// Seed of the procedural room (ignored with `mesh`; default 0).
+    /// The built-in scene rendered without `mesh` (default: the room).
+    pub scene: ProceduralScene,
+    /// Seed of the built-in scene (ignored with `mesh`; default 0).
     pub scene_seed: u64,
-    /// Trajectory file or 7-Scenes folder; `None`: the default path through the room.
+    /// Trajectory file or 7-Scenes folder; `None`: the built-in scene's own path.
     pub trajectory: Option<PathBuf>,
     /// First pose of the trajectory to render (default 0).
     pub first_frame: usize,
-    /// Number of frames; `None`: to the end of the trajectory file, or 300 on the default path.
+    /// Number of frames; `None`: to the end of the trajectory file, or the scene's default count
+    /// (300 for the room, 2000 for the floor) on its own path.
     pub num_frames: Option<usize>,
     /// Render every `stride`-th pose (default 1).
     pub stride: usize,
@@ -53,6 +104,7 @@ impl SynthOptions {
     pub fn new(layout: Layout, out_dir: impl Into<PathBuf>) -> Self {
         Self {
             mesh: None,
+            scene: ProceduralScene::Room,
             scene_seed: 0,
             trajectory: None,
             first_frame: 0,
@@ -135,11 +187,12 @@ fn select_frames(
 }
 
 /// Renders and writes the sequence that `options` describe; `on_frame(i)` is called after each
-/// written frame (any order, from worker threads).
+/// written frame (any order, from worker threads). A built-in scene's mesh is written too, as
+/// [`GT_MESH_FILE`] in the output folder.
 pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)) -> Result<WriteSummary, SynthError> {
     let (source, mesh) = match &options.mesh {
         Some(path) => (path.display().to_string(), s3slam_io::read_ply(path)?),
-        None => ("<procedural>".to_string(), procedural_room(options.scene_seed)),
+        None => (format!("<procedural {}>", options.scene.name()), options.scene.mesh(options.scene_seed)),
     };
     let trajectory = match &options.trajectory {
         Some(path) => {
@@ -147,14 +200,10 @@ pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)
             select_frames(t, options.first_frame, options.num_frames, options.stride, &path.display().to_string())?
         }
         None => {
-            let n = options.first_frame + options.num_frames.unwrap_or(DEFAULT_NUM_FRAMES) * options.stride.max(1);
-            select_frames(
-                default_trajectory(n),
-                options.first_frame,
-                options.num_frames,
-                options.stride,
-                "default trajectory",
-            )?
+            let count = options.num_frames.unwrap_or(options.scene.default_frames());
+            let n = options.first_frame + count * options.stride.max(1);
+            let source = format!("the {}'s trajectory", options.scene.name());
+            select_frames(options.scene.trajectory(n), options.first_frame, Some(count), options.stride, &source)?
         }
     };
     let trajectory = match &options.rotation_sweep {
@@ -165,7 +214,11 @@ pub fn synth_from_mesh(options: &SynthOptions, on_frame: &(dyn Fn(usize) + Sync)
     if let Some(blur) = options.motion_blur {
         sequence = sequence.with_motion_blur(blur)?;
     }
-    write_sequence_with_progress(&sequence, &options.out_dir, options.layout, &options.write, on_frame)
+    let summary = write_sequence_with_progress(&sequence, &options.out_dir, options.layout, &options.write, on_frame)?;
+    if options.mesh.is_none() {
+        s3slam_io::write_ply(&options.out_dir.join(GT_MESH_FILE), &mesh)?;
+    }
+    Ok(summary)
 }
 
 #[cfg(test)]
@@ -275,8 +328,27 @@ mod tests {
         let traj = load_trajectory(&dir.0.join("out/traj.txt")).unwrap();
         let want = crate::default_pose(6.0 / 30.0);
         assert!((traj.poses[3].world_from_cam.translation - want.translation).norm() < 1e-12);
+        // The built-in scene's mesh is written next to the frames.
+        assert_eq!(s3slam_io::read_ply(&dir.0.join("out").join(GT_MESH_FILE)).unwrap(), procedural_room(0));
         // A missing mesh is an error naming it.
         opts.mesh = Some(dir.0.join("nope.ply"));
         assert!(synth_from_mesh(&opts, &|_| {}).unwrap_err().to_string().contains("nope.ply"));
+    }
+
+    #[test]
+    fn the_floor_scene_renders_along_its_own_loop() {
+        let dir = TempDir::new("floor");
+        let mut opts = SynthOptions::new(Layout::Tum, dir.0.join("out"));
+        opts.scene = ProceduralScene::Floor;
+        opts.first_frame = 1000;
+        opts.num_frames = Some(2);
+        opts.camera = PinholeCamera { width: 32, height: 24, fx: 26.0, fy: 26.0, cx: 15.5, cy: 11.5 };
+        assert_eq!(synth_from_mesh(&opts, &|_| {}).unwrap().frames, 2);
+        let traj = load_trajectory(&dir.0.join("out/groundtruth.txt")).unwrap();
+        let want = crate::floor_pose(1001.0 / 30.0);
+        assert!((traj.poses[1].world_from_cam.translation - want.translation).norm() < 1e-4);
+        let gt = s3slam_io::read_ply(&dir.0.join("out").join(GT_MESH_FILE)).unwrap();
+        assert_eq!(gt.num_faces(), procedural_floor(0).num_faces());
+        assert_eq!(ProceduralScene::Floor.default_frames(), FLOOR_LOOP_FRAMES);
     }
 }

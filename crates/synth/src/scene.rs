@@ -20,7 +20,7 @@ pub const ROOM_HEIGHT_M: f64 = 3.0;
 
 /// A procedural surface colour, evaluated at a world point.
 #[derive(Clone, Copy, Debug)]
-enum Texture {
+pub(crate) enum Texture {
     /// Base colour modulated by multi-octave value noise of feature size `scale_m`.
     Noise { base: [f64; 3], amp: f64, scale_m: f64 },
     /// Square floor tiles of side `tile_m` in two colours, with dark grout and noise.
@@ -95,15 +95,15 @@ impl Texture {
 }
 
 /// Incremental scene builder: appends subdivided, textured quads and boxes.
-struct Builder {
-    mesh: TriMesh,
-    seed: u64,
+pub(crate) struct Builder {
+    pub(crate) mesh: TriMesh,
+    pub(crate) seed: u64,
 }
 
 impl Builder {
     /// A grid of cells over the parallelogram `origin + s·u + t·v`, s, t ∈ [0, 1]; its face
     /// normal is u × v.
-    fn quad(&mut self, origin: Vec3, u: Vec3, v: Vec3, tex: &Texture) {
+    pub(crate) fn quad(&mut self, origin: Vec3, u: Vec3, v: Vec3, tex: &Texture) {
         let nu = (u.norm() / CELL_M).ceil().max(1.0) as u32;
         let nv = (v.norm() / CELL_M).ceil().max(1.0) as u32;
         let first = self.mesh.positions.len() as u32;
@@ -140,18 +140,18 @@ impl Builder {
     }
 
     /// A box standing on the floor (or on something) from `lo` to `hi`.
-    fn solid(&mut self, lo: [f64; 3], hi: [f64; 3], tex: &Texture) {
+    pub(crate) fn solid(&mut self, lo: [f64; 3], hi: [f64; 3], tex: &Texture) {
         self.cuboid(Vec3::from(lo), Vec3::from(hi), tex, false, lo[2] > 0.0);
     }
 }
 
 /// A random colour near `base` (each channel ±`spread`).
-fn jitter_color(rng: &mut Rng, base: [f64; 3], spread: f64) -> [f64; 3] {
+pub(crate) fn jitter_color(rng: &mut Rng, base: [f64; 3], spread: f64) -> [f64; 3] {
     base.map(|c| (c + rng.uniform_f64(-spread, spread)).clamp(0.05, 0.95))
 }
 
 /// Table with four thin legs at (x, y) (centre of the top), top size `w × d`.
-fn table(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, w: f64, d: f64) {
+pub(crate) fn table(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, w: f64, d: f64) {
     let wood = Texture::Wood {
         a: jitter_color(rng, [0.55, 0.36, 0.2], 0.08),
         b: jitter_color(rng, [0.38, 0.22, 0.1], 0.05),
@@ -177,7 +177,7 @@ fn table(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, w: f64, d: f64) {
 }
 
 /// Chair facing +y or −y (`facing` = ±1): thin legs, seat, backrest.
-fn chair(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, facing: f64) {
+pub(crate) fn chair(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, facing: f64) {
     let tex = Texture::Noise { base: jitter_color(rng, [0.2, 0.3, 0.5], 0.15), amp: 0.5, scale_m: 0.08 };
     let (s, h, leg) = (0.22, 0.45, 0.03);
     b.solid([x - s, y - s, h - 0.04], [x + s, y + s, h], &tex);
@@ -189,10 +189,11 @@ fn chair(b: &mut Builder, rng: &mut Rng, x: f64, y: f64, facing: f64) {
     b.solid([x - s, back_y - 0.02, h], [x + s, back_y + 0.02, h + 0.45], &tex);
 }
 
-/// Open bookshelf against the wall x = −3: two sides, back, five boards, books.
-fn shelf(b: &mut Builder, rng: &mut Rng, y: f64) {
+/// Open bookshelf against the wall at x = `wall_x` (facing +x), centred at `y`: two sides, back,
+/// five boards, books.
+pub(crate) fn shelf(b: &mut Builder, rng: &mut Rng, wall_x: f64, y: f64) {
     let wood = Texture::Wood { a: [0.85, 0.78, 0.65], b: [0.7, 0.6, 0.45], period_m: 0.05, axis: 1 };
-    let x0 = -ROOM_HALF_X_M + 0.01;
+    let x0 = wall_x + 0.01;
     let (depth, width, height, t) = (0.35, 1.0, 1.8, 0.02);
     let (y0, y1) = (y - width / 2.0, y + width / 2.0);
     b.solid([x0, y0, 0.0], [x0 + depth, y0 + t, height], &wood);
@@ -215,6 +216,26 @@ fn shelf(b: &mut Builder, rng: &mut Rng, y: f64) {
             yy += bw + rng.uniform_f64(0.0, 0.04);
         }
     }
+}
+
+/// Sofa of length 2 m against the wall y = `wall_y` (facing −y), centred at x = `x`: seat,
+/// backrest and two arms.
+pub(crate) fn sofa(b: &mut Builder, tex: &Texture, x: f64, wall_y: f64) {
+    let (sx, hy) = (x, wall_y);
+    b.solid([sx - 1.0, hy - 0.9, 0.0], [sx + 1.0, hy - 0.02, 0.42], tex);
+    b.solid([sx - 1.0, hy - 0.25, 0.42], [sx + 1.0, hy - 0.02, 0.85], tex);
+    b.solid([sx - 1.0, hy - 0.9, 0.42], [sx - 0.82, hy - 0.25, 0.6], tex);
+    b.solid([sx + 0.82, hy - 0.9, 0.42], [sx + 1.0, hy - 0.25, 0.6], tex);
+}
+
+/// Floor lamp at (x, y): a base, a 3 cm pole (thin structure) and a shade, 1.85 m tall.
+pub(crate) fn floor_lamp(b: &mut Builder, x: f64, y: f64) {
+    let (lx, ly) = (x, y);
+    let metal = Texture::Noise { base: [0.2, 0.2, 0.22], amp: 0.3, scale_m: 0.05 };
+    b.solid([lx - 0.15, ly - 0.15, 0.0], [lx + 0.15, ly + 0.15, 0.03], &metal);
+    b.solid([lx - 0.015, ly - 0.015, 0.03], [lx + 0.015, ly + 0.015, 1.6], &metal);
+    let shade = Texture::Noise { base: [0.9, 0.85, 0.6], amp: 0.2, scale_m: 0.05 };
+    b.solid([lx - 0.2, ly - 0.2, 1.6], [lx + 0.2, ly + 0.2, 1.85], &shade);
 }
 
 /// Builds the procedural room for `seed`. About 0.15 M faces; every call with the same seed
@@ -253,15 +274,12 @@ pub fn procedural_room(seed: u64) -> TriMesh {
     chair(&mut b, &mut rng, tx - 0.35, -1.4, -1.0);
     chair(&mut b, &mut rng, tx + 0.4, -1.4, -1.0);
     let shelf_y = rng.uniform_f64(-0.8, 0.3);
-    shelf(&mut b, &mut rng, shelf_y);
+    shelf(&mut b, &mut rng, -hx, shelf_y);
 
     // Sofa against the wall y = +hy.
-    let sofa = Texture::Noise { base: jitter_color(&mut rng, [0.55, 0.25, 0.2], 0.1), amp: 0.4, scale_m: 0.12 };
+    let sofa_tex = Texture::Noise { base: jitter_color(&mut rng, [0.55, 0.25, 0.2], 0.1), amp: 0.4, scale_m: 0.12 };
     let sx = rng.uniform_f64(-0.6, 0.2);
-    b.solid([sx - 1.0, hy - 0.9, 0.0], [sx + 1.0, hy - 0.02, 0.42], &sofa);
-    b.solid([sx - 1.0, hy - 0.25, 0.42], [sx + 1.0, hy - 0.02, 0.85], &sofa);
-    b.solid([sx - 1.0, hy - 0.9, 0.42], [sx - 0.82, hy - 0.25, 0.6], &sofa);
-    b.solid([sx + 0.82, hy - 0.9, 0.42], [sx + 1.0, hy - 0.25, 0.6], &sofa);
+    sofa(&mut b, &sofa_tex, sx, hy);
 
     // Cabinet in the corner (+x, +y) and a low box (−x, −y).
     let cab = Texture::Wood { a: [0.3, 0.3, 0.32], b: [0.42, 0.4, 0.38], period_m: 0.12, axis: 2 };
@@ -270,12 +288,8 @@ pub fn procedural_room(seed: u64) -> TriMesh {
     b.solid([-hx + 0.5, -hy + 0.3, 0.0], [-hx + 1.1, -hy + 0.8, 0.5], &crate_tex);
 
     // Floor lamp: a 3 cm pole with a shade (thin structure).
-    let metal = Texture::Noise { base: [0.2, 0.2, 0.22], amp: 0.3, scale_m: 0.05 };
     let (lx, ly) = (hx - 0.4, -0.2 + rng.uniform_f64(-0.3, 0.3));
-    b.solid([lx - 0.15, ly - 0.15, 0.0], [lx + 0.15, ly + 0.15, 0.03], &metal);
-    b.solid([lx - 0.015, ly - 0.015, 0.03], [lx + 0.015, ly + 0.015, 1.6], &metal);
-    let shade = Texture::Noise { base: [0.9, 0.85, 0.6], amp: 0.2, scale_m: 0.05 };
-    b.solid([lx - 0.2, ly - 0.2, 1.6], [lx + 0.2, ly + 0.2, 1.85], &shade);
+    floor_lamp(&mut b, lx, ly);
 
     // Pictures on the walls: thin framed boxes with strongly textured fronts.
     for (k, (x_or_y, on_x_wall)) in

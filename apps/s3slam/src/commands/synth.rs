@@ -1,10 +1,12 @@
 //! `s3slam synth`: renders an RGB-D sequence from a mesh (or the built-in room) to a dataset layout.
 
 use super::{parse_intrinsics, replica_camera};
-use crate::cli::{LayoutArg, SynthArgs};
+use crate::cli::{LayoutArg, SceneArg, SynthArgs};
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use s3slam_synth::{DepthNoise, Layout, MotionBlur, RotationSweep, SynthOptions, synth_from_mesh};
+use s3slam_synth::{
+    DepthNoise, GT_MESH_FILE, Layout, MotionBlur, ProceduralScene, RotationSweep, SynthOptions, synth_from_mesh,
+};
 
 pub fn run(args: SynthArgs) -> Result<()> {
     let layout = match args.layout {
@@ -19,6 +21,10 @@ pub fn run(args: SynthArgs) -> Result<()> {
         (None, None) => opts.camera,
     };
     opts.mesh = args.mesh.clone();
+    opts.scene = match args.scene {
+        SceneArg::Room => ProceduralScene::Room,
+        SceneArg::Floor => ProceduralScene::Floor,
+    };
     opts.scene_seed = args.seed;
     opts.trajectory = args.traj.clone();
     opts.first_frame = args.first;
@@ -31,6 +37,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
         opts.noise = Some(DepthNoise { seed: args.seed, ..DepthNoise::default() });
     }
     let bar = ProgressBar::new(args.frames.unwrap_or(0) as u64);
+    if args.mesh.is_none() {
+        eprintln!("building the {} scene", opts.scene.name());
+    }
     bar.set_style(
         ProgressStyle::with_template("{spinner} rendering frame {pos} [{elapsed_precise}] {per_sec}")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
@@ -39,6 +48,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
         synth_from_mesh(&opts, &|_| bar.inc(1)).with_context(|| format!("synthesising into {}", args.out.display()))?;
     bar.finish_and_clear();
     println!("wrote {} frames ({:?} layout) to {}", summary.frames, layout, summary.out_dir.display());
+    if args.mesh.is_none() {
+        println!("ground-truth mesh: {}", summary.out_dir.join(GT_MESH_FILE).display());
+    }
     if summary.depth_out_of_range > 0 {
         println!(
             "warning: {} depth pixels exceeded the layout's 16-bit range and were written as 0",
