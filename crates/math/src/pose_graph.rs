@@ -179,11 +179,11 @@ impl PoseGraph {
                         continue;
                     }
                     let jt_omega = ja.transpose() * omega;
-                    let ga = &jt_omega * r;
+                    let ga = jt_omega * r;
                     g.rows_mut(6 * ca, 6).axpy(1.0, &ga, 1.0);
                     for (cb, jb) in &blocks {
                         if *cb != usize::MAX {
-                            let hab = &jt_omega * jb;
+                            let hab = jt_omega * jb;
                             let mut view = h.view_mut((6 * ca, 6 * cb), (6, 6));
                             view += hab;
                         }
@@ -329,7 +329,11 @@ mod tests {
             dk[k] = h;
             let num_from = (e.residual(&(a * Se3::exp(&dk)), &b) - e.residual(&(a * Se3::exp(&-dk)), &b)) / (2.0 * h);
             let num_to = (e.residual(&a, &(b * Se3::exp(&dk))) - e.residual(&a, &(b * Se3::exp(&-dk)))) / (2.0 * h);
-            assert!((num_from - d_from.column(k)).norm() < 1e-6, "from, column {k}: {num_from:?} vs {:?}", d_from.column(k));
+            assert!(
+                (num_from - d_from.column(k)).norm() < 1e-6,
+                "from, column {k}: {num_from:?} vs {:?}",
+                d_from.column(k)
+            );
             assert!((num_to - d_to.column(k)).norm() < 1e-6, "to, column {k}");
         }
     }

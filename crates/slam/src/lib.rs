@@ -10,6 +10,7 @@ pub mod config;
 pub mod config_doc;
 pub mod error;
 pub mod keyframe;
+pub mod loop_closure;
 pub mod mapper;
 pub mod meshing;
 pub mod model;
