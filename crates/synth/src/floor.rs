@@ -325,12 +325,7 @@ pub fn floor_pose(t_s: f64) -> Se3 {
 
 /// `n_frames` poses of the walk at 30 Hz, timestamps `i / 30` s.
 pub fn floor_trajectory(n_frames: usize) -> Trajectory {
-    let mut traj = Trajectory::default();
-    for i in 0..n_frames {
-        let t = i as f64 / FPS;
-        traj.push(t, floor_pose(t));
-    }
-    traj
+    crate::trajectory::sample_path(n_frames, floor_pose)
 }
 
 #[cfg(test)]

@@ -99,10 +99,15 @@ impl RotationSweep {
 /// `n_frames` poses of the default path at 30 Hz, timestamps `i / 30` s. A full turn of the
 /// room takes about 900 frames; 300 frames sweep about 120°.
 pub fn default_trajectory(n_frames: usize) -> Trajectory {
+    sample_path(n_frames, default_pose)
+}
+
+/// `n_frames` poses of a path given as a function of time, at 30 Hz (timestamps `i / 30` s).
+pub fn sample_path(n_frames: usize, pose_at: impl Fn(f64) -> Se3) -> Trajectory {
     let mut traj = Trajectory::default();
     for i in 0..n_frames {
         let t = i as f64 / FPS;
-        traj.push(t, default_pose(t));
+        traj.push(t, pose_at(t));
     }
     traj
 }
