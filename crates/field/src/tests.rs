@@ -436,6 +436,23 @@ fn grads_merge_is_deterministic() {
     assert!(cleared.geometry_table().iter().all(|&v| v == 0.0));
 }
 
+/// A box with no short decimal form (a submap's, fitted to a view) comes back bit for bit: the
+/// resume state compares it exactly with the box the state file holds.
+#[test]
+fn checkpoint_keeps_an_arbitrary_scene_box_exactly() {
+    let dir = std::env::temp_dir().join(format!("s3slam-field-box-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("field.safetensors");
+    let lo = Vec3::new(-1.038523608983598, -1.160865095240363, -1.8709918673949169);
+    let scene_box = Aabb::new(lo, lo + Vec3::new(5.468976020813, 5.468976020813, 5.468976020813));
+    let field = Field::new(small_cfg(), scene_box, 5).unwrap();
+    save_checkpoint(&path, &field, None).unwrap();
+    let back = *load_checkpoint(&path, None).unwrap().field.scene_box();
+    let bits = |b: &Aabb| [b.min, b.max].map(|v| [v.x, v.y, v.z].map(f64::to_bits));
+    assert_eq!(bits(&back), bits(field.scene_box()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn checkpoint_round_trip_and_errors() {
     let dir = std::env::temp_dir().join(format!("s3slam-field-ck-{}", std::process::id()));
