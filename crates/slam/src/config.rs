@@ -94,11 +94,16 @@ pub struct SceneConfig {
     /// Smallest side of the `auto` cube. Hashing makes a large box cheap, so the default is generous: a 12 m
     /// cube centred on the first view holds a typical room or apartment floor.
     pub min_side_m: f64,
+    /// With `bounds = "auto"`: when less than half of a tracked view lies inside the current box, start a
+    /// new submap there (docs/model.md §Submaps): a new field in a new `auto` box centred on that view, which
+    /// tracking and mapping use from then on. `false`: keep the one box and flag such frames
+    /// `OutsideSceneBox`.
+    pub submaps: bool,
 }
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { bounds: SceneBounds::Auto, min_side_m: 12.0 }
+        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, submaps: true }
     }
 }
 

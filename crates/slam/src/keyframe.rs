@@ -145,6 +145,9 @@ pub enum KeyframeReason {
     Overlap,
     /// The turn-back rule ([`KeyframeSelector`]; not in the paper).
     TurnBack,
+    /// The camera left the current submap's box and a new submap starts at this frame, whose gauge it
+    /// is (docs/model.md §Submaps; not in the paper).
+    Submap,
 }
 
 impl KeyframeReason {
@@ -153,6 +156,7 @@ impl KeyframeReason {
         match self {
             Self::First | Self::Overlap => "",
             Self::TurnBack => " (turn-back)",
+            Self::Submap => " (new submap)",
         }
     }
 }
@@ -195,6 +199,12 @@ pub struct Candidate<'a> {
 }
 
 impl KeyframeSelector {
+    /// A keyframe was made outside the rules (a new submap's first): the turn-back memory starts
+    /// afresh, as after any keyframe.
+    pub fn keyframe_made(&mut self) {
+        self.turn_back_peak = 0.0;
+    }
+
     /// Whether `frame` becomes a keyframe of `store` under `config`, and by which rule. A flagged
     /// frame (loss or pose jump: outlier depth, a failure) never does, so what it saw does not stay
     /// in the map's replay for good; nor does it feed the turn-back rule, whose unseen share a wrong
@@ -327,6 +337,11 @@ impl KeyframeStore {
     /// Total stored rays over all keyframes.
     pub fn total_rays(&self) -> usize {
         self.ray_prefix.last().copied().unwrap_or(0)
+    }
+
+    /// Stored rays of the keyframes before `k` (all of them when `k` is past the last).
+    pub fn rays_before(&self, k: usize) -> usize {
+        self.ray_prefix.get(k).copied().unwrap_or_else(|| self.total_rays())
     }
 
     /// Global ray index `g` (0 ≤ g < total_rays) to (keyframe, ray within it).

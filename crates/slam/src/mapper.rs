@@ -22,8 +22,11 @@ pub struct MapParams {
     pub plan: MappingPlan,
     /// Number of newest keyframes in the window.
     pub window: usize,
-    /// Optimise the window keyframes' poses (except keyframe 0).
+    /// Optimise the window keyframes' poses: those newer than the gauge keyframe.
     pub optimize_keyframe_poses: bool,
+    /// The keyframe that fixes the gauge of the current submap (keyframe 0 in the first): it and
+    /// every older keyframe keep their poses (docs/model.md §Submaps).
+    pub gauge_keyframe: usize,
     /// Optimise the current frame's pose.
     pub optimize_current_pose: bool,
     /// Pose Adam settings.
@@ -139,11 +142,11 @@ impl Mapper {
         self.opts.resize(n_slots, None);
         if p.optimize_keyframe_poses {
             let newest = (0..n_kf).rev().filter(|&k| Some(k) != current.keyframe).take(p.window);
-            for k in newest.filter(|&k| k != 0) {
+            for k in newest.filter(|&k| k > p.gauge_keyframe) {
                 self.opts[k] = Some(PoseAdam::new(self.poses[k]));
             }
         }
-        if p.optimize_current_pose && current_slot != 0 {
+        if p.optimize_current_pose && current_slot > p.gauge_keyframe {
             self.opts[current_slot] = Some(PoseAdam::new(self.poses[current_slot]));
         }
 
@@ -156,6 +159,7 @@ impl Mapper {
                 &p.plan,
                 &self.camera,
                 store,
+                p.gauge_keyframe,
                 &self.window,
                 Some((current.frame, current_loss)),
                 current_slot as u32,
@@ -325,6 +329,7 @@ mod tests {
             window,
             optimize_keyframe_poses: true,
             optimize_current_pose: true,
+            gauge_keyframe: 0,
             adam: PoseAdamParams::new(0.01, 0.01),
             loss_ema_alpha: 0.5,
         }

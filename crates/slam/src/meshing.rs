@@ -1,10 +1,12 @@
 //! Meshing a scene model (docs/model.md §Meshing): marching cubes on the SDF over the cells some
 //! keyframe saw, vertex colours from the colour decoder, then free-space carving. One step for the
-//! end of a run, for re-meshing a saved run (`s3slam mesh`) and for live viewers.
+//! end of a run, for re-meshing a saved run (`s3slam mesh`) and for live viewers. With several
+//! submaps, each is meshed on its own and the meshes are merged without doubled surfaces
+//! (docs/model.md §Submaps).
 
 use crate::model::SceneQuery;
 use crate::{SlamConfig, SlamError};
-use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh};
+use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
 use s3slam_mesh::{DepthLimit, DepthView, ObservedView};
 use std::sync::Mutex;
 
@@ -87,6 +89,53 @@ pub struct SceneMesh {
     pub keyframes_without_minima: usize,
 }
 
+/// One mesh from the submaps' meshes `parts`, each meshed over its `bounds`: a face stays in the
+/// mesh of the submap that owns the keyframe nearest to its centroid among the submaps whose bounds
+/// hold it (`owners`: keyframe camera positions and their submap), so where two submaps meshed the
+/// same surface only one copy is kept, and a surface only one of them covers stays.
+pub fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[(Vec3, usize)]) -> SceneMesh {
+    let covers = |s: usize, p: &Vec3| bounds.get(s).copied().flatten().is_some_and(|b| b.contains(p));
+    let owner_of = |p: &Vec3| {
+        let candidates = owners.iter().filter(|o| covers(o.1, p));
+        let nearest = candidates.min_by(|a, b| (a.0 - p).norm_squared().total_cmp(&(b.0 - p).norm_squared()));
+        nearest.map(|o| o.1)
+    };
+    let mut merged = SceneMesh { mesh: TriMesh::default(), carved_faces: 0, keyframes_without_minima: 0 };
+    for (s, part) in parts.into_iter().enumerate() {
+        merged.carved_faces += part.carved_faces;
+        merged.keyframes_without_minima += part.keyframes_without_minima;
+        let mesh = part.mesh;
+        let kept: Vec<[u32; 3]> = mesh
+            .faces
+            .iter()
+            .copied()
+            .filter(|f| {
+                let [a, b, c] = f.map(|i| mesh.vertex(i as usize));
+                owner_of(&((a + b + c) / 3.0)).is_none_or(|o| o == s)
+            })
+            .collect();
+        // Only the vertices the kept faces use, renumbered.
+        let mut index = vec![u32::MAX; mesh.positions.len()];
+        let mut part_mesh = TriMesh::default();
+        for f in &kept {
+            let mut g = [0u32; 3];
+            for (j, &v) in f.iter().enumerate() {
+                if index[v as usize] == u32::MAX {
+                    index[v as usize] = part_mesh.positions.len() as u32;
+                    part_mesh.positions.push(mesh.positions[v as usize]);
+                    if !mesh.colors.is_empty() {
+                        part_mesh.colors.push(mesh.colors[v as usize]);
+                    }
+                }
+                g[j] = index[v as usize];
+            }
+            part_mesh.faces.push(g);
+        }
+        merged.mesh.append(&part_mesh);
+    }
+    merged
+}
+
 /// Marching cubes over `bounds` on the model's SDF, visiting only cells that some keyframe saw
 /// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder; then
 /// free-space carving when `carving` is given.
@@ -138,6 +187,63 @@ mod tests {
     use super::*;
 
     use crate::test_support::depth_limit as limit;
+
+    /// A 2 × 1 m wall at y = 1 split into `n` × `n / 2` squares, two faces each, all vertices coloured `rgb`.
+    fn wall(n: u32, rgb: [u8; 3]) -> SceneMesh {
+        let mut mesh = TriMesh::default();
+        let (nx, nz) = (n, n / 2);
+        for i in 0..=nx {
+            for k in 0..=nz {
+                mesh.positions.push([2.0 * i as f32 / nx as f32, 1.0, k as f32 / nz as f32]);
+                mesh.colors.push(rgb);
+            }
+        }
+        let at = |i: u32, k: u32| i * (nz + 1) + k;
+        for i in 0..nx {
+            for k in 0..nz {
+                mesh.faces.push([at(i, k), at(i + 1, k), at(i + 1, k + 1)]);
+                mesh.faces.push([at(i, k), at(i + 1, k + 1), at(i, k + 1)]);
+            }
+        }
+        SceneMesh { mesh, carved_faces: 1, keyframes_without_minima: 0 }
+    }
+
+    #[test]
+    fn merged_submap_meshes_keep_one_copy_of_a_surface_both_saw() {
+        // Both submaps meshed the whole wall; submap 0's keyframe stands at x = 0.5, submap 1's at
+        // x = 1.5, so faces left of x = 1 are 0's and the rest 1's.
+        let owners = [(Vec3::new(0.5, 0.0, 0.5), 0), (Vec3::new(1.5, 0.0, 0.5), 1)];
+        let both = Some(Aabb::new(Vec3::new(-1.0, 0.0, -1.0), Vec3::new(3.0, 2.0, 2.0)));
+        let merged = merge_submap_meshes(vec![wall(8, [255, 0, 0]), wall(8, [0, 0, 255])], &[both, both], &owners);
+        let one = wall(8, [0; 3]).mesh;
+        assert_eq!(merged.mesh.faces.len(), one.faces.len(), "each face once");
+        assert_eq!(merged.carved_faces, 2);
+        // Red faces (submap 0) lie left of x = 1, blue ones right of it; both halves are there.
+        let mut halves = [0usize; 2];
+        for f in &merged.mesh.faces {
+            let c = f.map(|i| merged.mesh.vertex(i as usize));
+            let x = (c[0].x + c[1].x + c[2].x) / 3.0;
+            let red = merged.mesh.colors[f[0] as usize][0] == 255;
+            assert_eq!(red, x < 1.0, "face at x = {x}");
+            halves[usize::from(!red)] += 1;
+        }
+        assert_eq!(halves, [one.faces.len() / 2; 2]);
+        // Only used vertices are kept: one column of 5 at x = 1 is shared by both halves' meshes.
+        assert_eq!(merged.mesh.positions.len(), one.positions.len() + 5);
+        assert_eq!(merged.mesh.colors.len(), merged.mesh.positions.len());
+        // Where submap 1's bounds end (x = 1.5), submap 0 owns the rest even nearer to 1's keyframe:
+        // nothing is lost where only one part meshed the surface.
+        let short = Some(Aabb::new(Vec3::new(-1.0, 0.0, -1.0), Vec3::new(1.5, 2.0, 2.0)));
+        let merged = merge_submap_meshes(vec![wall(8, [255, 0, 0]), wall(8, [0, 0, 255])], &[both, short], &owners);
+        assert_eq!(merged.mesh.faces.len(), one.faces.len());
+        for f in &merged.mesh.faces {
+            let x = f.map(|i| merged.mesh.vertex(i as usize).x).iter().sum::<f64>() / 3.0;
+            assert_eq!(merged.mesh.colors[f[0] as usize][0] == 255, !(1.0..1.5).contains(&x), "face at x = {x}");
+        }
+        // A single part comes back whole; with no owners every face is kept.
+        let alone = merge_submap_meshes(vec![wall(4, [9; 3])], &[None], &[]);
+        assert_eq!(alone.mesh.faces.len(), wall(4, [9; 3]).mesh.faces.len());
+    }
 
     #[test]
     fn carving_leaves_out_keyframes_without_depth_minima_and_says_so() {

@@ -107,6 +107,10 @@ pub struct MemorySample {
     pub rss: Option<u64>,
 }
 
+fn one() -> usize {
+    1
+}
+
 /// What the step core records as it goes; one piece in both the resume state and `metrics.json`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -124,6 +128,24 @@ pub struct RunRecords {
     pub frame_times: Vec<FrameTiming>,
     /// Steps the optimisers refused or skipped.
     pub counters: StepCounters,
+    /// The submaps started after the first, in order (docs/model.md §Submaps).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub submap_starts: Vec<SubmapStart>,
+}
+
+/// Where a submap started: the frame that left the previous box, and the new box.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubmapStart {
+    /// The frame (it becomes the submap's first keyframe).
+    pub frame: usize,
+    /// Its keyframe index.
+    pub keyframe: usize,
+    /// The share of that frame's view inside the previous submap's box.
+    pub inside_fraction: f64,
+    /// The new box, metres.
+    pub scene_box_min: [f64; 3],
+    /// See `scene_box_min`.
+    pub scene_box_max: [f64; 3],
 }
 
 impl RunRecords {
@@ -193,10 +215,13 @@ pub struct RunMetrics {
     pub keyframe_selector: crate::keyframe::KeyframeSelector,
     /// Mapping with ground-truth poses (no tracking).
     pub gt_poses: bool,
-    /// Trainable parameters of the field.
+    /// Trainable parameters of the field, over all submaps.
     pub param_count: usize,
     /// Their bytes (f32).
     pub param_bytes: usize,
+    /// Submaps at the end (1 unless the camera left the first box; docs/model.md §Submaps).
+    #[serde(default = "one")]
+    pub submaps: usize,
     /// Bytes held by the keyframe store.
     pub keyframe_store_bytes: usize,
     /// Peak resident memory of the process (VmHWM), when the OS reports it.

@@ -29,6 +29,8 @@ use std::path::Path;
 const FORMAT: &str = "s3slam-resume-v2";
 const ARRAYS_PREFIX: &str = "resume-arrays.";
 const FIELD_PREFIX: &str = "resume-field.";
+/// Retired submaps' fields: `resume-submap.G.I.safetensors` for submap I (0 = the oldest).
+const SUBMAP_PREFIX: &str = "resume-submap.";
 
 /// A pose stored exactly: the rotation matrix row by row and the translation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -152,6 +154,10 @@ fn field_name(generation: u64) -> String {
     format!("{FIELD_PREFIX}{generation:06}.safetensors")
 }
 
+fn submap_name(generation: u64, submap: usize) -> String {
+    format!("{SUBMAP_PREFIX}{generation:06}.{submap}.safetensors")
+}
+
 /// The generations of resume array files present in `folder` (complete or not).
 fn generations(folder: &RunFolder) -> Result<Vec<(u64, std::path::PathBuf)>, SlamError> {
     let dir = folder.dir();
@@ -159,9 +165,10 @@ fn generations(folder: &RunFolder) -> Result<Vec<(u64, std::path::PathBuf)>, Sla
     for entry in std::fs::read_dir(dir).map_err(|e| SlamError::os(dir, e))? {
         let entry = entry.map_err(|e| SlamError::os(dir, e))?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        let generation = [ARRAYS_PREFIX, FIELD_PREFIX]
-            .iter()
-            .find_map(|prefix| name.strip_prefix(prefix)?.strip_suffix(".safetensors")?.parse::<u64>().ok());
+        let generation = [ARRAYS_PREFIX, FIELD_PREFIX, SUBMAP_PREFIX].iter().find_map(|prefix| {
+            let rest = name.strip_prefix(prefix)?.strip_suffix(".safetensors")?;
+            rest.split('.').next()?.parse::<u64>().ok()
+        });
         if let Some(g) = generation {
             found.push((g, entry.path()));
         }
@@ -184,6 +191,11 @@ pub fn save(folder: &RunFolder, session: SessionState, slam: &Slam) -> Result<u6
     let mut bytes = write_arrays(&arrays_path, store)?;
     model.save_checkpoint(&field_path)?;
     bytes += std::fs::metadata(&field_path).map_err(|e| SlamError::os(&field_path, e))?.len();
+    for (i, submap) in slam.retired_models().into_iter().enumerate() {
+        let path = folder.path(&submap_name(generation, i));
+        submap.save_checkpoint(&path)?;
+        bytes += std::fs::metadata(&path).map_err(|e| SlamError::os(&path, e))?.len();
+    }
     let state = ResumeState { format: FORMAT.to_string(), generation, session, slam: slam_state };
     let text = toml::to_string(&state).map_err(|e| err(&state_path, format!("serialising: {e}")))?;
     bytes += text.len() as u64;
@@ -266,6 +278,8 @@ pub struct Loaded {
     pub store: KeyframeStore,
     /// The field checkpoint of the same generation.
     pub field_checkpoint: std::path::PathBuf,
+    /// The retired submaps' field checkpoints, oldest first.
+    pub submap_checkpoints: Vec<std::path::PathBuf>,
 }
 
 /// Reads the state of `folder` and rebuilds its keyframe store.
@@ -301,7 +315,9 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
         return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
     }
     let field_checkpoint = folder.path(&field_name(state.generation));
-    Ok(Loaded { state, store: KeyframeStore::from_keyframes(keyframes), field_checkpoint })
+    let submap_checkpoints =
+        (0..state.slam.retired_submaps.len()).map(|i| folder.path(&submap_name(state.generation, i))).collect();
+    Ok(Loaded { state, store: KeyframeStore::from_keyframes(keyframes), field_checkpoint, submap_checkpoints })
 }
 
 /// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays.
@@ -467,6 +483,13 @@ mod tests {
                     .collect(),
                 keyframes: store.keyframes().iter().map(keyframe_record).collect(),
                 records,
+                first_keyframe: 3,
+                retired_submaps: vec![crate::slam::SubmapState {
+                    scene_box_min: [-6.0, -6.0, -6.0],
+                    scene_box_max: [0.1 + 0.2, 6.0, 6.0],
+                    model_counter: 77,
+                    first_keyframe: 0,
+                }],
             },
         };
         let text = toml::to_string(&state).unwrap();

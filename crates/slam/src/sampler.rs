@@ -116,13 +116,15 @@ impl MappingSampler {
     /// Fills `out` with one mapping batch of rays of `camera` (every frame's camera). `window` lists
     /// the window keyframes (indices into `store`); `current` is the current frame with its loss
     /// (its rays come from the full image and carry pose index `current_index`); keyframe rays
-    /// carry their keyframe index as pose index.
+    /// carry their keyframe index as pose index. The global rays come from keyframes `global_from`
+    /// on, the active submap's (docs/model.md §Submaps; 0 with one submap).
     #[allow(clippy::too_many_arguments)]
     pub fn sample(
         &mut self,
         plan: &MappingPlan,
         camera: &PinholeCamera,
         store: &KeyframeStore,
+        global_from: usize,
         window: &[usize],
         current: Option<(&Frame, f64)>,
         current_index: u32,
@@ -132,10 +134,11 @@ impl MappingSampler {
         out.clear();
         let kfs = store.keyframes();
         if plan.hba {
-            let has_global = store.total_rays() > 0;
-            let n_global = if has_global { (plan.global_fraction * plan.n_rays as f64).round() as usize } else { 0 };
+            let first_ray = store.rays_before(global_from);
+            let n_pool = store.total_rays() - first_ray;
+            let n_global = if n_pool > 0 { (plan.global_fraction * plan.n_rays as f64).round() as usize } else { 0 };
             for _ in 0..n_global {
-                let (k, i) = store.locate(rng.below(store.total_rays()));
+                let (k, i) = store.locate(first_ray + rng.below(n_pool));
                 push_stored(out, camera, k as u32, &kfs[k].rays[i]);
             }
             self.losses.clear();
@@ -256,6 +259,27 @@ mod tests {
     }
 
     #[test]
+    fn global_rays_come_from_the_active_submap() {
+        let mut store = KeyframeStore::new();
+        let mut rng = Rng::new(6);
+        for i in 0..6 {
+            store.add(&frame(i, 40, 30), Se3::identity(), 1.0, 0.1, &mut rng).unwrap();
+        }
+        assert_eq!(store.rays_before(0), 0);
+        assert_eq!(store.rays_before(6), store.total_rays());
+        assert_eq!(store.rays_before(99), store.total_rays());
+        let plan = MappingPlan { n_rays: 400, global_fraction: 0.5, rho: 0.1, hba: true };
+        let mut out = RayBatch::default();
+        MappingSampler::new().sample(&plan, &pixel_camera(40, 30), &store, 3, &[5], None, 6, &mut rng, &mut out);
+        let global = &out.pose_index[..200];
+        assert!(global.iter().all(|&k| (3..6).contains(&k)), "{global:?}");
+        // All three of the submap's keyframes are drawn from, not only the newest.
+        for k in 3..6 {
+            assert!(global.contains(&k), "keyframe {k} never drawn");
+        }
+    }
+
+    #[test]
     fn hierarchical_batch_follows_the_plan() {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(5);
@@ -267,7 +291,7 @@ mod tests {
         let mut sampler = MappingSampler::new();
         let mut out = RayBatch::default();
         let window = [2usize, 3];
-        sampler.sample(&plan, &pixel_camera(40, 30), &store, &window, Some((&cur, 6.0)), 4, &mut rng, &mut out);
+        sampler.sample(&plan, &pixel_camera(40, 30), &store, 0, &window, Some((&cur, 6.0)), 4, &mut rng, &mut out);
         assert_eq!(out.len(), 200);
         // ℓ = [3, 4, 6]: shares 0.9·ℓ/13 + 0.1/3 → 0.24103, 0.31026, 0.44872 of 180 local rays
         // = 43.38, 55.85, 80.77: floors 43 + 55 + 80, the two spare rays to remainders .85 and .77.
@@ -292,6 +316,7 @@ mod tests {
             &plan,
             &pixel_camera(40, 30),
             &store2,
+            0,
             &window,
             Some((&cur, 6.0)),
             4,
@@ -312,7 +337,7 @@ mod tests {
         let plan = MappingPlan { n_rays: 100, global_fraction: 0.1, rho: 0.1, hba: false };
         let mut sampler = MappingSampler::new();
         let mut out = RayBatch::default();
-        sampler.sample(&plan, &pixel_camera(40, 30), &store, &[0, 1, 2], Some((&cur, 99.0)), 3, &mut rng, &mut out);
+        sampler.sample(&plan, &pixel_camera(40, 30), &store, 0, &[0, 1, 2], Some((&cur, 99.0)), 3, &mut rng, &mut out);
         assert_eq!(sampler.last_counts(), &[25, 25, 25, 25]);
         assert_eq!(out.len(), 100);
     }

@@ -2,7 +2,7 @@
 //! share of a frame's view that lies inside the box, and the tight box around everything the keyframes
 //! observed, which bounds marching cubes.
 
-use crate::keyframe::KeyframeStore;
+use crate::keyframe::Keyframe;
 use s3slam_io::Frame;
 use s3slam_io::frame::is_valid_depth;
 use s3slam_math::{Aabb, PinholeCamera, Se3, Vec3};
@@ -69,14 +69,14 @@ pub fn inside_fraction(
 /// The box around the keyframes' stored rays with valid depth, back-projected with the keyframes'
 /// current poses, padded by `pad_m` and clipped to `scene_box`. `None` without such a ray.
 pub fn observed_bounds(
-    store: &KeyframeStore,
+    keyframes: &[Keyframe],
     cam: &PinholeCamera,
     scene_box: &Aabb,
     pad_m: f64,
     depth_max_m: f32,
 ) -> Option<Aabb> {
     let mut b = Aabb::empty();
-    for kf in store.keyframes() {
+    for kf in keyframes {
         for r in kf.rays.iter().filter(|r| is_valid_depth(r.depth_m, depth_max_m)) {
             let p_cam = cam.backproject(r.col as f64, r.row as f64, r.depth_m as f64);
             b.grow(&kf.world_from_cam.transform_point(&p_cam));
@@ -100,6 +100,7 @@ pub fn corners(b: &Aabb) -> ([f64; 3], [f64; 3]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::KeyframeStore;
     use s3slam_math::{Rng, So3};
 
     fn wall(depth: f32) -> (Frame, PinholeCamera) {
@@ -163,11 +164,11 @@ mod tests {
         let mut store = KeyframeStore::new();
         store.add(&frame, Se3::identity(), 1.0, 1.0, &mut Rng::new(0)).unwrap();
         let scene = Aabb::cube(Vec3::new(0.0, 0.0, 2.0), 12.0);
-        let b = observed_bounds(&store, &cam, &scene, 0.1, 10.0).unwrap();
+        let b = observed_bounds(store.keyframes(), &cam, &scene, 0.1, 10.0).unwrap();
         assert!((b.min.z - 1.9).abs() < 1e-6 && (b.max.z - 2.1).abs() < 1e-6);
         assert!((b.max.x - (2.0 * 19.5 / 20.0 + 0.1)).abs() < 1e-6);
         let small = Aabb::new(Vec3::new(-0.5, -0.5, 0.0), Vec3::new(0.5, 0.5, 2.05));
-        let c = observed_bounds(&store, &cam, &small, 0.1, 10.0).unwrap();
+        let c = observed_bounds(store.keyframes(), &cam, &small, 0.1, 10.0).unwrap();
         assert_eq!(c.max.z, 2.05);
         assert_eq!(c.min.x, -0.5);
     }

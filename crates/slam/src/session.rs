@@ -148,7 +148,7 @@ fn session(
     let mut state = match resumed {
         Some(loaded) => {
             let state = loaded.state.session;
-            slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint)?;
+            slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint, &loaded.submap_checkpoints)?;
             log.info(
                 hooks,
                 &format!(
@@ -298,6 +298,22 @@ fn log_outcome(
     }
     if let Some(reason) = outcome.keyframe {
         log.info(hooks, &format!("frame {i}: keyframe {}{}", slam.keyframe_list().len() - 1, reason.log_note()))?;
+    }
+    if outcome.keyframe == Some(KeyframeReason::Submap)
+        && let Some(start) = slam.records().submap_starts.last()
+    {
+        let n = slam.records().submap_starts.len() + 1;
+        let (bmin, bmax) = (start.scene_box_min, start.scene_box_max);
+        let params = slam.model().map_or(0, |m| m.param_count());
+        log.info(
+            hooks,
+            &format!(
+                "frame {i}: only {:.0} % of the view lies inside the submap's box, so submap {n} starts here: \
+                 box {bmin:?} .. {bmax:?}, {params} parameters ({:.2} s to initialise)",
+                100.0 * start.inside_fraction,
+                outcome.timing.mapping_s
+            ),
+        )?;
     }
     Ok(())
 }

@@ -50,6 +50,7 @@ enum Stream {
     Tracking = 0,
     Mapping = 1,
     KeyframePixels = 2,
+    Submap = 3,
 }
 
 fn stream(root: &Rng, frame: usize, s: Stream) -> Rng {
@@ -152,10 +153,23 @@ pub struct KeyframePose {
     pub world_from_cam: Se3,
 }
 
-/// The map once started: the scene model, the keyframes and every part with state.
+/// A submap the camera has left: its box and field, kept for meshing and no longer trained
+/// (docs/model.md §Submaps).
+struct Submap {
+    scene_box: Aabb,
+    model: Box<dyn SceneModel>,
+    /// Its first keyframe; its keyframes run up to the next submap's first.
+    first_keyframe: usize,
+}
+
+/// The map once started: the active submap's box and scene model, the submaps before it, the
+/// keyframes of all of them and every part with state.
 struct Map {
     scene_box: Aabb,
     model: Box<dyn SceneModel>,
+    /// The active submap's first keyframe, the gauge of its mapping (0 in the first submap).
+    first_keyframe: usize,
+    retired: Vec<Submap>,
     store: KeyframeStore,
     tracker: Tracker,
     mapper: Mapper,
@@ -163,6 +177,21 @@ struct Map {
     detector: FailureDetector,
     motion: MotionModel,
     poses: Vec<FramePose>,
+}
+
+impl Map {
+    /// Every submap, oldest first and the active one last: its box, its model and its keyframes'
+    /// index range.
+    fn submaps(&self) -> Vec<(&Aabb, &dyn SceneModel, std::ops::Range<usize>)> {
+        let firsts: Vec<usize> = self.retired.iter().map(|s| s.first_keyframe).chain([self.first_keyframe]).collect();
+        let ends = firsts.iter().skip(1).copied().chain([self.store.len()]);
+        let parts = self
+            .retired
+            .iter()
+            .map(|s| (&s.scene_box, s.model.as_ref()))
+            .chain([(&self.scene_box, self.model.as_ref())]);
+        parts.zip(firsts.iter().zip(ends)).map(|((b, m), (&first, end))| (b, m, first..end)).collect()
+    }
 }
 
 /// The core's state between frames, for the resume state (the model's parameters and the keyframes'
@@ -187,6 +216,25 @@ pub struct SlamState {
     pub keyframes: Vec<KeyframeRecord>,
     /// The records so far.
     pub records: RunRecords,
+    /// The active submap's first keyframe (0 while there is one submap).
+    #[serde(default)]
+    pub first_keyframe: usize,
+    /// The submaps before the active one, oldest first (their fields go to their own files).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub retired_submaps: Vec<SubmapState>,
+}
+
+/// A retired submap in the resume state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubmapState {
+    /// Its box, metres.
+    pub scene_box_min: [f64; 3],
+    /// See `scene_box_min`.
+    pub scene_box_max: [f64; 3],
+    /// Its model's resume counter.
+    pub model_counter: u64,
+    /// Its first keyframe.
+    pub first_keyframe: usize,
 }
 
 /// Where the core stands before a run of unreadable frames, to rewind to it.
@@ -336,6 +384,8 @@ impl Slam {
         let map = self.map.insert(Map {
             scene_box,
             model,
+            first_keyframe: 0,
+            retired: Vec::new(),
             store: KeyframeStore::new(),
             tracker: Tracker::new(self.cam),
             mapper: Mapper::new(self.cam),
@@ -450,7 +500,8 @@ impl Slam {
         let every = cfg.mapping.every_frames.max(1) as usize;
         if keyframe.is_some() || map.poses.len() % every == 0 {
             let t = Instant::now();
-            let params = map_params(cfg, cfg.mapping.iters, false);
+            let mut params = map_params(cfg, cfg.mapping.iters, false);
+            params.gauge_keyframe = map.first_keyframe;
             let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
             let current = CurrentFrame { frame, world_from_cam: &mut pose, loss, keyframe };
             let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
@@ -461,10 +512,57 @@ impl Slam {
         if !pose.is_finite() {
             return Err(SlamError::NonFinite { frame: frame.index, what: "pose after mapping" });
         }
-        // After every decision above, so that it informs without changing the run.
+        // After every decision above, so that it informs without changing the run: a frame leaving
+        // the box starts a new submap there (from the next frame on), or is flagged.
         let inside = inside_fraction(frame, &self.cam, &pose, &map.scene_box, self.depth_max_m, INSIDE_STRIDE_PX);
+        let mut reason = reason;
         if let Some(inside_fraction) = inside.filter(|&f| f < MIN_INSIDE_FRACTION) {
-            flags.push(FrameFlag::OutsideSceneBox { inside_fraction });
+            let switch = cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty();
+            let new_box = switch
+                .then(|| auto_scene_box(frame, &self.cam, &pose, cfg.scene.min_side_m, self.depth_max_m))
+                .flatten();
+            match new_box {
+                Some(scene_box) => {
+                    let t = Instant::now();
+                    let model = (self.factory)(&scene_box, &self.cam)?;
+                    let k = match keyframe {
+                        Some(k) => k,
+                        None => {
+                            let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
+                            map.store.add(frame, pose, loss, cfg.keyframes.ray_fraction, &mut rng)?
+                        }
+                    };
+                    map.selector.keyframe_made();
+                    reason = Some(KeyframeReason::Submap);
+                    let old = Submap {
+                        scene_box: std::mem::replace(&mut map.scene_box, scene_box),
+                        model: std::mem::replace(&mut map.model, model),
+                        first_keyframe: std::mem::replace(&mut map.first_keyframe, k),
+                    };
+                    map.retired.push(old);
+                    // The new field starts as the map did: its first frame's iterations, on this frame
+                    // and the window's keyframes (the overlap with the submap just left), no pose moving.
+                    let mut params = map_params(cfg, cfg.mapping.first_frame_iters, true);
+                    params.gauge_keyframe = k;
+                    let mut rng = stream(&self.rng, frame.index, Stream::Submap);
+                    let mut start_pose = pose;
+                    let current = CurrentFrame { frame, world_from_cam: &mut start_pose, loss, keyframe: Some(k) };
+                    let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
+                    records.counters.add_mapping(&stats);
+                    let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
+                    records.submap_starts.push(crate::records::SubmapStart {
+                        frame: frame.index,
+                        keyframe: k,
+                        inside_fraction,
+                        scene_box_min,
+                        scene_box_max,
+                    });
+                    let dt = t.elapsed().as_secs_f64();
+                    outcome.timing.mapping_s += dt;
+                    records.timings.mapping_s += dt;
+                }
+                None => flags.push(FrameFlag::OutsideSceneBox { inside_fraction }),
+            }
         }
         records.flag(frame.index, &flags);
         record(map, frame, pose);
@@ -559,7 +657,15 @@ impl Slam {
     pub fn mesh_bounds(&self) -> Option<Aabb> {
         let map = self.map.as_ref()?;
         let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
-        observed_bounds(&map.store, &self.cam, &map.scene_box, pad, self.depth_max_m)
+        let mut all = Aabb::empty();
+        for (scene_box, _, keyframes) in map.submaps() {
+            let kfs = &map.store.keyframes()[keyframes];
+            if let Some(b) = observed_bounds(kfs, &self.cam, scene_box, pad, self.depth_max_m) {
+                all.grow(&b.min);
+                all.grow(&b.max);
+            }
+        }
+        all.is_valid().then_some(all)
     }
 
     /// The mesh of the map at `voxel_m` (docs/model.md §Meshing): coloured, over the observed
@@ -570,21 +676,43 @@ impl Slam {
 
     /// [`Self::mesh`] with how it was made (faces carved).
     pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
-        let (Some(map), Some(bounds)) = (&self.map, self.mesh_bounds()) else {
-            return Ok(SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 });
-        };
-        let kfs = map.store.keyframes();
-        let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
-        let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
-        crate::meshing::mesh_keyframes(
-            map.model.as_ref(),
-            &self.cfg,
-            &self.cam,
-            &poses,
-            Some(&limits),
-            &bounds,
-            voxel_m,
-        )
+        let empty = || SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 };
+        let Some(map) = &self.map else { return Ok(empty()) };
+        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
+        let submaps = map.submaps();
+        let (mut parts, mut part_bounds) = (Vec::with_capacity(submaps.len()), Vec::with_capacity(submaps.len()));
+        for (scene_box, model, keyframes) in &submaps {
+            let kfs = &map.store.keyframes()[keyframes.clone()];
+            let bounds = observed_bounds(kfs, &self.cam, scene_box, pad, self.depth_max_m);
+            part_bounds.push(bounds);
+            let Some(bounds) = bounds else {
+                parts.push(empty());
+                continue;
+            };
+            let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
+            let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
+            let cfg = &self.cfg;
+            parts.push(crate::meshing::mesh_keyframes(
+                *model,
+                cfg,
+                &self.cam,
+                &poses,
+                Some(&limits),
+                &bounds,
+                voxel_m,
+            )?);
+        }
+        if parts.len() == 1 {
+            return Ok(parts.pop().unwrap_or_else(empty));
+        }
+        let owners: Vec<(Vec3, usize)> = submaps
+            .iter()
+            .enumerate()
+            .flat_map(|(s, (_, _, kfs))| {
+                map.store.keyframes()[kfs.clone()].iter().map(move |k| (k.world_from_cam.translation, s))
+            })
+            .collect();
+        Ok(crate::meshing::merge_submap_meshes(parts, &part_bounds, &owners))
     }
 
     /// Colour and depth rendered through `camera` at `world_from_cam`; `None` before the map started.
@@ -648,8 +776,9 @@ impl Slam {
             turn_back_keyframes: selector.turn_back_keyframes,
             keyframe_selector: selector,
             gt_poses: self.cfg.run.gt_poses,
-            param_count: self.model().map_or(0, |m| m.param_count()),
-            param_bytes: self.model().map_or(0, |m| m.param_bytes()),
+            param_count: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.1.param_count()).sum()),
+            param_bytes: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.1.param_bytes()).sum()),
+            submaps: self.map.as_ref().map_or(1, |m| m.retired.len() + 1),
             keyframe_store_bytes: self.store().map_or(0, KeyframeStore::memory_bytes),
             peak_rss_bytes: crate::records::peak_rss_bytes(),
             time_per_frame_s: per_frame(run.loop_s),
@@ -719,7 +848,7 @@ impl Slam {
         let cam = folder.read_run_info()?.camera;
         let loaded = crate::resume::load(&folder)?;
         let mut slam = Self::new(cfg, cam)?;
-        slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint)?;
+        slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint, &loaded.submap_checkpoints)?;
         Ok(slam)
     }
 
@@ -739,7 +868,12 @@ impl Slam {
         let Some(map) = &self.map else {
             return MemoryAccount { samples, ..MemoryAccount::default() };
         };
-        let model: std::collections::BTreeMap<&str, usize> = map.model.memory_bytes().into_iter().collect();
+        let mut model: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+        for (_, m, _) in map.submaps() {
+            for (k, v) in m.memory_bytes() {
+                *model.entry(k).or_default() += v;
+            }
+        }
         let get = |k: &str| model.get(k).copied().unwrap_or(0);
         let r = &self.records;
         let per_frame_records = map.poses.capacity() * size_of::<FramePose>()
@@ -752,7 +886,7 @@ impl Slam {
             + samples.capacity() * size_of::<MemorySample>();
         let buffers = map.tracker.memory_bytes() + map.mapper.memory_bytes() + get("kernel_batch");
         let mut m = MemoryAccount {
-            parameters: map.model.param_bytes(),
+            parameters: map.submaps().iter().map(|s| s.1.param_bytes()).sum(),
             optimizer_state: get("optimizer_state"),
             gradient_buffers: get("gradient_buffers"),
             keyframe_store: map.store.memory_bytes(),
@@ -783,8 +917,27 @@ impl Slam {
             frames: map.poses.clone(),
             keyframes: map.store.keyframes().iter().map(crate::resume::keyframe_record).collect(),
             records: self.records.clone(),
+            first_keyframe: map.first_keyframe,
+            retired_submaps: map
+                .retired
+                .iter()
+                .map(|s| {
+                    let (scene_box_min, scene_box_max) = crate::scene::corners(&s.scene_box);
+                    SubmapState {
+                        scene_box_min,
+                        scene_box_max,
+                        model_counter: s.model.resume_counter(),
+                        first_keyframe: s.first_keyframe,
+                    }
+                })
+                .collect(),
         };
         Some((state, &map.store, map.model.as_ref()))
+    }
+
+    /// The retired submaps' models, oldest first (the resume state saves each).
+    pub(crate) fn retired_models(&self) -> Vec<&dyn SceneModel> {
+        self.map.iter().flat_map(|m| m.retired.iter().map(|s| s.model.as_ref())).collect()
     }
 
     /// Continues from `state` and `store`, with the model restored from `checkpoint`.
@@ -793,15 +946,35 @@ impl Slam {
         state: SlamState,
         store: KeyframeStore,
         checkpoint: &std::path::Path,
+        submap_checkpoints: &[std::path::PathBuf],
     ) -> Result<(), SlamError> {
         let scene_box = Aabb::new(Vec3::from(state.scene_box_min), Vec3::from(state.scene_box_max));
         let mut model = (self.factory)(&scene_box, &self.cam)?;
         model.restore(checkpoint, state.model_counter)?;
+        if submap_checkpoints.len() != state.retired_submaps.len() {
+            return Err(SlamError::model(
+                "resume",
+                format!(
+                    "the state lists {} retired submaps but {} submap checkpoints were found",
+                    state.retired_submaps.len(),
+                    submap_checkpoints.len()
+                ),
+            ));
+        }
+        let mut retired = Vec::with_capacity(state.retired_submaps.len());
+        for (s, path) in state.retired_submaps.iter().zip(submap_checkpoints) {
+            let scene_box = Aabb::new(Vec3::from(s.scene_box_min), Vec3::from(s.scene_box_max));
+            let mut model = (self.factory)(&scene_box, &self.cam)?;
+            model.restore(path, s.model_counter)?;
+            retired.push(Submap { scene_box, model, first_keyframe: s.first_keyframe });
+        }
         let mut detector = failure_detector(&self.cfg);
         detector.restore(&state.detector);
         self.map = Some(Map {
             scene_box,
             model,
+            first_keyframe: state.first_keyframe,
+            retired,
             store,
             tracker: Tracker::new(self.cam),
             mapper: Mapper::new(self.cam),
@@ -875,6 +1048,7 @@ pub fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams 
         window: m.window as usize,
         optimize_keyframe_poses: m.optimize_keyframe_poses && !gt && !first_frame,
         optimize_current_pose: m.optimize_current_pose && !gt && !first_frame,
+        gauge_keyframe: 0,
         adam: PoseAdamParams::new(m.lr_trans, m.lr_rot),
         loss_ema_alpha: m.loss_ema_alpha,
     }

@@ -7,7 +7,9 @@ use s3slam_io::{Dataset, Frame, IoError};
 use s3slam_math::{PinholeCamera, Trajectory, Vec3};
 
 /// Axis-aligned boxes as (min, max).
-const ROOM: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [2.5, 2.0, 2.6]);
+pub const ROOM: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [2.5, 2.0, 2.6]);
+/// The room stretched along +x into a 11.5 m corridor, for walks that leave any one box.
+pub const CORRIDOR: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [9.0, 2.0, 2.6]);
 const OBSTACLES: [([f64; 3], [f64; 3]); 2] =
     [([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]), ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4])];
 
@@ -15,6 +17,8 @@ const OBSTACLES: [([f64; 3], [f64; 3]); 2] =
 pub struct BoxRoom {
     pub camera: PinholeCamera,
     pub trajectory: Trajectory,
+    /// The walls: [`ROOM`] or [`CORRIDOR`].
+    pub room: ([f64; 3], [f64; 3]),
 }
 
 /// Ray parameter where `o + t·d` leaves the box from inside.
@@ -70,7 +74,7 @@ impl Dataset for BoxRoom {
                 // Direction with camera z = 1, so t is depth along z.
                 let d = pose.transform_vector(&self.camera.ray_dir(col as f64, row as f64));
                 let o = pose.translation;
-                let t = OBSTACLES.iter().filter_map(|b| enter_t(&o, &d, *b)).fold(exit_t(&o, &d, ROOM), f64::min);
+                let t = OBSTACLES.iter().filter_map(|b| enter_t(&o, &d, *b)).fold(exit_t(&o, &d, self.room), f64::min);
                 rgb.push(texture(&(o + d * t)));
                 depth_m.push(t as f32);
             }

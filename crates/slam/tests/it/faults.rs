@@ -51,7 +51,7 @@ fn unreadable_frames_are_skipped_logged_and_listed() {
     let small = root.join("small");
     let cam = PinholeCamera { width: 40, height: 30, fx: 32.8, fy: 32.8, cx: 19.5, cy: 14.5 };
     write_sequence(
-        &BoxRoom { camera: cam, trajectory: default_trajectory(1) },
+        &BoxRoom { camera: cam, trajectory: default_trajectory(1), room: crate::box_room::ROOM },
         &small,
         Layout::SevenScenes,
         &WriteOptions::default(),

@@ -11,4 +11,5 @@ mod faults;
 mod library;
 mod pipeline;
 mod resume;
+mod submaps;
 mod tracking;

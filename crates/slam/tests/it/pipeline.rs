@@ -15,7 +15,7 @@ pub fn tiny_camera() -> PinholeCamera {
 }
 
 pub fn sequence(trajectory: Trajectory) -> BoxRoom {
-    BoxRoom { camera: tiny_camera(), trajectory }
+    BoxRoom { camera: tiny_camera(), trajectory, room: crate::box_room::ROOM }
 }
 
 /// The files every complete run folder holds (docs/formats.md §Run folder).

@@ -199,3 +199,29 @@ fn a_run_interrupted_mid_swing_keeps_its_turn_back_keyframe() {
     let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_run_resumed_across_a_submap_hand_off_ends_as_the_uninterrupted_one() {
+    let (seq, cfg) = (crate::submaps::corridor_walk(), crate::submaps::submap_config());
+    let full = out_dir("submaps-uninterrupted");
+    run(&seq, &cfg, &full, &mut NullObserver).unwrap();
+    let m = metrics(&full);
+    let switch = m["submap_starts"][0]["frame"].as_u64().expect("the walk starts a second submap") as usize;
+    assert!((5..35).contains(&switch), "hand-off at frame {switch}");
+    // Stopped before the hand-off, then after it (the retired submap's field is saved apart).
+    let dir = out_dir("submaps-interrupted");
+    run(&seq, &cfg, &dir, &mut StopAfter { after: switch - 3, seen: 0 }).unwrap();
+    assert_eq!(resume_files(&dir, "resume-submap."), 0);
+    resume(&seq, &dir, &[], &mut StopAfter { after: 5, seen: 0 }).unwrap();
+    assert_eq!(resume_files(&dir, "resume-submap."), 1, "one retired submap");
+    let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
+    assert!(!done.interrupted);
+    assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
+    for f in SAME_FILES {
+        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after resuming across the hand-off");
+    }
+    assert_eq!(metrics(&dir)["submap_starts"], m["submap_starts"]);
+    assert_eq!(resume_files(&dir, "resume-"), 0, "a finished run holds no resume files");
+    let _ = std::fs::remove_dir_all(&full);
+    let _ = std::fs::remove_dir_all(&dir);
+}

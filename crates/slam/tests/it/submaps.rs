@@ -1,0 +1,89 @@
+//! Submaps end to end (docs/model.md §Submaps): a camera walking down a corridor leaves its first
+//! `auto` box, a new submap starts where it left, tracking and mapping go on in it, the mesh spans
+//! both, and a run stopped after the hand-off resumes to the uninterrupted result bit for bit.
+
+use crate::box_room::{BoxRoom, CORRIDOR};
+use crate::pipeline::{assert_complete, metrics, out_dir, tiny_camera, tiny_config};
+use s3slam_math::{Se3, Trajectory, Vec3};
+use s3slam_slam::{NullObserver, SlamConfig, run};
+use s3slam_synth::{FPS, look_rotation};
+
+/// 40 frames sideways along the corridor, 0.12 m apart, facing its +y wall 2.5 m away.
+pub fn corridor_walk() -> BoxRoom {
+    let mut trajectory = Trajectory::default();
+    let rotation = look_rotation(std::f64::consts::FRAC_PI_2, -0.25, 0.0);
+    for i in 0..40 {
+        let position = Vec3::new(-1.5 + 0.12 * i as f64, -0.5, 1.3);
+        trajectory.push(i as f64 / FPS, Se3::new(rotation, position));
+    }
+    BoxRoom { camera: tiny_camera(), trajectory, room: CORRIDOR }
+}
+
+/// The tiny config with an `auto` box as small as the first view allows (side 2 × its farthest
+/// depth), so that the walk leaves it within a few metres.
+pub fn submap_config() -> SlamConfig {
+    let mut cfg = tiny_config();
+    cfg.scene.min_side_m = 1.0;
+    cfg.validate().unwrap();
+    cfg
+}
+
+#[test]
+fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
+    let seq = corridor_walk();
+    let dir = out_dir("submaps");
+    let summary = run(&seq, &submap_config(), &dir, &mut NullObserver).unwrap();
+    assert_complete(&dir);
+    let m = metrics(&dir);
+    let starts = m["submap_starts"].as_array().expect("submap_starts in metrics.json");
+    assert!(!starts.is_empty(), "the walk leaves the first box");
+    assert_eq!(m["submaps"].as_u64().unwrap() as usize, starts.len() + 1);
+    let keyframes: Vec<u64> = std::fs::read_to_string(dir.join("keyframes.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| l.split_whitespace().next()?.parse::<u64>().ok())
+        .collect();
+    let mut previous_max_x = f64::NEG_INFINITY;
+    for s in starts {
+        // Made when under half the view was inside the old box, at a keyframe of its own frame.
+        let share = s["inside_fraction"].as_f64().unwrap();
+        assert!((0.0..0.5).contains(&share), "{s}");
+        let frame = s["frame"].as_u64().unwrap();
+        assert!(frame > 0 && frame < 40, "{s}");
+        // Each new box lies further down the corridor than the last.
+        let max_x = s["scene_box_max"][0].as_f64().unwrap();
+        assert!(max_x > previous_max_x, "{s}");
+        previous_max_x = max_x;
+        let k = s["keyframe"].as_u64().unwrap() as usize;
+        assert!(k < keyframes.len(), "{s}");
+    }
+    // The camera never left every box: no frame is flagged outside one.
+    for r in m["flagged"].as_array().unwrap() {
+        assert!(r["flags"].as_array().unwrap().iter().all(|f| f["kind"] != "outside_scene_box"), "{r}");
+    }
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("submap 2 starts here"), "{log}");
+    // Tracking held across the hand-off, and the parameters of every submap are counted.
+    let ate = summary.ate_rmse_m.unwrap();
+    eprintln!("{} submaps, starts {starts:?}, ATE {ate} m", m["submaps"]);
+    assert!(ate < 0.05, "ATE {ate} m");
+    let one_field = {
+        let mut c = submap_config();
+        c.scene.submaps = false;
+        let d = out_dir("submaps-off");
+        run(&corridor_walk(), &c, &d, &mut NullObserver).unwrap();
+        let mm = metrics(&d);
+        let _ = std::fs::remove_dir_all(&d);
+        assert_eq!(mm["submaps"], 1);
+        assert!(mm["flagged"].as_array().unwrap().iter().any(|r| r["flags"][0]["kind"] == "outside_scene_box"));
+        mm["param_count"].as_u64().unwrap()
+    };
+    assert_eq!(m["param_count"].as_u64().unwrap(), one_field * m["submaps"].as_u64().unwrap());
+    // The mesh covers the wall from the walk's start (the first submap) to its end (the last).
+    let mesh = s3slam_io::read_ply(&dir.join("mesh.ply")).unwrap();
+    let count = |keep: &dyn Fn(f32) -> bool| mesh.positions.iter().filter(|p| keep(p[0])).count();
+    let (start, end) = (count(&|x| x < -1.2), count(&|x| x > 3.0));
+    assert!(start > 100 && end > 100, "{start} and {end} of {} vertices at the ends", mesh.positions.len());
+    let _ = std::fs::remove_dir_all(&dir);
+}
