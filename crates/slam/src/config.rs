@@ -99,11 +99,16 @@ pub struct SceneConfig {
     /// tracking and mapping use from then on. `false`: keep the one box and flag such frames
     /// `OutsideSceneBox`.
     pub submaps: bool,
+    /// With submaps: register each new keyframe onto the nearest keyframe of an older submap (not the
+    /// previous one) when one lies within 2 m and 35°, and when the revisit passes the gate, move
+    /// the older submaps rigidly by a pose graph over the submaps' anchors (docs/model.md §Loop
+    /// closure). Every candidate is logged and listed in `metrics.json` `loops`.
+    pub loop_closure: bool,
 }
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, submaps: true }
+        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, submaps: true, loop_closure: true }
     }
 }
 

@@ -287,6 +287,65 @@ pub struct Keyframe {
     /// How deep the keyframe saw, per block of pixels: meshing skips space behind it
     /// (docs/model.md §Meshing).
     pub depth_limit: s3slam_mesh::DepthLimit,
+    /// Its depth at low resolution, for registering revisits (docs/model.md §Loop closure).
+    pub loop_depth: LoopDepth,
+}
+
+/// Columns a [`LoopDepth`] aims at: the registration's cost and accuracy were measured at 160 × 120.
+pub const LOOP_DEPTH_COLS: u32 = 160;
+
+/// A keyframe's depth point-sampled every `stride` pixels (at the centre of each `stride` block),
+/// the view loop closure registers (docs/model.md §Loop closure). Empty (`stride` 0) for keyframes
+/// resumed from states written before it existed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoopDepth {
+    /// Pixels of the full image per sample, in both directions.
+    pub stride: u32,
+    /// Samples per row.
+    pub cols: u32,
+    /// Sample rows.
+    pub rows: u32,
+    /// Row-major depth along z, metres (0 where the frame had none).
+    pub depth_m: Vec<f32>,
+}
+
+impl LoopDepth {
+    /// Samples `frame`'s depth with the stride that gives about [`LOOP_DEPTH_COLS`] columns.
+    pub fn from_frame(frame: &Frame) -> Self {
+        let stride = (frame.width / LOOP_DEPTH_COLS).max(1);
+        let (cols, rows) = (frame.width / stride, frame.height / stride);
+        let (w, half) = (frame.width as usize, (stride / 2) as usize);
+        let mut depth_m = Vec::with_capacity(cols as usize * rows as usize);
+        for r in 0..rows as usize {
+            for c in 0..cols as usize {
+                let d = frame.depth_m[(r * stride as usize + half) * w + c * stride as usize + half];
+                depth_m.push(if d.is_finite() && d > 0.0 { d } else { 0.0 });
+            }
+        }
+        Self { stride, cols, rows, depth_m }
+    }
+
+    /// The camera of the samples, from the full image's `camera`: sample (c, r) is full pixel
+    /// (stride·c + ⌊stride/2⌋, stride·r + ⌊stride/2⌋). `None` when empty.
+    pub fn camera(&self, camera: &PinholeCamera) -> Option<PinholeCamera> {
+        if self.stride == 0 || self.depth_m.len() != self.cols as usize * self.rows as usize || self.cols == 0 {
+            return None;
+        }
+        let (s, half) = (self.stride as f64, (self.stride / 2) as f64);
+        Some(PinholeCamera {
+            width: self.cols,
+            height: self.rows,
+            fx: camera.fx / s,
+            fy: camera.fy / s,
+            cx: (camera.cx - half) / s,
+            cy: (camera.cy - half) / s,
+        })
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.depth_m.capacity() * size_of::<f32>()
+    }
 }
 
 /// Pixels per side of the blocks of a keyframe's [`s3slam_mesh::DepthLimit`] (8: 1/64 of the
@@ -353,8 +412,11 @@ impl KeyframeStore {
 
     /// Bytes held by the store: the stored rays plus the per-keyframe records.
     pub fn memory_bytes(&self) -> usize {
-        let rays: usize =
-            self.keyframes.iter().map(|k| k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.bytes()).sum();
+        let rays: usize = self
+            .keyframes
+            .iter()
+            .map(|k| k.rays.capacity() * size_of::<StoredRay>() + k.depth_limit.bytes() + k.loop_depth.bytes())
+            .sum();
         rays + self.keyframes.capacity() * size_of::<Keyframe>()
             + self.ray_prefix.capacity() * size_of::<usize>()
             + self.pick_scratch.capacity() * size_of::<u32>()
@@ -426,6 +488,7 @@ impl KeyframeStore {
         let total = self.total_rays() + rays.len();
         self.keyframes.push(Keyframe {
             depth_limit,
+            loop_depth: LoopDepth::from_frame(frame),
             frame_index: frame.index,
             timestamp: frame.timestamp,
             world_from_cam,
@@ -449,6 +512,32 @@ mod tests {
 
     fn flat_depth(d: f32) -> Vec<f32> {
         vec![d; 64 * 48]
+    }
+
+    /// A 640 × 480 frame of a slanted plane, depth `z = 1 + 0.002 · col`: the samples (stride 4)
+    /// back-project through their own camera to the same points as the full-resolution pixels.
+    #[test]
+    fn loop_depth_samples_back_project_where_their_pixels_do() {
+        let camera = PinholeCamera::new(640, 480, 525.0, 525.0, 319.5, 239.5).unwrap();
+        let depth_m: Vec<f32> = (0..640 * 480).map(|i| 1.0 + 0.002 * (i % 640) as f32).collect();
+        let mut frame = frame_at(1.0);
+        (frame.width, frame.height, frame.depth_m) = (640, 480, depth_m);
+        frame.depth_m[2 * 640 + 2] = f32::NAN; // the pixel of sample (0, 0)
+        let loop_depth = LoopDepth::from_frame(&frame);
+        assert_eq!((loop_depth.stride, loop_depth.cols, loop_depth.rows), (4, 160, 120));
+        assert_eq!(loop_depth.depth_m[0], 0.0, "invalid depth becomes 0");
+        let small = loop_depth.camera(&camera).unwrap();
+        for (c, r) in [(1u32, 1u32), (80, 60), (159, 119), (17, 101)] {
+            let d = loop_depth.depth_m[(r * 160 + c) as usize] as f64;
+            let (u, v) = (4 * c + 2, 4 * r + 2);
+            assert_eq!(d, frame.depth_m[(v * 640 + u) as usize] as f64);
+            let p_small = small.backproject(c as f64, r as f64, d);
+            let p_full = camera.backproject(u as f64, v as f64, d);
+            assert!((p_small - p_full).norm() < 1e-12, "sample ({c}, {r})");
+        }
+        // Small images keep every pixel; an empty one has no camera.
+        assert_eq!(LoopDepth::from_frame(&frame_at(2.0)).stride, 1);
+        assert!(LoopDepth::default().camera(&camera).is_none());
     }
 
     #[test]

@@ -25,6 +25,7 @@ pub mod sampler;
 pub mod scene;
 pub mod session;
 pub mod slam;
+pub mod submaps;
 pub mod tracker;
 
 #[cfg(test)]

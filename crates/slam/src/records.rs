@@ -131,6 +131,39 @@ pub struct RunRecords {
     /// The submaps started after the first, in order (docs/model.md §Submaps).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub submap_starts: Vec<SubmapStart>,
+    /// Every revisit candidate judged, accepted or not, in order (docs/model.md §Loop closure).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loops: Vec<LoopRecord>,
+}
+
+/// A judged revisit: a new keyframe registered onto an older submap's keyframe.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LoopRecord {
+    /// The frame of the new keyframe.
+    pub frame: usize,
+    /// The new keyframe.
+    pub keyframe: usize,
+    /// The older keyframe it was registered onto.
+    pub target_keyframe: usize,
+    /// That keyframe's submap.
+    pub target_submap: usize,
+    /// Whether the loop was closed.
+    pub accepted: bool,
+    /// `accepted`, `too_few_inliers`, `poor_fit`, `correction_too_large`, `registration_failed`
+    /// or `graph_failed`.
+    pub decision: String,
+    /// Camera centres' distance under the tracked poses, metres.
+    pub distance_m: f64,
+    /// Tracked path between the two keyframes, metres.
+    pub path_length_m: f64,
+    /// The registration's inlier fraction (0 when it failed).
+    pub inlier_fraction: f64,
+    /// Its point-to-plane RMSE, metres (0 when it failed).
+    pub rmse_m: f64,
+    /// The correction it makes to the tracked relative pose, metres and radians (0 when it failed).
+    pub correction_m: f64,
+    /// See `correction_m`.
+    pub correction_rad: f64,
 }
 
 /// Where a submap started: the frame that left the previous box, and the new box.
@@ -222,6 +255,12 @@ pub struct RunMetrics {
     /// Submaps at the end (1 unless the camera left the first box; docs/model.md §Submaps).
     #[serde(default = "one")]
     pub submaps: usize,
+    /// Loops closed and revisit candidates refused (docs/model.md §Loop closure; each is in `loops`).
+    #[serde(default)]
+    pub loops_accepted: usize,
+    /// See `loops_accepted`.
+    #[serde(default)]
+    pub loops_rejected: usize,
     /// Bytes held by the keyframe store.
     pub keyframe_store_bytes: usize,
     /// Peak resident memory of the process (VmHWM), when the OS reports it.

@@ -78,6 +78,15 @@ pub struct KeyframeRecord {
     pub depth_cols: u32,
     /// Depth-limit block rows.
     pub depth_rows: u32,
+    /// Loop-closure depth stride, pixels (0: none stored; states from before it).
+    #[serde(default)]
+    pub loop_stride: u32,
+    /// Loop-closure depth samples per row.
+    #[serde(default)]
+    pub loop_cols: u32,
+    /// Loop-closure depth sample rows.
+    #[serde(default)]
+    pub loop_rows: u32,
 }
 
 /// The session loop's position and records (see [`crate::session`]).
@@ -223,8 +232,11 @@ fn write_arrays(arrays_path: &Path, store: &KeyframeStore) -> Result<u64, SlamEr
     let n: usize = kfs.iter().map(|k| k.rays.len()).sum();
     let (mut pixel, mut rgb, mut depth) =
         (Vec::with_capacity(4 * n), Vec::with_capacity(3 * n), Vec::with_capacity(4 * n));
-    let (mut limits, mut min_limits) = (Vec::new(), Vec::new());
+    let (mut limits, mut min_limits, mut loop_depth) = (Vec::new(), Vec::new(), Vec::new());
     for k in kfs {
+        for d in &k.loop_depth.depth_m {
+            loop_depth.extend_from_slice(&d.to_le_bytes());
+        }
         for r in &k.rays {
             pixel.extend_from_slice(&r.col.to_le_bytes());
             pixel.extend_from_slice(&r.row.to_le_bytes());
@@ -248,6 +260,9 @@ fn write_arrays(arrays_path: &Path, store: &KeyframeStore) -> Result<u64, SlamEr
     // The minima go only when every keyframe has them (a store resumed from an older state may not).
     if min_limits.len() == limits.len() {
         tensors.push(("depth_limit.min_depth_m", Dtype::F32, vec![m], &min_limits));
+    }
+    if !loop_depth.is_empty() {
+        tensors.push(("loop_depth.depth_m", Dtype::F32, vec![loop_depth.len() / 4], &loop_depth));
     }
     let views = tensors
         .iter()
@@ -344,10 +359,16 @@ fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]
         Ok(_) => Some(tensor("depth_limit.min_depth_m", Dtype::F32, &[m])?),
         Err(_) => None,
     };
+    let n_loop: usize = records.iter().map(|k| k.loop_cols as usize * k.loop_rows as usize).sum();
+    let loop_depth = match st.tensor("loop_depth.depth_m") {
+        Ok(_) => tensor("loop_depth.depth_m", Dtype::F32, &[n_loop])?,
+        Err(_) if n_loop == 0 => &[],
+        Err(e) => return Err(err(arrays_path, format!("tensor `loop_depth.depth_m`: {e}"))),
+    };
     let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
     let u16_at = |b: &[u8], i: usize| u16::from_le_bytes([b[2 * i], b[2 * i + 1]]);
 
-    let (mut ray, mut limit) = (0usize, 0usize);
+    let (mut ray, mut limit, mut sample) = (0usize, 0usize, 0usize);
     let mut keyframes = Vec::with_capacity(records.len());
     for (k, rec) in records.iter().enumerate() {
         let world_from_cam =
@@ -370,7 +391,16 @@ fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]
             min_depth_m: min_limits.map_or_else(Vec::new, |b| (limit..limit + blocks).map(|i| f32_at(b, i)).collect()),
         };
         limit += blocks;
+        let samples = rec.loop_cols as usize * rec.loop_rows as usize;
+        let loop_depth = crate::keyframe::LoopDepth {
+            stride: rec.loop_stride,
+            cols: rec.loop_cols,
+            rows: rec.loop_rows,
+            depth_m: (sample..sample + samples).map(|i| f32_at(loop_depth, i)).collect(),
+        };
+        sample += samples;
         keyframes.push(Keyframe {
+            loop_depth,
             frame_index: rec.frame_index,
             timestamp: rec.timestamp,
             world_from_cam,
@@ -395,6 +425,9 @@ pub fn keyframe_record(k: &Keyframe) -> KeyframeRecord {
         depth_block_px: k.depth_limit.block_px,
         depth_cols: k.depth_limit.cols,
         depth_rows: k.depth_limit.rows,
+        loop_stride: k.loop_depth.stride,
+        loop_cols: k.loop_depth.cols,
+        loop_rows: k.loop_depth.rows,
     }
 }
 
@@ -489,7 +522,9 @@ mod tests {
                     scene_box_max: [0.1 + 0.2, 6.0, 6.0],
                     model_counter: 77,
                     first_keyframe: 0,
+                    correction: Some(pose(0.3)),
                 }],
+                loops: vec![crate::submaps::LoopEdge { from_submap: 0, to_submap: 1, from_to: pose(1.7) }],
             },
         };
         let text = toml::to_string(&state).unwrap();

@@ -67,9 +67,11 @@ pub fn inside_fraction(
 }
 
 /// The box around the keyframes' stored rays with valid depth, back-projected with the keyframes'
-/// current poses, padded by `pad_m` and clipped to `scene_box`. `None` without such a ray.
+/// current poses (moved by `mapped_from_world` when given: a submap's frame), padded by `pad_m` and
+/// clipped to `scene_box`. `None` without such a ray.
 pub fn observed_bounds(
     keyframes: &[Keyframe],
+    mapped_from_world: Option<&Se3>,
     cam: &PinholeCamera,
     scene_box: &Aabb,
     pad_m: f64,
@@ -77,9 +79,10 @@ pub fn observed_bounds(
 ) -> Option<Aabb> {
     let mut b = Aabb::empty();
     for kf in keyframes {
+        let pose = mapped_from_world.map_or(kf.world_from_cam, |m| *m * kf.world_from_cam);
         for r in kf.rays.iter().filter(|r| is_valid_depth(r.depth_m, depth_max_m)) {
             let p_cam = cam.backproject(r.col as f64, r.row as f64, r.depth_m as f64);
-            b.grow(&kf.world_from_cam.transform_point(&p_cam));
+            b.grow(&pose.transform_point(&p_cam));
         }
     }
     if !b.is_valid() {
@@ -164,11 +167,11 @@ mod tests {
         let mut store = KeyframeStore::new();
         store.add(&frame, Se3::identity(), 1.0, 1.0, &mut Rng::new(0)).unwrap();
         let scene = Aabb::cube(Vec3::new(0.0, 0.0, 2.0), 12.0);
-        let b = observed_bounds(store.keyframes(), &cam, &scene, 0.1, 10.0).unwrap();
+        let b = observed_bounds(store.keyframes(), None, &cam, &scene, 0.1, 10.0).unwrap();
         assert!((b.min.z - 1.9).abs() < 1e-6 && (b.max.z - 2.1).abs() < 1e-6);
         assert!((b.max.x - (2.0 * 19.5 / 20.0 + 0.1)).abs() < 1e-6);
         let small = Aabb::new(Vec3::new(-0.5, -0.5, 0.0), Vec3::new(0.5, 0.5, 2.05));
-        let c = observed_bounds(store.keyframes(), &cam, &small, 0.1, 10.0).unwrap();
+        let c = observed_bounds(store.keyframes(), None, &cam, &small, 0.1, 10.0).unwrap();
         assert_eq!(c.max.z, 2.05);
         assert_eq!(c.min.x, -0.5);
     }

@@ -299,6 +299,26 @@ fn log_outcome(
     if let Some(reason) = outcome.keyframe {
         log.info(hooks, &format!("frame {i}: keyframe {}{}", slam.keyframe_list().len() - 1, reason.log_note()))?;
     }
+    if let Some(l) = slam.records().loops.last().filter(|l| l.frame == i && outcome.keyframe.is_some()) {
+        let verdict = if l.accepted { "closed: the older submaps moved" } else { "rejected" };
+        log.info(
+            hooks,
+            &format!(
+                "frame {i}: loop candidate keyframe {} -> keyframe {} (submap {}, {:.2} m apart, {:.1} m of path): {} \
+                 ({verdict}; {:.0} % inliers, RMSE {:.1} mm, correction {:.1} cm / {:.2} deg)",
+                l.keyframe,
+                l.target_keyframe,
+                l.target_submap + 1,
+                l.distance_m,
+                l.path_length_m,
+                l.decision,
+                100.0 * l.inlier_fraction,
+                1000.0 * l.rmse_m,
+                100.0 * l.correction_m,
+                l.correction_rad.to_degrees()
+            ),
+        )?;
+    }
     if outcome.keyframe == Some(KeyframeReason::Submap)
         && let Some(start) = slam.records().submap_starts.last()
     {

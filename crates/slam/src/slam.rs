@@ -28,6 +28,7 @@ use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
 use crate::sampler::MappingPlan;
 use crate::scene::{MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
+use crate::submaps::{LoopEdge, Submap};
 use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Trajectory, TriMesh, Vec3};
@@ -153,15 +154,6 @@ pub struct KeyframePose {
     pub world_from_cam: Se3,
 }
 
-/// A submap the camera has left: its box and field, kept for meshing and no longer trained
-/// (docs/model.md §Submaps).
-struct Submap {
-    scene_box: Aabb,
-    model: Box<dyn SceneModel>,
-    /// Its first keyframe; its keyframes run up to the next submap's first.
-    first_keyframe: usize,
-}
-
 /// The map once started: the active submap's box and scene model, the submaps before it, the
 /// keyframes of all of them and every part with state.
 struct Map {
@@ -170,6 +162,8 @@ struct Map {
     /// The active submap's first keyframe, the gauge of its mapping (0 in the first submap).
     first_keyframe: usize,
     retired: Vec<Submap>,
+    /// The loops closed so far, for every later pose-graph solve.
+    loops: Vec<LoopEdge>,
     store: KeyframeStore,
     tracker: Tracker,
     mapper: Mapper,
@@ -179,18 +173,147 @@ struct Map {
     poses: Vec<FramePose>,
 }
 
+/// One submap as meshing and the records see it.
+struct SubmapView<'a> {
+    scene_box: &'a Aabb,
+    model: &'a dyn SceneModel,
+    keyframes: std::ops::Range<usize>,
+    /// `world_from_mapped`, once a loop moved it (never the active submap).
+    correction: Option<Se3>,
+}
+
 impl Map {
-    /// Every submap, oldest first and the active one last: its box, its model and its keyframes'
-    /// index range.
-    fn submaps(&self) -> Vec<(&Aabb, &dyn SceneModel, std::ops::Range<usize>)> {
-        let firsts: Vec<usize> = self.retired.iter().map(|s| s.first_keyframe).chain([self.first_keyframe]).collect();
+    /// Each submap's first keyframe, oldest first and the active one last.
+    fn firsts(&self) -> Vec<usize> {
+        self.retired.iter().map(|s| s.first_keyframe).chain([self.first_keyframe]).collect()
+    }
+
+    /// Every submap, oldest first and the active one last.
+    fn submaps(&self) -> Vec<SubmapView<'_>> {
+        let firsts = self.firsts();
         let ends = firsts.iter().skip(1).copied().chain([self.store.len()]);
-        let parts = self
-            .retired
+        let parts = self.retired.iter().map(|s| (&s.scene_box, s.model.as_ref(), s.correction)).chain([(
+            &self.scene_box,
+            self.model.as_ref(),
+            None,
+        )]);
+        parts
+            .zip(firsts.iter().zip(ends))
+            .map(|((scene_box, model, correction), (&first, end))| SubmapView {
+                scene_box,
+                model,
+                keyframes: first..end,
+                correction,
+            })
+            .collect()
+    }
+
+    /// The submap keyframe `k` belongs to.
+    fn submap_of(&self, k: usize) -> usize {
+        self.firsts().iter().filter(|&&first| first <= k).count().saturating_sub(1)
+    }
+
+    /// The tracked path between the frames at timestamps `from_s` and `to_s`, metres.
+    fn path_length_m(&self, from_s: f64, to_s: f64) -> f64 {
+        let kfs = self.store.keyframes();
+        let centres = self
+            .poses
             .iter()
-            .map(|s| (&s.scene_box, s.model.as_ref()))
-            .chain([(&self.scene_box, self.model.as_ref())]);
-        parts.zip(firsts.iter().zip(ends)).map(|((b, m), (&first, end))| (b, m, first..end)).collect()
+            .filter(|p| p.timestamp >= from_s && p.timestamp <= to_s)
+            .map(|p| (kfs[p.anchor_keyframe].world_from_cam * p.kf_from_cam).translation);
+        let (mut length, mut previous): (f64, Option<Vec3>) = (0.0, None);
+        for c in centres {
+            if let Some(p) = previous {
+                length += (c - p).norm();
+            }
+            previous = Some(c);
+        }
+        length
+    }
+
+    /// Loop closure for the new keyframe `k` of frame `frame` (docs/model.md §Loop closure): the
+    /// nearest keyframe of a submap older than the previous one is registered onto; an accepted
+    /// revisit adds a loop edge, the pose graph over the submaps' anchors is solved with the active
+    /// submap fixed, and every older submap moves rigidly, its keyframes with it. The judged
+    /// candidate's record, or `None` when there was none.
+    fn close_loop(&mut self, cam: &PinholeCamera, frame: usize, k: usize) -> Option<crate::records::LoopRecord> {
+        use crate::loop_closure::{LoopDecision, LoopGate};
+        use crate::submaps::{loop_edge, register_revisit, revisit_candidate, solve_corrections};
+        let firsts = self.firsts();
+        let active = firsts.len() - 1;
+        let kfs = self.store.keyframes();
+        let t = revisit_candidate(kfs, k, firsts[active - 1])?;
+        let target_submap = self.submap_of(t);
+        let (source, target) = (&kfs[k], &kfs[t]);
+        let path_length_m = self.path_length_m(target.timestamp, source.timestamp);
+        let mut judged = crate::records::LoopRecord {
+            frame,
+            keyframe: k,
+            target_keyframe: t,
+            target_submap,
+            accepted: false,
+            decision: "registration_failed".into(),
+            distance_m: (source.world_from_cam.translation - target.world_from_cam.translation).norm(),
+            path_length_m,
+            inlier_fraction: 0.0,
+            rmse_m: 0.0,
+            correction_m: 0.0,
+            correction_rad: 0.0,
+        };
+        let Ok((registration, verdict)) = register_revisit(source, target, cam, path_length_m, &LoopGate::default())
+        else {
+            return Some(judged);
+        };
+        judged.inlier_fraction = verdict.inlier_fraction;
+        judged.rmse_m = verdict.rmse_m;
+        judged.correction_m = verdict.correction_m;
+        judged.correction_rad = verdict.correction_rad;
+        judged.decision = match verdict.decision {
+            LoopDecision::Accepted => "accepted",
+            LoopDecision::TooFewInliers => "too_few_inliers",
+            LoopDecision::PoorFit => "poor_fit",
+            LoopDecision::CorrectionTooLarge => "correction_too_large",
+        }
+        .into();
+        if verdict.decision != LoopDecision::Accepted {
+            return Some(judged);
+        }
+        let anchors: Vec<Se3> = firsts.iter().map(|&f| kfs[f].world_from_cam).collect();
+        let edge = loop_edge(
+            target_submap,
+            active,
+            &anchors[target_submap],
+            &target.world_from_cam,
+            &anchors[active],
+            &source.world_from_cam,
+            &registration.target_from_source,
+        );
+        let corrections: Vec<Se3> =
+            self.retired.iter().map(|s| s.correction.unwrap_or_else(Se3::identity)).chain([Se3::identity()]).collect();
+        let mut loops = self.loops.clone();
+        loops.push(edge);
+        let Ok(solved) = solve_corrections(&anchors, &corrections, &loops) else {
+            judged.decision = "graph_failed".into();
+            return Some(judged);
+        };
+        if !solved.iter().all(Se3::is_finite) {
+            judged.decision = "graph_failed".into();
+            return Some(judged);
+        }
+        // Move each older submap's keyframes by the change of its correction (frames follow their
+        // anchor keyframes).
+        let ends: Vec<usize> = firsts.iter().skip(1).copied().collect();
+        let kfs = self.store.keyframes_mut();
+        for (i, submap) in self.retired.iter_mut().enumerate() {
+            let delta = solved[i] * corrections[i].inverse();
+            for kf in &mut kfs[firsts[i]..ends[i]] {
+                kf.world_from_cam = delta * kf.world_from_cam;
+            }
+            submap.correction = Some(solved[i]);
+        }
+        self.loops = loops;
+        judged.accepted = true;
+        Some(judged)
     }
 }
 
@@ -222,6 +345,9 @@ pub struct SlamState {
     /// The submaps before the active one, oldest first (their fields go to their own files).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub retired_submaps: Vec<SubmapState>,
+    /// The loops closed so far.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loops: Vec<LoopEdge>,
 }
 
 /// A retired submap in the resume state.
@@ -235,6 +361,9 @@ pub struct SubmapState {
     pub model_counter: u64,
     /// Its first keyframe.
     pub first_keyframe: usize,
+    /// Its loop-closure correction, `world_from_mapped`, once a loop moved it.
+    #[serde(with = "exact_pose_opt", default, skip_serializing_if = "Option::is_none")]
+    pub correction: Option<Se3>,
 }
 
 /// Where the core stands before a run of unreadable frames, to rewind to it.
@@ -386,6 +515,7 @@ impl Slam {
             model,
             first_keyframe: 0,
             retired: Vec::new(),
+            loops: Vec::new(),
             store: KeyframeStore::new(),
             tracker: Tracker::new(self.cam),
             mapper: Mapper::new(self.cam),
@@ -538,6 +668,7 @@ impl Slam {
                         scene_box: std::mem::replace(&mut map.scene_box, scene_box),
                         model: std::mem::replace(&mut map.model, model),
                         first_keyframe: std::mem::replace(&mut map.first_keyframe, k),
+                        correction: None,
                     };
                     map.retired.push(old);
                     // The new field starts as the map did: its first frame's iterations, on this frame
@@ -563,6 +694,20 @@ impl Slam {
                 }
                 None => flags.push(FrameFlag::OutsideSceneBox { inside_fraction }),
             }
+        }
+        // A new keyframe in the third submap or later may revisit an older one.
+        if let Some(k) = keyframe
+            && reason != Some(KeyframeReason::Submap)
+            && cfg.scene.loop_closure
+            && map.retired.len() >= 2
+        {
+            let t = Instant::now();
+            if let Some(judged) = map.close_loop(&self.cam, frame.index, k) {
+                records.loops.push(judged);
+            }
+            let dt = t.elapsed().as_secs_f64();
+            outcome.timing.mapping_s += dt;
+            records.timings.mapping_s += dt;
         }
         records.flag(frame.index, &flags);
         record(map, frame, pose);
@@ -656,16 +801,22 @@ impl Slam {
     /// scene box; `None` when nothing was observed.
     pub fn mesh_bounds(&self) -> Option<Aabb> {
         let map = self.map.as_ref()?;
-        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
         let mut all = Aabb::empty();
-        for (scene_box, _, keyframes) in map.submaps() {
-            let kfs = &map.store.keyframes()[keyframes];
-            if let Some(b) = observed_bounds(kfs, &self.cam, scene_box, pad, self.depth_max_m) {
+        for s in map.submaps() {
+            if let Some(b) = self.submap_bounds(map, &s).map(|b| world_box(&b, &s)) {
                 all.grow(&b.min);
                 all.grow(&b.max);
             }
         }
         all.is_valid().then_some(all)
+    }
+
+    /// Submap `s`'s mesh bounds, in the frame it was mapped in.
+    fn submap_bounds(&self, map: &Map, s: &SubmapView) -> Option<Aabb> {
+        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
+        let kfs = &map.store.keyframes()[s.keyframes.clone()];
+        let mapped_from_world = s.correction.map(|c| c.inverse());
+        observed_bounds(kfs, mapped_from_world.as_ref(), &self.cam, s.scene_box, pad, self.depth_max_m)
     }
 
     /// The mesh of the map at `voxel_m` (docs/model.md §Meshing): coloured, over the observed
@@ -674,33 +825,35 @@ impl Slam {
         Ok(self.scene_mesh(voxel_m)?.mesh)
     }
 
-    /// [`Self::mesh`] with how it was made (faces carved).
+    /// [`Self::mesh`] with how it was made (faces carved). Each submap is meshed in the frame it was
+    /// mapped in and moved by its loop-closure correction (docs/model.md §Submaps).
     pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
         let empty = || SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 };
         let Some(map) = &self.map else { return Ok(empty()) };
-        let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
         let submaps = map.submaps();
         let (mut parts, mut part_bounds) = (Vec::with_capacity(submaps.len()), Vec::with_capacity(submaps.len()));
-        for (scene_box, model, keyframes) in &submaps {
-            let kfs = &map.store.keyframes()[keyframes.clone()];
-            let bounds = observed_bounds(kfs, &self.cam, scene_box, pad, self.depth_max_m);
-            part_bounds.push(bounds);
+        for s in &submaps {
+            let bounds = self.submap_bounds(map, s);
+            part_bounds.push(bounds.map(|b| world_box(&b, s)));
             let Some(bounds) = bounds else {
                 parts.push(empty());
                 continue;
             };
-            let poses: Vec<Se3> = kfs.iter().map(|k| k.world_from_cam).collect();
+            let kfs = &map.store.keyframes()[s.keyframes.clone()];
+            let mapped_from_world = s.correction.map(|c| c.inverse());
+            let poses: Vec<Se3> =
+                kfs.iter().map(|k| mapped_from_world.map_or(k.world_from_cam, |m| m * k.world_from_cam)).collect();
             let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
             let cfg = &self.cfg;
-            parts.push(crate::meshing::mesh_keyframes(
-                *model,
-                cfg,
-                &self.cam,
-                &poses,
-                Some(&limits),
-                &bounds,
-                voxel_m,
-            )?);
+            let mut part =
+                crate::meshing::mesh_keyframes(s.model, cfg, &self.cam, &poses, Some(&limits), &bounds, voxel_m)?;
+            if let Some(c) = s.correction {
+                for p in &mut part.mesh.positions {
+                    let q = c.transform_point(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                    *p = [q.x as f32, q.y as f32, q.z as f32];
+                }
+            }
+            parts.push(part);
         }
         if parts.len() == 1 {
             return Ok(parts.pop().unwrap_or_else(empty));
@@ -708,8 +861,8 @@ impl Slam {
         let owners: Vec<(Vec3, usize)> = submaps
             .iter()
             .enumerate()
-            .flat_map(|(s, (_, _, kfs))| {
-                map.store.keyframes()[kfs.clone()].iter().map(move |k| (k.world_from_cam.translation, s))
+            .flat_map(|(i, s)| {
+                map.store.keyframes()[s.keyframes.clone()].iter().map(move |k| (k.world_from_cam.translation, i))
             })
             .collect();
         Ok(crate::meshing::merge_submap_meshes(parts, &part_bounds, &owners))
@@ -776,9 +929,11 @@ impl Slam {
             turn_back_keyframes: selector.turn_back_keyframes,
             keyframe_selector: selector,
             gt_poses: self.cfg.run.gt_poses,
-            param_count: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.1.param_count()).sum()),
-            param_bytes: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.1.param_bytes()).sum()),
+            param_count: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.model.param_count()).sum()),
+            param_bytes: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.model.param_bytes()).sum()),
             submaps: self.map.as_ref().map_or(1, |m| m.retired.len() + 1),
+            loops_accepted: self.records.loops.iter().filter(|l| l.accepted).count(),
+            loops_rejected: self.records.loops.iter().filter(|l| !l.accepted).count(),
             keyframe_store_bytes: self.store().map_or(0, KeyframeStore::memory_bytes),
             peak_rss_bytes: crate::records::peak_rss_bytes(),
             time_per_frame_s: per_frame(run.loop_s),
@@ -869,8 +1024,8 @@ impl Slam {
             return MemoryAccount { samples, ..MemoryAccount::default() };
         };
         let mut model: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
-        for (_, m, _) in map.submaps() {
-            for (k, v) in m.memory_bytes() {
+        for s in map.submaps() {
+            for (k, v) in s.model.memory_bytes() {
                 *model.entry(k).or_default() += v;
             }
         }
@@ -886,7 +1041,7 @@ impl Slam {
             + samples.capacity() * size_of::<MemorySample>();
         let buffers = map.tracker.memory_bytes() + map.mapper.memory_bytes() + get("kernel_batch");
         let mut m = MemoryAccount {
-            parameters: map.submaps().iter().map(|s| s.1.param_bytes()).sum(),
+            parameters: map.submaps().iter().map(|s| s.model.param_bytes()).sum(),
             optimizer_state: get("optimizer_state"),
             gradient_buffers: get("gradient_buffers"),
             keyframe_store: map.store.memory_bytes(),
@@ -928,9 +1083,11 @@ impl Slam {
                         scene_box_max,
                         model_counter: s.model.resume_counter(),
                         first_keyframe: s.first_keyframe,
+                        correction: s.correction,
                     }
                 })
                 .collect(),
+            loops: map.loops.clone(),
         };
         Some((state, &map.store, map.model.as_ref()))
     }
@@ -966,7 +1123,7 @@ impl Slam {
             let scene_box = Aabb::new(Vec3::from(s.scene_box_min), Vec3::from(s.scene_box_max));
             let mut model = (self.factory)(&scene_box, &self.cam)?;
             model.restore(path, s.model_counter)?;
-            retired.push(Submap { scene_box, model, first_keyframe: s.first_keyframe });
+            retired.push(Submap { scene_box, model, first_keyframe: s.first_keyframe, correction: s.correction });
         }
         let mut detector = failure_detector(&self.cfg);
         detector.restore(&state.detector);
@@ -975,6 +1132,7 @@ impl Slam {
             model,
             first_keyframe: state.first_keyframe,
             retired,
+            loops: state.loops,
             store,
             tracker: Tracker::new(self.cam),
             mapper: Mapper::new(self.cam),
@@ -989,6 +1147,11 @@ impl Slam {
 }
 
 /// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
+/// A submap's box `b` (in the frame it was mapped in) as it lies in the world now.
+fn world_box(b: &Aabb, s: &SubmapView) -> Aabb {
+    s.correction.map_or(*b, |c| crate::submaps::moved_box(b, &c))
+}
+
 fn record(map: &mut Map, frame: &Frame, pose: Se3) {
     let anchor = map.store.len() - 1; // never empty once started
     let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;

@@ -6,23 +6,46 @@
 use s3slam_io::{Dataset, Frame, IoError};
 use s3slam_math::{PinholeCamera, Trajectory, Vec3};
 
-/// Axis-aligned boxes as (min, max).
-pub const ROOM: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [2.5, 2.0, 2.6]);
-/// The room stretched along +x into a 11.5 m corridor, for walks that leave any one box.
-pub const CORRIDOR: ([f64; 3], [f64; 3]) = ([-2.5, -2.0, 0.0], [9.0, 2.0, 2.6]);
-const OBSTACLES: [([f64; 3], [f64; 3]); 2] =
-    [([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]), ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4])];
+/// An axis-aligned box as (min, max).
+pub type Cuboid = ([f64; 3], [f64; 3]);
+
+/// Walls and the boxes standing inside them.
+pub struct Layout {
+    pub walls: Cuboid,
+    pub obstacles: &'static [Cuboid],
+}
+
+/// The room: 5 × 4 m with two boxes.
+pub const ROOM: Layout = Layout {
+    walls: ([-2.5, -2.0, 0.0], [2.5, 2.0, 2.6]),
+    obstacles: &[([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]), ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4])],
+};
+
+/// The room stretched along +x into an 11.5 m corridor, with cupboards of several sizes along its +y
+/// wall, so that depth alone pins a view's position along the corridor.
+pub const CORRIDOR: Layout = Layout {
+    walls: ([-2.5, -2.0, 0.0], [9.0, 2.0, 2.6]),
+    obstacles: &[
+        ([0.6, -1.6, 0.0], [1.4, -0.9, 0.9]),
+        ([-1.6, 0.7, 0.0], [-0.8, 1.5, 1.4]),
+        ([0.3, 1.4, 0.0], [0.9, 2.0, 1.8]),
+        ([1.8, 1.2, 0.0], [2.9, 2.0, 0.8]),
+        ([3.6, 1.5, 0.0], [4.1, 2.0, 2.1]),
+        ([5.0, 1.1, 0.0], [6.2, 2.0, 1.1]),
+        ([6.9, 1.4, 0.0], [7.4, 2.0, 1.6]),
+    ],
+};
 
 /// The sequence.
 pub struct BoxRoom {
     pub camera: PinholeCamera,
     pub trajectory: Trajectory,
-    /// The walls: [`ROOM`] or [`CORRIDOR`].
-    pub room: ([f64; 3], [f64; 3]),
+    /// [`ROOM`] or [`CORRIDOR`].
+    pub room: Layout,
 }
 
 /// Ray parameter where `o + t·d` leaves the box from inside.
-fn exit_t(o: &Vec3, d: &Vec3, (lo, hi): ([f64; 3], [f64; 3])) -> f64 {
+fn exit_t(o: &Vec3, d: &Vec3, (lo, hi): Cuboid) -> f64 {
     (0..3)
         .map(|a| {
             if d[a] > 0.0 {
@@ -37,7 +60,7 @@ fn exit_t(o: &Vec3, d: &Vec3, (lo, hi): ([f64; 3], [f64; 3])) -> f64 {
 }
 
 /// Ray parameter where `o + t·d` enters the box from outside (slab method), if it does.
-fn enter_t(o: &Vec3, d: &Vec3, (lo, hi): ([f64; 3], [f64; 3])) -> Option<f64> {
+fn enter_t(o: &Vec3, d: &Vec3, (lo, hi): Cuboid) -> Option<f64> {
     let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
     for a in 0..3 {
         let inv = 1.0 / d[a];
@@ -74,7 +97,8 @@ impl Dataset for BoxRoom {
                 // Direction with camera z = 1, so t is depth along z.
                 let d = pose.transform_vector(&self.camera.ray_dir(col as f64, row as f64));
                 let o = pose.translation;
-                let t = OBSTACLES.iter().filter_map(|b| enter_t(&o, &d, *b)).fold(exit_t(&o, &d, self.room), f64::min);
+                let obstacles = self.room.obstacles.iter().filter_map(|b| enter_t(&o, &d, *b));
+                let t = obstacles.fold(exit_t(&o, &d, self.room.walls), f64::min);
                 rgb.push(texture(&(o + d * t)));
                 depth_m.push(t as f32);
             }

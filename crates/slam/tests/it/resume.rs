@@ -201,26 +201,40 @@ fn a_run_interrupted_mid_swing_keeps_its_turn_back_keyframe() {
 }
 
 #[test]
-fn a_run_resumed_across_a_submap_hand_off_ends_as_the_uninterrupted_one() {
-    let (seq, cfg) = (crate::submaps::corridor_walk(), crate::submaps::submap_config());
+fn a_run_resumed_across_submap_hand_offs_and_a_loop_ends_as_the_uninterrupted_one() {
+    let (seq, cfg) = (crate::submaps::there_and_back(), crate::submaps::submap_config());
     let full = out_dir("submaps-uninterrupted");
     run(&seq, &cfg, &full, &mut NullObserver).unwrap();
     let m = metrics(&full);
     let switch = m["submap_starts"][0]["frame"].as_u64().expect("the walk starts a second submap") as usize;
-    assert!((5..35).contains(&switch), "hand-off at frame {switch}");
-    // Stopped before the hand-off, then after it (the retired submap's field is saved apart).
+    let closed = m["loops"].as_array().unwrap().iter().find(|l| l["accepted"] == true).expect("a loop is closed");
+    let closed = closed["frame"].as_u64().unwrap() as usize;
+    assert!(5 < switch && switch < closed && closed + 3 < seq.trajectory.len(), "{switch} {closed}");
+    // Stopped before the first hand-off, then just after the first loop closed (the retired
+    // submaps' fields, corrections and loop edges are saved), then run to the end.
     let dir = out_dir("submaps-interrupted");
     run(&seq, &cfg, &dir, &mut StopAfter { after: switch - 3, seen: 0 }).unwrap();
     assert_eq!(resume_files(&dir, "resume-submap."), 0);
-    resume(&seq, &dir, &[], &mut StopAfter { after: 5, seen: 0 }).unwrap();
-    assert_eq!(resume_files(&dir, "resume-submap."), 1, "one retired submap");
+    resume(&seq, &dir, &[], &mut StopAfter { after: closed + 2 - (switch - 3), seen: 0 }).unwrap();
+    let n_retired = m["submap_starts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["frame"].as_u64().unwrap() as usize <= closed)
+        .count();
+    assert_eq!(resume_files(&dir, "resume-submap."), n_retired, "one file per retired submap");
+    let state = std::fs::read_to_string(dir.join(files::RESUME_STATE)).unwrap();
+    assert!(state.contains("[[slam.loops]]") && state.contains("correction"), "loops and corrections saved");
     let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
     assert!(!done.interrupted);
     assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
     for f in SAME_FILES {
-        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after resuming across the hand-off");
+        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after resuming across hand-offs and a loop");
     }
-    assert_eq!(metrics(&dir)["submap_starts"], m["submap_starts"]);
+    let d = metrics(&dir);
+    for key in ["submap_starts", "loops", "loops_accepted", "submaps"] {
+        assert_eq!(d[key], m[key], "{key}");
+    }
     assert_eq!(resume_files(&dir, "resume-"), 0, "a finished run holds no resume files");
     let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&dir);

@@ -10,13 +10,25 @@ use s3slam_synth::{FPS, look_rotation};
 
 /// 40 frames sideways along the corridor, 0.12 m apart, facing its +y wall 2.5 m away.
 pub fn corridor_walk() -> BoxRoom {
+    walk((0..40).map(|i| 0.12 * i as f64))
+}
+
+/// The camera at `x = -1.5 + offset` for each offset, facing the corridor's +y wall.
+fn walk(offsets: impl Iterator<Item = f64>) -> BoxRoom {
     let mut trajectory = Trajectory::default();
     let rotation = look_rotation(std::f64::consts::FRAC_PI_2, -0.25, 0.0);
-    for i in 0..40 {
-        let position = Vec3::new(-1.5 + 0.12 * i as f64, -0.5, 1.3);
+    for (i, dx) in offsets.enumerate() {
+        let position = Vec3::new(-1.5 + dx, -0.5, 1.3);
         trajectory.push(i as f64 / FPS, Se3::new(rotation, position));
     }
     BoxRoom { camera: tiny_camera(), trajectory, room: CORRIDOR }
+}
+
+/// Out along the corridor for 8 m and back to the start: the way back leaves the far submap's box
+/// and returns over the first submap's keyframes.
+pub fn there_and_back() -> BoxRoom {
+    let out = (0..67).map(|i| 0.12 * i as f64);
+    walk(out.clone().chain(out.rev()))
 }
 
 /// The tiny config with an `auto` box as small as the first view allows (side 2 × its farthest
@@ -86,4 +98,43 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
     let (start, end) = (count(&|x| x < -1.2), count(&|x| x > 3.0));
     assert!(start > 100 && end > 100, "{start} and {end} of {} vertices at the ends", mesh.positions.len());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn walking_back_to_the_start_closes_a_loop_and_moves_the_older_submaps() {
+    let seq = there_and_back();
+    let dir = out_dir("loop");
+    let summary = run(&seq, &submap_config(), &dir, &mut NullObserver).unwrap();
+    let m = metrics(&dir);
+    let submaps = m["submaps"].as_u64().unwrap();
+    assert!(submaps >= 3, "{submaps} submaps: {}", m["submap_starts"]);
+    eprintln!("{submaps} submaps: {}", m["submap_starts"]);
+    let loops = m["loops"].as_array().expect("revisit candidates judged");
+    eprintln!("{submaps} submaps, loops {loops:?}, ATE {:?}", summary.ate_rmse_m);
+    let accepted: Vec<&serde_json::Value> = loops.iter().filter(|l| l["accepted"] == true).collect();
+    assert!(!accepted.is_empty(), "{loops:?}");
+    assert_eq!(m["loops_accepted"].as_u64().unwrap() as usize, accepted.len());
+    assert_eq!(m["loops_accepted"].as_u64().unwrap() + m["loops_rejected"].as_u64().unwrap(), loops.len() as u64);
+    for l in loops {
+        // Only submaps older than the previous one are searched, from the way back.
+        assert!(l["frame"].as_u64().unwrap() >= 67, "{l}");
+        assert!(l["distance_m"].as_f64().unwrap() <= 2.0, "{l}");
+    }
+    for l in &accepted {
+        assert_eq!(l["decision"], "accepted");
+        assert!(l["rmse_m"].as_f64().unwrap() <= 0.02 && l["inlier_fraction"].as_f64().unwrap() >= 0.5, "{l}");
+    }
+    let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
+    assert!(log.contains("loop candidate") && log.contains("closed"), "{log}");
+    // The run stays accurate, and as accurate as without loop closure or better, up to noise.
+    let ate = summary.ate_rmse_m.unwrap();
+    let mut off = submap_config();
+    off.scene.loop_closure = false;
+    let dir_off = out_dir("loop-off");
+    let ate_off = run(&seq, &off, &dir_off, &mut NullObserver).unwrap().ate_rmse_m.unwrap();
+    assert!(metrics(&dir_off)["loops"].is_null());
+    eprintln!("ATE {ate} m with loop closure, {ate_off} m without");
+    assert!(ate < 0.05 && ate <= ate_off * 1.05, "ATE {ate} with loops, {ate_off} without");
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&dir_off);
 }
