@@ -304,6 +304,7 @@ mod tests {
         fn restore(&mut self, _: &Path, _: u64) -> Result<(), SlamError> {
             Err(not_modelled("SharedWell", "checkpoint"))
         }
+        fn freeze(&mut self) {}
     }
 
     fn camera() -> PinholeCamera {

@@ -94,16 +94,40 @@ pub struct SceneMesh {
 /// hold it (`owners`: keyframe camera positions and their submap), so where two submaps meshed the
 /// same surface only one copy is kept, and a surface only one of them covers stays.
 pub fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[(Vec3, usize)]) -> SceneMesh {
-    let covers = |s: usize, p: &Vec3| bounds.get(s).copied().flatten().is_some_and(|b| b.contains(p));
-    let owner_of = |p: &Vec3| {
-        let candidates = owners.iter().filter(|o| covers(o.1, p));
+    let mut merge = SubmapMeshMerge::new(bounds, owners);
+    for (s, part) in parts.into_iter().enumerate() {
+        merge.add(s, part);
+    }
+    merge.finish()
+}
+
+/// [`merge_submap_meshes`] one part at a time, so that only the merged mesh and one submap's are
+/// held at once.
+pub struct SubmapMeshMerge<'a> {
+    bounds: &'a [Option<Aabb>],
+    owners: &'a [(Vec3, usize)],
+    merged: SceneMesh,
+}
+
+impl<'a> SubmapMeshMerge<'a> {
+    /// An empty merge for submaps meshed over `bounds`, with keyframe `owners`.
+    pub fn new(bounds: &'a [Option<Aabb>], owners: &'a [(Vec3, usize)]) -> Self {
+        let merged = SceneMesh { mesh: TriMesh::default(), carved_faces: 0, keyframes_without_minima: 0 };
+        Self { bounds, owners, merged }
+    }
+
+    /// The submap owning the point `p`, if any submap's bounds hold it.
+    fn owner_of(&self, p: &Vec3) -> Option<usize> {
+        let covers = |s: usize| self.bounds.get(s).copied().flatten().is_some_and(|b| b.contains(p));
+        let candidates = self.owners.iter().filter(|o| covers(o.1));
         let nearest = candidates.min_by(|a, b| (a.0 - p).norm_squared().total_cmp(&(b.0 - p).norm_squared()));
         nearest.map(|o| o.1)
-    };
-    let mut merged = SceneMesh { mesh: TriMesh::default(), carved_faces: 0, keyframes_without_minima: 0 };
-    for (s, part) in parts.into_iter().enumerate() {
-        merged.carved_faces += part.carved_faces;
-        merged.keyframes_without_minima += part.keyframes_without_minima;
+    }
+
+    /// Adds submap `s`'s mesh: the faces it owns, with only the vertices they use.
+    pub fn add(&mut self, s: usize, part: SceneMesh) {
+        self.merged.carved_faces += part.carved_faces;
+        self.merged.keyframes_without_minima += part.keyframes_without_minima;
         let mesh = part.mesh;
         let kept: Vec<[u32; 3]> = mesh
             .faces
@@ -111,10 +135,9 @@ pub fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owner
             .copied()
             .filter(|f| {
                 let [a, b, c] = f.map(|i| mesh.vertex(i as usize));
-                owner_of(&((a + b + c) / 3.0)).is_none_or(|o| o == s)
+                self.owner_of(&((a + b + c) / 3.0)).is_none_or(|o| o == s)
             })
             .collect();
-        // Only the vertices the kept faces use, renumbered.
         let mut index = vec![u32::MAX; mesh.positions.len()];
         let mut part_mesh = TriMesh::default();
         for f in &kept {
@@ -131,9 +154,13 @@ pub fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owner
             }
             part_mesh.faces.push(g);
         }
-        merged.mesh.append(&part_mesh);
+        self.merged.mesh.append(&part_mesh);
     }
-    merged
+
+    /// The merged mesh.
+    pub fn finish(self) -> SceneMesh {
+        self.merged
+    }
 }
 
 /// Marching cubes over `bounds` on the model's SDF, visiting only cells that some keyframe saw

@@ -134,6 +134,13 @@ pub trait SceneModel: SceneQuery {
     fn resume_counter(&self) -> u64;
 
     /// Restores the parameters and optimiser state from a checkpoint written by
-    /// [`SceneModel::save_checkpoint`] and the counter from [`SceneModel::resume_counter`].
+    /// [`SceneModel::save_checkpoint`] and the counter from [`SceneModel::resume_counter`]. A frozen
+    /// model restores its parameters only.
     fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError>;
+
+    /// Frees what only training needs (optimiser state, gradient buffers) from a model that will not
+    /// be trained again, a retired submap's (docs/model.md §Submaps). Queries, tracking passes and
+    /// checkpoints (without optimiser state) keep working; a mapping pass or a field step is then an
+    /// error.
+    fn freeze(&mut self);
 }

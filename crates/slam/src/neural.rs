@@ -38,10 +38,11 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     fn param_count(&self) -> usize;
     /// Their bytes.
     fn param_bytes(&self) -> usize;
-    /// Writes a checkpoint.
-    fn save(&self, opt: &Self::Optimizer, path: &Path) -> Result<(), SlamError>;
-    /// Replaces the parameters and optimiser state with a checkpoint's (same config and box).
-    fn load(&mut self, opt: &mut Self::Optimizer, path: &Path) -> Result<(), SlamError>;
+    /// Writes a checkpoint, with the optimiser state when there is one (not for a frozen model).
+    fn save(&self, opt: Option<&Self::Optimizer>, path: &Path) -> Result<(), SlamError>;
+    /// Replaces the parameters, and the optimiser state when `opt` is given, with a checkpoint's
+    /// (same config and box).
+    fn load(&mut self, opt: Option<&mut Self::Optimizer>, path: &Path) -> Result<(), SlamError>;
     /// Bytes of the optimiser state and of the gradient buffers.
     fn state_bytes(opt: &Self::Optimizer, grads: &Self::Grads) -> (usize, usize);
     /// SDF in units of tr at world points.
@@ -71,21 +72,23 @@ impl FieldBackend for Field {
     fn param_bytes(&self) -> usize {
         Field::param_bytes(self)
     }
-    fn save(&self, opt: &FieldOptimizer, path: &Path) -> Result<(), SlamError> {
-        s3slam_field::save_checkpoint(path, self, Some(opt)).map_err(|e| SlamError::model("checkpoint", e))
+    fn save(&self, opt: Option<&FieldOptimizer>, path: &Path) -> Result<(), SlamError> {
+        s3slam_field::save_checkpoint(path, self, opt).map_err(|e| SlamError::model("checkpoint", e))
     }
-    fn load(&mut self, opt: &mut FieldOptimizer, path: &Path) -> Result<(), SlamError> {
+    fn load(&mut self, opt: Option<&mut FieldOptimizer>, path: &Path) -> Result<(), SlamError> {
         let ck = s3slam_field::load_checkpoint(path, Some(self.config())).map_err(|e| SlamError::model("resume", e))?;
         if ck.field.scene_box() != self.scene_box() {
             let msg = format!("{}: the checkpoint's scene box differs from this run's", path.display());
             return Err(SlamError::model("resume", msg));
         }
-        let Some(saved_opt) = ck.optimizer else {
-            let msg = format!("{}: the checkpoint holds no optimiser state", path.display());
-            return Err(SlamError::model("resume", msg));
-        };
+        if let Some(opt) = opt {
+            let Some(saved_opt) = ck.optimizer else {
+                let msg = format!("{}: the checkpoint holds no optimiser state", path.display());
+                return Err(SlamError::model("resume", msg));
+            };
+            *opt = saved_opt;
+        }
         *self = ck.field;
-        *opt = saved_opt;
         Ok(())
     }
     fn state_bytes(opt: &FieldOptimizer, grads: &FieldGrads) -> (usize, usize) {
@@ -116,10 +119,10 @@ impl FieldBackend for AnalyticField {
     fn param_bytes(&self) -> usize {
         self.params.len() * size_of::<f64>()
     }
-    fn save(&self, _: &(), path: &Path) -> Result<(), SlamError> {
+    fn save(&self, _: Option<&()>, path: &Path) -> Result<(), SlamError> {
         std::fs::write(path, format!("analytic field {:?}\n", self.params)).map_err(|e| SlamError::os(path, e))
     }
-    fn load(&mut self, _: &mut (), _: &Path) -> Result<(), SlamError> {
+    fn load(&mut self, _: Option<&mut ()>, _: &Path) -> Result<(), SlamError> {
         Ok(()) // frozen: nothing to restore
     }
     fn state_bytes(_: &(), grads: &Self::Grads) -> (usize, usize) {
@@ -150,8 +153,8 @@ fn check_query_len(stage: &'static str, points: usize, out: usize) -> Result<(),
 pub struct KernelModel<F: FieldBackend> {
     field: F,
     kernel: BatchKernel<f32, F>,
-    optimizer: F::Optimizer,
-    grads: F::Grads,
+    /// The optimiser state and gradient accumulators; `None` once frozen.
+    training: Option<(F::Optimizer, F::Grads)>,
     trunc_m: f64,
     pose_grads: Vec<[f64; 6]>,
     rng: Rng,
@@ -180,13 +183,11 @@ impl<F: FieldBackend> KernelModel<F> {
     /// Wraps `field` with a kernel for `render`; `seed` drives the ray samples.
     pub fn with_field(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
         let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
-        let optimizer = field.new_optimizer();
-        let grads = field.new_grads();
+        let training = Some((field.new_optimizer(), field.new_grads()));
         Ok(Self {
             field,
             kernel,
-            optimizer,
-            grads,
+            training,
             trunc_m: render.trunc_m,
             pose_grads: Vec::new(),
             rng: Rng::new(seed).fork(0x5A3F),
@@ -233,7 +234,10 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
                 ("tracking pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
             PassMode::Mapping => {
-                let m = Mode::Mapping { field_grads: &mut self.grads, pose_grads: Some(&mut self.pose_grads) };
+                let Some((_, grads)) = self.training.as_mut() else {
+                    return Err(SlamError::model("mapping pass", "the model is frozen (a retired submap's)"));
+                };
+                let m = Mode::Mapping { field_grads: grads, pose_grads: Some(&mut self.pose_grads) };
                 ("mapping pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
         };
@@ -241,7 +245,9 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
             Ok(r) => r,
             // A non-finite loss is reported to the caller as such (it skips the step), not as an error.
             Err(RenderError::NonFiniteLoss { .. }) => {
-                F::clear_grads(&mut self.grads);
+                if let Some((_, grads)) = self.training.as_mut() {
+                    F::clear_grads(grads);
+                }
                 return Ok(PassLoss { total: f64::NAN, ..PassLoss::default() });
             }
             Err(e) => return Err(SlamError::model(stage, e)),
@@ -264,8 +270,11 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
 
     fn step_field(&mut self) -> Result<bool, SlamError> {
         let t = Instant::now();
-        let applied = self.field.step(&mut self.optimizer, &self.grads)?;
-        F::clear_grads(&mut self.grads);
+        let Some((optimizer, grads)) = self.training.as_mut() else {
+            return Err(SlamError::model("field step", "the model is frozen (a retired submap's)"));
+        };
+        let applied = self.field.step(optimizer, grads)?;
+        F::clear_grads(grads);
         self.optimizer_s += t.elapsed().as_secs_f64();
         Ok(applied)
     }
@@ -275,14 +284,20 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
     }
 
     fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError> {
-        self.field.load(&mut self.optimizer, checkpoint)?;
-        F::clear_grads(&mut self.grads);
+        self.field.load(self.training.as_mut().map(|t| &mut t.0), checkpoint)?;
+        if let Some((_, grads)) = self.training.as_mut() {
+            F::clear_grads(grads);
+        }
         self.passes = counter;
         Ok(())
     }
 
     fn save_checkpoint(&self, path: &Path) -> Result<(), SlamError> {
-        self.field.save(&self.optimizer, path)
+        self.field.save(self.training.as_ref().map(|t| &t.0), path)
+    }
+
+    fn freeze(&mut self) {
+        self.training = None;
     }
 }
 
@@ -356,7 +371,7 @@ impl<F: FieldBackend> SceneQuery for KernelModel<F> {
     /// The kernel's own per-pass buffer (pose gradients) is reported as `kernel_batch`; the ray
     /// batches belong to the tracker and the mapper.
     fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
-        let (optimizer, grads) = F::state_bytes(&self.optimizer, &self.grads);
+        let (optimizer, grads) = self.training.as_ref().map_or((0, 0), |(o, g)| F::state_bytes(o, g));
         let kernel = self.pose_grads.capacity() * size_of::<[f64; 6]>();
         vec![("optimizer_state", optimizer), ("gradient_buffers", grads), ("kernel_batch", kernel)]
     }
@@ -371,5 +386,67 @@ impl<F: FieldBackend> SceneQuery for KernelModel<F> {
             ("kernel_field_backward_cpu_s", t.field_backward.as_secs_f64()),
             ("optimizer_s", self.optimizer_s),
         ]
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use s3slam_math::Vec3;
+
+    fn small() -> (SlamConfig, Aabb) {
+        let mut cfg = SlamConfig::default();
+        cfg.field.levels = 4;
+        cfg.field.log2_table_size = 10;
+        cfg.field.finest_cell_m = 0.1;
+        (cfg, Aabb::cube(Vec3::zeros(), 2.0))
+    }
+
+    /// A frozen model (a retired submap's) drops its training state, answers queries as before,
+    /// refuses to train, and its checkpoint restores into another frozen model with the same field.
+    #[test]
+    fn a_frozen_model_keeps_its_field_and_refuses_to_train() {
+        let (cfg, scene_box) = small();
+        let mut model = NeuralModel::new(&cfg, &scene_box).unwrap();
+        let points = [[0.1f32, -0.2, 0.3], [0.5, 0.4, -0.6]];
+        let (mut before, mut after) = ([0f32; 2], [0f32; 2]);
+        model.query_sdf_m(&points, &mut before).unwrap();
+        let account =
+            |m: &NeuralModel| m.memory_bytes().iter().filter(|(k, _)| k != &"kernel_batch").map(|x| x.1).sum::<usize>();
+        assert!(account(&model) > 0);
+        model.freeze();
+        assert_eq!(account(&model), 0, "optimiser state and gradients freed");
+        model.query_sdf_m(&points, &mut after).unwrap();
+        assert_eq!(before, after);
+        let e = model.step_field().unwrap_err().to_string();
+        assert!(e.contains("frozen"), "{e}");
+        let mut rays = RayBatch::default();
+        rays.push([0.0, 0.0, 1.0], 1.0, [0.5; 3], 0);
+        let e = model
+            .forward_backward(
+                &rays,
+                &[Se3::identity()],
+                PassMode::Mapping,
+                &mut [Tangent6::zeros()],
+                &mut [SlotLoss::default()],
+            )
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("frozen"), "{e}");
+        let dir = std::env::temp_dir().join(format!("s3slam-frozen-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("submap.safetensors");
+        model.save_checkpoint(&path).unwrap();
+        let mut back = NeuralModel::new(&cfg, &scene_box).unwrap();
+        // An unfrozen model needs the optimiser state the frozen checkpoint lacks.
+        assert!(back.restore(&path, 3).unwrap_err().to_string().contains("no optimiser state"));
+        back.freeze();
+        back.restore(&path, 3).unwrap();
+        let mut again = [0f32; 2];
+        back.query_sdf_m(&points, &mut again).unwrap();
+        assert_eq!(before, again);
+        assert_eq!(back.resume_counter(), 3);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -39,6 +39,12 @@ pub fn auto_scene_box(
 /// tracked against nor mapped. Half the view is where tracking starts to lean on too little of it.
 pub const MIN_INSIDE_FRACTION: f64 = 0.5;
 
+/// With submaps, below this share a new submap starts (docs/model.md §Submaps). Earlier than the
+/// flag: on the floor scene, with the hand-off at one half, the pose slid from 5 to 50 cm off in the
+/// 20 frames before one hand-off, as the far wall of the view left the box. 0.8 was chosen on that
+/// scene (`crates/slam/NOTES.md`, "Submaps and loop closure").
+pub const SUBMAP_MIN_INSIDE_FRACTION: f64 = 0.8;
+
 /// The share of `frame`'s valid depth points, back-projected under `world_from_cam`, that lie inside
 /// `scene_box`, over every `stride`-th pixel of every `stride`-th row. `None` without valid depth there.
 pub fn inside_fraction(

@@ -27,7 +27,7 @@ use crate::records::{
 use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
 use crate::sampler::MappingPlan;
-use crate::scene::{MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
+use crate::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
 use crate::submaps::{LoopEdge, Submap};
 use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
@@ -646,8 +646,9 @@ impl Slam {
         // the box starts a new submap there (from the next frame on), or is flagged.
         let inside = inside_fraction(frame, &self.cam, &pose, &map.scene_box, self.depth_max_m, INSIDE_STRIDE_PX);
         let mut reason = reason;
-        if let Some(inside_fraction) = inside.filter(|&f| f < MIN_INSIDE_FRACTION) {
-            let switch = cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty();
+        let switch = cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty();
+        let threshold = if switch { SUBMAP_MIN_INSIDE_FRACTION } else { MIN_INSIDE_FRACTION };
+        if let Some(inside_fraction) = inside.filter(|&f| f < threshold) {
             let new_box = switch
                 .then(|| auto_scene_box(frame, &self.cam, &pose, cfg.scene.min_side_m, self.depth_max_m))
                 .flatten();
@@ -664,9 +665,12 @@ impl Slam {
                     };
                     map.selector.keyframe_made();
                     reason = Some(KeyframeReason::Submap);
+                    // The submap left behind is never trained again: its optimiser state goes.
+                    let mut old_model = std::mem::replace(&mut map.model, model);
+                    old_model.freeze();
                     let old = Submap {
                         scene_box: std::mem::replace(&mut map.scene_box, scene_box),
-                        model: std::mem::replace(&mut map.model, model),
+                        model: old_model,
                         first_keyframe: std::mem::replace(&mut map.first_keyframe, k),
                         correction: None,
                     };
@@ -692,7 +696,10 @@ impl Slam {
                     outcome.timing.mapping_s += dt;
                     records.timings.mapping_s += dt;
                 }
-                None => flags.push(FrameFlag::OutsideSceneBox { inside_fraction }),
+                None if inside_fraction < MIN_INSIDE_FRACTION => {
+                    flags.push(FrameFlag::OutsideSceneBox { inside_fraction })
+                }
+                None => {}
             }
         }
         // A new keyframe in the third submap or later may revisit an older one.
@@ -831,33 +838,9 @@ impl Slam {
         let empty = || SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 };
         let Some(map) = &self.map else { return Ok(empty()) };
         let submaps = map.submaps();
-        let (mut parts, mut part_bounds) = (Vec::with_capacity(submaps.len()), Vec::with_capacity(submaps.len()));
-        for s in &submaps {
-            let bounds = self.submap_bounds(map, s);
-            part_bounds.push(bounds.map(|b| world_box(&b, s)));
-            let Some(bounds) = bounds else {
-                parts.push(empty());
-                continue;
-            };
-            let kfs = &map.store.keyframes()[s.keyframes.clone()];
-            let mapped_from_world = s.correction.map(|c| c.inverse());
-            let poses: Vec<Se3> =
-                kfs.iter().map(|k| mapped_from_world.map_or(k.world_from_cam, |m| m * k.world_from_cam)).collect();
-            let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
-            let cfg = &self.cfg;
-            let mut part =
-                crate::meshing::mesh_keyframes(s.model, cfg, &self.cam, &poses, Some(&limits), &bounds, voxel_m)?;
-            if let Some(c) = s.correction {
-                for p in &mut part.mesh.positions {
-                    let q = c.transform_point(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-                    *p = [q.x as f32, q.y as f32, q.z as f32];
-                }
-            }
-            parts.push(part);
-        }
-        if parts.len() == 1 {
-            return Ok(parts.pop().unwrap_or_else(empty));
-        }
+        let bounds: Vec<Option<Aabb>> = submaps.iter().map(|s| self.submap_bounds(map, s)).collect();
+        let world_bounds: Vec<Option<Aabb>> =
+            bounds.iter().zip(&submaps).map(|(b, s)| b.map(|b| world_box(&b, s))).collect();
         let owners: Vec<(Vec3, usize)> = submaps
             .iter()
             .enumerate()
@@ -865,7 +848,30 @@ impl Slam {
                 map.store.keyframes()[s.keyframes.clone()].iter().map(move |k| (k.world_from_cam.translation, i))
             })
             .collect();
-        Ok(crate::meshing::merge_submap_meshes(parts, &part_bounds, &owners))
+        let mut merge = crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners);
+        for (i, (s, bounds)) in submaps.iter().zip(&bounds).enumerate() {
+            let Some(bounds) = bounds else { continue };
+            let kfs = &map.store.keyframes()[s.keyframes.clone()];
+            let mapped_from_world = s.correction.map(|c| c.inverse());
+            let poses: Vec<Se3> =
+                kfs.iter().map(|k| mapped_from_world.map_or(k.world_from_cam, |m| m * k.world_from_cam)).collect();
+            let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
+            let cfg = &self.cfg;
+            let mut part =
+                crate::meshing::mesh_keyframes(s.model, cfg, &self.cam, &poses, Some(&limits), bounds, voxel_m)?;
+            if let Some(c) = s.correction {
+                for p in &mut part.mesh.positions {
+                    let q = c.transform_point(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                    *p = [q.x as f32, q.y as f32, q.z as f32];
+                }
+            }
+            // One submap: its mesh as it is.
+            if submaps.len() == 1 {
+                return Ok(part);
+            }
+            merge.add(i, part);
+        }
+        Ok(merge.finish())
     }
 
     /// Colour and depth rendered through `camera` at `world_from_cam`; `None` before the map started.
@@ -1122,6 +1128,7 @@ impl Slam {
         for (s, path) in state.retired_submaps.iter().zip(submap_checkpoints) {
             let scene_box = Aabb::new(Vec3::from(s.scene_box_min), Vec3::from(s.scene_box_max));
             let mut model = (self.factory)(&scene_box, &self.cam)?;
+            model.freeze();
             model.restore(path, s.model_counter)?;
             retired.push(Submap { scene_box, model, first_keyframe: s.first_keyframe, correction: s.correction });
         }

@@ -435,6 +435,7 @@ mod tests {
         fn restore(&mut self, _: &Path, _: u64) -> Result<(), SlamError> {
             Err(not_modelled("PoseWell", "checkpoint"))
         }
+        fn freeze(&mut self) {}
     }
 
     fn adam_params(iters: u32, lr: f64) -> TrackParams {

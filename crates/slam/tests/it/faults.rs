@@ -180,6 +180,9 @@ impl SceneModel for NanTracking {
     fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError> {
         self.inner.restore(checkpoint, counter)
     }
+    fn freeze(&mut self) {
+        self.inner.freeze()
+    }
 }
 
 /// Queries go to the neural model unchanged.

@@ -58,9 +58,9 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
         .collect();
     let mut previous_max_x = f64::NEG_INFINITY;
     for s in starts {
-        // Made when under half the view was inside the old box, at a keyframe of its own frame.
+        // Made when under 80 % of the view was inside the old box, at a keyframe of its own frame.
         let share = s["inside_fraction"].as_f64().unwrap();
-        assert!((0.0..0.5).contains(&share), "{s}");
+        assert!((0.0..0.8).contains(&share), "{s}");
         let frame = s["frame"].as_u64().unwrap();
         assert!(frame > 0 && frame < 40, "{s}");
         // Each new box lies further down the corridor than the last.
