@@ -186,6 +186,45 @@ mod tests {
         }
     }
 
+    fn keyframe_at(world_from_cam: Se3, with_depth: bool) -> Keyframe {
+        let loop_depth = crate::keyframe::LoopDepth {
+            stride: 1,
+            cols: 2,
+            rows: 1,
+            depth_m: if with_depth { vec![1.0, 1.0] } else { Vec::new() },
+        };
+        Keyframe {
+            frame_index: 0,
+            timestamp: 0.0,
+            world_from_cam,
+            best_loss: 0.0,
+            loss_ema: 0.0,
+            rays: Vec::new(),
+            depth_limit: crate::test_support::depth_limit(1.0),
+            loop_depth,
+        }
+    }
+
+    #[test]
+    fn the_candidate_is_the_nearest_older_keyframe_within_reach() {
+        // Turned about the camera's y axis, so that the optical axis (camera z) turns.
+        let turned = |x: f64, y: f64, angle: f64| Se3::new(So3::exp(&Vec3::new(0.0, angle, 0.0)), Vec3::new(x, y, 0.0));
+        let kfs = vec![
+            keyframe_at(pose(0.0, 0.0, 0.0), true),   // 0: 1.0 m away, same heading
+            keyframe_at(pose(0.6, 0.0, 0.0), true),   // 1: 0.4 m away: the nearest
+            keyframe_at(turned(1.0, 0.1, 1.2), true), // 2: right there, but turned 1.2 rad
+            keyframe_at(pose(1.2, 0.0, 0.0), false),  // 3: near, without loop depth
+            keyframe_at(pose(3.5, 0.0, 0.0), true),   // 4: 2.5 m away
+            keyframe_at(pose(1.0, 0.0, 0.0), true),   // 5: the new keyframe
+        ];
+        assert_eq!(revisit_candidate(&kfs, 5, 5), Some(1));
+        // Only keyframes before `older_than` are searched.
+        assert_eq!(revisit_candidate(&kfs, 5, 1), Some(0));
+        assert_eq!(revisit_candidate(&kfs, 5, 0), None);
+        // Every keyframe older than keyframe 4 is more than 2 m from it.
+        assert_eq!(revisit_candidate(&kfs, 4, 4), None);
+    }
+
     #[test]
     fn without_loops_nothing_moves() {
         let anchors = [pose(0.0, 0.0, 0.0), pose(3.0, 1.0, 0.4), pose(5.0, -2.0, 1.0)];
