@@ -1,0 +1,44 @@
+//! How much of each frame's view, at its ground-truth pose, lies inside the `auto` box of frame 0
+//! (docs/model.md §Scene box, §Submaps): whether a sequence stays in one submap. Prints the lowest
+//! share and the frames under the hand-off (0.8) and flag (0.5) thresholds.
+//!
+//! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M]`
+
+use s3slam_slam::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let folder = args.first().ok_or("usage: box_share FOLDER [FRAMES] [MIN_SIDE_M]")?;
+    let ds = s3slam_io::open_dataset(std::path::Path::new(folder), None, &s3slam_io::ReaderOptions::default())?;
+    let n = args.get(1).map_or(Ok(ds.len()), |s| s.parse::<usize>())?.min(ds.len());
+    let min_side_m = args.get(2).map_or(Ok(12.0), |s| s.parse::<f64>())?;
+    let cam = ds.camera();
+    let depth_max_m = s3slam_slam::SlamConfig::default().render.depth_max_m as f32;
+    let first = ds.frame(0)?;
+    let pose0 = first.world_from_cam_gt.ok_or("frame 0 has no ground-truth pose")?;
+    let scene_box = auto_scene_box(&first, &cam, &pose0, min_side_m, depth_max_m).ok_or("frame 0 has no depth")?;
+    println!("box {:?} .. {:?}", scene_box.min, scene_box.max);
+    let (mut lowest, mut below_handoff, mut below_flag) = ((1.0f64, 0usize), Vec::new(), Vec::new());
+    for i in 0..n {
+        let f = ds.frame(i)?;
+        let Some(pose) = f.world_from_cam_gt else { continue };
+        let Some(share) = inside_fraction(&f, &cam, &pose, &scene_box, depth_max_m, 4) else { continue };
+        if share < lowest.0 {
+            lowest = (share, i);
+        }
+        if share < SUBMAP_MIN_INSIDE_FRACTION {
+            below_handoff.push(i);
+        }
+        if share < MIN_INSIDE_FRACTION {
+            below_flag.push(i);
+        }
+    }
+    println!("{n} frames: lowest share {:.3} at frame {}", lowest.0, lowest.1);
+    println!(
+        "under {SUBMAP_MIN_INSIDE_FRACTION} (a submap hand-off): {} frames {:?}",
+        below_handoff.len(),
+        below_handoff.first()
+    );
+    println!("under {MIN_INSIDE_FRACTION} (the flag): {} frames {:?}", below_flag.len(), below_flag.first());
+    Ok(())
+}
