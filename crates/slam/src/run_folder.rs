@@ -301,12 +301,30 @@ pub struct RunInfo {
     pub mesh_bounds: Option<[[f64; 3]; 2]>,
     /// The scene box of the field.
     pub scene_box: [[f64; 3]; 2],
+    /// Submaps of the run (docs/model.md §Submaps); written only when more than one, since
+    /// `field.safetensors` then holds the last one's field only.
+    #[serde(default = "one_submap", skip_serializing_if = "is_one_submap")]
+    pub submaps: usize,
+}
+
+fn one_submap() -> usize {
+    1
+}
+
+fn is_one_submap(n: &usize) -> bool {
+    *n == 1
 }
 
 impl RunInfo {
-    /// The info of a run with camera `camera`, mesh bounds `mesh_bounds` and scene box `scene_box`.
-    pub fn new(camera: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb) -> Self {
-        Self { camera: *camera, mesh_bounds: mesh_bounds.map(box_to_array), scene_box: box_to_array(scene_box) }
+    /// The info of a run with camera `camera`, mesh bounds `mesh_bounds`, scene box `scene_box` and
+    /// `submaps` submaps.
+    pub fn new(camera: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb, submaps: usize) -> Self {
+        Self {
+            camera: *camera,
+            mesh_bounds: mesh_bounds.map(box_to_array),
+            scene_box: box_to_array(scene_box),
+            submaps,
+        }
     }
 
     /// The box the run meshed (falls back to the field's scene box).
@@ -347,6 +365,16 @@ impl SavedRun {
         let folder = RunFolder::open(dir);
         let config = folder.read_config()?;
         let info = folder.read_run_info()?;
+        if info.submaps > 1 {
+            return Err(SlamError::Config {
+                source_name: folder.path(files::RUN_INFO).display().to_string(),
+                msg: format!(
+                    "this run has {} submaps and its field.safetensors holds only the last one's field, so it \
+                     cannot be re-meshed or rendered from the folder yet; its mesh.ply covers every submap",
+                    info.submaps
+                ),
+            });
+        }
         let keyframe_poses: Vec<Se3> = folder.read_keyframes()?.iter().map(|k| k.world_from_cam).collect();
         let depth_limits = folder.read_keyframe_depth()?;
         if let Some(d) = depth_limits.as_ref().filter(|d| d.len() != keyframe_poses.len()) {

@@ -328,7 +328,7 @@ fn log_outcome(
         log.info(
             hooks,
             &format!(
-                "frame {i}: only {:.0} % of the view lies inside the submap's box, so submap {n} starts here: \
+                "frame {i}: only {:.1} % of the view lies inside the submap's box, so submap {n} starts here: \
                  box {bmin:?} .. {bmax:?}, {params} parameters ({:.2} s to initialise)",
                 100.0 * start.inside_fraction,
                 outcome.timing.mapping_s

@@ -901,7 +901,7 @@ impl Slam {
         folder.write_gt_trajectory(&self.gt_trajectory())?;
         folder.write_keyframes(&KeyframeRow::of_store(&map.store))?;
         let mesh_bounds = self.mesh_bounds();
-        folder.write_run_info(&RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box))?;
+        folder.write_run_info(&RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, map.retired.len() + 1))?;
         folder.write_keyframe_depth(&map.store)?;
         folder.write_mesh(&mesh.mesh)?;
         map.model.save_checkpoint(&folder.path(files::FIELD))?;

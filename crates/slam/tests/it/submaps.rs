@@ -97,6 +97,9 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
     let count = |keep: &dyn Fn(f32) -> bool| mesh.positions.iter().filter(|p| keep(p[0])).count();
     let (start, end) = (count(&|x| x < -1.2), count(&|x| x > 3.0));
     assert!(start > 100 && end > 100, "{start} and {end} of {} vertices at the ends", mesh.positions.len());
+    // Re-meshing from the folder would see the last submap only: refused, saying why.
+    let e = s3slam_slam::SavedRun::load(&dir, None).err().expect("a run with submaps is not re-meshed").to_string();
+    assert!(e.contains("submaps") && e.contains("run_info.json"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
