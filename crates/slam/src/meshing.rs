@@ -89,20 +89,11 @@ pub struct SceneMesh {
     pub keyframes_without_minima: usize,
 }
 
-/// One mesh from the submaps' meshes `parts`, each meshed over its `bounds`: a face stays in the
-/// mesh of the submap that owns the keyframe nearest to its centroid among the submaps whose bounds
-/// hold it (`owners`: keyframe camera positions and their submap), so where two submaps meshed the
-/// same surface only one copy is kept, and a surface only one of them covers stays.
-pub fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[(Vec3, usize)]) -> SceneMesh {
-    let mut merge = SubmapMeshMerge::new(bounds, owners);
-    for (s, part) in parts.into_iter().enumerate() {
-        merge.add(s, part);
-    }
-    merge.finish()
-}
-
-/// [`merge_submap_meshes`] one part at a time, so that only the merged mesh and one submap's are
-/// held at once.
+/// One mesh from the submaps' meshes, added one at a time (so that only the merged mesh and one
+/// submap's are held at once), each meshed over its `bounds`: a face stays in the mesh of the submap
+/// that owns the keyframe nearest to its centroid among the submaps whose bounds hold it (`owners`:
+/// keyframe camera positions and their submap), so where two submaps meshed the same surface only
+/// one copy is kept, and a surface only one of them covers stays.
 pub struct SubmapMeshMerge<'a> {
     bounds: &'a [Option<Aabb>],
     owners: &'a [(Vec3, usize)],
@@ -214,6 +205,14 @@ mod tests {
     use super::*;
 
     use crate::test_support::depth_limit as limit;
+
+    fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[(Vec3, usize)]) -> SceneMesh {
+        let mut merge = SubmapMeshMerge::new(bounds, owners);
+        for (s, part) in parts.into_iter().enumerate() {
+            merge.add(s, part);
+        }
+        merge.finish()
+    }
 
     /// A 2 × 1 m wall at y = 1 split into `n` × `n / 2` squares, two faces each, all vertices coloured `rgb`.
     fn wall(n: u32, rgb: [u8; 3]) -> SceneMesh {

@@ -107,8 +107,14 @@ pub struct MemorySample {
     pub rss: Option<u64>,
 }
 
-fn one() -> usize {
+/// Serde default of a submap count: runs written before submaps had one.
+pub(crate) fn one_submap() -> usize {
     1
+}
+
+/// A submap count of one is left out of `run_info.json`.
+pub(crate) fn is_one_submap(n: &usize) -> bool {
+    *n == 1
 }
 
 /// What the step core records as it goes; one piece in both the resume state and `metrics.json`.
@@ -253,7 +259,7 @@ pub struct RunMetrics {
     /// Their bytes (f32).
     pub param_bytes: usize,
     /// Submaps at the end (1 unless the camera left the first box; docs/model.md §Submaps).
-    #[serde(default = "one")]
+    #[serde(default = "crate::records::one_submap")]
     pub submaps: usize,
     /// Loops closed and revisit candidates refused (docs/model.md §Loop closure; each is in `loops`).
     #[serde(default)]

@@ -303,16 +303,8 @@ pub struct RunInfo {
     pub scene_box: [[f64; 3]; 2],
     /// Submaps of the run (docs/model.md §Submaps); written only when more than one, since
     /// `field.safetensors` then holds the last one's field only.
-    #[serde(default = "one_submap", skip_serializing_if = "is_one_submap")]
+    #[serde(default = "crate::records::one_submap", skip_serializing_if = "crate::records::is_one_submap")]
     pub submaps: usize,
-}
-
-fn one_submap() -> usize {
-    1
-}
-
-fn is_one_submap(n: &usize) -> bool {
-    *n == 1
 }
 
 impl RunInfo {

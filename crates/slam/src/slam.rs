@@ -182,6 +182,13 @@ struct SubmapView<'a> {
     correction: Option<Se3>,
 }
 
+impl SubmapView<'_> {
+    /// `mapped_from_world`: its keyframes' current poses back in the frame its field was mapped in.
+    fn mapped_from_world(&self) -> Option<Se3> {
+        self.correction.map(|c| c.inverse())
+    }
+}
+
 impl Map {
     /// Each submap's first keyframe, oldest first and the active one last.
     fn firsts(&self) -> Vec<usize> {
@@ -822,8 +829,7 @@ impl Slam {
     fn submap_bounds(&self, map: &Map, s: &SubmapView) -> Option<Aabb> {
         let pad = 2.0 * self.cfg.render.trunc_m + self.cfg.mesh.voxel_m;
         let kfs = &map.store.keyframes()[s.keyframes.clone()];
-        let mapped_from_world = s.correction.map(|c| c.inverse());
-        observed_bounds(kfs, mapped_from_world.as_ref(), &self.cam, s.scene_box, pad, self.depth_max_m)
+        observed_bounds(kfs, s.mapped_from_world().as_ref(), &self.cam, s.scene_box, pad, self.depth_max_m)
     }
 
     /// The mesh of the map at `voxel_m` (docs/model.md §Meshing): coloured, over the observed
@@ -852,7 +858,7 @@ impl Slam {
         for (i, (s, bounds)) in submaps.iter().zip(&bounds).enumerate() {
             let Some(bounds) = bounds else { continue };
             let kfs = &map.store.keyframes()[s.keyframes.clone()];
-            let mapped_from_world = s.correction.map(|c| c.inverse());
+            let mapped_from_world = s.mapped_from_world();
             let poses: Vec<Se3> =
                 kfs.iter().map(|k| mapped_from_world.map_or(k.world_from_cam, |m| m * k.world_from_cam)).collect();
             let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();

@@ -82,8 +82,10 @@ pub fn register_revisit(
     path_length_m: f64,
     gate: &LoopGate,
 ) -> Result<(Registration, LoopVerdict), RegistrationError> {
-    let view = |k: &Keyframe| k.loop_depth.camera(camera).ok_or(RegistrationError::NonFinitePose);
-    let (source_cam, target_cam) = (view(source)?, view(target)?);
+    let view = |k: &Keyframe, what: &'static str| {
+        k.loop_depth.camera(camera).ok_or(RegistrationError::TooFewPoints { what, valid: 0, needed: 1 })
+    };
+    let (source_cam, target_cam) = (view(source, "source")?, view(target, "target")?);
     let source_view = DepthView { camera: &source_cam, depth_m: &source.loop_depth.depth_m };
     let target_view = DepthView { camera: &target_cam, depth_m: &target.loop_depth.depth_m };
     let tracked = target.world_from_cam.inverse() * source.world_from_cam;
