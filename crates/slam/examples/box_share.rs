@@ -1,14 +1,17 @@
 //! How much of each frame's view, at its ground-truth pose, lies inside the `auto` box of frame 0
 //! (docs/model.md §Scene box, §Submaps): whether a sequence stays in one submap. Prints the lowest
-//! share and the frames under the hand-off (0.8) and flag (0.5) thresholds.
+//! share and the frames under the hand-off (0.8) and flag (0.5) thresholds. With `SIDES_M` (comma-separated)
+//! it also prints, for cubes of those sides around the same centre, the lowest share and the table parameter
+//! count of the default field in that cube: how small a room's box can be before the sequence hands off.
 //!
-//! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M]`
+//! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M]`
 
+use s3slam_math::Aabb;
 use s3slam_slam::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let folder = args.first().ok_or("usage: box_share FOLDER [FRAMES] [MIN_SIDE_M]")?;
+    let folder = args.first().ok_or("usage: box_share FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M]")?;
     let ds = s3slam_io::open_dataset(std::path::Path::new(folder), None, &s3slam_io::ReaderOptions::default())?;
     let n = args.get(1).map_or(Ok(ds.len()), |s| s.parse::<usize>())?.min(ds.len());
     let min_side_m = args.get(2).map_or(Ok(12.0), |s| s.parse::<f64>())?;
@@ -18,10 +21,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pose0 = first.world_from_cam_gt.ok_or("frame 0 has no ground-truth pose")?;
     let scene_box = auto_scene_box(&first, &cam, &pose0, min_side_m, depth_max_m).ok_or("frame 0 has no depth")?;
     println!("box {:?} .. {:?}", scene_box.min, scene_box.max);
+    let sides_m: Vec<f64> = match args.get(3) {
+        Some(list) => list.split(',').map(str::parse).collect::<Result<_, _>>()?,
+        None => Vec::new(),
+    };
+    let cubes: Vec<_> = sides_m.iter().map(|&s| Aabb::cube(scene_box.center(), s)).collect();
+    let mut cube_lowest = vec![(1.0f64, 0usize); cubes.len()];
     let (mut lowest, mut below_handoff, mut below_flag) = ((1.0f64, 0usize), Vec::new(), Vec::new());
     for i in 0..n {
         let f = ds.frame(i)?;
         let Some(pose) = f.world_from_cam_gt else { continue };
+        for (cube, low) in cubes.iter().zip(&mut cube_lowest) {
+            if let Some(share) = inside_fraction(&f, &cam, &pose, cube, depth_max_m, 4)
+                && share < low.0
+            {
+                *low = (share, i);
+            }
+        }
         let Some(share) = inside_fraction(&f, &cam, &pose, &scene_box, depth_max_m, 4) else { continue };
         if share < lowest.0 {
             lowest = (share, i);
@@ -40,5 +56,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         below_handoff.first()
     );
     println!("under {MIN_INSIDE_FRACTION} (the flag): {} frames {:?}", below_flag.len(), below_flag.first());
+    let field = s3slam_field::FieldConfig::default();
+    for ((side, low), cube) in sides_m.iter().zip(&cube_lowest).zip(&cubes) {
+        // Two encodings (geometry and colour) of the same layout.
+        let tables = 2 * s3slam_field::EncodingLayout::new(&field, cube.largest_side())?.param_count();
+        println!(
+            "cube {side} m: lowest share {:.3} at frame {}, {:.2} M table parameters",
+            low.0,
+            low.1,
+            tables as f64 / 1e6
+        );
+    }
     Ok(())
 }
