@@ -94,10 +94,10 @@ pub struct SceneConfig {
     /// Smallest side of the `auto` cube. Hashing makes a large box cheap, so the default is generous: a 12 m
     /// cube centred on the first view holds a typical room or apartment floor.
     pub min_side_m: f64,
-    /// With `bounds = "auto"`: when less than half of a tracked view lies inside the current box, start a
+    /// With `bounds = "auto"`: when less than 80 % of a tracked view lies inside the current box, start a
     /// new submap there (docs/model.md §Submaps): a new field in a new `auto` box centred on that view, which
-    /// tracking and mapping use from then on. `false`: keep the one box and flag such frames
-    /// `OutsideSceneBox`.
+    /// tracking and mapping use from then on. `false`: keep the one box and flag frames with less than half
+    /// of their view inside it `OutsideSceneBox`.
     pub submaps: bool,
     /// With submaps: register each new keyframe onto the nearest keyframe of an older submap (not the
     /// previous one) when one lies within 2 m and 35°, and when the revisit passes the gate, move
@@ -245,8 +245,9 @@ pub struct MappingConfig {
     pub every_frames: u32,
     /// Rays per BA iteration.
     pub rays: u32,
-    /// Mapping iterations on the first frame before tracking starts (the paper: 500; 100 brings the first
-    /// frame under 10 s on 2 cores). Its pose is the ground truth when the dataset has one, else identity.
+    /// Mapping iterations on the first frame before tracking starts, and on the first frame of every new
+    /// submap (the paper: 500; 100 takes 27–36 s on 2 AVX2 cores, 30 cost office0 accuracy:
+    /// crates/slam/NOTES.md). Its pose is the ground truth when the dataset has one, else identity.
     pub first_frame_iters: u32,
     /// Newest keyframes in the local BA window (the current frame is added).
     pub window: u32,
