@@ -1,8 +1,8 @@
 //! How much of each frame's view, at its ground-truth pose, lies inside the `auto` box of frame 0
 //! (docs/model.md §Scene box, §Submaps): whether a sequence stays in one submap. Prints the lowest
 //! share and the frames under the hand-off (0.8) and flag (0.5) thresholds. With `SIDES_M` (comma-separated)
-//! it also prints, for cubes of those sides around the same centre, the lowest share and the table parameter
-//! count of the default field in that cube: how small a room's box can be before the sequence hands off.
+//! it also prints, for cubes of those sides around the same centre, the lowest share and the parameter count
+//! of the default field in that cube: how small a room's box can be before the sequence hands off.
 //!
 //! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M]`
 
@@ -56,15 +56,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         below_handoff.first()
     );
     println!("under {MIN_INSIDE_FRACTION} (the flag): {} frames {:?}", below_flag.len(), below_flag.first());
-    let field = s3slam_field::FieldConfig::default();
     for ((side, low), cube) in sides_m.iter().zip(&cube_lowest).zip(&cubes) {
-        // Two encodings (geometry and colour) of the same layout.
-        let tables = 2 * s3slam_field::EncodingLayout::new(&field, cube.largest_side())?.param_count();
+        // The count `metrics.json` reports for a field in that cube (a few tens of MB, built and dropped).
+        let params = s3slam_field::Field::new(s3slam_field::FieldConfig::default(), *cube, 0)?.param_count();
         println!(
-            "cube {side} m: lowest share {:.3} at frame {}, {:.2} M table parameters",
+            "cube {side} m: lowest share {:.3} at frame {}, {:.2} M parameters",
             low.0,
             low.1,
-            tables as f64 / 1e6
+            params as f64 / 1e6
         );
     }
     Ok(())
