@@ -18,6 +18,9 @@ pub enum FieldError {
     /// `backward` asked for a gradient the preceding `forward` did not prepare.
     #[error("backward asked for {0} gradients, but forward was not run with them in `BackwardNeeds`")]
     NotPrepared(&'static str),
+    /// A two-pass forward's calls came out of order (e.g. a backward before the colour pass).
+    #[error("field call out of order: {0}")]
+    OutOfOrder(&'static str),
     /// Gradients or optimiser state built for a different field layout.
     #[error("incompatible {what}: built for a field with a different layout")]
     Incompatible { what: &'static str },

@@ -47,6 +47,16 @@ pub struct FieldScratch {
     n_tiles: usize,
     needs: BackwardNeeds,
     geometry_only: bool,
+    /// Two-pass forward ([`Field::forward_geometry`] then [`Field::forward_colour`]): the colour buffers
+    /// hold only the kept samples, compacted into `n_col_tiles` tiles; `col_idx` maps each slot to its
+    /// sample (`u32::MAX` for padding).
+    colour_subset: bool,
+    /// Set by [`Field::forward_geometry`], cleared by [`Field::forward_colour`].
+    colour_pending: bool,
+    n_col_tiles: usize,
+    col_idx: Vec<u32>,
+    col_pts: Vec<f32>,
+    col_active: Vec<bool>,
     /// Field config and box the chunk was run with: guards against backward on another field.
     field_id: u64,
     pts: Vec<f32>,
@@ -103,9 +113,10 @@ impl FieldScratch {
         &self.sdf[..self.n]
     }
 
-    /// Colour of each sample in [0, 1] (empty after [`Field::forward_sdf`]).
+    /// Colour of each sample in [0, 1] (empty after [`Field::forward_sdf`] and between
+    /// [`Field::forward_geometry`] and [`Field::forward_colour`]; zero where that pass kept no colour).
     pub fn rgb(&self) -> &[[f32; 3]] {
-        if self.geometry_only { &[] } else { &self.rgb[..self.n] }
+        if self.geometry_only || self.colour_pending { &[] } else { &self.rgb[..self.n] }
     }
 
     /// Whether each sample was a finite point inside the scene box. Samples outside have zero
@@ -121,6 +132,9 @@ impl FieldScratch {
         self.n_tiles = t;
         self.needs = needs;
         self.geometry_only = geometry_only;
+        self.colour_subset = false;
+        self.colour_pending = false;
+        self.n_col_tiles = 0;
         self.field_id = field_id;
         let s = t * TILE;
         grow(&mut self.pts, 3 * s);
@@ -413,6 +427,117 @@ impl Field {
         self.forward_impl(points_world, scratch, BackwardNeeds::NONE, true);
     }
 
+    /// First pass of a two-pass forward: the SDF and inside flags of every point, keeping what the
+    /// backward for `needs` uses. The renderer then chooses which samples need a colour (those with a
+    /// rendering weight worth the work) and calls [`Field::forward_colour`].
+    pub fn forward_geometry(&self, points_world: &[[f32; 3]], scratch: &mut FieldScratch, needs: BackwardNeeds) {
+        self.forward_impl(points_world, scratch, needs, true);
+        scratch.geometry_only = false;
+        scratch.colour_subset = true;
+        scratch.colour_pending = true;
+    }
+
+    /// Second pass after [`Field::forward_geometry`]: the colour of the samples with `keep[i]` (and
+    /// inside the box), encoded and decoded in compacted tiles; every other sample gets colour 0, and
+    /// [`Field::backward`] ignores its `d_rgb`. With every sample kept, the outputs and gradients are
+    /// those of [`Field::forward`] up to the summation order of the point gradients.
+    pub fn forward_colour(&self, scratch: &mut FieldScratch, keep: &[bool]) -> Result<(), FieldError> {
+        if scratch.field_id != self.id {
+            return Err(FieldError::Incompatible { what: "FieldScratch (forward ran on another field)" });
+        }
+        if !scratch.colour_pending {
+            return Err(FieldError::OutOfOrder("forward_colour without a forward_geometry before it"));
+        }
+        if keep.len() != scratch.n {
+            return Err(FieldError::LengthMismatch { what: "keep", expected: scratch.n, got: keep.len() });
+        }
+        match self.isa {
+            // SAFETY: the ISA was detected at runtime (Isa::detect / set_isa check availability).
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.forward_colour_avx512(scratch, keep) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.forward_colour_avx2(scratch, keep) },
+            _ => self.forward_colour_body(scratch, keep),
+        }
+        scratch.colour_pending = false;
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn forward_colour_avx512(&self, sc: &mut FieldScratch, keep: &[bool]) {
+        self.forward_colour_body(sc, keep)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_colour_avx2(&self, sc: &mut FieldScratch, keep: &[bool]) {
+        self.forward_colour_body(sc, keep)
+    }
+
+    #[inline(always)]
+    fn forward_colour_body(&self, sc: &mut FieldScratch, keep: &[bool]) {
+        let n = sc.n;
+        let d = self.cfg.encoding_dim();
+        let (ds, hs) = (d * TILE, HIDDEN * TILE);
+        sc.col_idx.clear();
+        sc.col_idx.extend((0..n).filter(|&i| keep[i] && sc.active[i]).map(|i| i as u32));
+        let n_col = sc.col_idx.len();
+        let nct = n_col.div_ceil(TILE);
+        sc.col_idx.resize(nct * TILE, u32::MAX);
+        sc.n_col_tiles = nct;
+        let s = nct * TILE;
+        grow(&mut sc.col_pts, 3 * s);
+        if sc.col_active.len() < s {
+            sc.col_active.resize(s, false);
+        }
+        grow(&mut sc.col_feat, d * s);
+        grow(&mut sc.col_h1, HIDDEN * s);
+        grow(&mut sc.col_h2, HIDDEN * s);
+        grow(&mut sc.col_out, 3 * s);
+        if sc.needs.points {
+            grow(&mut sc.col_dfeat, 2 * d * s);
+        }
+        for ct in 0..nct {
+            let idx = &sc.col_idx[ct * TILE..(ct + 1) * TILE];
+            let pts = &mut sc.col_pts[ct * 3 * TILE..(ct + 1) * 3 * TILE];
+            let active = &mut sc.col_active[ct * TILE..(ct + 1) * TILE];
+            let mut any_padding = false;
+            for (slot, &i) in idx.iter().enumerate() {
+                let on = i != u32::MAX;
+                any_padding |= !on;
+                active[slot] = on;
+                let (t, lane) = (i as usize / TILE, i as usize % TILE);
+                for a in 0..3 {
+                    pts[a * TILE + slot] = if on { sc.pts[t * 3 * TILE + a * TILE + lane] } else { 0.0 };
+                }
+            }
+            let feat = &mut sc.col_feat[ct * ds..(ct + 1) * ds];
+            let dfs = 2 * ct * ds..2 * (ct + 1) * ds;
+            let dfeat = sc.needs.points.then(|| &mut sc.col_dfeat[dfs.clone()]);
+            self.colour.encode_tile(self.isa, pts, feat, dfeat);
+            if any_padding {
+                zero_inactive(&mut sc.col_feat[ct * ds..(ct + 1) * ds], active);
+                if sc.needs.points {
+                    zero_inactive(&mut sc.col_dfeat[dfs], active);
+                }
+            }
+            self.colour_mlp.forward_tile(
+                self.isa,
+                &sc.col_feat[ct * ds..],
+                &mut sc.col_h1[ct * hs..(ct + 1) * hs],
+                &mut sc.col_h2[ct * hs..(ct + 1) * hs],
+                &mut sc.col_out[ct * 3 * TILE..(ct + 1) * 3 * TILE],
+            );
+        }
+        sc.rgb[..n].fill([0.0; 3]);
+        for (k, &i) in sc.col_idx[..n_col].iter().enumerate() {
+            let (ct, slot) = (k / TILE, k % TILE);
+            let c = &sc.col_out[ct * 3 * TILE..];
+            sc.rgb[i as usize] = [c[slot], c[TILE + slot], c[2 * TILE + slot]];
+        }
+    }
+
     /// Runs the chunk forward compiled for the field's instruction set, so the per-sample glue
     /// (normalisation, masking, output copies, sigmoid) is vectorised for it, not for baseline SSE.
     fn forward_impl(&self, points: &[[f32; 3]], sc: &mut FieldScratch, needs: BackwardNeeds, geometry_only: bool) {
@@ -539,6 +664,9 @@ impl Field {
         if sc.geometry_only {
             return Err(FieldError::NotPrepared("any (forward_sdf has no backward):"));
         }
+        if sc.colour_pending {
+            return Err(FieldError::OutOfOrder("backward after forward_geometry without its forward_colour"));
+        }
         for (what, got) in [("d_sdf", d_sdf.len()), ("d_rgb", d_rgb.len())] {
             if got != n {
                 return Err(FieldError::LengthMismatch { what, expected: n, got });
@@ -608,6 +736,10 @@ impl Field {
         mut param_grads: Option<&mut FieldGrads>,
         mut d_points: Option<&mut [[f32; 3]]>,
     ) {
+        if sc.colour_subset {
+            self.backward_subset_body(sc, d_sdf, d_rgb, param_grads, d_points);
+            return;
+        }
         let n = sc.n;
         let want_params = param_grads.is_some();
         let want_points = d_points.is_some();
@@ -721,6 +853,137 @@ impl Field {
             self.colour_mlp.param_grads_tiles(
                 isa,
                 nt,
+                &sc.col_feat,
+                &sc.col_h1,
+                &sc.col_h2,
+                &sc.d_col_out,
+                &sc.d_col_h2,
+                &sc.d_col_h1,
+                &mut g.col_mlp,
+            );
+        }
+    }
+
+    /// The backward of a two-pass forward: the geometry over every tile, then the colour over the
+    /// compacted tiles of the kept samples, whose point gradients are added to their samples'.
+    #[inline(always)]
+    fn backward_subset_body(
+        &self,
+        sc: &mut FieldScratch,
+        d_sdf: &[f32],
+        d_rgb: &[[f32; 3]],
+        mut param_grads: Option<&mut FieldGrads>,
+        mut d_points: Option<&mut [[f32; 3]]>,
+    ) {
+        let n = sc.n;
+        let want_params = param_grads.is_some();
+        let isa = self.isa;
+        let d = self.cfg.encoding_dim();
+        let (ds, hs) = (d * TILE, HIDDEN * TILE);
+        let (nt, nct) = (sc.n_tiles, sc.n_col_tiles);
+        self.sdf_mlp.transposed_weights(&mut sc.wt_sdf);
+        self.colour_mlp.transposed_weights(&mut sc.wt_col);
+        grow(&mut sc.d_sdf_out, nt * TILE);
+        grow(&mut sc.d_col_out, 3 * nct * TILE);
+        // Hidden gradients persist over the chunk only when the weight gradients need them.
+        let (dh_geo, dh_col) = if want_params { (HIDDEN * nt * TILE, HIDDEN * nct * TILE) } else { (hs, hs) };
+        grow(&mut sc.d_sdf_h1, dh_geo);
+        grow(&mut sc.d_sdf_h2, dh_geo);
+        grow(&mut sc.d_col_h1, dh_col);
+        grow(&mut sc.d_col_h2, dh_col);
+        grow(&mut sc.d_feat, ds);
+        grow(&mut sc.d_norm, 3 * TILE);
+        let (n_f, n_l) = (self.geometry.layout.features, self.geometry.layout.levels.len());
+        for t in 0..nt {
+            let active = &sc.active[t * TILE..(t + 1) * TILE];
+            let dst = &mut sc.d_sdf_out[t * TILE..(t + 1) * TILE];
+            for s in 0..TILE {
+                let i = t * TILE + s;
+                dst[s] = if i < n && active[s] { d_sdf[i] } else { 0.0 };
+            }
+            let th = if want_params { t } else { 0 };
+            let d_feat = &mut sc.d_feat[..ds];
+            self.sdf_mlp.backward_tile(
+                isa,
+                &sc.wt_sdf,
+                &sc.sdf_h1[t * hs..(t + 1) * hs],
+                &sc.sdf_h2[t * hs..(t + 1) * hs],
+                &sc.sdf_out[t * TILE..(t + 1) * TILE],
+                &mut sc.d_sdf_out[t * TILE..(t + 1) * TILE],
+                &mut sc.d_sdf_h2[th * hs..(th + 1) * hs],
+                &mut sc.d_sdf_h1[th * hs..(th + 1) * hs],
+                Some(d_feat),
+            );
+            let d_feat = &sc.d_feat[..ds];
+            if let Some(dp) = d_points.as_deref_mut() {
+                let d_norm = &mut sc.d_norm[..3 * TILE];
+                d_norm.fill(0.0);
+                accumulate_point_grad(n_f, n_l, d_feat, &sc.geo_dfeat[2 * t * ds..2 * (t + 1) * ds], d_norm);
+                for s in 0..TILE.min(n - t * TILE) {
+                    dp[t * TILE + s] = [0, 1, 2].map(|a| d_norm[a * TILE + s] * self.inv_side);
+                }
+            }
+            if let Some(g) = param_grads.as_deref_mut() {
+                let pts = &sc.pts[t * 3 * TILE..(t + 1) * 3 * TILE];
+                self.geometry.backward_tile_table(isa, pts, active, d_feat, &mut g.geo);
+            }
+        }
+        for ct in 0..nct {
+            let idx = &sc.col_idx[ct * TILE..(ct + 1) * TILE];
+            let dct = &mut sc.d_col_out[ct * 3 * TILE..(ct + 1) * 3 * TILE];
+            for (slot, &i) in idx.iter().enumerate() {
+                for c in 0..3 {
+                    dct[c * TILE + slot] = if i != u32::MAX { d_rgb[i as usize][c] } else { 0.0 };
+                }
+            }
+            let th = if want_params { ct } else { 0 };
+            let d_feat = &mut sc.d_feat[..ds];
+            self.colour_mlp.backward_tile(
+                isa,
+                &sc.wt_col,
+                &sc.col_h1[ct * hs..(ct + 1) * hs],
+                &sc.col_h2[ct * hs..(ct + 1) * hs],
+                &sc.col_out[ct * 3 * TILE..(ct + 1) * 3 * TILE],
+                &mut sc.d_col_out[ct * 3 * TILE..(ct + 1) * 3 * TILE],
+                &mut sc.d_col_h2[th * hs..(th + 1) * hs],
+                &mut sc.d_col_h1[th * hs..(th + 1) * hs],
+                Some(d_feat),
+            );
+            let d_feat = &sc.d_feat[..ds];
+            if let Some(dp) = d_points.as_deref_mut() {
+                let d_norm = &mut sc.d_norm[..3 * TILE];
+                d_norm.fill(0.0);
+                accumulate_point_grad(n_f, n_l, d_feat, &sc.col_dfeat[2 * ct * ds..2 * (ct + 1) * ds], d_norm);
+                for (slot, &i) in idx.iter().enumerate() {
+                    if i != u32::MAX {
+                        let p = &mut dp[i as usize];
+                        for a in 0..3 {
+                            p[a] += d_norm[a * TILE + slot] * self.inv_side;
+                        }
+                    }
+                }
+            }
+            if let Some(g) = param_grads.as_deref_mut() {
+                let pts = &sc.col_pts[ct * 3 * TILE..(ct + 1) * 3 * TILE];
+                let active = &sc.col_active[ct * TILE..(ct + 1) * TILE];
+                self.colour.backward_tile_table(isa, pts, active, d_feat, &mut g.col);
+            }
+        }
+        if let Some(g) = param_grads {
+            self.sdf_mlp.param_grads_tiles(
+                isa,
+                nt,
+                &sc.geo_feat,
+                &sc.sdf_h1,
+                &sc.sdf_h2,
+                &sc.d_sdf_out,
+                &sc.d_sdf_h2,
+                &sc.d_sdf_h1,
+                &mut g.sdf_mlp,
+            );
+            self.colour_mlp.param_grads_tiles(
+                isa,
+                nct,
                 &sc.col_feat,
                 &sc.col_h1,
                 &sc.col_h2,

@@ -574,3 +574,107 @@ fn fits_analytic_sdf() {
     println!("near-surface mean |sdf error| = {mae:.4} truncation units = {:.2} cm", mae * 10.0);
     assert!(mae < 0.1, "mean near-surface error {mae} truncation units");
 }
+
+/// The two-pass forward (geometry, then colour for a subset) on every ISA: with a mask, it equals the
+/// f64 reference whose colour is zero and whose colour gradient is dropped outside the mask; with every
+/// sample kept, it equals the one-pass forward exactly in the outputs and to float rounding in the
+/// gradients (the colour scatter runs over compacted tiles, in another order).
+#[test]
+fn two_pass_forward_matches_reference_and_one_pass() {
+    let mut field = Field::new(small_cfg(), small_box(), 5).unwrap();
+    let b = *field.scene_box();
+    let mut rng = Rng::new(23);
+    let n = 150;
+    let mut pts: Vec<[f64; 3]> = (0..n).map(|_| rand_inside(&mut rng, &b)).collect();
+    pts[7] = [f64::NAN, 0.0, 0.5];
+    pts[50] = [0.0, 0.0, 2.0]; // outside
+    for i in 60..100 {
+        pts[i] = [0.1 + 0.001 * i as f64, -0.2, 0.7];
+    }
+    let pts32: Vec<[f32; 3]> = pts.iter().map(|p| p.map(|v| v as f32)).collect();
+    let w: Vec<(f64, [f64; 3])> = (0..n).map(|_| test_loss_weights(&mut rng)).collect();
+    let d_sdf: Vec<f32> = w.iter().map(|x| x.0 as f32).collect();
+    let d_rgb: Vec<[f32; 3]> = w.iter().map(|x| x.1.map(|v| v as f32)).collect();
+    // Irregular mask: runs and gaps, so compacted tiles mix samples of different tiles.
+    let keep: Vec<bool> = (0..n).map(|i| (i * 7 + i / 13) % 5 < 2 || (60..75).contains(&i)).collect();
+    let kept_inside = (0..n).filter(|&i| keep[i] && i != 7 && i != 50).count();
+    assert!(kept_inside > 16 && kept_inside < n / 2, "{kept_inside}");
+
+    let mut rg = field.ref_grads();
+    let mut ref_dp = Vec::new();
+    let mut ref_out = Vec::new();
+    for (i, (p, (ds, dc))) in pts.iter().zip(&w).enumerate() {
+        ref_out.push(field.forward_ref(*p));
+        let dc = if keep[i] { *dc } else { [0.0; 3] };
+        ref_dp.push(field.backward_ref(*p, *ds, dc, &mut rg));
+    }
+    let close = |a: f32, r: f64, tol: f64| (a as f64 - r).abs() <= tol * (1.0 + r.abs());
+    for isa in Isa::available() {
+        field.set_isa(isa).unwrap();
+        let mut sc = FieldScratch::new();
+        let mut grads = field.new_grads();
+        let mut dp = vec![[9.0f32; 3]; n];
+        field.forward_geometry(&pts32, &mut sc, BackwardNeeds::ALL);
+        assert!(sc.rgb().is_empty(), "no colour before the colour pass");
+        assert!(matches!(
+            field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), None),
+            Err(FieldError::OutOfOrder(_))
+        ));
+        assert!(matches!(field.forward_colour(&mut sc, &keep[1..]), Err(FieldError::LengthMismatch { .. })));
+        field.forward_colour(&mut sc, &keep).unwrap();
+        field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut grads), Some(&mut dp)).unwrap();
+        for i in 0..n {
+            let r = &ref_out[i];
+            assert_eq!(sc.inside()[i], r.inside, "{isa:?} inside {i}");
+            assert!(close(sc.sdf()[i], r.sdf, 1e-4), "{isa:?} sdf {i}");
+            for c in 0..3 {
+                let want = if keep[i] && r.inside { r.rgb[c] } else { 0.0 };
+                assert!(close(sc.rgb()[i][c], want, 1e-4), "{isa:?} rgb {i}: {} vs {want}", sc.rgb()[i][c]);
+                assert!(close(dp[i][c], ref_dp[i][c], 1e-3), "{isa:?} d_point {i}: {:?} vs {:?}", dp[i], ref_dp[i]);
+            }
+        }
+        for (name, fast, refr) in [
+            ("geometry table", grads.geometry_table(), &rg.geometry_table),
+            ("colour table", grads.colour_table(), &rg.colour_table),
+            ("sdf decoder", grads.sdf_decoder(), &rg.sdf_decoder),
+            ("colour decoder", grads.colour_decoder(), &rg.colour_decoder),
+        ] {
+            let scale = refr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0, "{name}: no gradient");
+            for (j, (a, r)) in fast.iter().zip(refr.iter()).enumerate() {
+                assert!((*a as f64 - r).abs() <= 1e-4 * scale, "{isa:?} {name}[{j}]: {a} vs {r}");
+            }
+        }
+
+        // Every sample kept: the one-pass outputs bit for bit, its gradients to rounding.
+        let all = vec![true; n];
+        let (mut g1, mut g2) = (field.new_grads(), field.new_grads());
+        let (mut dp1, mut dp2) = (vec![[0.0f32; 3]; n], vec![[0.0f32; 3]; n]);
+        let mut sc1 = FieldScratch::new();
+        field.forward(&pts32, &mut sc1, BackwardNeeds::ALL);
+        field.forward_geometry(&pts32, &mut sc, BackwardNeeds::ALL);
+        field.forward_colour(&mut sc, &all).unwrap();
+        for i in (0..n).filter(|&i| sc1.inside()[i]) {
+            assert_eq!(sc.sdf()[i].to_bits(), sc1.sdf()[i].to_bits(), "{isa:?} sdf {i}");
+            assert_eq!(sc.rgb()[i].map(f32::to_bits), sc1.rgb()[i].map(f32::to_bits), "{isa:?} rgb {i}");
+        }
+        field.backward(&mut sc1, &d_sdf, &d_rgb, Some(&mut g1), Some(&mut dp1)).unwrap();
+        field.backward(&mut sc, &d_sdf, &d_rgb, Some(&mut g2), Some(&mut dp2)).unwrap();
+        for i in 0..n {
+            for c in 0..3 {
+                assert!((dp1[i][c] - dp2[i][c]).abs() <= 1e-5 * (1.0 + dp1[i][c].abs()), "{isa:?} d_point {i}");
+            }
+        }
+        for (name, a, b) in [
+            ("geometry table", g1.geometry_table(), g2.geometry_table()),
+            ("colour table", g1.colour_table(), g2.colour_table()),
+            ("sdf decoder", g1.sdf_decoder(), g2.sdf_decoder()),
+            ("colour decoder", g1.colour_decoder(), g2.colour_decoder()),
+        ] {
+            let scale = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            for (j, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                assert!((x - y).abs() <= 1e-5 * scale, "{isa:?} {name}[{j}]: {x} vs {y}");
+            }
+        }
+    }
+}
