@@ -8,7 +8,7 @@
 //! assigned to a fixed number of groups (not threads); loss and pose sums run over chunks in
 //! order, field gradients merge group by group in order. The result is the same for any thread count.
 
-use crate::composite::{CompositeParams, LossScale, RaySamples, RayTarget, RayWork, composite_ray};
+use crate::composite::{CompositeParams, LossScale, RaySamples, RayTarget, RayWork, colour_needed, composite_ray};
 use crate::sampling::{SamplingParams, sample_ray};
 use crate::{FieldSamples, GradNeeds, Real, RenderConfig, RenderError, RenderField};
 use rayon::prelude::*;
@@ -257,6 +257,8 @@ struct Group<T, S, G> {
     d_sdf: Vec<T>,
     d_rgb: Vec<[T; 3]>,
     d_points: Vec<[T; 3]>,
+    /// Samples that get a colour (two-pass forward, `render.colour_min_weight` > 0).
+    keep: Vec<bool>,
     tmp: Vec<T>,
     work: RayWork<T>,
     chunk_sums: Vec<LossSums>,
@@ -276,6 +278,7 @@ impl<T: Real, S, G> Group<T, S, G> {
             d_sdf: Vec::new(),
             d_rgb: Vec::new(),
             d_points: Vec::new(),
+            keep: Vec::new(),
             tmp: Vec::new(),
             work: RayWork::new(0),
             chunk_sums: Vec::new(),
@@ -297,6 +300,7 @@ struct Ctx<'a, T> {
     scale: LossScale<T>,
     lambda: [f64; 4],
     chunk_rays: usize,
+    colour_min_weight: T,
     backward: bool,
     param_grads: bool,
     point_grads: bool,
@@ -403,6 +407,7 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
             scale,
             lambda: [lw.color, lw.depth, lw.sdf, lw.free_space],
             chunk_rays: cfg.chunk_rays,
+            colour_min_weight: T::from_f64(cfg.colour_min_weight),
             backward: field_grads.is_some() || pose_grads.is_some(),
             param_grads: field_grads.is_some(),
             point_grads: pose_grads.is_some(),
@@ -559,7 +564,26 @@ fn run_group<T: Real, F: RenderField<T>>(
         let t1 = Instant::now();
         grp.out.resize(ns);
         let needs = GradNeeds { params: ctx.param_grads, points: ctx.point_grads };
-        field.forward(&grp.points[..ns], scratch, needs, &mut grp.out)?;
+        let colour_subset = ctx.colour_min_weight > T::ZERO;
+        if colour_subset {
+            // Two passes: the geometry gives every sample's weight, then colour only where it counts.
+            field.forward_geometry(&grp.points[..ns], scratch, needs, &mut grp.out)?;
+            grp.keep.resize(ns, false);
+            for k in 0..(r1 - r0) {
+                let range = k * m..(k + 1) * m;
+                let samples = RaySamples {
+                    t: &grp.t[range.clone()],
+                    sdf: &grp.out.sdf[range.clone()],
+                    rgb: &grp.out.rgb[range.clone()],
+                    inside: &grp.out.inside[range.clone()],
+                    colour_kept: None,
+                };
+                colour_needed(&ctx.cp, &samples, ctx.colour_min_weight, &mut grp.work, &mut grp.keep[range]);
+            }
+            field.forward_colour(scratch, &grp.keep[..ns], &mut grp.out)?;
+        } else {
+            field.forward(&grp.points[..ns], scratch, needs, &mut grp.out)?;
+        }
         let t2 = Instant::now();
 
         // Rendering and losses per ray (and their backward to per-sample s and c).
@@ -572,6 +596,7 @@ fn run_group<T: Real, F: RenderField<T>>(
                 sdf: &grp.out.sdf[range.clone()],
                 rgb: &grp.out.rgb[range.clone()],
                 inside: &grp.out.inside[range.clone()],
+                colour_kept: colour_subset.then(|| &grp.keep[range.clone()]),
             };
             let target = RayTarget {
                 rgb: crate::real::vec3_from_f32(b.rgb[ray]),

@@ -57,6 +57,9 @@ pub struct RaySamples<'a, T> {
     pub rgb: &'a [[T; 3]],
     /// Inside the scene box; samples outside get zero weight and no loss.
     pub inside: &'a [bool],
+    /// Samples whose colour was decoded (`render.colour_min_weight`); `None`: all. The colour is then
+    /// normalised over these, C = Σ_kept w̃ᵢ cᵢ / Σ_kept w̃ᵢ, while the depth keeps every weight.
+    pub colour_kept: Option<&'a [bool]>,
 }
 
 /// The ray's observation.
@@ -141,6 +144,46 @@ pub fn first_crossing<T: Real>(s: &RaySamples<'_, T>) -> Option<T> {
     None
 }
 
+/// Raw weights w̃ᵢ and their derivatives in sᵢ into `work` (zero for samples outside the box or beyond
+/// the first-surface cut); returns (Σ w̃, the first crossing). Reads no colour.
+fn raw_weights<T: Real>(p: &CompositeParams<T>, s: &RaySamples<'_, T>, work: &mut RayWork<T>) -> (T, Option<T>) {
+    let m = s.t.len();
+    work.ensure(m);
+    let surface_t = first_crossing(s);
+    let t_limit = match (p.cut, surface_t) {
+        (true, Some(tc)) => Some(tc + p.trunc),
+        _ => None,
+    };
+    let mut w_sum = T::ZERO;
+    for i in 0..m {
+        let active = s.inside[i] && t_limit.is_none_or(|tl| s.t[i] <= tl);
+        let (w, dw) = if active { bell(s.sdf[i] * p.sdf_to_logit) } else { (T::ZERO, T::ZERO) };
+        work.w_raw[i] = w;
+        work.dw_raw[i] = dw * p.sdf_to_logit;
+        w_sum += w;
+    }
+    (w_sum, surface_t)
+}
+
+/// Marks the samples of one ray whose normalised weight wᵢ is at least `min_weight`: only those need a
+/// colour (`render.colour_min_weight`, docs/model.md §Sampling and rendering). [`composite_ray`] then
+/// normalises the colour over the kept samples ([`RaySamples::colour_kept`]): a surface of one colour
+/// renders exactly, and in general C moves by at most twice the skipped share of the weight.
+/// Reads no colour (`s.rgb` may be stale).
+pub fn colour_needed<T: Real>(
+    p: &CompositeParams<T>,
+    s: &RaySamples<'_, T>,
+    min_weight: T,
+    work: &mut RayWork<T>,
+    keep: &mut [bool],
+) {
+    let (w_sum, _) = raw_weights(p, s, work);
+    let threshold = min_weight * (w_sum + T::from_f64(WEIGHT_EPS));
+    for (k, &w) in keep.iter_mut().zip(work.w_raw.iter()).take(s.t.len()) {
+        *k = w > T::ZERO && w >= threshold;
+    }
+}
+
 /// Renders one ray and evaluates its losses. With `grads = Some((d_sdf, d_rgb))`, writes
 /// ∂L/∂sᵢ and ∂L/∂cᵢ (overwriting) for the batch loss L whose per-ray factors are `scale`.
 pub fn composite_ray<T: Real>(
@@ -152,28 +195,22 @@ pub fn composite_ray<T: Real>(
     grads: Option<(&mut [T], &mut [[T; 3]])>,
 ) -> RayOutput<T> {
     let m = s.t.len();
-    work.ensure(m);
-    let surface_t = first_crossing(s);
-    let t_limit = match (p.cut, surface_t) {
-        (true, Some(tc)) => Some(tc + p.trunc),
-        _ => None,
-    };
-
-    // Raw weights and their derivative in s (zero for excluded samples).
-    let mut w_sum = T::ZERO;
-    for i in 0..m {
-        let active = s.inside[i] && t_limit.is_none_or(|tl| s.t[i] <= tl);
-        let (w, dw) = if active { bell(s.sdf[i] * p.sdf_to_logit) } else { (T::ZERO, T::ZERO) };
-        work.w_raw[i] = w;
-        work.dw_raw[i] = dw * p.sdf_to_logit;
-        w_sum += w;
-    }
+    let (w_sum, surface_t) = raw_weights(p, s, work);
     let inv = T::ONE / (w_sum + T::from_f64(WEIGHT_EPS));
+    let kept = |i: usize| s.colour_kept.is_none_or(|k| k[i]);
+    let inv_c = match s.colour_kept {
+        None => inv,
+        Some(k) => {
+            let w_kept = (0..m).filter(|&i| k[i]).fold(T::ZERO, |a, i| a + work.w_raw[i]);
+            T::ONE / (w_kept + T::from_f64(WEIGHT_EPS))
+        }
+    };
     let (mut c, mut d) = ([T::ZERO; 3], T::ZERO);
     for i in 0..m {
         let w = work.w_raw[i] * inv;
+        let wc = if kept(i) { work.w_raw[i] * inv_c } else { T::ZERO };
         for (ch, c_ch) in c.iter_mut().enumerate() {
-            *c_ch += w * s.rgb[i][ch];
+            *c_ch += wc * s.rgb[i][ch];
         }
         d += w * s.t[i];
     }
@@ -225,17 +262,34 @@ pub fn composite_ray<T: Real>(
         Some(dgt) => scale.depth * two * (d - dgt),
         None => T::ZERO,
     };
-    // g_i = ∂L/∂w_i; through the normalisation ∂L/∂w̃_j = (g_j − Σ w_i g_i)/(Σw̃ + ε).
-    let mut g_mean = T::ZERO;
-    for (i, (ds, dc)) in d_sdf.iter_mut().zip(d_rgb.iter_mut()).enumerate().take(m) {
-        let w = work.w_raw[i] * inv;
-        let g = g_c[0] * s.rgb[i][0] + g_c[1] * s.rgb[i][1] + g_c[2] * s.rgb[i][2] + g_d * s.t[i];
-        g_mean += w * g;
-        *dc = [w * g_c[0], w * g_c[1], w * g_c[2]];
-        *ds = g; // temporarily ∂L/∂w_i
-    }
-    for (ds, &dw) in d_sdf.iter_mut().zip(work.dw_raw.iter()).take(m) {
-        *ds = (*ds - g_mean) * inv * dw;
+    if let Some(k) = s.colour_kept {
+        // Two normalisations: ∂L/∂w̃_j = g_d (t_j − D)/(Σw̃ + ε) + [j kept] g_c·(c_j − C)/(Σ_kept w̃ + ε).
+        let gc_mean = g_c[0] * c[0] + g_c[1] * c[1] + g_c[2] * c[2];
+        for i in 0..m {
+            let depth_part = g_d * (s.t[i] - d) * inv;
+            if k[i] {
+                let wc = work.w_raw[i] * inv_c;
+                let gc = g_c[0] * s.rgb[i][0] + g_c[1] * s.rgb[i][1] + g_c[2] * s.rgb[i][2];
+                d_rgb[i] = [wc * g_c[0], wc * g_c[1], wc * g_c[2]];
+                d_sdf[i] = (depth_part + (gc - gc_mean) * inv_c) * work.dw_raw[i];
+            } else {
+                d_rgb[i] = [T::ZERO; 3];
+                d_sdf[i] = depth_part * work.dw_raw[i];
+            }
+        }
+    } else {
+        // g_i = ∂L/∂w_i; through the normalisation ∂L/∂w̃_j = (g_j − Σ w_i g_i)/(Σw̃ + ε).
+        let mut g_mean = T::ZERO;
+        for (i, (ds, dc)) in d_sdf.iter_mut().zip(d_rgb.iter_mut()).enumerate().take(m) {
+            let w = work.w_raw[i] * inv;
+            let g = g_c[0] * s.rgb[i][0] + g_c[1] * s.rgb[i][1] + g_c[2] * s.rgb[i][2] + g_d * s.t[i];
+            g_mean += w * g;
+            *dc = [w * g_c[0], w * g_c[1], w * g_c[2]];
+            *ds = g; // temporarily ∂L/∂w_i
+        }
+        for (ds, &dw) in d_sdf.iter_mut().zip(work.dw_raw.iter()).take(m) {
+            *ds = (*ds - g_mean) * inv * dw;
+        }
     }
     if let Some(dgt) = target.depth_m {
         let k_band = if n_band > 0 { scale.sdf * two * p.trunc / T::from_f64(n_band as f64) } else { T::ZERO };
@@ -298,19 +352,24 @@ mod tests {
         LossScale { color: 5.0 / 7.0, depth: 1.0 / 5.0, sdf: 10_000.0 / 5.0, free_space: 10.0 / 5.0 }
     }
 
-    fn eval(p: &CompositeParams<f64>, c: &Case, sdf: &[f64], rgb: &[[f64; 3]]) -> f64 {
-        let s = RaySamples { t: &c.t, sdf, rgb, inside: &c.inside };
+    fn eval(p: &CompositeParams<f64>, c: &Case, sdf: &[f64], rgb: &[[f64; 3]], kept: Option<&[bool]>) -> f64 {
+        let s = RaySamples { t: &c.t, sdf, rgb, inside: &c.inside, colour_kept: kept };
         let out = composite_ray(p, &s, &c.target, &scale(), &mut RayWork::new(0), None);
         ray_loss(&out, &scale())
     }
 
-    fn check_fd(beta: f64, depth: Option<f64>) {
+    /// A colour mask with gaps in and around the surface band (sample 30 is outside the box).
+    fn some_kept(m: usize) -> Vec<bool> {
+        (0..m).map(|i| i % 3 != 1 && i != 21).collect()
+    }
+
+    fn check_fd(beta: f64, depth: Option<f64>, kept: Option<&[bool]>) {
         let cfg = RenderConfig { beta_m: beta, ..RenderConfig::default() };
         let p = CompositeParams::<f64>::new(&cfg);
         let c = case(depth, 1.2);
         let m = c.t.len();
         let (mut d_sdf, mut d_rgb) = (vec![0.0; m], vec![[0.0; 3]; m]);
-        let s = RaySamples { t: &c.t, sdf: &c.sdf, rgb: &c.rgb, inside: &c.inside };
+        let s = RaySamples { t: &c.t, sdf: &c.sdf, rgb: &c.rgb, inside: &c.inside, colour_kept: kept };
         let out = composite_ray(&p, &s, &c.target, &scale(), &mut RayWork::new(m), Some((&mut d_sdf, &mut d_rgb)));
         assert!(out.surface_t.is_some());
         let h = 1e-6;
@@ -320,30 +379,59 @@ mod tests {
             let (mut sp, mut sm) = (c.sdf.clone(), c.sdf.clone());
             sp[i] += h;
             sm[i] -= h;
-            let fd = (eval(&p, &c, &sp, &c.rgb) - eval(&p, &c, &sm, &c.rgb)) / (2.0 * h);
+            let fd = (eval(&p, &c, &sp, &c.rgb, kept) - eval(&p, &c, &sm, &c.rgb, kept)) / (2.0 * h);
             max_err = max_err.max((fd - d_sdf[i]).abs());
             max_g = max_g.max(fd.abs());
             for ch in 0..3 {
                 let (mut cp, mut cm) = (c.rgb.clone(), c.rgb.clone());
                 cp[i][ch] += h;
                 cm[i][ch] -= h;
-                let fd = (eval(&p, &c, &c.sdf, &cp) - eval(&p, &c, &c.sdf, &cm)) / (2.0 * h);
+                let fd = (eval(&p, &c, &c.sdf, &cp, kept) - eval(&p, &c, &c.sdf, &cm, kept)) / (2.0 * h);
                 max_err = max_err.max((fd - d_rgb[i][ch]).abs());
                 max_g = max_g.max(fd.abs());
             }
         }
         assert!(max_g > 1e-3, "test must exercise non-trivial gradients: beta {beta} depth {depth:?} {max_g}");
         assert!(max_err < 1e-6 * max_g.max(1.0), "beta {beta}: max err {max_err}, max grad {max_g}");
-        // Excluded samples get nothing.
+        // Excluded samples get nothing, and neither does the colour of a sample left out.
         assert_eq!(d_sdf[3], 0.0);
         assert_eq!(d_rgb[30], [0.0; 3]);
+        if let Some(k) = kept {
+            assert!((0..m).filter(|&i| !k[i]).all(|i| d_rgb[i] == [0.0; 3]));
+        }
     }
 
     #[test]
     fn backward_matches_finite_differences() {
+        let kept = some_kept(case(None, 1.2).t.len());
         for beta in [0.1, 0.01] {
-            check_fd(beta, Some(1.23));
-            check_fd(beta, None);
+            for k in [None, Some(&kept[..])] {
+                check_fd(beta, Some(1.23), k);
+                check_fd(beta, None, k);
+            }
+        }
+    }
+
+    /// With colour normalised over the kept samples, a ray of one colour renders that colour whatever
+    /// is left out, while the depth, which keeps every weight, does not change at all.
+    #[test]
+    fn a_one_colour_ray_renders_its_colour_under_any_mask() {
+        let p = CompositeParams::<f64>::new(&RenderConfig::default());
+        let c = case(Some(1.23), 1.2);
+        let m = c.t.len();
+        let grey = vec![[0.25, 0.5, 0.75]; m];
+        let full = RaySamples { t: &c.t, sdf: &c.sdf, rgb: &grey, inside: &c.inside, colour_kept: None };
+        let want = composite_ray(&p, &full, &c.target, &scale(), &mut RayWork::new(m), None);
+        for seed in 0..20usize {
+            let kept: Vec<bool> = (0..m).map(|i| (i * 7 + seed * 3) % 5 != 0 || i == 23).collect();
+            let s = RaySamples { colour_kept: Some(&kept), ..full };
+            let got = composite_ray(&p, &s, &c.target, &scale(), &mut RayWork::new(m), None);
+            assert_eq!(got.depth_m, want.depth_m);
+            // Exact up to the normalisation guard: C = c·W_kept/(W_kept + 1e-8).
+            assert!(got.weight_sum > 0.1);
+            for (got_ch, want_ch) in got.rgb.iter().zip(grey[0]) {
+                assert!((got_ch - want_ch).abs() < 1e-7, "{seed}: {:?}", got.rgb);
+            }
         }
     }
 
@@ -357,7 +445,7 @@ mod tests {
         let sdf = [1.0, -1.0, 0.0];
         let rgb = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         let inside = [true; 3];
-        let s = RaySamples { t: &t, sdf: &sdf, rgb: &rgb, inside: &inside };
+        let s = RaySamples { t: &t, sdf: &sdf, rgb: &rgb, inside: &inside, colour_kept: None };
         let target = RayTarget { rgb: [0.0; 3], depth_m: None };
         let out = composite_ray(&p, &s, &target, &scale(), &mut RayWork::new(3), None);
         assert!((out.surface_t.unwrap() - 1.05).abs() < 1e-15);
@@ -384,7 +472,7 @@ mod tests {
         let sdf = [0.8, 0.3, -0.4, -2.0];
         let rgb = [[0.5; 3]; 4];
         let inside = [true; 4];
-        let s = RaySamples { t: &t, sdf: &sdf, rgb: &rgb, inside: &inside };
+        let s = RaySamples { t: &t, sdf: &sdf, rgb: &rgb, inside: &inside, colour_kept: None };
         let target = RayTarget { rgb: [0.25, 0.5, 0.75], depth_m: Some(1.0) };
         let out = composite_ray(&p, &s, &target, &scale(), &mut RayWork::new(4), None);
         let fs = ((0.8f64 - 1.0) * 0.1).powi(2);
@@ -411,7 +499,7 @@ mod tests {
         let cfg = RenderConfig::default();
         let p = CompositeParams::<f32>::new(&cfg);
         let t = [1.0f32, 2.0];
-        let s = RaySamples { t: &t, sdf: &[0.0, 0.0], rgb: &[[1.0; 3]; 2], inside: &[false, false] };
+        let s = RaySamples { t: &t, sdf: &[0.0, 0.0], rgb: &[[1.0; 3]; 2], inside: &[false, false], colour_kept: None };
         let target = RayTarget { rgb: [0.5; 3], depth_m: Some(1.5) };
         let sc = LossScale { color: 1.0, depth: 1.0, sdf: 1.0, free_space: 1.0 };
         let (mut ds, mut dc) = ([1.0f32; 2], [[1.0f32; 3]; 2]);

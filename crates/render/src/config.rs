@@ -64,6 +64,14 @@ pub struct RenderConfig {
     /// Zero the weights of samples beyond the first SDF sign change plus tr, so surfaces behind the first one
     /// do not render.
     pub first_surface_cut: bool,
+    /// Samples whose normalised rendering weight wᵢ is below this get no colour: the field decodes colour
+    /// only for the others, and the rendered colour is normalised over them (C = Σ_kept w̃ᵢ cᵢ /
+    /// Σ_kept w̃ᵢ; the depth keeps every weight). Colour enters the losses only through the weights, so
+    /// the skipped samples, each under the threshold, move C little while their colour work (encoding,
+    /// decoder, backward) is saved. Default 10⁻³: 1.7× faster end to end with the ATE held
+    /// (crates/render/NOTES.md, "Colour only where the weight counts"); 0 (the paper, and the `paper`
+    /// preset) decodes every sample's colour and is the one-pass renderer bit for bit.
+    pub colour_min_weight: f64,
     /// Loss weights λ of paper eq. (5).
     pub loss_weights: LossWeights,
     /// Rays per work chunk of the fused kernel (sampling → field → render → loss → backward in cache; 8 rays
@@ -90,6 +98,7 @@ impl Default for RenderConfig {
             clip_uniform_to_depth: true,
             depth_max_m: 10.0,
             first_surface_cut: true,
+            colour_min_weight: 1e-3,
             loss_weights: LossWeights::default(),
             chunk_rays: 8,
             parallel_groups: 2,
@@ -117,6 +126,9 @@ impl RenderConfig {
         }
         if !(self.far_m.is_finite() && self.far_m > self.near_m) {
             return bad(format!("far_m must be finite and > near_m ({}), got {}", self.near_m, self.far_m));
+        }
+        if !(self.colour_min_weight.is_finite() && (0.0..1.0).contains(&self.colour_min_weight)) {
+            return bad(format!("colour_min_weight must be in [0, 1), got {}", self.colour_min_weight));
         }
         if self.samples_per_ray == 0 || self.samples_per_ray > 4096 {
             return bad(format!("samples_per_ray must be in 1..=4096, got {}", self.samples_per_ray));

@@ -60,6 +60,34 @@ pub trait RenderField<T: Real>: Sync {
         needs: GradNeeds,
         out: &mut FieldSamples<T>,
     ) -> Result<(), RenderError>;
+    /// First pass of a two-pass forward: like [`RenderField::forward`], but only `out.sdf` and
+    /// `out.inside` need to be valid afterwards; [`RenderField::forward_colour`] follows. The default runs
+    /// the one-pass forward.
+    fn forward_geometry(
+        &self,
+        points_world: &[[T; 3]],
+        scratch: &mut Self::Scratch,
+        needs: GradNeeds,
+        out: &mut FieldSamples<T>,
+    ) -> Result<(), RenderError> {
+        self.forward(points_world, scratch, needs, out)
+    }
+    /// Second pass: fills `out.rgb` where `keep[i]` and sets it to 0 elsewhere; the renderer leaves those
+    /// colours out and passes zero `d_rgb` for them, which the backward may skip. The default zeroes the
+    /// colours the one-pass forward computed; a field that can skip the work overrides it.
+    fn forward_colour(
+        &self,
+        _scratch: &mut Self::Scratch,
+        keep: &[bool],
+        out: &mut FieldSamples<T>,
+    ) -> Result<(), RenderError> {
+        for (c, &k) in out.rgb.iter_mut().zip(keep) {
+            if !k {
+                *c = [T::ZERO; 3];
+            }
+        }
+        Ok(())
+    }
     /// Back-propagates `d_sdf`, `d_rgb` (per point of the last forward on `scratch`): adds parameter
     /// gradients into `grads` when given, and overwrites `d_points` with ∂L/∂p_world when given.
     fn backward(

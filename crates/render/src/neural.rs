@@ -31,6 +31,35 @@ impl RenderField<f32> for Field {
         Ok(())
     }
 
+    fn forward_geometry(
+        &self,
+        points_world: &[[f32; 3]],
+        scratch: &mut FieldScratch,
+        needs: GradNeeds,
+        out: &mut FieldSamples<f32>,
+    ) -> Result<(), RenderError> {
+        Field::forward_geometry(
+            self,
+            points_world,
+            scratch,
+            BackwardNeeds { params: needs.params, points: needs.points },
+        );
+        out.sdf.copy_from_slice(scratch.sdf());
+        out.inside.copy_from_slice(scratch.inside());
+        Ok(())
+    }
+
+    fn forward_colour(
+        &self,
+        scratch: &mut FieldScratch,
+        keep: &[bool],
+        out: &mut FieldSamples<f32>,
+    ) -> Result<(), RenderError> {
+        Field::forward_colour(self, scratch, keep)?;
+        out.rgb.copy_from_slice(scratch.rgb());
+        Ok(())
+    }
+
     fn backward(
         &self,
         scratch: &mut FieldScratch,

@@ -191,6 +191,7 @@ pub fn render_image<F: RenderField<f32>>(
                         sdf: &st.out.sdf[r.clone()],
                         rgb: &st.out.rgb[r.clone()],
                         inside: &st.out.inside[r],
+                        colour_kept: None,
                     };
                     let surface = first_crossing(&s);
                     if surface.is_none() {
@@ -227,6 +228,7 @@ pub fn render_image<F: RenderField<f32>>(
                         sdf: &st.out.sdf[r.clone()],
                         rgb: &st.out.rgb[r.clone()],
                         inside: &st.out.inside[r],
+                        colour_kept: None,
                     };
                     let o = composite_ray(&cp, &s, &target, &zero_scale, &mut st.work, None);
                     rgb_out[k] = o.rgb;

@@ -2,6 +2,8 @@
 //! the kernel in f64 on the field's reference path: the field-parameter gradient (a few table
 //! entries and decoder weights, perturbed through the checkpoint format since the field exposes no
 //! mutable parameters) and the pose gradient. The f32 fast path is then held to that reference.
+//! Each test runs with every sample's colour and with the two-pass forward that decodes colour only
+//! where the rendering weight reaches `render.colour_min_weight`.
 
 #![allow(clippy::unwrap_used)]
 
@@ -20,6 +22,23 @@ fn small_field() -> Field {
         ..FieldConfig::default()
     };
     Field::new(cfg, Aabb::cube(Vec3::new(0.0, 0.0, 0.5), 2.6), 3).unwrap()
+}
+
+/// [`small_field`] after `steps` mapping steps on the sphere rays, so its weights concentrate near the
+/// surface as in a run.
+fn fitted_field(steps: u64) -> Field {
+    let mut field = small_field();
+    let (batch, poses, cfg) = setup();
+    let mut adam = s3slam_field::FieldOptimizer::new(&field);
+    // Fitted with every sample's colour, so the fixture does not follow the default threshold.
+    let mut k = BatchKernel::<f32, Field>::new(RenderConfig { colour_min_weight: 0.0, ..cfg }).unwrap();
+    for step in 0..steps {
+        let mut g = field.new_grads();
+        k.run(&field, &batch, &poses, &Rng::new(100 + step), Mode::Mapping { field_grads: &mut g, pose_grads: None })
+            .unwrap();
+        adam.step(&mut field, &g).unwrap();
+    }
+    field
 }
 
 fn setup() -> (RayBatch, Vec<Se3>, RenderConfig) {
@@ -77,10 +96,22 @@ fn top_k(g: &[f64], k: usize) -> Vec<usize> {
     order
 }
 
+/// Colour for every sample (the paper) and the two-pass forward at a threshold that skips some samples
+/// of the briefly fitted field.
+const COLOUR_MIN_WEIGHTS: [f64; 2] = [0.0, 0.02];
+/// Mapping steps before the finite-difference tests.
+const FD_FIT_STEPS: u64 = 30;
+
 #[test]
 fn field_parameter_gradient_matches_finite_differences() {
-    let field = small_field();
-    let (batch, poses, cfg) = setup();
+    for w in COLOUR_MIN_WEIGHTS {
+        field_parameter_gradient_case(RenderConfig { colour_min_weight: w, ..setup().2 });
+    }
+}
+
+fn field_parameter_gradient_case(cfg: RenderConfig) {
+    let field = fitted_field(FD_FIT_STEPS);
+    let (batch, poses, _) = setup();
     let mut grads = field.ref_grads();
     let mut pose_g = vec![[0.0; 6]];
     let mut k = BatchKernel::<f64, Field>::new(cfg).unwrap();
@@ -125,16 +156,22 @@ fn field_parameter_gradient_matches_finite_differences() {
         let rel = (fd - analytic).abs() / analytic.abs().max(fd.abs());
         worst = worst.max(rel);
         report.push(format!("{name}[{index}]: analytic {analytic:.6e} fd {fd:.6e} rel {rel:.2e}"));
-        assert!(analytic.abs() > 1e-3, "{name}[{index}] has a negligible gradient: {report:#?}");
+        assert!(analytic.abs() > 1e-4, "{name}[{index}] has a negligible gradient: {report:#?}");
     }
     let _ = std::fs::remove_dir_all(&dir);
-    assert!(worst < 1e-3, "{report:#?}");
+    assert!(worst < 1e-3, "colour_min_weight {}: {report:#?}", cfg.colour_min_weight);
 }
 
 #[test]
 fn pose_gradient_on_the_real_field_matches_finite_differences() {
-    let field = small_field();
-    let (batch, poses, cfg) = setup();
+    for w in COLOUR_MIN_WEIGHTS {
+        pose_gradient_case(RenderConfig { colour_min_weight: w, ..setup().2 });
+    }
+}
+
+fn pose_gradient_case(cfg: RenderConfig) {
+    let field = fitted_field(FD_FIT_STEPS);
+    let (batch, poses, _) = setup();
     let mut g = vec![[0.0; 6]];
     let mut k = BatchKernel::<f64, Field>::new(cfg).unwrap();
     k.run(&field, &batch, &poses, &Rng::new(1), Mode::Tracking { pose_grads: &mut g }).unwrap();
@@ -152,13 +189,19 @@ fn pose_gradient_on_the_real_field_matches_finite_differences() {
         report.push(format!("axis {a}: analytic {:.6e} fd {fd:.6e}", g[0][a]));
     }
     assert!(gnorm > 1e-2, "{report:?}");
-    assert!(worst < 1e-4, "{report:#?}");
+    assert!(worst < 1e-4, "colour_min_weight {}: {report:#?}", cfg.colour_min_weight);
 }
 
 #[test]
 fn f32_kernel_on_the_real_field_matches_the_f64_reference() {
-    let field = small_field();
-    let (batch, poses, cfg) = setup();
+    for w in COLOUR_MIN_WEIGHTS {
+        f32_reference_case(RenderConfig { colour_min_weight: w, ..setup().2 });
+    }
+}
+
+fn f32_reference_case(cfg: RenderConfig) {
+    let field = fitted_field(FD_FIT_STEPS);
+    let (batch, poses, _) = setup();
     let rng = Rng::new(1);
     let mut g32 = field.new_grads();
     let mut g64 = field.ref_grads();
@@ -187,4 +230,72 @@ fn f32_kernel_on_the_real_field_matches_the_f64_reference() {
         assert!(e < 1e-3, "{name}: relative error {e}");
     }
     assert!(rel_norm(&p32[0], &p64[0]) < 1e-3, "{p32:?} vs {p64:?}");
+}
+
+/// The two-pass forward against the one-pass one on a fitted field: its colours change by at most
+/// about twice the skipped share of the weight, and its gradients little. The sphere field is fitted
+/// first, so the weights concentrate at the surface as they do in a run.
+#[test]
+fn colour_threshold_changes_loss_and_gradients_by_little() {
+    let field = fitted_field(200);
+    let (batch, poses, cfg) = setup();
+    let run = |w: f64| {
+        let c = RenderConfig { colour_min_weight: w, ..cfg };
+        let mut g = field.new_grads();
+        let mut p = vec![[0.0; 6]];
+        let r = BatchKernel::<f32, Field>::new(c)
+            .unwrap()
+            .run(&field, &batch, &poses, &Rng::new(1), Mode::Mapping { field_grads: &mut g, pose_grads: Some(&mut p) })
+            .unwrap();
+        (r, g, p)
+    };
+    let (r0, g0, p0) = run(0.0);
+    let (r1, g1, p1) = run(1e-3);
+    // Per ray, C moves by at most 2δ, δ ≤ M·1e-3 the skipped share, so the mean squared colour error
+    // moves by at most 4√L_c·δ + 4δ². It must move at all: some colour was skipped.
+    let delta = cfg.samples_per_ray as f64 * 1e-3;
+    let bound = 4.0 * r0.color.sqrt() * delta + 4.0 * delta * delta;
+    assert!(r1.color != r0.color && (r1.color - r0.color).abs() <= bound, "{r0:?} vs {r1:?}, bound {bound}");
+    assert_eq!((r1.depth, r1.sdf, r1.free_space), (r0.depth, r0.sdf, r0.free_space), "geometry terms");
+    let rel = |a: &[f32], b: &[f32]| {
+        let d: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>().sqrt();
+        d / b.iter().map(|y| (*y as f64).powi(2)).sum::<f64>().sqrt()
+    };
+    let mut report = Vec::new();
+    for (name, a, b) in [
+        ("geometry table", g1.geometry_table(), g0.geometry_table()),
+        ("colour table", g1.colour_table(), g0.colour_table()),
+        ("sdf decoder", g1.sdf_decoder(), g0.sdf_decoder()),
+        ("colour decoder", g1.colour_decoder(), g0.colour_decoder()),
+        ("pose", &p1[0].map(|x| x as f32)[..], &p0[0].map(|x| x as f32)[..]),
+    ] {
+        report.push((name, rel(a, b)));
+    }
+    eprintln!("relative gradient changes: {report:?}; colour loss {} -> {}", r0.color, r1.color);
+    // The colour gradients scale with a colour residual that is itself about 1e-3 at this fit, so a
+    // skipped share of that order moves them by up to tens of per cent (measured 6–15 %; leaving the
+    // skipped colours at 0 instead of normalising over the kept ones gave 237 % after 300 fitting
+    // steps). The geometry and pose gradients barely move.
+    for (name, e) in &report {
+        let tol = if name.starts_with("colour") { 0.25 } else { 1e-3 };
+        assert!(*e < tol, "{name}: {report:?}");
+    }
+}
+
+/// The finite-difference tests above run at colour_min_weight 0.02 on the briefly fitted field: it
+/// must skip some colour there, or they would not test the two-pass backward.
+#[test]
+fn the_finite_difference_threshold_skips_colour() {
+    let field = fitted_field(FD_FIT_STEPS);
+    let (batch, poses, cfg) = setup();
+    let colour = |w: f64| {
+        let c = RenderConfig { colour_min_weight: w, ..cfg };
+        BatchKernel::<f64, Field>::new(c)
+            .unwrap()
+            .run(&field, &batch, &poses, &Rng::new(1), Mode::LossOnly)
+            .unwrap()
+            .color
+    };
+    let (all, some) = (colour(0.0), colour(COLOUR_MIN_WEIGHTS[1]));
+    assert!((all - some).abs() > 1e-6 * all, "{all} vs {some}");
 }

@@ -563,13 +563,18 @@ mod tests {
         assert_eq!((c.mapping.rays, c.mapping.window), (2048, 20));
         // The speed defaults differ from the paper's; the `paper` preset restores them.
         assert_eq!(
-            (c.tracking.method, c.mapping.every_frames, c.mapping.first_frame_iters),
-            (TrackingMethod::GaussNewton, 4, 100)
+            (c.tracking.method, c.mapping.every_frames, c.mapping.first_frame_iters, c.render.colour_min_weight),
+            (TrackingMethod::GaussNewton, 4, 100, 1e-3)
         );
         let paper = load_preset(Some("paper"), &[]).unwrap();
         assert_eq!(
-            (paper.tracking.method, paper.mapping.every_frames, paper.mapping.first_frame_iters),
-            (TrackingMethod::Adam, 1, 500)
+            (
+                paper.tracking.method,
+                paper.mapping.every_frames,
+                paper.mapping.first_frame_iters,
+                paper.render.colour_min_weight
+            ),
+            (TrackingMethod::Adam, 1, 500, 0.0)
         );
         assert_eq!((c.mapping.global_fraction, c.mapping.rho), (0.1, 0.1));
         assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
