@@ -68,7 +68,7 @@ pub struct RenderConfig {
     /// only for the others, and the rendered colour is normalised over them (C = Σ_kept w̃ᵢ cᵢ /
     /// Σ_kept w̃ᵢ; the depth keeps every weight). Colour enters the losses only through the weights, so
     /// the skipped samples, each under the threshold, move C little while their colour work (encoding,
-    /// decoder, backward) is saved. Default 10⁻³: 1.7× faster end to end with the ATE held
+    /// decoder, backward) is saved. Default 10⁻³: 1.4–1.6× faster end to end with the ATE held
     /// (crates/render/NOTES.md, "Colour only where the weight counts"); 0 (the paper, and the `paper`
     /// preset) decodes every sample's colour and is the one-pass renderer bit for bit.
     pub colour_min_weight: f64,
