@@ -146,19 +146,30 @@ impl FieldScratch {
         grow(&mut self.sdf_h2, HIDDEN * s);
         grow(&mut self.sdf_out, s);
         if !geometry_only {
-            grow(&mut self.col_feat, d * s);
-            grow(&mut self.col_h1, HIDDEN * s);
-            grow(&mut self.col_h2, HIDDEN * s);
-            grow(&mut self.col_out, 3 * s);
+            self.grow_colour(d, s);
         }
         if needs.points {
             grow(&mut self.geo_dfeat, 2 * d * s);
-            grow(&mut self.col_dfeat, 2 * d * s);
         }
         if self.sdf.len() < n {
             self.sdf.resize(n, 0.0);
             self.rgb.resize(n, [0.0; 3]);
             self.inside.resize(n, false);
+        }
+    }
+
+    /// Colour buffers for `s` sample slots (all samples, or the compacted kept ones).
+    fn grow_colour(&mut self, d: usize, s: usize) {
+        grow(&mut self.col_pts, 3 * s);
+        if self.col_active.len() < s {
+            self.col_active.resize(s, false);
+        }
+        grow(&mut self.col_feat, d * s);
+        grow(&mut self.col_h1, HIDDEN * s);
+        grow(&mut self.col_h2, HIDDEN * s);
+        grow(&mut self.col_out, 3 * s);
+        if self.needs.points {
+            grow(&mut self.col_dfeat, 2 * d * s);
         }
     }
 }
@@ -486,18 +497,7 @@ impl Field {
         let nct = n_col.div_ceil(TILE);
         sc.col_idx.resize(nct * TILE, u32::MAX);
         sc.n_col_tiles = nct;
-        let s = nct * TILE;
-        grow(&mut sc.col_pts, 3 * s);
-        if sc.col_active.len() < s {
-            sc.col_active.resize(s, false);
-        }
-        grow(&mut sc.col_feat, d * s);
-        grow(&mut sc.col_h1, HIDDEN * s);
-        grow(&mut sc.col_h2, HIDDEN * s);
-        grow(&mut sc.col_out, 3 * s);
-        if sc.needs.points {
-            grow(&mut sc.col_dfeat, 2 * d * s);
-        }
+        sc.grow_colour(d, nct * TILE);
         for ct in 0..nct {
             let idx = &sc.col_idx[ct * TILE..(ct + 1) * TILE];
             let pts = &mut sc.col_pts[ct * 3 * TILE..(ct + 1) * 3 * TILE];
@@ -838,30 +838,36 @@ impl Field {
             }
         }
         if let Some(g) = param_grads {
-            let nt = sc.n_tiles;
-            self.sdf_mlp.param_grads_tiles(
-                isa,
-                nt,
-                &sc.geo_feat,
-                &sc.sdf_h1,
-                &sc.sdf_h2,
-                &sc.d_sdf_out,
-                &sc.d_sdf_h2,
-                &sc.d_sdf_h1,
-                &mut g.sdf_mlp,
-            );
-            self.colour_mlp.param_grads_tiles(
-                isa,
-                nt,
-                &sc.col_feat,
-                &sc.col_h1,
-                &sc.col_h2,
-                &sc.d_col_out,
-                &sc.d_col_h2,
-                &sc.d_col_h1,
-                &mut g.col_mlp,
-            );
+            self.decoder_param_grads(sc, sc.n_tiles, g);
         }
+    }
+
+    /// Both decoders' weight gradients from the activations a backward left in `sc`: the SDF decoder
+    /// over every tile, the colour decoder over `colour_tiles` (all, or the compacted kept ones).
+    #[inline(always)]
+    fn decoder_param_grads(&self, sc: &FieldScratch, colour_tiles: usize, g: &mut FieldGrads) {
+        self.sdf_mlp.param_grads_tiles(
+            self.isa,
+            sc.n_tiles,
+            &sc.geo_feat,
+            &sc.sdf_h1,
+            &sc.sdf_h2,
+            &sc.d_sdf_out,
+            &sc.d_sdf_h2,
+            &sc.d_sdf_h1,
+            &mut g.sdf_mlp,
+        );
+        self.colour_mlp.param_grads_tiles(
+            self.isa,
+            colour_tiles,
+            &sc.col_feat,
+            &sc.col_h1,
+            &sc.col_h2,
+            &sc.d_col_out,
+            &sc.d_col_h2,
+            &sc.d_col_h1,
+            &mut g.col_mlp,
+        );
     }
 
     /// The backward of a two-pass forward: the geometry over every tile, then the colour over the
@@ -970,28 +976,7 @@ impl Field {
             }
         }
         if let Some(g) = param_grads {
-            self.sdf_mlp.param_grads_tiles(
-                isa,
-                nt,
-                &sc.geo_feat,
-                &sc.sdf_h1,
-                &sc.sdf_h2,
-                &sc.d_sdf_out,
-                &sc.d_sdf_h2,
-                &sc.d_sdf_h1,
-                &mut g.sdf_mlp,
-            );
-            self.colour_mlp.param_grads_tiles(
-                isa,
-                nct,
-                &sc.col_feat,
-                &sc.col_h1,
-                &sc.col_h2,
-                &sc.d_col_out,
-                &sc.d_col_h2,
-                &sc.d_col_h1,
-                &mut g.col_mlp,
-            );
+            self.decoder_param_grads(sc, nct, g);
         }
     }
 

@@ -38,19 +38,26 @@ fn layout_has_hashed_levels_in_small_config() {
     assert_eq!(lv.last().unwrap().resolution, 40);
 }
 
-/// The fast chunk path (every ISA) equals the f64 reference: outputs, point gradients and every
-/// parameter gradient, on a chunk that is not a multiple of the tile and contains bad points.
-#[test]
-fn fast_path_matches_reference() {
-    let mut field = Field::new(small_cfg(), small_box(), 7).unwrap();
+/// A chunk of test points with their upstream gradients.
+struct Chunk {
+    pts: Vec<[f64; 3]>,
+    pts32: Vec<[f32; 3]>,
+    w: Vec<(f64, [f64; 3])>,
+    d_sdf: Vec<f32>,
+    d_rgb: Vec<[f32; 3]>,
+}
+
+/// 150 points (not a multiple of the tile) inside the field's box, with bad ones at 3 (NaN), 40
+/// (outside) and 41 (infinite), and a ray-like run of nearby samples at 60..100 (repeated cells in the
+/// sparse scatter); a random linear loss on the outputs.
+fn test_chunk(field: &Field, seed: u64) -> Chunk {
     let b = *field.scene_box();
-    let mut rng = Rng::new(11);
+    let mut rng = Rng::new(seed);
     let n = 150;
     let mut pts: Vec<[f64; 3]> = (0..n).map(|_| rand_inside(&mut rng, &b)).collect();
     pts[3] = [f64::NAN, 0.0, 0.5];
     pts[40] = [0.0, 0.0, 2.0]; // outside (z > 1.5)
     pts[41] = [f64::INFINITY, 0.0, 0.5];
-    // A ray-like run of nearby samples (repeated cells in the sparse scatter).
     for i in 60..100 {
         pts[i] = [0.1 + 0.001 * i as f64, -0.2, 0.7];
     }
@@ -58,6 +65,33 @@ fn fast_path_matches_reference() {
     let w: Vec<(f64, [f64; 3])> = (0..n).map(|_| test_loss_weights(&mut rng)).collect();
     let d_sdf: Vec<f32> = w.iter().map(|x| x.0 as f32).collect();
     let d_rgb: Vec<[f32; 3]> = w.iter().map(|x| x.1.map(|v| v as f32)).collect();
+    Chunk { pts, pts32, w, d_sdf, d_rgb }
+}
+
+/// Every parameter gradient of the fast path within 1e-4 of the largest reference entry of its tensor
+/// (each tensor must have one).
+fn assert_grads_match_reference(isa: Isa, grads: &FieldGrads, rg: &RefGrads) {
+    for (name, fast, refr) in [
+        ("geometry table", grads.geometry_table(), &rg.geometry_table),
+        ("colour table", grads.colour_table(), &rg.colour_table),
+        ("sdf decoder", grads.sdf_decoder(), &rg.sdf_decoder),
+        ("colour decoder", grads.colour_decoder(), &rg.colour_decoder),
+    ] {
+        let scale = refr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(scale > 0.0, "{name}: no gradient");
+        for (j, (a, r)) in fast.iter().zip(refr.iter()).enumerate() {
+            assert!((*a as f64 - r).abs() <= 1e-4 * scale, "{isa:?} {name}[{j}]: {a} vs {r}");
+        }
+    }
+}
+
+/// The fast chunk path (every ISA) equals the f64 reference: outputs, point gradients and every
+/// parameter gradient, on a chunk that is not a multiple of the tile and contains bad points.
+#[test]
+fn fast_path_matches_reference() {
+    let mut field = Field::new(small_cfg(), small_box(), 7).unwrap();
+    let Chunk { pts, pts32, w, d_sdf, d_rgb } = test_chunk(&field, 11);
+    let n = pts.len();
 
     let mut rg = field.ref_grads();
     let mut ref_dp = Vec::new();
@@ -83,17 +117,7 @@ fn fast_path_matches_reference() {
                 assert!(close(dp[i][c], ref_dp[i][c], 1e-3), "{isa:?} d_point {i}: {:?} vs {:?}", dp[i], ref_dp[i]);
             }
         }
-        for (name, fast, refr) in [
-            ("geometry table", grads.geometry_table(), &rg.geometry_table),
-            ("colour table", grads.colour_table(), &rg.colour_table),
-            ("sdf decoder", grads.sdf_decoder(), &rg.sdf_decoder),
-            ("colour decoder", grads.colour_decoder(), &rg.colour_decoder),
-        ] {
-            let scale = refr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (j, (a, r)) in fast.iter().zip(refr.iter()).enumerate() {
-                assert!((*a as f64 - r).abs() <= 1e-4 * scale, "{isa:?} {name}[{j}]: {a} vs {r}");
-            }
-        }
+        assert_grads_match_reference(isa, &grads, &rg);
         // Tracking mode: same point gradients, parameter work skipped.
         let mut dp2 = vec![[0.0f32; 3]; n];
         field.forward(&pts32, &mut sc, BackwardNeeds::POINTS);
@@ -582,22 +606,11 @@ fn fits_analytic_sdf() {
 #[test]
 fn two_pass_forward_matches_reference_and_one_pass() {
     let mut field = Field::new(small_cfg(), small_box(), 5).unwrap();
-    let b = *field.scene_box();
-    let mut rng = Rng::new(23);
-    let n = 150;
-    let mut pts: Vec<[f64; 3]> = (0..n).map(|_| rand_inside(&mut rng, &b)).collect();
-    pts[7] = [f64::NAN, 0.0, 0.5];
-    pts[50] = [0.0, 0.0, 2.0]; // outside
-    for i in 60..100 {
-        pts[i] = [0.1 + 0.001 * i as f64, -0.2, 0.7];
-    }
-    let pts32: Vec<[f32; 3]> = pts.iter().map(|p| p.map(|v| v as f32)).collect();
-    let w: Vec<(f64, [f64; 3])> = (0..n).map(|_| test_loss_weights(&mut rng)).collect();
-    let d_sdf: Vec<f32> = w.iter().map(|x| x.0 as f32).collect();
-    let d_rgb: Vec<[f32; 3]> = w.iter().map(|x| x.1.map(|v| v as f32)).collect();
+    let Chunk { pts, pts32, w, d_sdf, d_rgb } = test_chunk(&field, 23);
+    let n = pts.len();
     // Irregular mask: runs and gaps, so compacted tiles mix samples of different tiles.
     let keep: Vec<bool> = (0..n).map(|i| (i * 7 + i / 13) % 5 < 2 || (60..75).contains(&i)).collect();
-    let kept_inside = (0..n).filter(|&i| keep[i] && i != 7 && i != 50).count();
+    let kept_inside = (0..n).filter(|&i| keep[i] && ![3, 40, 41].contains(&i)).count();
     assert!(kept_inside > 16 && kept_inside < n / 2, "{kept_inside}");
 
     let mut rg = field.ref_grads();
@@ -633,18 +646,7 @@ fn two_pass_forward_matches_reference_and_one_pass() {
                 assert!(close(dp[i][c], ref_dp[i][c], 1e-3), "{isa:?} d_point {i}: {:?} vs {:?}", dp[i], ref_dp[i]);
             }
         }
-        for (name, fast, refr) in [
-            ("geometry table", grads.geometry_table(), &rg.geometry_table),
-            ("colour table", grads.colour_table(), &rg.colour_table),
-            ("sdf decoder", grads.sdf_decoder(), &rg.sdf_decoder),
-            ("colour decoder", grads.colour_decoder(), &rg.colour_decoder),
-        ] {
-            let scale = refr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            assert!(scale > 0.0, "{name}: no gradient");
-            for (j, (a, r)) in fast.iter().zip(refr.iter()).enumerate() {
-                assert!((*a as f64 - r).abs() <= 1e-4 * scale, "{isa:?} {name}[{j}]: {a} vs {r}");
-            }
-        }
+        assert_grads_match_reference(isa, &grads, &rg);
 
         // Every sample kept: the one-pass outputs bit for bit, its gradients to rounding.
         let all = vec![true; n];

@@ -571,13 +571,7 @@ fn run_group<T: Real, F: RenderField<T>>(
             grp.keep.resize(ns, false);
             for k in 0..(r1 - r0) {
                 let range = k * m..(k + 1) * m;
-                let samples = RaySamples {
-                    t: &grp.t[range.clone()],
-                    sdf: &grp.out.sdf[range.clone()],
-                    rgb: &grp.out.rgb[range.clone()],
-                    inside: &grp.out.inside[range.clone()],
-                    colour_kept: None,
-                };
+                let samples = ray_samples(&grp.t, &grp.out, range.clone(), None);
                 colour_needed(&ctx.cp, &samples, ctx.colour_min_weight, &mut grp.work, &mut grp.keep[range]);
             }
             field.forward_colour(scratch, &grp.keep[..ns], &mut grp.out)?;
@@ -591,13 +585,7 @@ fn run_group<T: Real, F: RenderField<T>>(
         let partials = &mut grp.pose_partials[local * num_poses..(local + 1) * num_poses];
         for (k, ray) in (r0..r1).enumerate() {
             let range = k * m..(k + 1) * m;
-            let samples = RaySamples {
-                t: &grp.t[range.clone()],
-                sdf: &grp.out.sdf[range.clone()],
-                rgb: &grp.out.rgb[range.clone()],
-                inside: &grp.out.inside[range.clone()],
-                colour_kept: colour_subset.then(|| &grp.keep[range.clone()]),
-            };
+            let samples = ray_samples(&grp.t, &grp.out, range.clone(), colour_subset.then(|| &grp.keep[range.clone()]));
             let target = RayTarget {
                 rgb: crate::real::vec3_from_f32(b.rgb[ray]),
                 depth_m: ctx.valid[ray].then(|| T::from_f64(b.depth_m[ray] as f64)),
@@ -659,6 +647,23 @@ fn run_group<T: Real, F: RenderField<T>>(
         grp.times.field_backward += t4 - t3;
     }
     Ok(())
+}
+
+/// One ray's slice of a chunk's samples and field outputs.
+#[inline(always)]
+fn ray_samples<'a, T>(
+    t: &'a [T],
+    out: &'a FieldSamples<T>,
+    range: std::ops::Range<usize>,
+    colour_kept: Option<&'a [bool]>,
+) -> RaySamples<'a, T> {
+    RaySamples {
+        t: &t[range.clone()],
+        sdf: &out.sdf[range.clone()],
+        rgb: &out.rgb[range.clone()],
+        inside: &out.inside[range],
+        colour_kept,
+    }
 }
 
 #[inline(always)]
