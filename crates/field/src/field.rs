@@ -46,13 +46,9 @@ pub struct FieldScratch {
     n: usize,
     n_tiles: usize,
     needs: BackwardNeeds,
-    geometry_only: bool,
-    /// Two-pass forward ([`Field::forward_geometry`] then [`Field::forward_colour`]): the colour buffers
-    /// hold only the kept samples, compacted into `n_col_tiles` tiles; `col_idx` maps each slot to its
-    /// sample (`u32::MAX` for padding).
-    colour_subset: bool,
-    /// Set by [`Field::forward_geometry`], cleared by [`Field::forward_colour`].
-    colour_pending: bool,
+    colour: ColourPass,
+    /// With [`ColourPass::Subset`]: the colour buffers hold only the kept samples, compacted into
+    /// `n_col_tiles` tiles; `col_idx` maps each slot to its sample (`u32::MAX` for padding).
     n_col_tiles: usize,
     col_idx: Vec<u32>,
     col_pts: Vec<f32>,
@@ -86,6 +82,20 @@ pub struct FieldScratch {
     inside: Vec<bool>,
 }
 
+/// What the last forward on a scratch did with the colour, which decides what may follow it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+enum ColourPass {
+    /// [`Field::forward`]: every sample's colour.
+    #[default]
+    All,
+    /// [`Field::forward_sdf`]: no colour and no backward.
+    None,
+    /// [`Field::forward_geometry`] ran; [`Field::forward_colour`] must come next.
+    Pending,
+    /// [`Field::forward_colour`] ran: the colour of the kept samples only.
+    Subset,
+}
+
 fn grow(v: &mut Vec<f32>, n: usize) {
     if v.len() < n {
         v.resize(n, 0.0);
@@ -116,7 +126,10 @@ impl FieldScratch {
     /// Colour of each sample in [0, 1] (empty after [`Field::forward_sdf`] and between
     /// [`Field::forward_geometry`] and [`Field::forward_colour`]; zero where that pass kept no colour).
     pub fn rgb(&self) -> &[[f32; 3]] {
-        if self.geometry_only || self.colour_pending { &[] } else { &self.rgb[..self.n] }
+        match self.colour {
+            ColourPass::All | ColourPass::Subset => &self.rgb[..self.n],
+            ColourPass::None | ColourPass::Pending => &[],
+        }
     }
 
     /// Whether each sample was a finite point inside the scene box. Samples outside have zero
@@ -131,10 +144,7 @@ impl FieldScratch {
         self.n = n;
         self.n_tiles = t;
         self.needs = needs;
-        self.geometry_only = geometry_only;
-        self.colour_subset = false;
-        self.colour_pending = false;
-        self.n_col_tiles = 0;
+        self.colour = if geometry_only { ColourPass::None } else { ColourPass::All };
         self.field_id = field_id;
         let s = t * TILE;
         grow(&mut self.pts, 3 * s);
@@ -443,9 +453,7 @@ impl Field {
     /// rendering weight worth the work) and calls [`Field::forward_colour`].
     pub fn forward_geometry(&self, points_world: &[[f32; 3]], scratch: &mut FieldScratch, needs: BackwardNeeds) {
         self.forward_impl(points_world, scratch, needs, true);
-        scratch.geometry_only = false;
-        scratch.colour_subset = true;
-        scratch.colour_pending = true;
+        scratch.colour = ColourPass::Pending;
     }
 
     /// Second pass after [`Field::forward_geometry`]: the colour of the samples with `keep[i]` (and
@@ -456,7 +464,7 @@ impl Field {
         if scratch.field_id != self.id {
             return Err(FieldError::Incompatible { what: "FieldScratch (forward ran on another field)" });
         }
-        if !scratch.colour_pending {
+        if scratch.colour != ColourPass::Pending {
             return Err(FieldError::OutOfOrder("forward_colour without a forward_geometry before it"));
         }
         if keep.len() != scratch.n {
@@ -470,7 +478,7 @@ impl Field {
             Isa::Avx2 => unsafe { self.forward_colour_avx2(scratch, keep) },
             _ => self.forward_colour_body(scratch, keep),
         }
-        scratch.colour_pending = false;
+        scratch.colour = ColourPass::Subset;
         Ok(())
     }
 
@@ -661,11 +669,12 @@ impl Field {
         if sc.field_id != self.id {
             return Err(FieldError::Incompatible { what: "FieldScratch (forward ran on another field)" });
         }
-        if sc.geometry_only {
-            return Err(FieldError::NotPrepared("any (forward_sdf has no backward):"));
-        }
-        if sc.colour_pending {
-            return Err(FieldError::OutOfOrder("backward after forward_geometry without its forward_colour"));
+        match sc.colour {
+            ColourPass::None => return Err(FieldError::NotPrepared("any (forward_sdf has no backward):")),
+            ColourPass::Pending => {
+                return Err(FieldError::OutOfOrder("backward after forward_geometry without its forward_colour"));
+            }
+            ColourPass::All | ColourPass::Subset => {}
         }
         for (what, got) in [("d_sdf", d_sdf.len()), ("d_rgb", d_rgb.len())] {
             if got != n {
@@ -736,7 +745,7 @@ impl Field {
         mut param_grads: Option<&mut FieldGrads>,
         mut d_points: Option<&mut [[f32; 3]]>,
     ) {
-        if sc.colour_subset {
+        if sc.colour == ColourPass::Subset {
             self.backward_subset_body(sc, d_sdf, d_rgb, param_grads, d_points);
             return;
         }

@@ -246,7 +246,7 @@ pub struct MappingConfig {
     /// Rays per BA iteration.
     pub rays: u32,
     /// Mapping iterations on the first frame before tracking starts, and on the first frame of every new
-    /// submap (the paper: 500; 100 take 22–36 s on 2 AVX2 cores, 30 cost office0 accuracy:
+    /// submap (the paper: 500; 100 take about 20 s on 2 AVX2 cores, 30 cost office0 accuracy:
     /// crates/slam/NOTES.md). Its pose is the ground truth when the dataset has one, else identity.
     pub first_frame_iters: u32,
     /// Newest keyframes in the local BA window (the current frame is added).
