@@ -150,6 +150,8 @@ impl Mapper {
             self.opts[current_slot] = Some(PoseAdam::new(self.poses[current_slot]));
         }
 
+        // With every pose fixed (the first frame, ground-truth poses) no pass needs pose gradients.
+        let mode = if self.opts.iter().any(Option::is_some) { PassMode::Mapping } else { PassMode::MappingFieldOnly };
         let mut stats = MapStats::default();
         let mut current_loss = current.loss;
         self.grads.resize(n_slots, Tangent6::zeros());
@@ -168,13 +170,7 @@ impl Mapper {
             );
             self.grads.fill(Tangent6::zeros());
             self.slot_loss.fill(SlotLoss::default());
-            let loss = model.forward_backward(
-                &self.batch,
-                &self.poses,
-                PassMode::Mapping,
-                &mut self.grads,
-                &mut self.slot_loss,
-            )?;
+            let loss = model.forward_backward(&self.batch, &self.poses, mode, &mut self.grads, &mut self.slot_loss)?;
             if it == 0 {
                 stats.first_loss = loss;
             }
@@ -243,6 +239,8 @@ mod tests {
         /// The pose whose gradient every pass makes NaN.
         nan_grad_pose: Option<usize>,
         passes: u64,
+        /// The mode of every pass so far.
+        modes: Vec<PassMode>,
     }
 
     impl SharedWell {
@@ -255,6 +253,7 @@ mod tests {
                 refuse_steps: false,
                 nan_grad_pose: None,
                 passes: 0,
+                modes: vec![],
             }
         }
     }
@@ -272,15 +271,19 @@ mod tests {
             grads: &mut [Tangent6],
             slot_loss: &mut [SlotLoss],
         ) -> Result<PassLoss, SlamError> {
-            assert_eq!(mode, PassMode::Mapping);
+            assert!(matches!(mode, PassMode::Mapping | PassMode::MappingFieldOnly), "{mode:?}");
+            self.modes.push(mode);
             self.slots_seen.resize(poses.len(), 0);
             for &s in &rays.pose_index {
                 self.slots_seen[s as usize] += 1;
                 slot_loss[s as usize].rays += 1;
                 slot_loss[s as usize].loss_sum += 1.0 + s as f64; // slot-dependent: checks the EMAs
             }
-            for (s, pose) in poses.iter().enumerate() {
-                grads[s] = grad_right_fd(pose, &self.target);
+            // As in the real model, a field-only pass leaves the pose gradients at zero.
+            if mode == PassMode::Mapping {
+                for (s, pose) in poses.iter().enumerate() {
+                    grads[s] = grad_right_fd(pose, &self.target);
+                }
             }
             if let Some(s) = self.nan_grad_pose {
                 grads[s][4] = f64::NAN;
@@ -368,6 +371,7 @@ mod tests {
         let mut model = SharedWell::new(Se3::identity());
         let (_, store, pose) = map_window_of_two(&mut model, 1);
         assert_eq!(model.field_steps, 5);
+        assert_eq!(model.modes, vec![PassMode::Mapping; 5], "poses move, so every pass has pose gradients");
         let moved: Vec<bool> = store.keyframes().iter().map(|k| k.world_from_cam != off).collect();
         // Window = keyframes 3 and 4; keyframe 0 is the gauge; 1 and 2 are outside the window.
         assert_eq!(moved, vec![false, false, false, true, true]);
@@ -418,6 +422,7 @@ mod tests {
         Mapper::new(camera()).map_frame(&mut model, &mut store, current, &p, &mut rng).unwrap();
         assert!(store.keyframes().iter().all(|k| k.world_from_cam == off));
         assert_eq!(pose, off);
+        assert_eq!(model.modes, vec![PassMode::MappingFieldOnly; 5], "no pose moves: no pose gradients asked");
         assert_eq!(model.slots_seen.len(), 3, "a keyframe current frame reuses its keyframe slot");
     }
 

@@ -19,10 +19,15 @@ use std::path::Path;
 /// Which gradients a pass computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PassMode {
+    /// The loss only: no gradients, no backward (a tracker judging a pose it already has).
+    Evaluate,
     /// Pose gradients only; the field is frozen and gets no gradients (the fast path).
     Tracking,
     /// Field gradients (accumulated until [`SceneModel::step_field`]) and pose gradients.
     Mapping,
+    /// Field gradients only, every pose held fixed (the first frame's mapping, ground-truth-pose
+    /// runs): the pose gradients stay zero and the pass skips the point derivatives they need.
+    MappingFieldOnly,
 }
 
 /// The loss of one pass (paper eq. (4)–(5); docs/model.md §Losses), total and per term, already weighted by

@@ -229,15 +229,19 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         let rng = self.rng.fork(self.passes);
         self.passes += 1;
         let (stage, report) = match mode {
+            PassMode::Evaluate => {
+                ("evaluation pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, Mode::LossOnly))
+            }
             PassMode::Tracking => {
                 let m = Mode::Tracking { pose_grads: &mut self.pose_grads };
                 ("tracking pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
-            PassMode::Mapping => {
+            PassMode::Mapping | PassMode::MappingFieldOnly => {
                 let Some((_, grads)) = self.training.as_mut() else {
                     return Err(SlamError::model("mapping pass", "the model is frozen (a retired submap's)"));
                 };
-                let m = Mode::Mapping { field_grads: grads, pose_grads: Some(&mut self.pose_grads) };
+                let pose_grads = (mode == PassMode::Mapping).then_some(&mut self.pose_grads[..]);
+                let m = Mode::Mapping { field_grads: grads, pose_grads };
                 ("mapping pass", self.kernel.run(&self.field, rays, world_from_cam, &rng, m))
             }
         };

@@ -140,13 +140,14 @@ impl Tracker {
         Ok(result)
     }
 
-    /// One pose-only rendering pass of the current batch at `pose`; its loss.
-    fn render_loss(&mut self, model: &mut dyn SceneModel, pose: &Se3) -> Result<f64, SlamError> {
+    /// One rendering pass of the current batch at `pose` (with its pose gradient in `grads[0]` in
+    /// `Tracking` mode, or the loss alone in `Evaluate` mode); its loss.
+    fn render_loss(&mut self, model: &mut dyn SceneModel, pose: &Se3, mode: PassMode) -> Result<f64, SlamError> {
         self.grads[0] = Tangent6::zeros();
         let loss = model.forward_backward(
             &self.batch,
             std::slice::from_ref(pose),
-            PassMode::Tracking,
+            mode,
             &mut self.grads,
             &mut self.slot_loss,
         )?;
@@ -170,7 +171,7 @@ impl Tracker {
         let init = result.world_from_cam;
         self.batch.clear();
         sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
-        result.initial_loss = self.render_loss(model, &init)?;
+        result.initial_loss = self.render_loss(model, &init, PassMode::Evaluate)?;
         sample_depth_points(frame, &self.camera, p.border_px, n_points, p.depth_max_m, noise, rng, &mut self.points);
         let gn = self.solver.refine(&*model, &self.points, init, solver)?;
         result.iterations = gn.evaluations;
@@ -179,7 +180,7 @@ impl Tracker {
             result.refused_pose_steps += 1;
             return Ok(());
         }
-        let loss = self.render_loss(model, &gn.world_from_cam)?;
+        let loss = self.render_loss(model, &gn.world_from_cam, PassMode::Evaluate)?;
         if loss.is_finite() {
             result.world_from_cam = gn.world_from_cam;
             result.best_loss = loss;
@@ -207,7 +208,7 @@ impl Tracker {
             let pose = opt.pose();
             self.batch.clear();
             sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
-            let loss = self.render_loss(model, &pose)?;
+            let loss = self.render_loss(model, &pose, PassMode::Tracking)?;
             best.iterations += 1;
             if it == 0 {
                 best.initial_loss = loss;
@@ -410,12 +411,17 @@ mod tests {
             grads: &mut [Tangent6],
             slot_loss: &mut [SlotLoss],
         ) -> Result<PassLoss, SlamError> {
-            assert_eq!(mode, PassMode::Tracking);
+            assert!(matches!(mode, PassMode::Tracking | PassMode::Evaluate), "{mode:?}");
             assert_eq!(slot_loss.len(), 1);
             assert!(!rays.is_empty());
             let pass = self.passes;
             self.passes += 1;
             let t = poses[0];
+            if mode == PassMode::Evaluate {
+                // No gradient, as in the real model: a step taken after this pass would not move.
+                let total = if self.nan_loss.contains(&pass) { f64::NAN } else { well(&t, &self.target) };
+                return Ok(PassLoss { total, ..PassLoss::default() });
+            }
             grads[0] = grad_right_fd(&t, &self.target);
             if self.nan_grad.contains(&pass) {
                 grads[0][2] = f64::NAN;

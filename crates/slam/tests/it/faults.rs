@@ -159,7 +159,7 @@ impl SceneModel for NanTracking {
         slot_losses: &mut [SlotLoss],
     ) -> Result<PassLoss, SlamError> {
         let loss = self.inner.forward_backward(rays, world_from_cam, mode, pose_grads, slot_losses)?;
-        if mode == PassMode::Tracking {
+        if matches!(mode, PassMode::Tracking | PassMode::Evaluate) {
             self.tracking_passes += 1;
             if self.nan.contains(&(self.tracking_passes - 1)) {
                 pose_grads.iter_mut().for_each(|g| g.fill(f64::NAN));
