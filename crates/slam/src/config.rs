@@ -246,8 +246,9 @@ pub struct MappingConfig {
     /// Rays per BA iteration.
     pub rays: u32,
     /// Mapping iterations on the first frame before tracking starts, and on the first frame of every new
-    /// submap (the paper: 500; 100 take about 20 s on 2 AVX2 cores, 30 cost office0 accuracy:
-    /// crates/slam/NOTES.md). Its pose is the ground truth when the dataset has one, else identity.
+    /// submap (the paper: 500; 70 take about 9 s on 2 AVX2 cores with redkitchen and office0 accuracy as at
+    /// 100 over three seeds, 50 cost redkitchen accuracy: crates/slam/NOTES.md). Its pose is the ground
+    /// truth when the dataset has one, else identity.
     pub first_frame_iters: u32,
     /// Newest keyframes in the local BA window (the current frame is added).
     pub window: u32,
@@ -278,7 +279,7 @@ impl Default for MappingConfig {
             iters: 10,
             every_frames: 4,
             rays: 2048,
-            first_frame_iters: 100,
+            first_frame_iters: 70,
             window: 20,
             global_fraction: 0.1,
             rho: 0.1,
@@ -564,7 +565,7 @@ mod tests {
         // The speed defaults differ from the paper's; the `paper` preset restores them.
         assert_eq!(
             (c.tracking.method, c.mapping.every_frames, c.mapping.first_frame_iters, c.render.colour_min_weight),
-            (TrackingMethod::GaussNewton, 4, 100, 1e-3)
+            (TrackingMethod::GaussNewton, 4, 70, 1e-3)
         );
         let paper = load_preset(Some("paper"), &[]).unwrap();
         assert_eq!(
