@@ -83,7 +83,7 @@ fn losses_on_same_pixels(
     }
     let mut grads = vec![Tangent6::zeros(); poses.len()];
     let mut sl = vec![SlotLoss::default(); poses.len()];
-    match model.forward_backward(&batch, poses, PassMode::Tracking, &mut grads, &mut sl) {
+    match model.forward_backward(&batch, poses, PassMode::Evaluate, &mut grads, &mut sl) {
         Ok(_) => sl.iter().map(|s| s.mean().unwrap_or(f64::NAN)).collect(),
         Err(_) => vec![f64::NAN; poses.len()],
     }

@@ -246,7 +246,7 @@ pub struct MappingConfig {
     /// Rays per BA iteration.
     pub rays: u32,
     /// Mapping iterations on the first frame before tracking starts, and on the first frame of every new
-    /// submap (the paper: 500; 70 take about 9 s on 2 AVX2 cores with redkitchen and office0 accuracy as at
+    /// submap (the paper: 500; 70 take 9–11 s on 2 AVX2 cores with redkitchen and office0 accuracy as at
     /// 100 over three seeds, 50 cost redkitchen accuracy: crates/slam/NOTES.md). Its pose is the ground
     /// truth when the dataset has one, else identity.
     pub first_frame_iters: u32,
