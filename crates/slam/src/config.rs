@@ -178,9 +178,12 @@ pub struct TrackingConfig {
     pub max_residual_tr: f64,
     /// Gauss-Newton has converged once an accepted step moves less than this, in metres and in radians.
     pub stop_step: f64,
-    /// Gauss-Newton also fits each depth point's observed intensity to the map's (a photometric residual,
-    /// balanced against the SDF residual by the two kinds' robust scales).
+    /// Gauss-Newton also fits each depth point's observed intensity to the map's (a photometric residual;
+    /// each kind is normalised by its own robust scale, then weighted by `photometric_weight`).
     pub photometric: bool,
+    /// Weight of the photometric residuals relative to the SDF residuals in Gauss-Newton, after each kind
+    /// is divided by its robust (MAD) scale. 1 weighs a point's two residuals alike.
+    pub photometric_weight: f64,
     /// Rolling-shutter readout of the sensor, as a fraction of the frame interval: rows are read top to bottom
     /// over this share of the time between frames, and the frame's pose is that of its middle row. Above 0,
     /// every frame after the second is re-imaged at its middle row's time with the constant-velocity motion
@@ -228,6 +231,7 @@ impl Default for TrackingConfig {
             max_residual_tr: 0.8,
             stop_step: 1e-5,
             photometric: true,
+            photometric_weight: 1.0,
             rolling_shutter_readout: 0.0,
             border_px: 20,
             lr_rot: 0.005,
@@ -451,6 +455,7 @@ impl SlamConfig {
         positive("tracking.max_step_deg", self.tracking.max_step_deg)?;
         unit("tracking.min_valid_depth_fraction", self.tracking.min_valid_depth_fraction)?;
         for (key, v) in [
+            ("tracking.photometric_weight", self.tracking.photometric_weight),
             ("tracking.lr_rot", self.tracking.lr_rot),
             ("tracking.lr_trans", self.tracking.lr_trans),
             ("mapping.lr_rot", self.mapping.lr_rot),
@@ -642,6 +647,8 @@ mod tests {
             "tracking.rays=0",
             "tracking.rolling_shutter_readout=1.5",
             "tracking.rolling_shutter_readout=-0.1",
+            "tracking.photometric_weight=-1",
+            "tracking.photometric_weight=nan",
             "scene.bounds=cube",
             "render.trunc_m=-1",
             "field.levels=0",

@@ -8,7 +8,9 @@
 //! count more). Optionally each point also gives a photometric residual, the field's intensity at
 //! T·p_c minus the observed one, with the Jacobian of the same form from ∇intensity. Each residual
 //! kind is robustified by Huber's loss at its own MAD scale, in iteratively reweighted least
-//! squares, so the two kinds are balanced by their measured spread, not by a hand-set weight.
+//! squares, so each kind is normalised by its measured spread; the photometric kind then counts
+//! with a relative weight (`GnParams::photometric_weight`; 1 would weigh a point's two residuals
+//! alike).
 //! Points whose residual reaches the truncation (the SDF saturates there and says "far") or that
 //! the model cannot evaluate count with a constant cost, so every candidate pose is judged on the
 //! same point set: a step is kept only if it lowers that cost.
@@ -70,6 +72,8 @@ pub struct GnParams {
     pub stop_step: f64,
     /// Add the intensity residual (field intensity at the point − observed intensity) per point.
     pub photometric: bool,
+    /// Weight of the photometric kind relative to the SDF kind, both whitened by their robust scale.
+    pub photometric_weight: f64,
 }
 
 /// What a refinement did.
@@ -117,6 +121,11 @@ const SCALE_FLOOR: [f64; TERMS] = [1.0, 2.0 / 255.0];
 /// The whitened value an unusable residual counts with: a saturated SDF, an intensity off by 1.
 fn saturated(term: usize, d: &DepthPoint, p: &GnParams) -> f64 {
     if term == SDF { p.max_residual_m / d.sigma_m } else { 1.0 }
+}
+
+/// The relative weight of a term in the cost and the normal equations.
+fn term_weight(term: usize, p: &GnParams) -> f64 {
+    if term == SDF { 1.0 } else { p.photometric_weight }
 }
 
 /// σ of a term's raw residual for point `d`.
@@ -212,7 +221,7 @@ impl PoseGaussNewton {
         let mut lambda = 0.0f64;
         let mut candidate = Evaluation::default();
         for _ in 0..p.max_steps {
-            let (h, b) = normal_equations(points, &current, &scales, p.huber_k);
+            let (h, b) = normal_equations(points, &current, &scales, p);
             let Some(delta) = solve_damped(&h, &b, lambda) else {
                 lambda = (lambda * 10.0).max(1e-4);
                 continue;
@@ -244,28 +253,29 @@ impl PoseGaussNewton {
     }
 }
 
-/// Σ over terms and points of ρ_k(u/ŝ) for the whitened residual u and the term's scale ŝ;
-/// unusable residuals count as saturated.
+/// Σ over terms of the term's weight times Σ over points of ρ_k(u/ŝ), for the whitened residual u
+/// and the term's scale ŝ; unusable residuals count as saturated.
 fn robust_cost(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], p: &GnParams) -> f64 {
     let terms = if p.photometric { TERMS } else { 1 };
     (0..terms)
         .map(|t| {
             let u = |(d, w): (&DepthPoint, &Option<f64>)| w.unwrap_or_else(|| saturated(t, d, p)) / scales[t];
-            points.iter().zip(&e.whitened[t]).map(|x| huber_cost(u(x), p.huber_k)).sum::<f64>()
+            term_weight(t, p) * points.iter().zip(&e.whitened[t]).map(|x| huber_cost(u(x), p.huber_k)).sum::<f64>()
         })
         .sum()
 }
 
 /// H = Σ w JᵀJ and b = Σ w Jᵀr over the usable residuals, summed in point order, with the IRLS
-/// weight w = ω_k(u/ŝ)/(σ·ŝ)² of the raw residual r = u·σ.
-fn normal_equations(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], k: f64) -> (Mat6, Tangent6) {
+/// weight w = λ_t·ω_k(u/ŝ)/(σ·ŝ)² of the raw residual r = u·σ (λ_t the term's weight).
+fn normal_equations(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], p: &GnParams) -> (Mat6, Tangent6) {
     let (mut h, mut b) = (Mat6::zeros(), Tangent6::zeros());
     for (t, &scale) in scales.iter().enumerate() {
+        let term = term_weight(t, p);
         for ((d, u), g) in points.iter().zip(&e.whitened[t]).zip(&e.grad_cam[t]) {
             let Some(u) = *u else { continue };
             let s = sigma(t, d) * scale;
             let r = u * sigma(t, d);
-            let w = point_weight(r, s, k);
+            let w = term * point_weight(r, s, p.huber_k);
             let pxg = d.p_cam.cross(g);
             let j = Tangent6::new(g.x, g.y, g.z, pxg.x, pxg.y, pxg.z);
             h += w * j * j.transpose();
@@ -384,7 +394,14 @@ mod tests {
     const DEFAULT_NOISE: DepthNoiseConfig = DepthNoiseConfig { base_m: 0.0012, quad_per_m: 0.0019, z0_m: 0.4 };
 
     fn params() -> GnParams {
-        GnParams { max_steps: 20, huber_k: 1.345, max_residual_m: 0.09, stop_step: 1e-9, photometric: false }
+        GnParams {
+            max_steps: 20,
+            huber_k: 1.345,
+            max_residual_m: 0.09,
+            stop_step: 1e-9,
+            photometric: false,
+            photometric_weight: 1.0,
+        }
     }
 
     #[test]
@@ -454,6 +471,51 @@ mod tests {
             points.iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
         let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
         assert!((truth.inverse() * r.world_from_cam).log().norm() > 1e-4, "{r:?}");
+    }
+
+    #[test]
+    fn the_photometric_weight_scales_its_terms_in_the_normal_equations_and_cost() {
+        // One point at p = (0, 0, 2) with σ = 4 mm, SDF residual 2 mm with gradient (0, 0, 1), and
+        // intensity residual 0.01 with gradient (1, 0, 0); both inside Huber's threshold (scales 1 and
+        // 0.02), so the IRLS weights are 1/σ² = 62 500 (SDF) and λ/0.02² = 2 500·λ (photometric).
+        let point = DepthPoint { p_cam: Vec3::new(0.0, 0.0, 2.0), sigma_m: 0.004, intensity: 0.5 };
+        let e = Evaluation {
+            whitened: [vec![Some(0.002 / 0.004)], vec![Some(0.01)]],
+            grad_cam: [vec![Vec3::new(0.0, 0.0, 1.0)], vec![Vec3::new(1.0, 0.0, 0.0)]],
+        };
+        let scales = [1.0, 0.02];
+        let p = |lambda: f64| GnParams { photometric: true, photometric_weight: lambda, ..params() };
+        for lambda in [0.0, 1.0, 20.0] {
+            let (h, b) = normal_equations(&[point], &e, &scales, &p(lambda));
+            // J_sdf = [g; p × g] = [0, 0, 1, 0, 0, 0]; J_photo = [1, 0, 0, 0, 2, 0] (p × x̂ = (0, 2, 0)).
+            let (w_sdf, w_photo) = (62_500.0, 2_500.0 * lambda);
+            assert!((h[(2, 2)] - w_sdf).abs() < 1e-6, "{lambda}: {h}");
+            assert!((h[(0, 0)] - w_photo).abs() < 1e-6 && (h[(0, 4)] - 2.0 * w_photo).abs() < 1e-6);
+            assert!((h[(4, 4)] - 4.0 * w_photo).abs() < 1e-6, "{lambda}: {h}");
+            assert!((b[2] - w_sdf * 0.002).abs() < 1e-9 && (b[0] - w_photo * 0.01).abs() < 1e-9, "{b}");
+            assert!((b[4] - 2.0 * w_photo * 0.01).abs() < 1e-9);
+            // Cost: ρ(0.5) + λ·ρ(0.01/0.02) = 0.125 + 0.125·λ.
+            let cost = robust_cost(&[point], &e, &scales, &p(lambda));
+            assert!((cost - 0.125 * (1.0 + lambda)).abs() < 1e-12, "{lambda}: {cost}");
+        }
+    }
+
+    #[test]
+    fn a_heavier_photometric_weight_follows_the_intensities_further() {
+        // Observations 0.05 too bright pull the photometric optimum off the truth: not at all with
+        // weight 0 (the SDF alone fixes the pose), more with each heavier weight.
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(-0.01, 0.02, 0.03)), Vec3::new(-0.03, 0.04, 0.02));
+        let brighter: Vec<DepthPoint> =
+            surface_points(&b, &truth).iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
+        let pull = |lambda: f64| {
+            let p = GnParams { photometric: true, photometric_weight: lambda, ..params() };
+            let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+            (truth.inverse() * r.world_from_cam).log().norm()
+        };
+        let pulls = [0.0, 1.0, 20.0].map(pull);
+        assert!(pulls[0] < 1e-9, "{pulls:?}");
+        assert!(pulls[1] > 1e-4 && pulls[2] > 1.5 * pulls[1], "{pulls:?}");
     }
 
     #[test]

@@ -1211,6 +1211,7 @@ pub fn track_params(cfg: &SlamConfig) -> TrackParams {
                 max_residual_m: t.max_residual_tr * cfg.render.trunc_m,
                 stop_step: t.stop_step,
                 photometric: t.photometric,
+                photometric_weight: t.photometric_weight,
             },
         },
     };
