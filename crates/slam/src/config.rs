@@ -274,9 +274,12 @@ pub struct MappingConfig {
     /// Hierarchical, loss-weighted sampling (true) or uniform keyframe sampling (false: the paper's
     /// ablation).
     pub hba: bool,
-    /// Optimise the window keyframes' poses in BA (the first keyframe stays fixed as the gauge).
+    /// Optimise the window keyframes' poses in BA (the first keyframe stays fixed as the gauge). Off by
+    /// default: BA's Adam pose steps (about `lr_*` per component and step, whatever the gradient) are coarser
+    /// than the Gauss-Newton tracker's poses and made every tracking case worse; the paper (and the `paper`
+    /// preset) optimises them (crates/slam/NOTES.md, "Poses out of BA").
     pub optimize_keyframe_poses: bool,
-    /// Optimise the current frame's pose in BA.
+    /// Optimise the current frame's pose in BA. Off by default, for the same reason.
     pub optimize_current_pose: bool,
     /// Adam learning rate of pose rotations in BA.
     pub lr_rot: f64,
@@ -298,8 +301,8 @@ impl Default for MappingConfig {
             global_fraction: 0.1,
             rho: 0.1,
             hba: true,
-            optimize_keyframe_poses: true,
-            optimize_current_pose: true,
+            optimize_keyframe_poses: false,
+            optimize_current_pose: false,
             lr_rot: 0.005,
             lr_trans: 0.005,
             loss_ema_alpha: 0.1,
