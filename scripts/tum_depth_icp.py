@@ -87,23 +87,24 @@ def main():
         return 1000 * np.linalg.norm(e[:3, 3]), np.degrees(Rotation.from_matrix(e[:3, :3]).magnitude())
 
     offsets_s = np.arange(-40, 41, 10) / 1000.0
+    zero = int(np.argmin(abs(offsets_s)))
     clouds = {}
     per_offset = []
     print("pair   gt step (mm, deg)   ICP from gt, off by (mm, deg)")
     for i in range(frames - 1):
         for k in (i, i + 1):
             clouds.setdefault(k, cloud(k))
-        (p0, n0, t0), (p1, _, t1) = clouds[i], clouds[i + 1]
+        (p0, n0, t0), (p1, _, t1) = clouds.pop(i), clouds[i + 1]
         rel = np.linalg.inv(world_from_cam(t0)) @ world_from_cam(t1)
         icp_rel = icp(p1, p0, n0, rel)
+        errs = [error(np.linalg.inv(world_from_cam(t0 + o)) @ world_from_cam(t1 + o), icp_rel) for o in offsets_s]
         step_mm, step_deg = error(np.eye(4), rel)
-        off_mm, off_deg = error(rel, icp_rel)
+        off_mm, off_deg = errs[zero]
         print(f"{i:3d}-{i + 1:<3d} {step_mm:6.1f} {step_deg:5.2f}        {off_mm:6.1f} {off_deg:5.2f}", flush=True)
-        per_offset.append([
-            error(np.linalg.inv(world_from_cam(t0 + o)) @ world_from_cam(t1 + o), icp_rel) for o in offsets_s
-        ])
+        per_offset.append(errs)
     per_offset = np.array(per_offset)
-    print(f"median ICP offset from gt: {np.median(per_offset[:, 4, 0]):.1f} mm, mean {per_offset[:, 4, 0].mean():.1f} mm")
+    at_zero = per_offset[:, zero, 0]
+    print(f"median ICP offset from gt: {np.median(at_zero):.1f} mm, mean {at_zero.mean():.1f} mm")
     print("gt time offset (ms)  mean translation / rotation disagreement (mm, deg)")
     for k, o in enumerate(offsets_s):
         print(f"{1000 * o:6.0f}  {per_offset[:, k, 0].mean():7.2f}  {per_offset[:, k, 1].mean():6.3f}")
