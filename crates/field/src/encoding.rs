@@ -866,15 +866,24 @@ unsafe fn encode_tiles_avx2_f2<const N: usize>(
                     let ([e00, e10, e01, e11], fu, fv, _, _) = corners8(layout, lv, plane_off, u, v);
                     let wus = [_mm256_permutevar8x32_ps(fu, dup_lo), _mm256_permutevar8x32_ps(fu, dup_hi)];
                     let wvs = [_mm256_permutevar8x32_ps(fv, dup_lo), _mm256_permutevar8x32_ps(fv, dup_hi)];
-                    // Same corners and weights for every table: only the gathers differ.
+                    // Same corners and weights for every table: only the loads differ. Scalar
+                    // 64-bit loads, not vpgatherdq: AMD Zen 2/3 microcode its gathers, and the
+                    // loads fetch the same elements (crates/field/NOTES.md, "Scalar corner loads").
+                    let mut ix = [[0i32; 8]; 4];
+                    for (dst, e) in ix.iter_mut().zip([e00, e10, e01, e11]) {
+                        _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, e);
+                    }
                     for t in 0..N {
                         let base = bases[t];
-                        let gather = |e: __m256i| -> [__m256; 2] {
-                            let lo = _mm256_i32gather_epi64::<8>(base, _mm256_castsi256_si128(e));
-                            let hi = _mm256_i32gather_epi64::<8>(base, _mm256_extracti128_si256::<1>(e));
+                        // SAFETY: entries are in range by construction (clamped cells, masked hashes),
+                        // and a table's f32 storage is only 4-aligned, hence the unaligned reads.
+                        let ld = |i: i32| std::ptr::read_unaligned(base.add(i as usize));
+                        let gather = |c: &[i32; 8]| -> [__m256; 2] {
+                            let lo = _mm256_setr_epi64x(ld(c[0]), ld(c[1]), ld(c[2]), ld(c[3]));
+                            let hi = _mm256_setr_epi64x(ld(c[4]), ld(c[5]), ld(c[6]), ld(c[7]));
                             [_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi)]
                         };
-                        let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
+                        let (c00, c10, c01, c11) = (gather(&ix[0]), gather(&ix[1]), gather(&ix[2]), gather(&ix[3]));
                         let mut f = [_mm256_setzero_ps(); 2];
                         let mut du = [_mm256_setzero_ps(); 2];
                         let mut dv = [_mm256_setzero_ps(); 2];
