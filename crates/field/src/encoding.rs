@@ -827,11 +827,71 @@ unsafe fn corners8(
     }
 }
 
+/// Tables of a level-plane at least this large (bytes, one table) are prefetched a level-plane ahead in
+/// the AVX2 forward: they miss the 512 KB L2 of the AMD hosts it is tuned on; smaller ones stay cached.
+#[cfg(target_arch = "x86_64")]
+const PREFETCH_MIN_PLANE_BYTES: usize = 256 << 10;
+
+/// Corner entries (00, 10, 01, 11) and fractions of the 8 groups of 8 samples of one tile at one
+/// level-plane: what the AVX2 forward computes one level-plane ahead.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct PlaneCorners8 {
+    ix: [[[i32; 8]; 4]; TILE / 8],
+    fu: [std::arch::x86_64::__m256; TILE / 8],
+    fv: [std::arch::x86_64::__m256; TILE / 8],
+}
+
+/// Fills `out` with the corners of level-plane `lp` and, if its tables are large, prefetches their
+/// lines in every table (corners 10 and 11 share a line with 00 and 01 in dense levels).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn corners_plane_avx2<const N: usize>(
+    layout: &EncodingLayout,
+    lp: usize,
+    pts: &[f32],
+    bases: [*const i64; N],
+    out: &mut PlaneCorners8,
+) {
+    use std::arch::x86_64::*;
+    let (l, p) = (lp / 3, lp % 3);
+    let lv = &layout.levels[l];
+    let (a, b) = PLANE_AXES[p];
+    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
+    let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
+    let corners: &[usize] = if lv.hashed { &[0, 1, 2, 3] } else { &[0, 2] };
+    let pp = pts.as_ptr();
+    for g in 0..TILE / 8 {
+        unsafe {
+            let u = _mm256_mul_ps(_mm256_loadu_ps(pp.add(a * TILE + 8 * g)), scale);
+            let v = _mm256_mul_ps(_mm256_loadu_ps(pp.add(b * TILE + 8 * g)), scale);
+            let (e, fu, fv, _, _) = corners8(layout, lv, plane_off, u, v);
+            for (dst, e) in out.ix[g].iter_mut().zip(e) {
+                _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, e);
+            }
+            out.fu[g] = fu;
+            out.fv[g] = fv;
+            if prefetch {
+                for &c in corners {
+                    for &i in &out.ix[g][c] {
+                        for base in bases {
+                            _mm_prefetch::<_MM_HINT_T0>(base.wrapping_add(i as usize) as *const i8);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// AVX2 tile encoding for F = 2, 8 samples per step: clamped cell indices, dense or hashed corner
-/// entries, two 64-bit gathers per corner (4 samples each; an entry's two features in one element, half
-/// the element loads of per-feature gathers), bilinear interpolation in the interleaved (f0, f1) layout
-/// with each sample's weights duplicated, one de-interleave per output pair. The arithmetic is that of
-/// [`encode_tiles_avx512_f2`].
+/// entries, each corner's two features loaded as one 64-bit element per sample (scalar loads: AMD Zen
+/// microcodes `vpgatherdq`; crates/field/NOTES.md, "Scalar corner loads"), bilinear interpolation in the
+/// interleaved (f0, f1) layout with each sample's weights duplicated, one de-interleave per output pair.
+/// The corners of level-plane lp + 1 are computed, and its large tables prefetched, before lp is
+/// interpolated. The arithmetic is that of [`encode_tiles_avx512_f2`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn encode_tiles_avx2_f2<const N: usize>(
@@ -845,7 +905,6 @@ unsafe fn encode_tiles_avx2_f2<const N: usize>(
     let bases = tables.map(|t| t.as_ptr() as *const i64);
     let fps = feats.map(|f| f.as_mut_ptr());
     let dps = dfeats.map(|d| d.map(|x| x.as_mut_ptr()));
-    let pp = pts.as_ptr();
     let dup_lo = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
     let dup_hi = _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7);
     let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
@@ -854,60 +913,67 @@ unsafe fn encode_tiles_avx2_f2<const N: usize>(
         let (a, b) = (_mm256_permutevar8x32_ps(a, split), _mm256_permutevar8x32_ps(b, split));
         (_mm256_permute2f128_ps::<0x20>(a, b), _mm256_permute2f128_ps::<0x31>(a, b))
     };
-    for (l, lv) in layout.levels.iter().enumerate() {
-        let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
-        for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
-            let plane_off = lv.offset + p * lv.entries_per_plane;
-            let k0 = (l * 3 + p) * 2;
-            for v0 in (0..TILE).step_by(8) {
+    let n_lp = layout.levels.len() * 3;
+    let empty = PlaneCorners8 {
+        ix: [[[0; 8]; 4]; TILE / 8],
+        fu: [_mm256_setzero_ps(); TILE / 8],
+        fv: [_mm256_setzero_ps(); TILE / 8],
+    };
+    // Double buffer: level-plane lp uses bufs[lp % 2].
+    let mut bufs = [empty, empty];
+    unsafe { corners_plane_avx2(layout, 0, pts, bases, &mut bufs[0]) };
+    for lp in 0..n_lp {
+        let (b0, b1) = bufs.split_at_mut(1);
+        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+        if lp + 1 < n_lp {
+            unsafe { corners_plane_avx2(layout, lp + 1, pts, bases, next) };
+        }
+        let scale = _mm256_set1_ps((layout.levels[lp / 3].resolution - 1) as f32);
+        let k0 = lp * 2;
+        for g in 0..TILE / 8 {
+            let v0 = 8 * g;
+            let ix = &cur.ix[g];
+            let (fu, fv) = (cur.fu[g], cur.fv[g]);
+            let wus = [_mm256_permutevar8x32_ps(fu, dup_lo), _mm256_permutevar8x32_ps(fu, dup_hi)];
+            let wvs = [_mm256_permutevar8x32_ps(fv, dup_lo), _mm256_permutevar8x32_ps(fv, dup_hi)];
+            // Same corners and weights for every table: only the loads differ.
+            for t in 0..N {
+                let base = bases[t];
+                // SAFETY: entries are in range by construction (clamped cells, masked hashes), and a
+                // table's f32 storage is only 4-aligned, hence the unaligned reads.
+                let ld = |i: i32| unsafe { std::ptr::read_unaligned(base.add(i as usize)) };
+                let load = |c: &[i32; 8]| -> [__m256; 2] {
+                    let lo = _mm256_setr_epi64x(ld(c[0]), ld(c[1]), ld(c[2]), ld(c[3]));
+                    let hi = _mm256_setr_epi64x(ld(c[4]), ld(c[5]), ld(c[6]), ld(c[7]));
+                    [_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi)]
+                };
+                let (c00, c10, c01, c11) = (load(&ix[0]), load(&ix[1]), load(&ix[2]), load(&ix[3]));
+                let mut f = [_mm256_setzero_ps(); 2];
+                let mut du = [_mm256_setzero_ps(); 2];
+                let mut dv = [_mm256_setzero_ps(); 2];
+                for i in 0..2 {
+                    let d_lo = _mm256_sub_ps(c10[i], c00[i]);
+                    let d_hi = _mm256_sub_ps(c11[i], c01[i]);
+                    let lo = _mm256_fmadd_ps(wus[i], d_lo, c00[i]);
+                    let hi = _mm256_fmadd_ps(wus[i], d_hi, c01[i]);
+                    let dlh = _mm256_sub_ps(hi, lo);
+                    f[i] = _mm256_fmadd_ps(wvs[i], dlh, lo);
+                    du[i] = _mm256_mul_ps(_mm256_fmadd_ps(wvs[i], _mm256_sub_ps(d_hi, d_lo), d_lo), scale);
+                    dv[i] = _mm256_mul_ps(dlh, scale);
+                }
+                let (f0, f1) = deinterleave(f[0], f[1]);
+                // SAFETY: the output slices hold d · TILE (features) and 2 · d · TILE (derivatives)
+                // values (checked by the callers).
                 unsafe {
-                    let u = _mm256_mul_ps(_mm256_loadu_ps(pp.add(a * TILE + v0)), scale);
-                    let v = _mm256_mul_ps(_mm256_loadu_ps(pp.add(b * TILE + v0)), scale);
-                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners8(layout, lv, plane_off, u, v);
-                    let wus = [_mm256_permutevar8x32_ps(fu, dup_lo), _mm256_permutevar8x32_ps(fu, dup_hi)];
-                    let wvs = [_mm256_permutevar8x32_ps(fv, dup_lo), _mm256_permutevar8x32_ps(fv, dup_hi)];
-                    // Same corners and weights for every table: only the loads differ. Scalar
-                    // 64-bit loads, not vpgatherdq: AMD Zen 2/3 microcode its gathers, and the
-                    // loads fetch the same elements (crates/field/NOTES.md, "Scalar corner loads").
-                    let mut ix = [[0i32; 8]; 4];
-                    for (dst, e) in ix.iter_mut().zip([e00, e10, e01, e11]) {
-                        _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, e);
-                    }
-                    for t in 0..N {
-                        let base = bases[t];
-                        // SAFETY: entries are in range by construction (clamped cells, masked hashes),
-                        // and a table's f32 storage is only 4-aligned, hence the unaligned reads.
-                        let ld = |i: i32| std::ptr::read_unaligned(base.add(i as usize));
-                        let gather = |c: &[i32; 8]| -> [__m256; 2] {
-                            let lo = _mm256_setr_epi64x(ld(c[0]), ld(c[1]), ld(c[2]), ld(c[3]));
-                            let hi = _mm256_setr_epi64x(ld(c[4]), ld(c[5]), ld(c[6]), ld(c[7]));
-                            [_mm256_castsi256_ps(lo), _mm256_castsi256_ps(hi)]
-                        };
-                        let (c00, c10, c01, c11) = (gather(&ix[0]), gather(&ix[1]), gather(&ix[2]), gather(&ix[3]));
-                        let mut f = [_mm256_setzero_ps(); 2];
-                        let mut du = [_mm256_setzero_ps(); 2];
-                        let mut dv = [_mm256_setzero_ps(); 2];
-                        for i in 0..2 {
-                            let d_lo = _mm256_sub_ps(c10[i], c00[i]);
-                            let d_hi = _mm256_sub_ps(c11[i], c01[i]);
-                            let lo = _mm256_fmadd_ps(wus[i], d_lo, c00[i]);
-                            let hi = _mm256_fmadd_ps(wus[i], d_hi, c01[i]);
-                            let dlh = _mm256_sub_ps(hi, lo);
-                            f[i] = _mm256_fmadd_ps(wvs[i], dlh, lo);
-                            du[i] = _mm256_mul_ps(_mm256_fmadd_ps(wvs[i], _mm256_sub_ps(d_hi, d_lo), d_lo), scale);
-                            dv[i] = _mm256_mul_ps(dlh, scale);
-                        }
-                        let (f0, f1) = deinterleave(f[0], f[1]);
-                        _mm256_storeu_ps(fps[t].add(k0 * TILE + v0), f0);
-                        _mm256_storeu_ps(fps[t].add((k0 + 1) * TILE + v0), f1);
-                        if let Some(dps) = dps {
-                            let dp = dps[t];
-                            let ((du0, du1), (dv0, dv1)) = (deinterleave(du[0], du[1]), deinterleave(dv[0], dv[1]));
-                            _mm256_storeu_ps(dp.add(2 * k0 * TILE + v0), du0);
-                            _mm256_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), dv0);
-                            _mm256_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), du1);
-                            _mm256_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), dv1);
-                        }
+                    _mm256_storeu_ps(fps[t].add(k0 * TILE + v0), f0);
+                    _mm256_storeu_ps(fps[t].add((k0 + 1) * TILE + v0), f1);
+                    if let Some(dps) = dps {
+                        let dp = dps[t];
+                        let ((du0, du1), (dv0, dv1)) = (deinterleave(du[0], du[1]), deinterleave(dv[0], dv[1]));
+                        _mm256_storeu_ps(dp.add(2 * k0 * TILE + v0), du0);
+                        _mm256_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), dv0);
+                        _mm256_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), du1);
+                        _mm256_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), dv1);
                     }
                 }
             }
