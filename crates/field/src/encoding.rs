@@ -229,10 +229,11 @@ impl TriPlaneEncoding {
     /// Fast path backward to the table for one tile: scatters `d_feat` (D rows of TILE) through the
     /// bilinear weights into the sparse accumulator, for lanes with `active[s]`.
     ///
-    /// Per level-plane, a vector stage computes every sample's cell, corner entries and weights and
+    /// With AVX-512 and F = 2 this is the run-compacting kernel of [`scatter_runs_avx512_f2`]. Otherwise,
+    /// per level-plane, a vector stage computes every sample's cell, corner entries and weights and
     /// prefetches the touched gradient lines one level-plane ahead; the scalar stage then combines
     /// consecutive samples in the same cell (the common case along a ray) before each read-modify-write,
-    /// so its branches no longer stall on cache misses.
+    /// so its branches no longer stall on cache misses. With `Isa::Scalar` it is the reference of both.
     pub(crate) fn backward_tile_table(
         &self,
         isa: Isa,
@@ -241,6 +242,11 @@ impl TriPlaneEncoding {
         d_feat: &[f32],
         grads: &mut TableGrads,
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if isa == Isa::Avx512 && self.layout.features == 2 {
+            scatter_runs_avx512([self], pts, active, [d_feat], [grads]);
+            return;
+        }
         backward_tiles_shared_cells(isa, [self], pts, active, [d_feat], [grads]);
     }
 
@@ -299,23 +305,12 @@ pub(crate) fn backward_tile_tables_pair(
     d_feats: [&[f32]; 2],
     grads: [&mut TableGrads; 2],
 ) {
-    let [ga, gb] = grads;
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
-        let d = encs[0].dim();
-        // Soundness guards of the unchecked SIMD loads (internal invariants, not user input).
-        assert!(pts.len() >= 3 * TILE && active.len() >= TILE);
-        assert!(d_feats.iter().all(|df| df.len() >= d * TILE));
-        assert!(ga.g.len() == encs[0].table.len() && gb.g.len() == encs[1].table.len());
-        let mut act = 0u64;
-        for (s, &a) in active[..TILE].iter().enumerate() {
-            act |= (a as u64) << s;
-        }
-        // SAFETY: AVX-512F detected at runtime; buffer sizes checked above; corner entries are in
-        // range by construction (clamped cells) and the gradient stores are bounds-checked.
-        unsafe { scatter_pair_avx512_f2(&encs[0].layout, pts, act, d_feats, [ga, gb]) };
+        scatter_runs_avx512(encs, pts, active, d_feats, grads);
         return;
     }
+    let [ga, gb] = grads;
     if encs[0].layout == encs[1].layout {
         backward_tiles_shared_cells(isa, encs, pts, active, d_feats, [ga, gb]);
     } else {
@@ -366,8 +361,35 @@ fn backward_tiles_shared_cells<const N: usize>(
     }
 }
 
+/// Checks the invariants the AVX-512 run kernel's unchecked loads rely on, packs `active` into a lane
+/// mask and runs [`scatter_runs_avx512_f2`] for `N` encodings of one layout (F = 2; the caller checked
+/// both, and that AVX-512F was detected).
+#[cfg(target_arch = "x86_64")]
+fn scatter_runs_avx512<const N: usize>(
+    encs: [&TriPlaneEncoding; N],
+    pts: &[f32],
+    active: &[bool],
+    d_feats: [&[f32]; N],
+    grads: [&mut TableGrads; N],
+) {
+    let d = encs[0].dim();
+    // Soundness guards of the unchecked SIMD loads (internal invariants, not user input).
+    assert!(encs[0].layout.features == 2 && encs.iter().all(|e| e.layout == encs[0].layout));
+    assert!(pts.len() >= 3 * TILE && active.len() >= TILE);
+    assert!(d_feats.iter().all(|df| df.len() >= d * TILE));
+    assert!(grads.iter().zip(&encs).all(|(g, e)| g.g.len() == e.table.len()));
+    let mut act = 0u64;
+    for (s, &a) in active[..TILE].iter().enumerate() {
+        act |= (a as u64) << s;
+    }
+    // SAFETY: AVX-512F detected at runtime (the callers dispatch on `Isa::Avx512`); buffer sizes
+    // checked above; corner entries are in range by construction (clamped cells) and the gradient
+    // stores are bounds-checked.
+    unsafe { scatter_runs_avx512_f2(&encs[0].layout, pts, act, d_feats, grads) };
+}
+
 /// Runs of equal cells of one level-plane of a tile, compacted: corner entries and, per encoding,
-/// the run's summed weighted gradients (index `enc·8 + corner·2 + feature`).
+/// the run's summed weighted gradients (index `enc·8 + corner·2 + feature`; up to two encodings).
 struct RunBatch {
     n: usize,
     e: [[u32; TILE]; 4],
@@ -380,59 +402,62 @@ impl Default for RunBatch {
     }
 }
 
-/// Fused AVX-512 table backward (F = 2) of two encodings for one tile. Per level-plane and 16 samples:
-/// cells and corner weights once; a head flag where the cell changes (or a lane is inactive); a
-/// segmented inclusive scan (4 shift-and-masked-add steps) of the 16 weighted-gradient vectors sums
-/// each run into its last lane; compress-stores keep one record per run. Then one read-modify-write
-/// per run and corner, branch-free apart from the loop. Level-plane lp+1 is summarised (and its
-/// lines prefetched) before lp is written back, as in the portable path.
+/// AVX-512 table backward (F = 2) of `N` ≤ 2 encodings of one layout for one tile (geometry alone,
+/// colour alone, or both fused). Per level-plane and 16 samples: cells and corner weights once; a head
+/// flag where the cell changes (or a lane is inactive); a segmented inclusive scan (4 shift-and-masked-add
+/// steps) of the 8·N weighted-gradient vectors sums each run into its last lane; compress-stores keep one
+/// record per run. Then one read-modify-write per run and corner, branch-free apart from the loop.
+/// Level-plane lp+1 is summarised (and its lines prefetched) before lp is written back, as in the
+/// portable path. The sums within a run are a tree, not the portable path's left-to-right order, so the
+/// gradients agree with it to rounding.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn scatter_pair_avx512_f2(
+unsafe fn scatter_runs_avx512_f2<const N: usize>(
     layout: &EncodingLayout,
     pts: &[f32],
     act: u64,
-    d_feats: [&[f32]; 2],
-    grads: [&mut TableGrads; 2],
+    d_feats: [&[f32]; N],
+    mut grads: [&mut TableGrads; N],
 ) {
+    const { assert!(N >= 1 && N <= 2) };
     let n_lp = layout.levels.len() * 3;
     let mut bufs = [RunBatch::default(), RunBatch::default()];
-    let [ga, gb] = grads;
     unsafe {
-        runs_avx512_f2(layout, 0, pts, act, d_feats, &mut bufs[0], [&ga.g, &gb.g]);
+        runs_avx512_f2(layout, 0, pts, act, d_feats, &mut bufs[0], grads.each_ref().map(|g| &g.g[..]));
     }
     for lp in 0..n_lp {
         let (b0, b1) = bufs.split_at_mut(1);
         let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
         if lp + 1 < n_lp {
-            unsafe { runs_avx512_f2(layout, lp + 1, pts, act, d_feats, next, [&ga.g, &gb.g]) };
+            unsafe { runs_avx512_f2(layout, lp + 1, pts, act, d_feats, next, grads.each_ref().map(|g| &g.g[..])) };
         }
         for r in 0..cur.n {
             for c in 0..4 {
                 let e = cur.e[c][r] as usize;
-                ga.g[2 * e] += cur.sum[2 * c][r];
-                ga.g[2 * e + 1] += cur.sum[2 * c + 1][r];
-                gb.g[2 * e] += cur.sum[8 + 2 * c][r];
-                gb.g[2 * e + 1] += cur.sum[8 + 2 * c + 1][r];
-                ga.mark(e);
-                gb.mark(e);
+                for (k, g) in grads.iter_mut().enumerate() {
+                    g.g[2 * e] += cur.sum[8 * k + 2 * c][r];
+                    g.g[2 * e + 1] += cur.sum[8 * k + 2 * c + 1][r];
+                }
+                for g in grads.iter_mut() {
+                    g.mark(e);
+                }
             }
         }
     }
 }
 
-/// Run records of level-plane `lp` (see [`scatter_pair_avx512_f2`]), with prefetches of their
-/// gradient lines in both accumulators.
+/// Run records of level-plane `lp` (see [`scatter_runs_avx512_f2`]), with prefetches of their
+/// gradient lines in every accumulator.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn runs_avx512_f2(
+unsafe fn runs_avx512_f2<const N: usize>(
     layout: &EncodingLayout,
     lp: usize,
     pts: &[f32],
     act: u64,
-    d_feats: [&[f32]; 2],
+    d_feats: [&[f32]; N],
     out: &mut RunBatch,
-    grads: [&[f32]; 2],
+    grads: [&[f32]; N],
 ) {
     use std::arch::x86_64::*;
     let (l, p) = (lp / 3, lp % 3);
@@ -481,7 +506,7 @@ unsafe fn runs_avx512_f2(
             let mut flags = heads;
             for (step, &d) in [1u32, 2, 4, 8].iter().enumerate() {
                 let add = (!flags & (0xFFFF << d) & 0xFFFF) as __mmask16;
-                for x in vals.iter_mut() {
+                for x in vals[..8 * N].iter_mut() {
                     let sh = _mm512_permutexvar_ps(shift_idx[step], *x);
                     *x = _mm512_mask_add_ps(*x, add, *x, sh);
                 }
@@ -491,7 +516,7 @@ unsafe fn runs_avx512_f2(
             for c in 0..4 {
                 _mm512_mask_compressstoreu_epi32(out.e[c].as_mut_ptr().add(n) as *mut _, m, e[c]);
             }
-            for (k, x) in vals.iter().enumerate() {
+            for (k, x) in vals[..8 * N].iter().enumerate() {
                 _mm512_mask_compressstoreu_ps(out.sum[k].as_mut_ptr().add(n) as *mut _, m, *x);
             }
             n += ends.count_ones() as usize;
@@ -1109,11 +1134,12 @@ mod tests {
         }
     }
 
-    /// The fused two-encoding table backward (every ISA) equals each encoding's portable backward:
-    /// random points, ray-like runs of samples in the same cell, inactive lanes between and inside
-    /// runs, dense and hashed levels. Gradients agree to rounding, the touched blocks exactly.
+    /// The fused two-encoding table backward and the one-encoding backward (every ISA) equal each
+    /// encoding's portable backward: random points, ray-like runs of samples in the same cell, inactive
+    /// lanes between and inside runs, dense and hashed levels. Gradients agree to rounding (1e-5
+    /// relative: the run kernels sum a run as a tree), the touched blocks exactly.
     #[test]
-    fn fused_pair_table_backward_matches_portable() {
+    fn table_backward_kernels_match_portable() {
         let cfg = FieldConfig {
             levels: 8,
             log2_table_size: 12,
@@ -1156,19 +1182,27 @@ mod tests {
             ea.backward_tile_table(Isa::Scalar, &pts, &active, &df[0], &mut want[0]);
             eb.backward_tile_table(Isa::Scalar, &pts, &active, &df[1], &mut want[1]);
             for isa in Isa::available() {
-                let mut got = [TableGrads::new(entries, 2), TableGrads::new(entries, 2)];
-                let [g0, g1] = &mut got;
-                // Twice: accumulation adds onto existing gradients.
-                for _ in 0..2 {
-                    backward_tile_tables_pair(isa, [&ea, &eb], &pts, &active, [&df[0], &df[1]], [&mut *g0, &mut *g1]);
-                }
-                for k in 0..2 {
-                    assert_eq!(got[k].marks, want[k].marks, "{isa:?} case {case} marks");
-                    for (i, (a, w)) in got[k].g.iter().zip(&want[k].g).enumerate() {
-                        assert!(
-                            (a - 2.0 * w).abs() <= 1e-5 * (1.0 + w.abs()),
-                            "{isa:?} case {case} enc {k} entry value {i}: {a} vs 2 x {w}"
-                        );
+                for fused in [true, false] {
+                    let mut got = [TableGrads::new(entries, 2), TableGrads::new(entries, 2)];
+                    let [g0, g1] = &mut got;
+                    // Twice: accumulation adds onto existing gradients.
+                    for _ in 0..2 {
+                        if fused {
+                            let (d, g) = ([&df[0][..], &df[1][..]], [&mut *g0, &mut *g1]);
+                            backward_tile_tables_pair(isa, [&ea, &eb], &pts, &active, d, g);
+                        } else {
+                            ea.backward_tile_table(isa, &pts, &active, &df[0], g0);
+                            eb.backward_tile_table(isa, &pts, &active, &df[1], g1);
+                        }
+                    }
+                    for k in 0..2 {
+                        assert_eq!(got[k].marks, want[k].marks, "{isa:?} fused {fused} case {case} marks");
+                        for (i, (a, w)) in got[k].g.iter().zip(&want[k].g).enumerate() {
+                            assert!(
+                                (a - 2.0 * w).abs() <= 1e-5 * (1.0 + w.abs()),
+                                "{isa:?} fused {fused} case {case} enc {k} entry value {i}: {a} vs 2 x {w}"
+                            );
+                        }
                     }
                 }
             }
