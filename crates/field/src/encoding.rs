@@ -722,7 +722,9 @@ fn corner_entries(layout: &EncodingLayout, hashed: bool, n: u32, plane_off: usiz
 
 /// AVX-512 tile encoding for F = 2, 16 samples per step: clamped cell indices, dense or hashed corner
 /// entries, four 64-bit gathers per 8 samples (an entry's two features in one element), bilinear
-/// interpolation in the interleaved (f0, f1) layout, one deinterleave per output pair.
+/// interpolation in the interleaved (f0, f1) layout, one deinterleave per output pair. As in
+/// [`encode_tiles_avx2_f2`], the corners of level-plane lp + 1 are computed, and its large tables
+/// prefetched, before lp is interpolated.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn encode_tiles_avx512_f2<const N: usize>(
@@ -740,65 +742,64 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
     let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     let dup_lo = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
     let dup_hi = _mm512_setr_epi32(8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13, 14, 14, 15, 15);
-    let pp = pts.as_ptr();
-    for (l, lv) in layout.levels.iter().enumerate() {
-        let scale_f = (lv.resolution - 1) as f32;
-        let scale = _mm512_set1_ps(scale_f);
-        for (p, &(a, b)) in PLANE_AXES.iter().enumerate() {
-            let plane_off = lv.offset + p * lv.entries_per_plane;
-            let k0 = (l * 3 + p) * 2;
-            for v0 in (0..TILE).step_by(16) {
-                unsafe {
-                    let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + v0)), scale);
-                    let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + v0)), scale);
-                    let ([e00, e10, e01, e11], fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
-                    let wus = [_mm512_permutexvar_ps(dup_lo, fu), _mm512_permutexvar_ps(dup_hi, fu)];
-                    let wvs = [_mm512_permutexvar_ps(dup_lo, fv), _mm512_permutexvar_ps(dup_hi, fv)];
-                    // Same corners and weights for every table: only the gathers differ.
-                    for t in 0..N {
-                        let base = bases[t];
-                        let fp = fps[t];
-                        let gather = |e: __m512i| -> (__m512, __m512) {
-                            let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
-                            let hi = _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
-                            (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
-                        };
-                        let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
-                        let halves = [
-                            (c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]),
-                            (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1]),
-                        ];
-                        let mut f = [_mm512_setzero_ps(); 2];
-                        let mut du = [_mm512_setzero_ps(); 2];
-                        let mut dv = [_mm512_setzero_ps(); 2];
-                        for (i, &(a00, a10, a01, a11, wu, wv)) in halves.iter().enumerate() {
-                            let d_lo = _mm512_sub_ps(a10, a00);
-                            let d_hi = _mm512_sub_ps(a11, a01);
-                            let lo = _mm512_fmadd_ps(wu, d_lo, a00);
-                            let hi = _mm512_fmadd_ps(wu, d_hi, a01);
-                            let dlh = _mm512_sub_ps(hi, lo);
-                            f[i] = _mm512_fmadd_ps(wv, dlh, lo);
-                            du[i] = _mm512_mul_ps(_mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo), scale);
-                            dv[i] = _mm512_mul_ps(dlh, scale);
-                        }
-                        _mm512_storeu_ps(fp.add(k0 * TILE + v0), _mm512_permutex2var_ps(f[0], even, f[1]));
-                        _mm512_storeu_ps(fp.add((k0 + 1) * TILE + v0), _mm512_permutex2var_ps(f[0], odd, f[1]));
-                        if let Some(dps) = dps {
-                            let dp = dps[t];
-                            _mm512_storeu_ps(dp.add(2 * k0 * TILE + v0), _mm512_permutex2var_ps(du[0], even, du[1]));
-                            _mm512_storeu_ps(
-                                dp.add((2 * k0 + 1) * TILE + v0),
-                                _mm512_permutex2var_ps(dv[0], even, dv[1]),
-                            );
-                            _mm512_storeu_ps(
-                                dp.add((2 * k0 + 2) * TILE + v0),
-                                _mm512_permutex2var_ps(du[0], odd, du[1]),
-                            );
-                            _mm512_storeu_ps(
-                                dp.add((2 * k0 + 3) * TILE + v0),
-                                _mm512_permutex2var_ps(dv[0], odd, dv[1]),
-                            );
-                        }
+    let n_lp = layout.levels.len() * 3;
+    let empty = PlaneCorners16 {
+        ix: [[[0; 16]; 4]; TILE / 16],
+        fu: [_mm512_setzero_ps(); TILE / 16],
+        fv: [_mm512_setzero_ps(); TILE / 16],
+    };
+    // Double buffer: level-plane lp uses bufs[lp % 2].
+    let mut bufs = [empty, empty];
+    unsafe { corners_plane_avx512(layout, 0, pts, bases, &mut bufs[0]) };
+    for lp in 0..n_lp {
+        let (b0, b1) = bufs.split_at_mut(1);
+        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+        if lp + 1 < n_lp {
+            unsafe { corners_plane_avx512(layout, lp + 1, pts, bases, next) };
+        }
+        let scale = _mm512_set1_ps((layout.levels[lp / 3].resolution - 1) as f32);
+        let k0 = lp * 2;
+        for g in 0..TILE / 16 {
+            let v0 = 16 * g;
+            unsafe {
+                let ld = |c: usize| _mm512_loadu_si512(cur.ix[g][c].as_ptr() as *const __m512i);
+                let [e00, e10, e01, e11] = [ld(0), ld(1), ld(2), ld(3)];
+                let (fu, fv) = (cur.fu[g], cur.fv[g]);
+                let wus = [_mm512_permutexvar_ps(dup_lo, fu), _mm512_permutexvar_ps(dup_hi, fu)];
+                let wvs = [_mm512_permutexvar_ps(dup_lo, fv), _mm512_permutexvar_ps(dup_hi, fv)];
+                // Same corners and weights for every table: only the gathers differ.
+                for t in 0..N {
+                    let base = bases[t];
+                    let fp = fps[t];
+                    let gather = |e: __m512i| -> (__m512, __m512) {
+                        let lo = _mm512_i32gather_epi64::<8>(_mm512_castsi512_si256(e), base);
+                        let hi = _mm512_i32gather_epi64::<8>(_mm512_extracti64x4_epi64::<1>(e), base);
+                        (_mm512_castsi512_ps(lo), _mm512_castsi512_ps(hi))
+                    };
+                    let (c00, c10, c01, c11) = (gather(e00), gather(e10), gather(e01), gather(e11));
+                    let halves =
+                        [(c00.0, c10.0, c01.0, c11.0, wus[0], wvs[0]), (c00.1, c10.1, c01.1, c11.1, wus[1], wvs[1])];
+                    let mut f = [_mm512_setzero_ps(); 2];
+                    let mut du = [_mm512_setzero_ps(); 2];
+                    let mut dv = [_mm512_setzero_ps(); 2];
+                    for (i, &(a00, a10, a01, a11, wu, wv)) in halves.iter().enumerate() {
+                        let d_lo = _mm512_sub_ps(a10, a00);
+                        let d_hi = _mm512_sub_ps(a11, a01);
+                        let lo = _mm512_fmadd_ps(wu, d_lo, a00);
+                        let hi = _mm512_fmadd_ps(wu, d_hi, a01);
+                        let dlh = _mm512_sub_ps(hi, lo);
+                        f[i] = _mm512_fmadd_ps(wv, dlh, lo);
+                        du[i] = _mm512_mul_ps(_mm512_fmadd_ps(wv, _mm512_sub_ps(d_hi, d_lo), d_lo), scale);
+                        dv[i] = _mm512_mul_ps(dlh, scale);
+                    }
+                    _mm512_storeu_ps(fp.add(k0 * TILE + v0), _mm512_permutex2var_ps(f[0], even, f[1]));
+                    _mm512_storeu_ps(fp.add((k0 + 1) * TILE + v0), _mm512_permutex2var_ps(f[0], odd, f[1]));
+                    if let Some(dps) = dps {
+                        let dp = dps[t];
+                        _mm512_storeu_ps(dp.add(2 * k0 * TILE + v0), _mm512_permutex2var_ps(du[0], even, du[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 1) * TILE + v0), _mm512_permutex2var_ps(dv[0], even, dv[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 2) * TILE + v0), _mm512_permutex2var_ps(du[0], odd, du[1]));
+                        _mm512_storeu_ps(dp.add((2 * k0 + 3) * TILE + v0), _mm512_permutex2var_ps(dv[0], odd, dv[1]));
                     }
                 }
             }
@@ -886,7 +887,6 @@ unsafe fn corners_plane_avx2<const N: usize>(
     let plane_off = lv.offset + p * lv.entries_per_plane;
     let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
     let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
-    let corners: &[usize] = if lv.hashed { &[0, 1, 2, 3] } else { &[0, 2] };
     let pp = pts.as_ptr();
     for g in 0..TILE / 8 {
         unsafe {
@@ -899,13 +899,71 @@ unsafe fn corners_plane_avx2<const N: usize>(
             out.fu[g] = fu;
             out.fv[g] = fv;
             if prefetch {
-                for &c in corners {
-                    for &i in &out.ix[g][c] {
-                        for base in bases {
-                            _mm_prefetch::<_MM_HINT_T0>(base.wrapping_add(i as usize) as *const i8);
-                        }
-                    }
-                }
+                prefetch_corner_lines(&out.ix[g], lv.hashed, bases);
+            }
+        }
+    }
+}
+
+/// Prefetches the table lines of one group of samples' corner entries in every table. Dense levels
+/// fetch corners 00 and 01 only: 10 and 11 are the next entries, usually on the same line.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_corner_lines<const L: usize, const N: usize>(ix: &[[i32; L]; 4], hashed: bool, bases: [*const i64; N]) {
+    use std::arch::x86_64::*;
+    let corners: &[usize] = if hashed { &[0, 1, 2, 3] } else { &[0, 2] };
+    for &c in corners {
+        for &i in &ix[c] {
+            for base in bases {
+                // SAFETY: a prefetch never faults; wrapping_add keeps the address computation defined.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(base.wrapping_add(i as usize) as *const i8) };
+            }
+        }
+    }
+}
+
+/// Corner entries (00, 10, 01, 11) and fractions of the 4 groups of 16 samples of one tile at one
+/// level-plane: what the AVX-512 forward computes one level-plane ahead.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct PlaneCorners16 {
+    ix: [[[i32; 16]; 4]; TILE / 16],
+    fu: [std::arch::x86_64::__m512; TILE / 16],
+    fv: [std::arch::x86_64::__m512; TILE / 16],
+}
+
+/// The AVX-512 twin of [`corners_plane_avx2`]: corners of level-plane `lp` into `out`, and prefetches
+/// of their lines when the level's tables are large.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn corners_plane_avx512<const N: usize>(
+    layout: &EncodingLayout,
+    lp: usize,
+    pts: &[f32],
+    bases: [*const i64; N],
+    out: &mut PlaneCorners16,
+) {
+    use std::arch::x86_64::*;
+    let (l, p) = (lp / 3, lp % 3);
+    let lv = &layout.levels[l];
+    let (a, b) = PLANE_AXES[p];
+    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let scale = _mm512_set1_ps((lv.resolution - 1) as f32);
+    let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
+    let pp = pts.as_ptr();
+    for g in 0..TILE / 16 {
+        unsafe {
+            let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + 16 * g)), scale);
+            let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + 16 * g)), scale);
+            let (e, fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
+            for (dst, e) in out.ix[g].iter_mut().zip(e) {
+                _mm512_storeu_si512(dst.as_mut_ptr() as *mut __m512i, e);
+            }
+            out.fu[g] = fu;
+            out.fv[g] = fv;
+            if prefetch {
+                prefetch_corner_lines(&out.ix[g], lv.hashed, bases);
             }
         }
     }
