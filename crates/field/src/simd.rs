@@ -25,8 +25,33 @@ pub enum Isa {
 }
 
 impl Isa {
-    /// The best instruction set this CPU supports (checked once per call; cheap).
+    /// The instruction set the kernels use: the best this CPU supports, unless the environment variable
+    /// `S3SLAM_ISA` (`avx512`, `avx2` or `scalar`) names another one it supports, to benchmark or isolate a
+    /// kernel. Any other value is reported once on stderr and ignored. Read once per process.
     pub fn detect() -> Isa {
+        static CHOSEN: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *CHOSEN.get_or_init(|| {
+            let best = Isa::best_supported();
+            let Ok(wanted) = std::env::var("S3SLAM_ISA") else { return best };
+            let isa = match wanted.to_ascii_lowercase().as_str() {
+                "avx512" => Some(Isa::Avx512),
+                "avx2" => Some(Isa::Avx2),
+                "scalar" => Some(Isa::Scalar),
+                _ => None,
+            };
+            match isa {
+                Some(isa) if Isa::available().contains(&isa) => isa,
+                _ => {
+                    let ok = Isa::available();
+                    eprintln!("warning: S3SLAM_ISA={wanted:?} is not one of {ok:?} (this CPU's); using {best:?}");
+                    best
+                }
+            }
+        })
+    }
+
+    /// The best instruction set this CPU supports.
+    fn best_supported() -> Isa {
         #[cfg(target_arch = "x86_64")]
         {
             // The AVX-512 kernels are compiled with AVX2 and FMA enabled too.
@@ -45,7 +70,7 @@ impl Isa {
 
     /// Every instruction set usable here, for tests that hold each equal to the scalar path.
     pub fn available() -> Vec<Isa> {
-        let best = Isa::detect();
+        let best = Isa::best_supported();
         [Isa::Scalar, Isa::Avx2, Isa::Avx512]
             .into_iter()
             .filter(|&i| match best {
