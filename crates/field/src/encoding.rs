@@ -229,7 +229,7 @@ impl TriPlaneEncoding {
     /// Fast path backward to the table for one tile: scatters `d_feat` (D rows of TILE) through the
     /// bilinear weights into the sparse accumulator, for lanes with `active[s]`.
     ///
-    /// With AVX-512 and F = 2 this is the run-compacting kernel of [`scatter_runs_avx512_f2`]. Otherwise,
+    /// With AVX-512 or AVX2 and F = 2 this is the run-compacting kernel of [`scatter_runs_f2`]. Otherwise,
     /// per level-plane, a vector stage computes every sample's cell, corner entries and weights and
     /// prefetches the touched gradient lines one level-plane ahead; the scalar stage then combines
     /// consecutive samples in the same cell (the common case along a ray) before each read-modify-write,
@@ -243,8 +243,8 @@ impl TriPlaneEncoding {
         grads: &mut TableGrads,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if isa == Isa::Avx512 && self.layout.features == 2 {
-            scatter_runs_avx512([self], pts, active, [d_feat], [grads]);
+        if (isa == Isa::Avx512 || isa == Isa::Avx2) && self.layout.features == 2 {
+            scatter_runs(isa, [self], pts, active, [d_feat], [grads]);
             return;
         }
         backward_tiles_shared_cells(isa, [self], pts, active, [d_feat], [grads]);
@@ -306,8 +306,8 @@ pub(crate) fn backward_tile_tables_pair(
     grads: [&mut TableGrads; 2],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
-        scatter_runs_avx512(encs, pts, active, d_feats, grads);
+    if (isa == Isa::Avx512 || isa == Isa::Avx2) && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
+        scatter_runs(isa, encs, pts, active, d_feats, grads);
         return;
     }
     let [ga, gb] = grads;
@@ -361,11 +361,12 @@ fn backward_tiles_shared_cells<const N: usize>(
     }
 }
 
-/// Checks the invariants the AVX-512 run kernel's unchecked loads rely on, packs `active` into a lane
-/// mask and runs [`scatter_runs_avx512_f2`] for `N` encodings of one layout (F = 2; the caller checked
-/// both, and that AVX-512F was detected).
+/// Checks the invariants the SIMD run kernels' unchecked loads rely on, packs `active` into a lane mask
+/// and runs [`scatter_runs_f2`] for `N` encodings of one layout (F = 2 and `isa` AVX-512 or AVX2,
+/// detected at runtime: the callers check all three).
 #[cfg(target_arch = "x86_64")]
-fn scatter_runs_avx512<const N: usize>(
+fn scatter_runs<const N: usize>(
+    isa: Isa,
     encs: [&TriPlaneEncoding; N],
     pts: &[f32],
     active: &[bool],
@@ -374,6 +375,7 @@ fn scatter_runs_avx512<const N: usize>(
 ) {
     let d = encs[0].dim();
     // Soundness guards of the unchecked SIMD loads (internal invariants, not user input).
+    assert!(isa == Isa::Avx512 || isa == Isa::Avx2);
     assert!(encs[0].layout.features == 2 && encs.iter().all(|e| e.layout == encs[0].layout));
     assert!(pts.len() >= 3 * TILE && active.len() >= TILE);
     assert!(d_feats.iter().all(|df| df.len() >= d * TILE));
@@ -382,10 +384,10 @@ fn scatter_runs_avx512<const N: usize>(
     for (s, &a) in active[..TILE].iter().enumerate() {
         act |= (a as u64) << s;
     }
-    // SAFETY: AVX-512F detected at runtime (the callers dispatch on `Isa::Avx512`); buffer sizes
-    // checked above; corner entries are in range by construction (clamped cells) and the gradient
-    // stores are bounds-checked.
-    unsafe { scatter_runs_avx512_f2(&encs[0].layout, pts, act, d_feats, grads) };
+    // SAFETY: `isa` was detected at runtime (the callers dispatch on it); buffer sizes checked above;
+    // corner entries are in range by construction (clamped cells) and the gradient stores are
+    // bounds-checked.
+    unsafe { scatter_runs_f2(isa, &encs[0].layout, pts, act, d_feats, grads) };
 }
 
 /// Runs of equal cells of one level-plane of a tile, compacted: corner entries and, per encoding,
@@ -402,17 +404,22 @@ impl Default for RunBatch {
     }
 }
 
-/// AVX-512 table backward (F = 2) of `N` ≤ 2 encodings of one layout for one tile (geometry alone,
-/// colour alone, or both fused). Per level-plane and 16 samples: cells and corner weights once; a head
-/// flag where the cell changes (or a lane is inactive); a segmented inclusive scan (4 shift-and-masked-add
-/// steps) of the 8·N weighted-gradient vectors sums each run into its last lane; compress-stores keep one
-/// record per run. Then one read-modify-write per run and corner, branch-free apart from the loop.
-/// Level-plane lp+1 is summarised (and its lines prefetched) before lp is written back, as in the
-/// portable path. The sums within a run are a tree, not the portable path's left-to-right order, so the
-/// gradients agree with it to rounding.
+/// SIMD table backward (F = 2) of `N` ≤ 2 encodings of one layout for one tile (geometry alone, colour
+/// alone, or both fused). Per level-plane and vector of samples (16 with AVX-512, 8 with AVX2): cells and
+/// corner weights once; a head flag where the cell changes (or a lane is inactive); a segmented inclusive
+/// scan (log2(lanes) shift-and-masked-add steps) of the 8·N weighted-gradient vectors sums each run into
+/// its last lane; a compress-store (AVX2: a permutation from [`COMPRESS8`]) keeps one record per run.
+/// Then one read-modify-write per run and corner, branch-free apart from the loop. Level-plane lp+1 is
+/// summarised (and its lines prefetched) before lp is written back, as in the portable path. The sums
+/// within a run are a tree, not the portable path's left-to-right order, so the gradients agree with it
+/// to rounding.
+///
+/// # Safety
+/// `isa` must be AVX-512 or AVX2 and detected on this CPU; the buffers must hold what
+/// [`scatter_runs`] checks.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn scatter_runs_avx512_f2<const N: usize>(
+unsafe fn scatter_runs_f2<const N: usize>(
+    isa: Isa,
     layout: &EncodingLayout,
     pts: &[f32],
     act: u64,
@@ -422,14 +429,19 @@ unsafe fn scatter_runs_avx512_f2<const N: usize>(
     const { assert!(N >= 1 && N <= 2) };
     let n_lp = layout.levels.len() * 3;
     let mut bufs = [RunBatch::default(), RunBatch::default()];
-    unsafe {
-        runs_avx512_f2(layout, 0, pts, act, d_feats, &mut bufs[0], grads.each_ref().map(|g| &g.g[..]));
-    }
+    let runs = |lp: usize, out: &mut RunBatch, g: [&[f32]; N]| unsafe {
+        if isa == Isa::Avx512 {
+            runs_avx512_f2(layout, lp, pts, act, d_feats, out, g);
+        } else {
+            runs_avx2_f2(layout, lp, pts, act, d_feats, out, g);
+        }
+    };
+    runs(0, &mut bufs[0], grads.each_ref().map(|g| &g.g[..]));
     for lp in 0..n_lp {
         let (b0, b1) = bufs.split_at_mut(1);
         let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
         if lp + 1 < n_lp {
-            unsafe { runs_avx512_f2(layout, lp + 1, pts, act, d_feats, next, grads.each_ref().map(|g| &g.g[..])) };
+            runs(lp + 1, next, grads.each_ref().map(|g| &g.g[..]));
         }
         for r in 0..cur.n {
             for c in 0..4 {
@@ -446,8 +458,131 @@ unsafe fn scatter_runs_avx512_f2<const N: usize>(
     }
 }
 
-/// Run records of level-plane `lp` (see [`scatter_runs_avx512_f2`]), with prefetches of their
-/// gradient lines in every accumulator.
+/// Prefetches the gradient lines of a run batch's corners in every accumulator.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_runs<const N: usize>(out: &RunBatch, grads: [&[f32]; N]) {
+    use std::arch::x86_64::*;
+    for g in grads {
+        let gp = g.as_ptr();
+        for r in 0..out.n {
+            for c in 0..4 {
+                // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
+                // SAFETY: SSE is part of x86_64; a prefetch never faults.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(gp.wrapping_add(out.e[c][r] as usize * 2) as *const i8) };
+            }
+        }
+    }
+}
+
+/// Lane compaction for AVX2, which has no compress-store: row m lists the set bits of m in increasing
+/// order (then zeros), so a `vpermd` by it moves the lanes of m to the front.
+#[cfg(target_arch = "x86_64")]
+static COMPRESS8: [[i32; 8]; 256] = {
+    let mut t = [[0i32; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut k, mut i) = (0, 0);
+        while i < 8 {
+            if m & (1 << i) != 0 {
+                t[m][k] = i as i32;
+                k += 1;
+            }
+            i += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// The AVX2 twin of [`runs_avx512_f2`]: run records of level-plane `lp`, 8 samples per step (a run
+/// also ends at every eighth lane), the scan's masked adds as blends, the compress-store as a permute
+/// and a full store (lanes past the runs are overwritten by the next step or never read).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn runs_avx2_f2<const N: usize>(
+    layout: &EncodingLayout,
+    lp: usize,
+    pts: &[f32],
+    act: u64,
+    d_feats: [&[f32]; N],
+    out: &mut RunBatch,
+    grads: [&[f32]; N],
+) {
+    use std::arch::x86_64::*;
+    let (l, p) = (lp / 3, lp % 3);
+    let lv = &layout.levels[l];
+    let (a, b) = PLANE_AXES[p];
+    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
+    let one = _mm256_set1_ps(1.0);
+    // Lane i takes lane i − 1 (lane 0 is always a head, so its own value is never used).
+    let prev_idx = _mm256_setr_epi32(0, 0, 1, 2, 3, 4, 5, 6);
+    let shift_idx = [1, 2, 4].map(|d: i32| _mm256_setr_epi32(0, 1 - d, 2 - d, 3 - d, 4 - d, 5 - d, 6 - d, 7 - d));
+    let shift_idx = shift_idx.map(|x| _mm256_max_epi32(x, _mm256_setzero_si256()));
+    let lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    // Lanes whose bit is set in `m`, as an all-ones/all-zeros blend mask.
+    let lanes = |m: u32| {
+        let bits = _mm256_and_si256(_mm256_set1_epi32(m as i32), lane_bit);
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(bits, lane_bit))
+    };
+    // Bit i set where lane i differs from lane i − 1.
+    let differs = |x: __m256i| {
+        let same = _mm256_cmpeq_epi32(x, _mm256_permutevar8x32_epi32(x, prev_idx));
+        !(_mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32) & 0xFF
+    };
+    let pp = pts.as_ptr();
+    let mut n = 0usize;
+    for v0 in (0..TILE).step_by(8) {
+        unsafe {
+            let u = _mm256_mul_ps(_mm256_loadu_ps(pp.add(a * TILE + v0)), scale);
+            let v = _mm256_mul_ps(_mm256_loadu_ps(pp.add(b * TILE + v0)), scale);
+            let (e, fu, fv, iu, iv) = corners8(layout, lv, plane_off, u, v);
+            let (gu, gv) = (_mm256_sub_ps(one, fu), _mm256_sub_ps(one, fv));
+            let w = [_mm256_mul_ps(gu, gv), _mm256_mul_ps(fu, gv), _mm256_mul_ps(gu, fv), _mm256_mul_ps(fu, fv)];
+            let act8 = ((act >> v0) & 0xFF) as u32;
+            // Heads: lane 0, a cell change, an inactive lane or the lane after one.
+            let heads = (differs(iu) | differs(iv) | 1 | !act8 | (!act8 << 1)) & 0xFF;
+            let ends = ((heads >> 1) | 0x80) & act8;
+            if ends == 0 {
+                continue;
+            }
+            let mut vals = [_mm256_setzero_ps(); 16];
+            for (k, df) in d_feats.iter().enumerate() {
+                for f in 0..2 {
+                    let g = _mm256_loadu_ps(df.as_ptr().add((2 * lp + f) * TILE + v0));
+                    for c in 0..4 {
+                        vals[8 * k + 2 * c + f] = _mm256_mul_ps(w[c], g);
+                    }
+                }
+            }
+            let mut flags = heads;
+            for (step, &d) in [1u32, 2, 4].iter().enumerate() {
+                let add = lanes(!flags & (0xFF << d) & 0xFF);
+                for x in vals[..8 * N].iter_mut() {
+                    let sh = _mm256_permutevar8x32_ps(*x, shift_idx[step]);
+                    *x = _mm256_blendv_ps(*x, _mm256_add_ps(*x, sh), add);
+                }
+                flags |= (flags << d) & 0xFF;
+            }
+            // SAFETY: `ends` < 256; n ≤ v0 before this step, so the 8-lane stores end within TILE.
+            let idx = _mm256_loadu_si256(COMPRESS8[ends as usize].as_ptr() as *const __m256i);
+            for c in 0..4 {
+                let packed = _mm256_permutevar8x32_epi32(e[c], idx);
+                _mm256_storeu_si256(out.e[c].as_mut_ptr().add(n) as *mut __m256i, packed);
+            }
+            for (k, x) in vals[..8 * N].iter().enumerate() {
+                _mm256_storeu_ps(out.sum[k].as_mut_ptr().add(n), _mm256_permutevar8x32_ps(*x, idx));
+            }
+            n += ends.count_ones() as usize;
+        }
+    }
+    out.n = n;
+    prefetch_runs(out, grads);
+}
+
+/// Run records of level-plane `lp` (see [`scatter_runs_f2`]), with prefetches of their gradient lines
+/// in every accumulator.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
 unsafe fn runs_avx512_f2<const N: usize>(
@@ -523,15 +658,7 @@ unsafe fn runs_avx512_f2<const N: usize>(
         }
     }
     out.n = n;
-    for g in grads {
-        let gp = g.as_ptr();
-        for r in 0..n {
-            for c in 0..4 {
-                // wrapping_add: a prefetch address is never dereferenced, and entries are in range.
-                _mm_prefetch::<_MM_HINT_T0>(gp.wrapping_add(out.e[c][r] as usize * 2) as *const i8);
-            }
-        }
-    }
+    prefetch_runs(out, grads);
 }
 
 /// Scalar stage of the table backward for one level-plane: combine runs of samples in the same cell,
