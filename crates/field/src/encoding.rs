@@ -482,10 +482,10 @@ static COMPRESS8: [[i32; 8]; 256] = {
     let mut t = [[0i32; 8]; 256];
     let mut m = 0;
     while m < 256 {
-        let (mut k, mut i) = (0, 0);
+        let (mut k, mut i) = (0usize, 0i32);
         while i < 8 {
             if m & (1 << i) != 0 {
-                t[m][k] = i as i32;
+                t[m][k] = i;
                 k += 1;
             }
             i += 1;
