@@ -443,15 +443,17 @@ unsafe fn scatter_runs_f2<const N: usize>(
         if lp + 1 < n_lp {
             runs(lp + 1, next, grads.each_ref().map(|g| &g.g[..]));
         }
+        // The slices are taken once per level-plane so their pointers and lengths stay in registers.
+        let mut acc = grads.each_mut().map(|g| (&mut g.g[..], &mut g.marks[..]));
         for r in 0..cur.n {
             for c in 0..4 {
                 let e = cur.e[c][r] as usize;
-                for (k, g) in grads.iter_mut().enumerate() {
-                    g.g[2 * e] += cur.sum[8 * k + 2 * c][r];
-                    g.g[2 * e + 1] += cur.sum[8 * k + 2 * c + 1][r];
-                }
-                for g in grads.iter_mut() {
-                    g.mark(e);
+                for (k, (g, marks)) in acc.iter_mut().enumerate() {
+                    let pair = &mut g[2 * e..2 * e + 2];
+                    pair[0] += cur.sum[8 * k + 2 * c][r];
+                    pair[1] += cur.sum[8 * k + 2 * c + 1][r];
+                    let b = e / crate::grads::BLOCK_ENTRIES;
+                    marks[b >> 6] |= 1u64 << (b & 63);
                 }
             }
         }
