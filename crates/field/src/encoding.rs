@@ -983,56 +983,90 @@ unsafe fn corners8(
 }
 
 /// Tables of a level-plane at least this large (bytes, one table) are prefetched a level-plane ahead in
-/// the AVX2 forward: they miss the 512 KB L2 of the AMD hosts it is tuned on; smaller ones stay cached.
+/// the SIMD forwards: they miss the 512 KB L2 of the AMD Zen 3 hosts this was tuned on; smaller ones stay
+/// cached.
 #[cfg(target_arch = "x86_64")]
 const PREFETCH_MIN_PLANE_BYTES: usize = 256 << 10;
 
-/// Corner entries (00, 10, 01, 11) and fractions of the 8 groups of 8 samples of one tile at one
-/// level-plane: what the AVX2 forward computes one level-plane ahead.
-#[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
-struct PlaneCorners8 {
-    ix: [[[i32; 8]; 4]; TILE / 8],
-    fu: [std::arch::x86_64::__m256; TILE / 8],
-    fv: [std::arch::x86_64::__m256; TILE / 8],
-}
+/// Defines a per-ISA pair of a corner batch (corner entries 00, 10, 01, 11 and fractions of the
+/// `TILE / lanes` groups of one tile at one level-plane: what the forward kernels compute one
+/// level-plane ahead) and the function that fills it and, if the level's tables are large, prefetches
+/// their lines in every table. One body for AVX2 and AVX-512; only the vector width and intrinsics differ.
+macro_rules! corners_plane_fn {
+    ($batch:ident, $name:ident, $isa:literal, $lanes:literal, $vf:ident, $vi:ident, $corners:ident,
+     $set1:ident, $loadu:ident, $mul:ident, $store_si:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        #[derive(Clone, Copy)]
+        struct $batch {
+            ix: [[[i32; $lanes]; 4]; TILE / $lanes],
+            fu: [std::arch::x86_64::$vf; TILE / $lanes],
+            fv: [std::arch::x86_64::$vf; TILE / $lanes],
+        }
 
-/// Fills `out` with the corners of level-plane `lp` and, if its tables are large, prefetches their
-/// lines in every table (corners 10 and 11 share a line with 00 and 01 in dense levels).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn corners_plane_avx2<const N: usize>(
-    layout: &EncodingLayout,
-    lp: usize,
-    pts: &[f32],
-    bases: [*const i64; N],
-    out: &mut PlaneCorners8,
-) {
-    use std::arch::x86_64::*;
-    let (l, p) = (lp / 3, lp % 3);
-    let lv = &layout.levels[l];
-    let (a, b) = PLANE_AXES[p];
-    let plane_off = lv.offset + p * lv.entries_per_plane;
-    let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
-    let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
-    let pp = pts.as_ptr();
-    for g in 0..TILE / 8 {
-        unsafe {
-            let u = _mm256_mul_ps(_mm256_loadu_ps(pp.add(a * TILE + 8 * g)), scale);
-            let v = _mm256_mul_ps(_mm256_loadu_ps(pp.add(b * TILE + 8 * g)), scale);
-            let (e, fu, fv, _, _) = corners8(layout, lv, plane_off, u, v);
-            for (dst, e) in out.ix[g].iter_mut().zip(e) {
-                _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, e);
-            }
-            out.fu[g] = fu;
-            out.fv[g] = fv;
-            if prefetch {
-                prefetch_corner_lines(&out.ix[g], lv.hashed, bases);
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $isa)]
+        #[inline]
+        unsafe fn $name<const N: usize>(
+            layout: &EncodingLayout,
+            lp: usize,
+            pts: &[f32],
+            bases: [*const i64; N],
+            out: &mut $batch,
+        ) {
+            use std::arch::x86_64::*;
+            let (l, p) = (lp / 3, lp % 3);
+            let lv = &layout.levels[l];
+            let (a, b) = PLANE_AXES[p];
+            let plane_off = lv.offset + p * lv.entries_per_plane;
+            let scale = $set1((lv.resolution - 1) as f32);
+            let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
+            let pp = pts.as_ptr();
+            for g in 0..TILE / $lanes {
+                // SAFETY: `pts` holds 3 rows of TILE (the kernels' callers check it).
+                unsafe {
+                    let u = $mul($loadu(pp.add(a * TILE + $lanes * g)), scale);
+                    let v = $mul($loadu(pp.add(b * TILE + $lanes * g)), scale);
+                    let (e, fu, fv, _, _) = $corners(layout, lv, plane_off, u, v);
+                    for (dst, e) in out.ix[g].iter_mut().zip(e) {
+                        $store_si(dst.as_mut_ptr() as *mut $vi, e);
+                    }
+                    out.fu[g] = fu;
+                    out.fv[g] = fv;
+                    if prefetch {
+                        prefetch_corner_lines(&out.ix[g], lv.hashed, bases);
+                    }
+                }
             }
         }
-    }
+    };
 }
+
+corners_plane_fn!(
+    PlaneCorners8,
+    corners_plane_avx2,
+    "avx2,fma",
+    8,
+    __m256,
+    __m256i,
+    corners8,
+    _mm256_set1_ps,
+    _mm256_loadu_ps,
+    _mm256_mul_ps,
+    _mm256_storeu_si256
+);
+corners_plane_fn!(
+    PlaneCorners16,
+    corners_plane_avx512,
+    "avx512f",
+    16,
+    __m512,
+    __m512i,
+    corners16,
+    _mm512_set1_ps,
+    _mm512_loadu_ps,
+    _mm512_mul_ps,
+    _mm512_storeu_si512
+);
 
 /// Prefetches the table lines of one group of samples' corner entries in every table. Dense levels
 /// fetch corners 00 and 01 only: 10 and 11 are the next entries, usually on the same line.
@@ -1046,53 +1080,6 @@ fn prefetch_corner_lines<const L: usize, const N: usize>(ix: &[[i32; L]; 4], has
             for base in bases {
                 // SAFETY: a prefetch never faults; wrapping_add keeps the address computation defined.
                 unsafe { _mm_prefetch::<_MM_HINT_T0>(base.wrapping_add(i as usize) as *const i8) };
-            }
-        }
-    }
-}
-
-/// Corner entries (00, 10, 01, 11) and fractions of the 4 groups of 16 samples of one tile at one
-/// level-plane: what the AVX-512 forward computes one level-plane ahead.
-#[cfg(target_arch = "x86_64")]
-#[derive(Clone, Copy)]
-struct PlaneCorners16 {
-    ix: [[[i32; 16]; 4]; TILE / 16],
-    fu: [std::arch::x86_64::__m512; TILE / 16],
-    fv: [std::arch::x86_64::__m512; TILE / 16],
-}
-
-/// The AVX-512 twin of [`corners_plane_avx2`]: corners of level-plane `lp` into `out`, and prefetches
-/// of their lines when the level's tables are large.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-unsafe fn corners_plane_avx512<const N: usize>(
-    layout: &EncodingLayout,
-    lp: usize,
-    pts: &[f32],
-    bases: [*const i64; N],
-    out: &mut PlaneCorners16,
-) {
-    use std::arch::x86_64::*;
-    let (l, p) = (lp / 3, lp % 3);
-    let lv = &layout.levels[l];
-    let (a, b) = PLANE_AXES[p];
-    let plane_off = lv.offset + p * lv.entries_per_plane;
-    let scale = _mm512_set1_ps((lv.resolution - 1) as f32);
-    let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
-    let pp = pts.as_ptr();
-    for g in 0..TILE / 16 {
-        unsafe {
-            let u = _mm512_mul_ps(_mm512_loadu_ps(pp.add(a * TILE + 16 * g)), scale);
-            let v = _mm512_mul_ps(_mm512_loadu_ps(pp.add(b * TILE + 16 * g)), scale);
-            let (e, fu, fv, _, _) = corners16(layout, lv, plane_off, u, v);
-            for (dst, e) in out.ix[g].iter_mut().zip(e) {
-                _mm512_storeu_si512(dst.as_mut_ptr() as *mut __m512i, e);
-            }
-            out.fu[g] = fu;
-            out.fv[g] = fv;
-            if prefetch {
-                prefetch_corner_lines(&out.ix[g], lv.hashed, bases);
             }
         }
     }
