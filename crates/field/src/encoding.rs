@@ -871,21 +871,7 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
     let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
     let dup_lo = _mm512_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7);
     let dup_hi = _mm512_setr_epi32(8, 8, 9, 9, 10, 10, 11, 11, 12, 12, 13, 13, 14, 14, 15, 15);
-    let n_lp = layout.levels.len() * 3;
-    let empty = PlaneCorners16 {
-        ix: [[[0; 16]; 4]; TILE / 16],
-        fu: [_mm512_setzero_ps(); TILE / 16],
-        fv: [_mm512_setzero_ps(); TILE / 16],
-    };
-    // Double buffer: level-plane lp uses bufs[lp % 2].
-    let mut bufs = [empty, empty];
-    unsafe { corners_plane_avx512(layout, 0, pts, bases, &mut bufs[0]) };
-    for lp in 0..n_lp {
-        let (b0, b1) = bufs.split_at_mut(1);
-        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
-        if lp + 1 < n_lp {
-            unsafe { corners_plane_avx512(layout, lp + 1, pts, bases, next) };
-        }
+    let each_plane = |lp: usize, cur: &PlaneCorners16| {
         let scale = _mm512_set1_ps((layout.levels[lp / 3].resolution - 1) as f32);
         let k0 = lp * 2;
         for g in 0..TILE / 16 {
@@ -933,7 +919,8 @@ unsafe fn encode_tiles_avx512_f2<const N: usize>(
                 }
             }
         }
-    }
+    };
+    unsafe { for_each_plane_avx512(layout, pts, bases, each_plane) };
 }
 
 /// Clamped cells, fractions and corner entries (00, 10, 01, 11) of 8 samples at one level-plane: the
@@ -993,7 +980,7 @@ const PREFETCH_MIN_PLANE_BYTES: usize = 256 << 10;
 /// level-plane ahead) and the function that fills it and, if the level's tables are large, prefetches
 /// their lines in every table. One body for AVX2 and AVX-512; only the vector width and intrinsics differ.
 macro_rules! corners_plane_fn {
-    ($batch:ident, $name:ident, $isa:literal, $lanes:literal, $vf:ident, $vi:ident, $corners:ident,
+    ($batch:ident, $name:ident, $each:ident, $isa:literal, $lanes:literal, $vf:ident, $vi:ident, $corners:ident,
      $set1:ident, $loadu:ident, $mul:ident, $store_si:ident) => {
         #[cfg(target_arch = "x86_64")]
         #[derive(Clone, Copy)]
@@ -1038,12 +1025,38 @@ macro_rules! corners_plane_fn {
                 }
             }
         }
+
+        /// Runs `body(lp, corners of lp)` over every level-plane, with the corners of lp + 1 computed
+        /// (and their lines prefetched) before lp's body, in a double buffer.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $isa)]
+        #[inline]
+        unsafe fn $each<const N: usize>(
+            layout: &EncodingLayout,
+            pts: &[f32],
+            bases: [*const i64; N],
+            mut body: impl FnMut(usize, &$batch),
+        ) {
+            let n_lp = layout.levels.len() * 3;
+            // SAFETY: all-zero bits are valid i32 and float vectors.
+            let mut bufs: [$batch; 2] = unsafe { std::mem::zeroed() };
+            unsafe { $name(layout, 0, pts, bases, &mut bufs[0]) };
+            for lp in 0..n_lp {
+                let (b0, b1) = bufs.split_at_mut(1);
+                let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
+                if lp + 1 < n_lp {
+                    unsafe { $name(layout, lp + 1, pts, bases, next) };
+                }
+                body(lp, cur);
+            }
+        }
     };
 }
 
 corners_plane_fn!(
     PlaneCorners8,
     corners_plane_avx2,
+    for_each_plane_avx2,
     "avx2,fma",
     8,
     __m256,
@@ -1057,6 +1070,7 @@ corners_plane_fn!(
 corners_plane_fn!(
     PlaneCorners16,
     corners_plane_avx512,
+    for_each_plane_avx512,
     "avx512f",
     16,
     __m512,
@@ -1112,21 +1126,7 @@ unsafe fn encode_tiles_avx2_f2<const N: usize>(
         let (a, b) = (_mm256_permutevar8x32_ps(a, split), _mm256_permutevar8x32_ps(b, split));
         (_mm256_permute2f128_ps::<0x20>(a, b), _mm256_permute2f128_ps::<0x31>(a, b))
     };
-    let n_lp = layout.levels.len() * 3;
-    let empty = PlaneCorners8 {
-        ix: [[[0; 8]; 4]; TILE / 8],
-        fu: [_mm256_setzero_ps(); TILE / 8],
-        fv: [_mm256_setzero_ps(); TILE / 8],
-    };
-    // Double buffer: level-plane lp uses bufs[lp % 2].
-    let mut bufs = [empty, empty];
-    unsafe { corners_plane_avx2(layout, 0, pts, bases, &mut bufs[0]) };
-    for lp in 0..n_lp {
-        let (b0, b1) = bufs.split_at_mut(1);
-        let (cur, next) = if lp % 2 == 0 { (&b0[0], &mut b1[0]) } else { (&b1[0], &mut b0[0]) };
-        if lp + 1 < n_lp {
-            unsafe { corners_plane_avx2(layout, lp + 1, pts, bases, next) };
-        }
+    let each_plane = |lp: usize, cur: &PlaneCorners8| {
         let scale = _mm256_set1_ps((layout.levels[lp / 3].resolution - 1) as f32);
         let k0 = lp * 2;
         for g in 0..TILE / 8 {
@@ -1177,7 +1177,8 @@ unsafe fn encode_tiles_avx2_f2<const N: usize>(
                 }
             }
         }
-    }
+    };
+    unsafe { for_each_plane_avx2(layout, pts, bases, each_plane) };
 }
 
 #[cfg(test)]
