@@ -211,6 +211,14 @@ impl EncodingLayout {
         lv.offset + plane * lv.entries_per_plane + local as usize
     }
 
+    /// Level-plane `lp` (level `lp / 3`, plane `lp % 3`): its level, its projected axes and the table
+    /// offset of its plane.
+    #[inline(always)]
+    pub fn level_plane(&self, lp: usize) -> (&LevelInfo, (usize, usize), usize) {
+        let lv = &self.levels[lp / 3];
+        (lv, PLANE_AXES[lp % 3], lv.offset + (lp % 3) * lv.entries_per_plane)
+    }
+
     /// Number of table parameters (entries · F).
     pub fn param_count(&self) -> usize {
         self.total_entries * self.features

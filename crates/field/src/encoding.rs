@@ -429,11 +429,12 @@ unsafe fn scatter_runs_f2<const N: usize>(
     const { assert!(N >= 1 && N <= 2) };
     let n_lp = layout.levels.len() * 3;
     let mut bufs = [RunBatch::default(), RunBatch::default()];
+    let inputs = RunInputs { layout, pts, act, d_feats };
     let runs = |lp: usize, out: &mut RunBatch, g: [&[f32]; N]| unsafe {
         if isa == Isa::Avx512 {
-            runs_avx512_f2(layout, lp, pts, act, d_feats, out, g);
+            runs_avx512_f2(&inputs, lp, out, g);
         } else {
-            runs_avx2_f2(layout, lp, pts, act, d_feats, out, g);
+            runs_avx2_f2(&inputs, lp, out, g);
         }
     };
     runs(0, &mut bufs[0], grads.each_ref().map(|g| &g.g[..]));
@@ -458,6 +459,17 @@ unsafe fn scatter_runs_f2<const N: usize>(
             }
         }
     }
+}
+
+/// What the run stages read for one tile: the layout, the tile's normalised points (3 rows of TILE), its
+/// active lanes as a bit mask, and each encoding's feature gradients.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct RunInputs<'a, const N: usize> {
+    layout: &'a EncodingLayout,
+    pts: &'a [f32],
+    act: u64,
+    d_feats: [&'a [f32]; N],
 }
 
 /// Prefetches the gradient lines of a run batch's corners in every accumulator.
@@ -502,20 +514,10 @@ static COMPRESS8: [[i32; 8]; 256] = {
 /// and a full store (lanes past the runs are overwritten by the next step or never read).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn runs_avx2_f2<const N: usize>(
-    layout: &EncodingLayout,
-    lp: usize,
-    pts: &[f32],
-    act: u64,
-    d_feats: [&[f32]; N],
-    out: &mut RunBatch,
-    grads: [&[f32]; N],
-) {
+unsafe fn runs_avx2_f2<const N: usize>(inputs: &RunInputs<N>, lp: usize, out: &mut RunBatch, grads: [&[f32]; N]) {
     use std::arch::x86_64::*;
-    let (l, p) = (lp / 3, lp % 3);
-    let lv = &layout.levels[l];
-    let (a, b) = PLANE_AXES[p];
-    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let RunInputs { layout, pts, act, d_feats } = *inputs;
+    let (lv, (a, b), plane_off) = layout.level_plane(lp);
     let scale = _mm256_set1_ps((lv.resolution - 1) as f32);
     let one = _mm256_set1_ps(1.0);
     // Lane i takes lane i − 1 (lane 0 is always a head, so its own value is never used).
@@ -587,20 +589,10 @@ unsafe fn runs_avx2_f2<const N: usize>(
 /// in every accumulator.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn runs_avx512_f2<const N: usize>(
-    layout: &EncodingLayout,
-    lp: usize,
-    pts: &[f32],
-    act: u64,
-    d_feats: [&[f32]; N],
-    out: &mut RunBatch,
-    grads: [&[f32]; N],
-) {
+unsafe fn runs_avx512_f2<const N: usize>(inputs: &RunInputs<N>, lp: usize, out: &mut RunBatch, grads: [&[f32]; N]) {
     use std::arch::x86_64::*;
-    let (l, p) = (lp / 3, lp % 3);
-    let lv = &layout.levels[l];
-    let (a, b) = PLANE_AXES[p];
-    let plane_off = lv.offset + p * lv.entries_per_plane;
+    let RunInputs { layout, pts, act, d_feats } = *inputs;
+    let (lv, (a, b), plane_off) = layout.level_plane(lp);
     let scale = _mm512_set1_ps((lv.resolution - 1) as f32);
     let one = _mm512_set1_ps(1.0);
     // Lane i takes lane i − 1 (lane 0 is always a head, so its own value is never used).
@@ -1001,10 +993,7 @@ macro_rules! corners_plane_fn {
             out: &mut $batch,
         ) {
             use std::arch::x86_64::*;
-            let (l, p) = (lp / 3, lp % 3);
-            let lv = &layout.levels[l];
-            let (a, b) = PLANE_AXES[p];
-            let plane_off = lv.offset + p * lv.entries_per_plane;
+            let (lv, (a, b), plane_off) = layout.level_plane(lp);
             let scale = $set1((lv.resolution - 1) as f32);
             let prefetch = lv.entries_per_plane * 8 >= PREFETCH_MIN_PLANE_BYTES;
             let pp = pts.as_ptr();
