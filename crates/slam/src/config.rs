@@ -163,9 +163,13 @@ pub struct TrackingConfig {
     /// many Gauss-Newton steps (it stops earlier once converged). The paper uses 10 Adam steps (Replica,
     /// TUM, 7-Scenes) and 15 (ScanNet).
     pub iters: u32,
-    /// Random pixels per rendering pass: every Adam iteration draws this many; Gauss-Newton renders them
-    /// once at the guess and once at its solution, for the tracking loss.
+    /// Random pixels per Adam iteration (the paper's tracker, `method = "adam"`).
     pub rays: u32,
+    /// Random pixels of Gauss-Newton's two loss-only rendering passes, at the guess and at its solution.
+    /// They measure the tracking loss (the loss-jump check, a new keyframe's starting loss,
+    /// `tracking.jsonl`); the pose does not depend on them. 256 instead of 1024 made tracking 1.5× cheaper at
+    /// ATEs within seed noise (crates/slam/NOTES.md, "Fewer loss-pass rays").
+    pub loss_rays: u32,
     /// Depth points per frame for Gauss-Newton, drawn once and kept for all its steps.
     pub points: u32,
     /// Depth noise model that whitens Gauss-Newton's residuals.
@@ -225,6 +229,7 @@ impl Default for TrackingConfig {
             method: TrackingMethod::GaussNewton,
             iters: 10,
             rays: 1024,
+            loss_rays: 256,
             points: 4096,
             depth_noise: DepthNoiseConfig::default(),
             huber_k: 1.345,
@@ -437,6 +442,9 @@ impl SlamConfig {
         if self.tracking.rays == 0 {
             return Err(bad("tracking.rays", 0, "must be at least 1"));
         }
+        if self.tracking.loss_rays == 0 {
+            return Err(bad("tracking.loss_rays", 0, "must be at least 1"));
+        }
         if self.tracking.points < 6 {
             return Err(bad("tracking.points", self.tracking.points, "must be at least 6 (six pose unknowns)"));
         }
@@ -648,6 +656,7 @@ mod tests {
         for ov in [
             "mapping.rho=1.5",
             "tracking.rays=0",
+            "tracking.loss_rays=0",
             "tracking.rolling_shutter_readout=1.5",
             "tracking.rolling_shutter_readout=-0.1",
             "tracking.photometric_weight=-1",

@@ -1215,9 +1215,13 @@ pub fn track_params(cfg: &SlamConfig) -> TrackParams {
             },
         },
     };
+    let rays = match t.method {
+        TrackingMethod::Adam => t.rays,
+        TrackingMethod::GaussNewton => t.loss_rays,
+    };
     TrackParams {
         iters: t.iters,
-        rays: t.rays as usize,
+        rays: rays as usize,
         border_px: t.border_px,
         depth_max_m: cfg.render.depth_max_m,
         method,
@@ -1255,5 +1259,15 @@ mod tests {
     fn slam_can_move_to_another_thread() {
         fn assert_send<T: Send>() {}
         assert_send::<Slam>();
+    }
+
+    /// Gauss-Newton's loss passes render `tracking.loss_rays` pixels; Adam's steps render `tracking.rays`.
+    #[test]
+    fn each_tracker_renders_its_own_ray_count() {
+        let mut cfg = SlamConfig::default();
+        (cfg.tracking.rays, cfg.tracking.loss_rays) = (700, 300);
+        assert_eq!(track_params(&cfg).rays, 300);
+        cfg.tracking.method = TrackingMethod::Adam;
+        assert_eq!(track_params(&cfg).rays, 700);
     }
 }

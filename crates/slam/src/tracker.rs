@@ -47,7 +47,7 @@ pub enum TrackMethod {
 pub struct TrackParams {
     /// Iterations (Adam steps, or at most this many Gauss-Newton steps).
     pub iters: u32,
-    /// Rays per rendering pass.
+    /// Rays per rendering pass (Adam: per iteration; Gauss-Newton: per loss-only pass).
     pub rays: usize,
     /// Border excluded from pixel sampling.
     pub border_px: u32,
