@@ -243,7 +243,7 @@ impl TriPlaneEncoding {
         grads: &mut TableGrads,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if (isa == Isa::Avx512 || isa == Isa::Avx2) && self.layout.features == 2 {
+        if runs_kernel_serves(isa, &self.layout) {
             scatter_runs(isa, [self], pts, active, [d_feat], [grads]);
             return;
         }
@@ -306,7 +306,7 @@ pub(crate) fn backward_tile_tables_pair(
     grads: [&mut TableGrads; 2],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if (isa == Isa::Avx512 || isa == Isa::Avx2) && encs[0].layout.features == 2 && encs[0].layout == encs[1].layout {
+    if runs_kernel_serves(isa, &encs[0].layout) && encs[0].layout == encs[1].layout {
         scatter_runs(isa, encs, pts, active, d_feats, grads);
         return;
     }
@@ -361,6 +361,12 @@ fn backward_tiles_shared_cells<const N: usize>(
     }
 }
 
+/// Whether [`scatter_runs`] serves `isa` and `layout` (AVX-512 or AVX2, F = 2).
+#[cfg(target_arch = "x86_64")]
+fn runs_kernel_serves(isa: Isa, layout: &EncodingLayout) -> bool {
+    (isa == Isa::Avx512 || isa == Isa::Avx2) && layout.features == 2
+}
+
 /// Checks the invariants the SIMD run kernels' unchecked loads rely on, packs `active` into a lane mask
 /// and runs [`scatter_runs_f2`] for `N` encodings of one layout (F = 2 and `isa` AVX-512 or AVX2,
 /// detected at runtime: the callers check all three).
@@ -376,7 +382,10 @@ fn scatter_runs<const N: usize>(
     let d = encs[0].dim();
     // Soundness guards of the unchecked SIMD loads (internal invariants, not user input).
     assert!(isa == Isa::Avx512 || isa == Isa::Avx2);
-    assert!(encs[0].layout.features == 2 && encs.iter().all(|e| e.layout == encs[0].layout));
+    assert!(encs[0].layout.features == 2);
+    // Not a soundness guard (every gradient store is bounds-checked) and a per-tile Vec compare, so
+    // debug builds only: the pair caller compares the layouts before it dispatches here.
+    debug_assert!(encs.iter().all(|e| e.layout == encs[0].layout));
     assert!(pts.len() >= 3 * TILE && active.len() >= TILE);
     assert!(d_feats.iter().all(|df| df.len() >= d * TILE));
     assert!(grads.iter().zip(&encs).all(|(g, e)| g.g.len() == e.table.len()));
@@ -453,8 +462,7 @@ unsafe fn scatter_runs_f2<const N: usize>(
                     let pair = &mut g[2 * e..2 * e + 2];
                     pair[0] += cur.sum[8 * k + 2 * c][r];
                     pair[1] += cur.sum[8 * k + 2 * c + 1][r];
-                    let b = e / crate::grads::BLOCK_ENTRIES;
-                    marks[b >> 6] |= 1u64 << (b & 63);
+                    crate::grads::mark_block(marks, e);
                 }
             }
         }

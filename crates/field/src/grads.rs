@@ -23,6 +23,14 @@ pub(crate) struct TableGrads {
     pub(crate) marks: Vec<u64>,
 }
 
+/// Sets the bit of `entry`'s block in a `TableGrads::marks` bitset (for loops that hold the slice
+/// rather than the `TableGrads`).
+#[inline(always)]
+pub(crate) fn mark_block(marks: &mut [u64], entry: usize) {
+    let b = entry / BLOCK_ENTRIES;
+    marks[b >> 6] |= 1u64 << (b & 63);
+}
+
 impl Clone for TableGrads {
     fn clone(&self) -> Self {
         Self { features: self.features, g: huge_copy(&self.g), marks: self.marks.clone() }
@@ -50,8 +58,7 @@ impl TableGrads {
     /// Marks the block of `entry` as possibly non-zero (every scatter calls this, without a branch).
     #[inline(always)]
     pub(crate) fn mark(&mut self, entry: usize) {
-        let b = entry / BLOCK_ENTRIES;
-        self.marks[b >> 6] |= 1u64 << (b & 63);
+        mark_block(&mut self.marks, entry);
     }
 
     /// Calls `visit(first_entry, entry_count)` for every marked block, in increasing order.
