@@ -15,7 +15,7 @@ use s3slam_math::Rng;
 
 use crate::FieldError;
 use crate::config::{EncodingLayout, FieldConfig, PLANE_AXES};
-use crate::grads::TableGrads;
+use crate::grads::{BLOCK_ENTRIES, TableGrads, f32_nonzero, mark_nonzero_blocks};
 use crate::hugemem::{huge_copy, huge_vec};
 use crate::simd::{Isa, TILE};
 
@@ -50,6 +50,22 @@ impl TriPlaneEncoding {
             *v = rng.uniform_f32(-s, s);
         }
         Ok(Self { layout, table })
+    }
+
+    /// Bitset over blocks of `BLOCK_ENTRIES` table entries: set where some feature is not zero.
+    pub(crate) fn nonzero_block_marks(&self) -> Vec<u64> {
+        let mut marks = vec![0u64; self.layout.total_entries.div_ceil(BLOCK_ENTRIES).div_ceil(64)];
+        mark_nonzero_blocks(&self.table, self.layout.features, &mut marks, f32_nonzero);
+        marks
+    }
+
+    /// Entries a checkpoint stores: those in blocks of `BLOCK_ENTRIES` that hold a non-zero feature. With
+    /// the default zero initialisation a block no sample has reached stays zero and is not stored
+    /// (docs/formats.md §Checkpoint).
+    pub fn stored_entries(&self) -> usize {
+        let mut n = 0;
+        TableGrads::for_each_block(&self.nonzero_block_marks(), self.layout.total_entries, |_, k| n += k);
+        n
     }
 
     /// The level layout.

@@ -327,6 +327,14 @@ impl Field {
         self.encoding_param_count() + self.decoder_param_count()
     }
 
+    /// Parameters a checkpoint stores: both decoders, and the table entries in blocks that hold a
+    /// non-zero feature (docs/model.md §Encoding, "Stored parameters"). At most [`Field::param_count`];
+    /// with the default zero-initialised tables it grows with the area the samples have reached.
+    pub fn stored_param_count(&self) -> usize {
+        let f_n = self.cfg.features_per_level;
+        (self.geometry.stored_entries() + self.colour.stored_entries()) * f_n + self.decoder_param_count()
+    }
+
     /// Bytes of all parameters (f32); optimiser state is not included.
     pub fn param_bytes(&self) -> usize {
         self.param_count() * std::mem::size_of::<f32>()

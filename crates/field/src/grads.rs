@@ -31,6 +31,28 @@ pub(crate) fn mark_block(marks: &mut [u64], entry: usize) {
     marks[b >> 6] |= 1u64 << (b & 63);
 }
 
+/// Sets the bit of every block of [`BLOCK_ENTRIES`] entries (`per_entry` values each) in which some value
+/// is not zero, as `nonzero` judges (the checkpoint's block-sparse tables, docs/formats.md §Checkpoint).
+pub(crate) fn mark_nonzero_blocks<T: Copy>(
+    values: &[T],
+    per_entry: usize,
+    marks: &mut [u64],
+    nonzero: impl Fn(T) -> bool,
+) {
+    for (b, block) in values.chunks(BLOCK_ENTRIES * per_entry).enumerate() {
+        if block.iter().any(|&v| nonzero(v)) {
+            marks[b >> 6] |= 1u64 << (b & 63);
+        }
+    }
+}
+
+/// True unless every bit of `v` is zero: −0.0 counts as a value, so that storing only non-zero blocks
+/// round-trips bit for bit.
+#[inline]
+pub(crate) fn f32_nonzero(v: f32) -> bool {
+    v.to_bits() != 0
+}
+
 impl Clone for TableGrads {
     fn clone(&self) -> Self {
         Self { features: self.features, g: huge_copy(&self.g), marks: self.marks.clone() }

@@ -542,6 +542,102 @@ fn checkpoint_round_trip_and_errors() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Block-sparse checkpoints (format v2): a zero-initialised field stores only the blocks of 8 entries
+/// where the table or its Adam state holds a value (−0.0 included), loads back bit for bit, counts those
+/// blocks in `stored_param_count`, still reads dense v1 files, and refuses a block list out of order.
+#[test]
+fn sparse_checkpoint_stores_touched_blocks_only() {
+    use crate::grads::BLOCK_ENTRIES;
+    use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+    let dir = std::env::temp_dir().join(format!("s3slam-field-sparse-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("field.safetensors");
+    let cfg = FieldConfig { init_scale: 0.0, ..small_cfg() };
+    let f_n = cfg.features_per_level;
+    let mut field = Field::new(cfg, small_box(), 5).unwrap();
+    let entries = field.geometry.layout.total_entries;
+    assert_ne!(entries % BLOCK_ENTRIES, 0, "the test wants a partial last block");
+    let decoders = field.decoder_param_count();
+    assert_eq!(field.stored_param_count(), decoders);
+    // Geometry: entries 3 (block 0), 17 (block 2) and the last one (the partial last block).
+    for e in [3, 17, entries - 1] {
+        field.geometry.table[e * f_n + 1] = 0.5;
+    }
+    // Colour: a negative zero in entry 40 (block 5) is a value, not an absent block.
+    field.colour.table[40 * f_n] = -0.0;
+    let last = entries / BLOCK_ENTRIES;
+    let last_len = entries - last * BLOCK_ENTRIES;
+    assert_eq!(field.stored_param_count(), decoders + f_n * (2 * BLOCK_ENTRIES + last_len + BLOCK_ENTRIES));
+    // Adam state alone keeps a block too: a step count in entry 100 (block 12), a moment in entry 130 (block 16).
+    let mut opt = FieldOptimizer::new(&field);
+    opt.geo.steps[100] = 2;
+    opt.geo.v[130 * f_n] = 1e-3;
+    opt.geo.global_step = 7;
+    save_checkpoint(&path, &field, Some(&opt)).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let blocks = |name: &str| -> Vec<u32> {
+        st.tensor(name).unwrap().data().chunks_exact(4).map(|c| u32::from_le_bytes(c.try_into().unwrap())).collect()
+    };
+    assert_eq!(blocks("geometry.blocks"), vec![0, 2, 12, 16, last as u32]);
+    assert_eq!(blocks("colour.blocks"), vec![5]);
+    assert_eq!(st.tensor("geometry.table").unwrap().shape(), &[5, BLOCK_ENTRIES, f_n]);
+    let ck = load_checkpoint(&path, Some(field.config())).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(ck.field.geometry().table()), bits(field.geometry().table()));
+    assert_eq!(bits(ck.field.colour().table()), bits(field.colour().table()));
+    let o = ck.optimizer.unwrap();
+    assert_eq!((bits(&o.geo.m), bits(&o.geo.v), &o.geo.steps), (bits(&opt.geo.m), bits(&opt.geo.v), &opt.geo.steps));
+    assert_eq!(o.geo.global_step, 7);
+    assert_eq!(ck.field.stored_param_count(), field.stored_param_count());
+
+    // A dense v1 file (as earlier builds wrote) loads to the same field.
+    let f32b = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = vec![
+        ("geometry.table".into(), vec![entries, f_n], f32b(field.geometry().table())),
+        ("colour.table".into(), vec![entries, f_n], f32b(field.colour().table())),
+    ];
+    for (name, mlp) in [("sdf_decoder", field.sdf_decoder()), ("colour_decoder", field.colour_decoder())] {
+        for (piece, range, shape) in crate::checkpoint::mlp_pieces(mlp) {
+            tensors.push((format!("{name}.{piece}"), shape, f32b(&mlp.params()[range])));
+        }
+    }
+    let b = field.scene_box();
+    let meta = std::collections::HashMap::from([
+        ("format".to_string(), "s3slam-field-v1".to_string()),
+        ("config".to_string(), serde_json::to_string(field.config()).unwrap()),
+        ("scene_box".to_string(), format!("{:?}", [b.min[0], b.min[1], b.min[2], b.max[0], b.max[1], b.max[2]])),
+    ]);
+    let views = tensors.iter().map(|(n, sh, by)| (n.clone(), TensorView::new(Dtype::F32, sh.clone(), by).unwrap()));
+    std::fs::write(&path, crate::checkpoint::serialize_sorted(views, Some(meta)).unwrap()).unwrap();
+    let v1 = load_checkpoint(&path, Some(field.config())).unwrap();
+    assert_eq!(bits(v1.field.geometry().table()), bits(field.geometry().table()));
+    assert_eq!(bits(v1.field.colour().table()), bits(field.colour().table()));
+    assert!(v1.optimizer.is_none());
+
+    // A block list out of order is refused, naming the tensor.
+    field.geometry.table[17 * f_n + 1] = 0.0;
+    save_checkpoint(&path, &field, None).unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (start, _) = {
+        let h: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let o = &h["geometry.blocks"]["data_offsets"];
+        (o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize)
+    };
+    assert_eq!(st.tensor("geometry.blocks").unwrap().shape(), &[2]);
+    // Swap the two block indices (0 and `last`).
+    let at = 8 + n + start;
+    let (a, b2) = (bytes[at..at + 4].to_vec(), bytes[at + 4..at + 8].to_vec());
+    bytes[at..at + 4].copy_from_slice(&b2);
+    bytes[at + 4..at + 8].copy_from_slice(&a);
+    std::fs::write(&path, &bytes).unwrap();
+    let err = load_checkpoint(&path, None).unwrap_err().to_string();
+    assert!(err.contains("geometry.blocks") && err.contains("out of order"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Analytic SDF: a 2.4 m box with a sphere of radius 0.8 m cut out of it (max(box, −sphere)), in a
 /// 4 m cube. Fits the geometry encoding + SDF decoder on random samples for a fixed number of steps.
 ///

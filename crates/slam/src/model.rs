@@ -88,6 +88,12 @@ pub trait SceneQuery: Send + Sync {
     /// Bytes of the trainable parameters.
     fn param_bytes(&self) -> usize;
 
+    /// Parameters a checkpoint stores (docs/model.md §Encoding, "Stored parameters"): for a sparse
+    /// field, those its samples have reached; a dense model stores them all.
+    fn stored_param_count(&self) -> usize {
+        self.param_count()
+    }
+
     /// Metric signed distance (metres, positive in free space) at world points, for meshing.
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
 

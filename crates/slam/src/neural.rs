@@ -38,6 +38,10 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     fn param_count(&self) -> usize;
     /// Their bytes.
     fn param_bytes(&self) -> usize;
+    /// Those a checkpoint stores (all of them unless the model is sparse).
+    fn stored_param_count(&self) -> usize {
+        self.param_count()
+    }
     /// Writes a checkpoint, with the optimiser state when there is one (not for a frozen model).
     fn save(&self, opt: Option<&Self::Optimizer>, path: &Path) -> Result<(), SlamError>;
     /// Replaces the parameters, and the optimiser state when `opt` is given, with a checkpoint's
@@ -71,6 +75,9 @@ impl FieldBackend for Field {
     }
     fn param_bytes(&self) -> usize {
         Field::param_bytes(self)
+    }
+    fn stored_param_count(&self) -> usize {
+        Field::stored_param_count(self)
     }
     fn save(&self, opt: Option<&FieldOptimizer>, path: &Path) -> Result<(), SlamError> {
         s3slam_field::save_checkpoint(path, self, opt).map_err(|e| SlamError::model("checkpoint", e))
@@ -318,6 +325,10 @@ impl<F: FieldBackend> SceneQuery for KernelModel<F> {
 
     fn param_bytes(&self) -> usize {
         self.field.param_bytes()
+    }
+
+    fn stored_param_count(&self) -> usize {
+        self.field.stored_param_count()
     }
 
     fn query_sdf_m(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {

@@ -254,10 +254,14 @@ pub struct RunMetrics {
     pub keyframe_selector: crate::keyframe::KeyframeSelector,
     /// Mapping with ground-truth poses (no tracking).
     pub gt_poses: bool,
-    /// Trainable parameters of the field, over all submaps.
+    /// Trainable parameters of the field, over all submaps: the tables' full size plus the decoders.
     pub param_count: usize,
     /// Their bytes (f32).
     pub param_bytes: usize,
+    /// Of those, the ones `field.safetensors` stores, over all submaps: the decoders and the table blocks
+    /// that hold a non-zero value (docs/model.md §Encoding, "Stored parameters").
+    #[serde(default)]
+    pub stored_param_count: usize,
     /// Submaps at the end (1 unless the camera left the first box; docs/model.md §Submaps).
     #[serde(default = "crate::records::one_submap")]
     pub submaps: usize,
@@ -345,6 +349,11 @@ pub struct RunSummary {
     pub flagged_frames: usize,
     /// Trainable parameter bytes.
     pub param_bytes: usize,
+    /// Trainable parameters, and of those the ones the field's checkpoint stores
+    /// ([`RunMetrics::stored_param_count`]).
+    pub param_count: usize,
+    /// See `param_count`.
+    pub stored_param_count: usize,
     /// Peak resident memory, bytes.
     pub peak_rss_bytes: Option<u64>,
     /// Stopped before the last frame (resume with the run folder).

@@ -461,6 +461,8 @@ fn finish(
         time_per_frame_s: metrics.time_per_frame_s,
         flagged_frames: metrics.n_flagged,
         param_bytes: metrics.param_bytes,
+        param_count: metrics.param_count,
+        stored_param_count: metrics.stored_param_count,
         peak_rss_bytes: metrics.peak_rss_bytes,
         interrupted: stopped_at.is_some(),
     })

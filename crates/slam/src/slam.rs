@@ -958,6 +958,10 @@ impl Slam {
             gt_poses: self.cfg.run.gt_poses,
             param_count: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.model.param_count()).sum()),
             param_bytes: self.map.as_ref().map_or(0, |m| m.submaps().iter().map(|s| s.model.param_bytes()).sum()),
+            stored_param_count: self
+                .map
+                .as_ref()
+                .map_or(0, |m| m.submaps().iter().map(|s| s.model.stored_param_count()).sum()),
             submaps: self.map.as_ref().map_or(1, |m| m.retired.len() + 1),
             loops_accepted: self.records.loops.iter().filter(|l| l.accepted).count(),
             loops_rejected: self.records.loops.iter().filter(|l| !l.accepted).count(),

@@ -106,7 +106,12 @@ pub fn print_summary(summary: &RunSummary) {
         println!("ATE RMSE        {:.2} cm", ate * 100.0);
     }
     println!("time per frame  {:.3} s", summary.time_per_frame_s);
-    println!("parameters      {:.2} MB", summary.param_bytes as f64 / 1e6);
+    println!(
+        "parameters      {:.2} M ({:.2} MB), {:.2} M stored",
+        summary.param_count as f64 / 1e6,
+        summary.param_bytes as f64 / 1e6,
+        summary.stored_param_count as f64 / 1e6
+    );
     if let Some(rss) = summary.peak_rss_bytes {
         println!("peak memory     {:.0} MiB", rss as f64 / (1024.0 * 1024.0));
     }
