@@ -27,7 +27,9 @@ pub struct FieldConfig {
     /// Cell size of the finest level: N_max = box side / finest cell. Level resolutions grow geometrically
     /// from N_min to N_max.
     pub finest_cell_m: f64,
-    /// Table features start uniform in ± this value (from the seeded generator).
+    /// Table features start uniform in ± this value (from the seeded generator). At 0, the default, they
+    /// start at zero, so a block no sample reaches stays zero and checkpoints skip it (tiny-cuda-nn uses
+    /// 1e-4).
     pub init_scale: f32,
     /// Adam learning rate of the SDF and colour MLPs.
     pub lr_decoder: f32,
@@ -51,7 +53,7 @@ impl Default for FieldConfig {
             log2_table_size: 18,
             base_resolution: 16,
             finest_cell_m: 0.02,
-            init_scale: 1e-4,
+            init_scale: 0.0,
             lr_decoder: 0.01,
             lr_encoding: 0.01,
             beta1: 0.9,

@@ -92,6 +92,13 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
         mm["param_count"].as_u64().unwrap()
     };
     assert_eq!(m["param_count"].as_u64().unwrap(), one_field * m["submaps"].as_u64().unwrap());
+    // With zero-initialised tables the stored parameters are those the samples reached: the active
+    // submap's checkpoint holds part of the total, and the total is well under the tables' full size.
+    let stored = m["stored_param_count"].as_u64().unwrap();
+    let ck = s3slam_field::load_checkpoint(&dir.join("field.safetensors"), None).unwrap();
+    let active = ck.field.stored_param_count() as u64;
+    assert!(active > ck.field.decoder_param_count() as u64 && active < stored, "{active} of {stored}");
+    assert!(2 * stored < m["param_count"].as_u64().unwrap(), "{stored} of {}", m["param_count"]);
     // The mesh covers the wall from the walk's start (the first submap) to its end (the last).
     let mesh = s3slam_io::read_ply(&dir.join("mesh.ply")).unwrap();
     let count = |keep: &dyn Fn(f32) -> bool| mesh.positions.iter().filter(|p| keep(p[0])).count();
