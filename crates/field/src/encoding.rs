@@ -1200,7 +1200,7 @@ mod tests {
     use super::*;
     use s3slam_math::Rng;
 
-    /// On a table of O(1) features (the trained regime; the initial ±1e-4 features hide relative
+    /// On a table of O(1) features (the trained regime; tiny initial features would hide relative
     /// errors) every ISA's tile encoding, alone and paired, equals the portable one to 1e-6 relative:
     /// the SIMD kernels only fuse multiply-adds the portable path rounds twice.
     #[test]

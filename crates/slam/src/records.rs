@@ -349,10 +349,9 @@ pub struct RunSummary {
     pub flagged_frames: usize,
     /// Trainable parameter bytes.
     pub param_bytes: usize,
-    /// Trainable parameters, and of those the ones the field's checkpoint stores
-    /// ([`RunMetrics::stored_param_count`]).
+    /// Trainable parameters (the tables' full size and the decoders), over all submaps.
     pub param_count: usize,
-    /// See `param_count`.
+    /// Of those, the ones the checkpoints store ([`RunMetrics::stored_param_count`]).
     pub stored_param_count: usize,
     /// Peak resident memory, bytes.
     pub peak_rss_bytes: Option<u64>,
