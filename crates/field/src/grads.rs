@@ -41,7 +41,7 @@ pub(crate) fn mark_nonzero_blocks<T: Copy>(
 ) {
     for (b, block) in values.chunks(BLOCK_ENTRIES * per_entry).enumerate() {
         if block.iter().any(|&v| nonzero(v)) {
-            marks[b >> 6] |= 1u64 << (b & 63);
+            mark_block(marks, b * BLOCK_ENTRIES);
         }
     }
 }
