@@ -101,8 +101,8 @@ pub struct SceneConfig {
     pub submaps: bool,
     /// With submaps: register each new keyframe onto the nearest keyframe of an older submap (not the
     /// previous one) when one lies within 2 m and 35°, and when the revisit passes the gate, move
-    /// the older submaps rigidly by a pose graph over the submaps' anchors (docs/model.md §Loop
-    /// closure). Every candidate is logged and listed in `metrics.json` `loops`.
+    /// the submaps rigidly by a pose graph over their anchors, the first one held (docs/model.md
+    /// §Loop closure). Every candidate is logged and listed in `metrics.json` `loops`.
     pub loop_closure: bool,
 }
 

@@ -111,8 +111,17 @@ pub struct Registration {
     /// Fraction of the source's valid points with a target correspondence within
     /// `max_pair_distance_m` at the final estimate.
     pub inlier_fraction: f64,
+    /// Fraction of the source's valid points that the target view could have seen at the final
+    /// estimate: they project onto a target pixel with depth, and no more than
+    /// `max_pair_distance_m` behind it (a point further behind is hidden from the target).
+    pub overlap_fraction: f64,
     /// Root mean square point-to-plane distance over those correspondences, metres.
     pub rmse_m: f64,
+    /// How well the inlier pairs pin the pose: the smallest eigenvalue of their mean
+    /// point-to-plane information matrix, with rotations scaled by the pairs' mean depth so that
+    /// all six directions are in metres. About 1/3 for normals spread evenly over all directions;
+    /// near 0 when some motion (sliding along a wall or a corridor) leaves every residual unchanged.
+    pub conditioning: f64,
     /// Iterations run.
     pub iterations: usize,
 }
@@ -231,34 +240,84 @@ pub fn register(
         let (gate_m, huber_m) = (widen * options.max_pair_distance_m, widen * HUBER_M);
         iterations += gauss_newton(&points, target, &mut pose, gate_m, huber_m, options);
     }
-    let max_d2 = options.max_pair_distance_m * options.max_pair_distance_m;
-    // Inliers and the residual at the final estimate.
-    let (mut inliers, mut sq) = (0usize, 0.0);
-    for p in &points {
+    let measured = measure(&points, target, &pose, options.max_pair_distance_m);
+    Ok(Registration {
+        target_from_source: pose,
+        inlier_fraction: measured.inliers as f64 / points.len() as f64,
+        overlap_fraction: measured.overlap as f64 / points.len() as f64,
+        rmse_m: measured.rmse_m,
+        conditioning: measured.conditioning,
+        iterations,
+    })
+}
+
+/// What the final estimate's pairs say: see [`Registration`].
+struct Measured {
+    inliers: usize,
+    overlap: usize,
+    rmse_m: f64,
+    conditioning: f64,
+}
+
+fn measure(points: &[Vec3], target: &DepthView, pose: &Se3, max_pair_distance_m: f64) -> Measured {
+    let max_d2 = max_pair_distance_m * max_pair_distance_m;
+    let (mut inliers, mut overlap, mut sq) = (0usize, 0usize, 0.0);
+    let mut pairs: Vec<(Vec3, Vec3)> = Vec::new();
+    for p in points {
         let q = pose.transform_point(p);
-        if let Some((qt, n)) = correspond(target, &q)
+        let Some((u, v)) = target.camera.project(&q) else { continue };
+        if !target.camera.contains(u, v) {
+            continue;
+        }
+        let (col, row) = (u.round() as i64, v.round() as i64);
+        if target.depth_at(col, row).is_some_and(|d| q.z <= d + max_pair_distance_m) {
+            overlap += 1;
+        }
+        if let Some((qt, n)) = target.point_and_normal(col, row)
             && (q - qt).norm_squared() <= max_d2
         {
             inliers += 1;
             sq += n.dot(&(q - qt)).powi(2);
+            pairs.push((*p, n));
         }
     }
     let rmse_m = if inliers > 0 { (sq / inliers as f64).sqrt() } else { f64::INFINITY };
-    Ok(Registration {
-        target_from_source: pose,
-        inlier_fraction: inliers as f64 / points.len() as f64,
-        rmse_m,
-        iterations,
-    })
+    Measured { inliers, overlap, rmse_m, conditioning: conditioning(pose, &pairs) }
+}
+
+/// The smallest eigenvalue of the mean information matrix `Σ j̃ j̃ᵀ / n` of point-to-plane pairs
+/// (source point, target normal), where `j̃` is [`point_to_plane`]'s Jacobian with its rotation
+/// part divided by the pairs' mean depth; 0 for fewer than six pairs.
+fn conditioning(pose: &Se3, pairs: &[(Vec3, Vec3)]) -> f64 {
+    if pairs.len() < 6 {
+        return 0.0;
+    }
+    let mean_depth = pairs.iter().map(|(p, _)| p.norm()).sum::<f64>() / pairs.len() as f64;
+    let mut h = Mat6::zeros();
+    for (p, n) in pairs {
+        let (_, j) = point_to_plane(pose, p, &Vec3::zeros(), n);
+        let mut j = Tangent6::from_row_slice(&j);
+        for k in 3..6 {
+            j[k] /= mean_depth;
+        }
+        h += j * j.transpose();
+    }
+    h /= pairs.len() as f64;
+    h.symmetric_eigenvalues().min().max(0.0)
 }
 
 /// When a registered revisit is believed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopGate {
-    /// Least fraction of the source points that must find a correspondence.
+    /// Least fraction of the source points the target view could have seen (`overlap_fraction`).
+    pub min_overlap_fraction: f64,
+    /// Least fraction of those overlapping points that must find a correspondence: points outside
+    /// the target's view are no evidence either way, points inside it that find no partner are.
     pub min_inlier_fraction: f64,
     /// Largest point-to-plane RMSE, metres.
     pub max_rmse_m: f64,
+    /// Least `conditioning`: below it, some direction of the pose is held by the start alone.
+    pub min_conditioning: f64,
     /// The drift the tracked poses may have accumulated between the two keyframes, in translation:
     /// `drift_base_m + drift_per_m · path_length_m`.
     pub drift_base_m: f64,
@@ -273,8 +332,10 @@ pub struct LoopGate {
 impl Default for LoopGate {
     fn default() -> Self {
         Self {
-            min_inlier_fraction: 0.5,
+            min_overlap_fraction: 0.3,
+            min_inlier_fraction: 0.7,
             max_rmse_m: 0.02,
+            min_conditioning: 0.01,
             drift_base_m: 0.1,
             drift_per_m: 0.03,
             drift_base_rad: 0.05,
@@ -288,13 +349,32 @@ impl Default for LoopGate {
 pub enum LoopDecision {
     /// The loop is believed.
     Accepted,
-    /// Too few source points found a correspondence.
+    /// Too few of the source points lie where the target view could see them.
+    TooLittleOverlap,
+    /// Too few of the overlapping points found a correspondence.
     TooFewInliers,
     /// The surfaces do not match closely enough.
     PoorFit,
+    /// The pairs leave a direction of the pose unconstrained (a wall seen head-on, a corridor):
+    /// the registration could have slid along it.
+    Degenerate,
     /// The registration moves the tracked relative pose further than drift can explain: a
     /// different place that looks the same, or a registration that slid.
     CorrectionTooLarge,
+}
+
+impl LoopDecision {
+    /// The name `metrics.json` records (docs/formats.md).
+    pub fn name(self) -> &'static str {
+        match self {
+            LoopDecision::Accepted => "accepted",
+            LoopDecision::TooLittleOverlap => "too_little_overlap",
+            LoopDecision::TooFewInliers => "too_few_inliers",
+            LoopDecision::PoorFit => "poor_fit",
+            LoopDecision::Degenerate => "degenerate",
+            LoopDecision::CorrectionTooLarge => "correction_too_large",
+        }
+    }
 }
 
 /// A judged revisit candidate.
@@ -306,10 +386,6 @@ pub struct LoopVerdict {
     pub correction_m: f64,
     /// Its rotation angle, radians.
     pub correction_rad: f64,
-    /// The registration's inlier fraction and RMSE, as judged.
-    pub inlier_fraction: f64,
-    /// See `inlier_fraction`.
-    pub rmse_m: f64,
 }
 
 /// Judges a registration against the tracked relative pose `tracked_target_from_source` of the same
@@ -323,26 +399,27 @@ pub fn verify(
     let correction = tracked_target_from_source.inverse() * registration.target_from_source;
     let (correction_m, correction_rad) = (correction.translation.norm(), correction.rotation.angle());
     // Each test is written so that NaN fails it.
-    let enough_inliers = registration.inlier_fraction >= gate.min_inlier_fraction;
-    let fits = registration.rmse_m <= gate.max_rmse_m;
+    let r = registration;
+    let overlaps = r.overlap_fraction >= gate.min_overlap_fraction;
+    let enough_inliers = r.inlier_fraction >= gate.min_inlier_fraction * r.overlap_fraction;
+    let fits = r.rmse_m <= gate.max_rmse_m;
+    let constrained = r.conditioning >= gate.min_conditioning;
     let within_drift = correction_m <= gate.drift_base_m + gate.drift_per_m * path_length_m
         && correction_rad <= gate.drift_base_rad + gate.drift_rad_per_m * path_length_m;
-    let decision = if !enough_inliers {
+    let decision = if !overlaps {
+        LoopDecision::TooLittleOverlap
+    } else if !enough_inliers {
         LoopDecision::TooFewInliers
     } else if !fits {
         LoopDecision::PoorFit
+    } else if !constrained {
+        LoopDecision::Degenerate
     } else if !within_drift {
         LoopDecision::CorrectionTooLarge
     } else {
         LoopDecision::Accepted
     };
-    LoopVerdict {
-        decision,
-        correction_m,
-        correction_rad,
-        inlier_fraction: registration.inlier_fraction,
-        rmse_m: registration.rmse_m,
-    }
+    LoopVerdict { decision, correction_m, correction_rad }
 }
 
 #[cfg(test)]
@@ -457,20 +534,82 @@ mod tests {
 
     #[test]
     fn the_gate_names_each_reason() {
-        let reg = |inliers: f64, rmse: f64, x: f64| Registration {
-            target_from_source: Se3::new(So3::identity(), Vec3::new(x, 0.0, 0.0)),
-            inlier_fraction: inliers,
-            rmse_m: rmse,
+        let good = Registration {
+            target_from_source: Se3::identity(),
+            inlier_fraction: 0.45,
+            overlap_fraction: 0.5,
+            rmse_m: 0.01,
+            conditioning: 0.3,
             iterations: 1,
         };
+        let at =
+            |x: f64| Registration { target_from_source: Se3::new(So3::identity(), Vec3::new(x, 0.0, 0.0)), ..good };
         let gate = LoopGate::default();
         let tracked = Se3::identity();
+        let judge = |r: Registration| verify(&r, &tracked, 10.0, &gate).decision;
         // Budget after 10 m: 0.1 + 0.03 · 10 = 0.4 m.
-        assert_eq!(verify(&reg(0.9, 0.01, 0.39), &tracked, 10.0, &gate).decision, LoopDecision::Accepted);
-        assert_eq!(verify(&reg(0.9, 0.01, 0.41), &tracked, 10.0, &gate).decision, LoopDecision::CorrectionTooLarge);
-        assert_eq!(verify(&reg(0.4, 0.01, 0.0), &tracked, 10.0, &gate).decision, LoopDecision::TooFewInliers);
-        assert_eq!(verify(&reg(0.9, 0.03, 0.0), &tracked, 10.0, &gate).decision, LoopDecision::PoorFit);
-        assert_eq!(verify(&reg(f64::NAN, 0.01, 0.0), &tracked, 10.0, &gate).decision, LoopDecision::TooFewInliers);
+        assert_eq!(judge(at(0.39)), LoopDecision::Accepted);
+        assert_eq!(judge(at(0.41)), LoopDecision::CorrectionTooLarge);
+        // 0.45 of all points is 90 % of a 0.5 overlap; 0.34 of them is 68 %, under 70 %.
+        assert_eq!(judge(Registration { inlier_fraction: 0.34, ..good }), LoopDecision::TooFewInliers);
+        assert_eq!(judge(Registration { inlier_fraction: 0.36, ..good }), LoopDecision::Accepted);
+        assert_eq!(
+            judge(Registration { overlap_fraction: 0.29, inlier_fraction: 0.29, ..good }),
+            LoopDecision::TooLittleOverlap
+        );
+        assert_eq!(judge(Registration { rmse_m: 0.03, ..good }), LoopDecision::PoorFit);
+        assert_eq!(judge(Registration { conditioning: 0.009, ..good }), LoopDecision::Degenerate);
+        assert_eq!(judge(Registration { inlier_fraction: f64::NAN, ..good }), LoopDecision::TooFewInliers);
+        assert_eq!(judge(Registration { overlap_fraction: f64::NAN, ..good }), LoopDecision::TooLittleOverlap);
+        assert_eq!(judge(Registration { conditioning: f64::NAN, ..good }), LoopDecision::Degenerate);
+    }
+
+    /// Overlap counts the source points that land on a target pixel with depth, unless they lie
+    /// more than the pair distance behind it; inliers need a target normal too.
+    #[test]
+    fn overlap_counts_what_the_target_could_see() {
+        let cam = camera();
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let source_depth = vec![2.0f32; w * h];
+        let points = source_points(&DepthView { camera: &cam, depth_m: &source_depth }, 1);
+        // The target saw only the left 60 columns: the same wall, at the same pose.
+        let left: Vec<f32> = (0..w * h).map(|i| if i % w < 60 { 2.0 } else { 0.0 }).collect();
+        let m = measure(&points, &DepthView { camera: &cam, depth_m: &left }, &Se3::identity(), 0.1);
+        assert_eq!(m.overlap, 60 * h);
+        // A normal needs all four neighbours: not on the image border, nor on column 59.
+        assert_eq!(m.inliers, 58 * (h - 2));
+        assert!(m.rmse_m < 1e-9, "{}", m.rmse_m);
+        // A target wall 0.5 m nearer hides the source's wall: no overlap and no inliers.
+        let nearer = vec![1.5f32; w * h];
+        let m = measure(&points, &DepthView { camera: &cam, depth_m: &nearer }, &Se3::identity(), 0.1);
+        assert_eq!((m.overlap, m.inliers), (0, 0));
+        // A target wall 0.5 m further was in view of every source point, which found no partner there.
+        let further = vec![2.5f32; w * h];
+        let m = measure(&points, &DepthView { camera: &cam, depth_m: &further }, &Se3::identity(), 0.1);
+        assert_eq!((m.overlap, m.inliers), (w * h, 0));
+    }
+
+    /// One wall seen head-on leaves the camera free to slide along it (conditioning 0); two walls
+    /// and the floor of a room corner pin every direction. Scaling the scene leaves the value
+    /// unchanged, since rotations are measured at the pairs' mean depth.
+    #[test]
+    fn conditioning_finds_the_free_directions() {
+        let grid = |f: &dyn Fn(f64, f64) -> (Vec3, Vec3)| -> Vec<(Vec3, Vec3)> {
+            (0..20)
+                .flat_map(|a| (0..20).map(move |b| (2.0 * a as f64 / 19.0 - 1.0, 2.0 * b as f64 / 19.0 - 1.0)))
+                .map(|(a, b)| f(a, b))
+                .collect()
+        };
+        let wall = grid(&|a, b| (Vec3::new(a, b, 2.0), Vec3::new(0.0, 0.0, -1.0)));
+        assert!(conditioning(&Se3::identity(), &wall) < 1e-12);
+        let mut corner = wall.clone();
+        corner.extend(grid(&|a, b| (Vec3::new(-1.2, a, 2.0 + b), Vec3::new(1.0, 0.0, 0.0))));
+        corner.extend(grid(&|a, b| (Vec3::new(a, 1.2, 2.0 + b), Vec3::new(0.0, -1.0, 0.0))));
+        let c = conditioning(&Se3::identity(), &corner);
+        assert!(c > 2.0 * LoopGate::default().min_conditioning, "{c}");
+        let scaled: Vec<(Vec3, Vec3)> = corner.iter().map(|(p, n)| (*p * 3.0, *n)).collect();
+        assert!((conditioning(&Se3::identity(), &scaled) - c).abs() < 1e-12 * c.max(1.0));
+        assert_eq!(conditioning(&Se3::identity(), &corner[..5]), 0.0, "too few pairs");
     }
 
     #[test]

@@ -155,17 +155,25 @@ pub struct LoopRecord {
     pub target_submap: usize,
     /// Whether the loop was closed.
     pub accepted: bool,
-    /// `accepted`, `too_few_inliers`, `poor_fit`, `correction_too_large`, `registration_failed`
-    /// or `graph_failed`.
+    /// `accepted`, `too_little_overlap`, `too_few_inliers`, `poor_fit`, `degenerate`,
+    /// `correction_too_large`, `registration_failed` or `graph_failed`.
     pub decision: String,
     /// Camera centres' distance under the tracked poses, metres.
     pub distance_m: f64,
     /// Tracked path between the two keyframes, metres.
     pub path_length_m: f64,
-    /// The registration's inlier fraction (0 when it failed).
+    /// The registration's inlier fraction, of all the new keyframe's points (0 when it failed).
     pub inlier_fraction: f64,
+    /// The fraction of those points the older keyframe could have seen (0 when it failed, and in
+    /// records written before it existed).
+    #[serde(default)]
+    pub overlap_fraction: f64,
     /// Its point-to-plane RMSE, metres (0 when it failed).
     pub rmse_m: f64,
+    /// How well the pairs pin all six directions of the pose (docs/model.md §Loop closure; 0 when
+    /// it failed, and in records written before it existed).
+    #[serde(default)]
+    pub conditioning: f64,
     /// The correction it makes to the tracked relative pose, metres and radians (0 when it failed).
     pub correction_m: f64,
     /// See `correction_m`.

@@ -525,6 +525,7 @@ mod tests {
                     correction: Some(pose(0.3)),
                 }],
                 loops: vec![crate::submaps::LoopEdge { from_submap: 0, to_submap: 1, from_to: pose(1.7) }],
+                active_correction: Some(pose(0.1 + 0.2)),
             },
         };
         let text = toml::to_string(&state).unwrap();

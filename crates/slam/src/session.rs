@@ -300,20 +300,23 @@ fn log_outcome(
         log.info(hooks, &format!("frame {i}: keyframe {}{}", slam.keyframe_list().len() - 1, reason.log_note()))?;
     }
     if let Some(l) = slam.records().loops.last().filter(|l| l.frame == i && outcome.keyframe.is_some()) {
-        let verdict = if l.accepted { "closed: the older submaps moved" } else { "rejected" };
+        let verdict = if l.accepted { "closed: the submaps after the first moved" } else { "rejected" };
         log.info(
             hooks,
             &format!(
                 "frame {i}: loop candidate keyframe {} -> keyframe {} (submap {}, {:.2} m apart, {:.1} m of path): {} \
-                 ({verdict}; {:.0} % inliers, RMSE {:.1} mm, correction {:.1} cm / {:.2} deg)",
+                 ({verdict}; {:.0} % overlap, {:.0} % inliers, RMSE {:.1} mm, conditioning {:.3}, correction {:.1} cm / \
+                 {:.2} deg)",
                 l.keyframe,
                 l.target_keyframe,
                 l.target_submap + 1,
                 l.distance_m,
                 l.path_length_m,
                 l.decision,
+                100.0 * l.overlap_fraction,
                 100.0 * l.inlier_fraction,
                 1000.0 * l.rmse_m,
+                l.conditioning,
                 100.0 * l.correction_m,
                 l.correction_rad.to_degrees()
             ),

@@ -169,6 +169,9 @@ struct Map {
     /// The active submap's first keyframe, the gauge of its mapping (0 in the first submap).
     first_keyframe: usize,
     retired: Vec<Submap>,
+    /// The active submap's `world_from_mapped`, once a loop moved it: its field answers in the frame
+    /// it was mapped in, so tracking, mapping and rendering hand it poses through this.
+    active_correction: Option<Se3>,
     /// The loops closed so far, for every later pose-graph solve.
     loops: Vec<LoopEdge>,
     store: KeyframeStore,
@@ -185,7 +188,7 @@ struct SubmapView<'a> {
     scene_box: &'a Aabb,
     model: &'a dyn SceneModel,
     keyframes: std::ops::Range<usize>,
-    /// `world_from_mapped`, once a loop moved it (never the active submap).
+    /// `world_from_mapped`, once a loop moved it.
     correction: Option<Se3>,
 }
 
@@ -209,7 +212,7 @@ impl Map {
         let parts = self.retired.iter().map(|s| (&s.scene_box, s.model.as_ref(), s.correction)).chain([(
             &self.scene_box,
             self.model.as_ref(),
-            None,
+            self.active_correction,
         )]);
         parts
             .zip(firsts.iter().zip(ends))
@@ -220,6 +223,28 @@ impl Map {
                 correction,
             })
             .collect()
+    }
+
+    /// A world pose in the frame the active submap's field was mapped in.
+    fn to_mapped(&self, world_from_cam: &Se3) -> Se3 {
+        self.active_correction.map_or(*world_from_cam, |c| c.inverse() * *world_from_cam)
+    }
+
+    /// Runs `f` with every keyframe pose and `pose` in the active submap's mapped frame, then moves
+    /// them back to the world (nothing moves while no loop has moved the active submap).
+    fn in_mapped_frame<T>(&mut self, pose: &mut Se3, f: impl FnOnce(&mut Map, &mut Se3) -> T) -> T {
+        let Some(c) = self.active_correction else { return f(self, pose) };
+        let inverse = c.inverse();
+        for kf in self.store.keyframes_mut() {
+            kf.world_from_cam = inverse * kf.world_from_cam;
+        }
+        *pose = inverse * *pose;
+        let out = f(self, pose);
+        for kf in self.store.keyframes_mut() {
+            kf.world_from_cam = c * kf.world_from_cam;
+        }
+        *pose = c * *pose;
+        out
     }
 
     /// The submap keyframe `k` belongs to.
@@ -245,12 +270,19 @@ impl Map {
         length
     }
 
-    /// Loop closure for the new keyframe `k` of frame `frame` (docs/model.md §Loop closure): the
-    /// nearest keyframe of a submap older than the previous one is registered onto; an accepted
-    /// revisit adds a loop edge, the pose graph over the submaps' anchors is solved with the active
-    /// submap fixed, and every older submap moves rigidly, its keyframes with it. The judged
-    /// candidate's record, or `None` when there was none.
-    fn close_loop(&mut self, cam: &PinholeCamera, frame: usize, k: usize) -> Option<crate::records::LoopRecord> {
+    /// Loop closure for the new keyframe `k` of frame `frame`, whose pose is `pose` (docs/model.md
+    /// §Loop closure): the nearest keyframe of a submap older than the previous one is registered
+    /// onto; an accepted revisit adds a loop edge, the pose graph over the submaps' anchors is
+    /// solved with the first submap fixed (the world frame stays the first frame's), and every
+    /// other submap moves rigidly, its keyframes with it; so do `pose` and the motion history,
+    /// which lie in the active one. The judged candidate's record, or `None` when there was none.
+    fn close_loop(
+        &mut self,
+        cam: &PinholeCamera,
+        frame: usize,
+        k: usize,
+        pose: &mut Se3,
+    ) -> Option<crate::records::LoopRecord> {
         use crate::loop_closure::{LoopDecision, LoopGate};
         use crate::submaps::{loop_edge, register_revisit, revisit_candidate, solve_corrections};
         let firsts = self.firsts();
@@ -270,7 +302,9 @@ impl Map {
             distance_m: (source.world_from_cam.translation - target.world_from_cam.translation).norm(),
             path_length_m,
             inlier_fraction: 0.0,
+            overlap_fraction: 0.0,
             rmse_m: 0.0,
+            conditioning: 0.0,
             correction_m: 0.0,
             correction_rad: 0.0,
         };
@@ -278,17 +312,13 @@ impl Map {
         else {
             return Some(judged);
         };
-        judged.inlier_fraction = verdict.inlier_fraction;
-        judged.rmse_m = verdict.rmse_m;
+        judged.inlier_fraction = registration.inlier_fraction;
+        judged.overlap_fraction = registration.overlap_fraction;
+        judged.rmse_m = registration.rmse_m;
+        judged.conditioning = registration.conditioning;
         judged.correction_m = verdict.correction_m;
         judged.correction_rad = verdict.correction_rad;
-        judged.decision = match verdict.decision {
-            LoopDecision::Accepted => "accepted",
-            LoopDecision::TooFewInliers => "too_few_inliers",
-            LoopDecision::PoorFit => "poor_fit",
-            LoopDecision::CorrectionTooLarge => "correction_too_large",
-        }
-        .into();
+        judged.decision = verdict.decision.name().into();
         if verdict.decision != LoopDecision::Accepted {
             return Some(judged);
         }
@@ -302,8 +332,13 @@ impl Map {
             &source.world_from_cam,
             &registration.target_from_source,
         );
-        let corrections: Vec<Se3> =
-            self.retired.iter().map(|s| s.correction.unwrap_or_else(Se3::identity)).chain([Se3::identity()]).collect();
+        let corrections: Vec<Se3> = self
+            .retired
+            .iter()
+            .map(|s| s.correction)
+            .chain([self.active_correction])
+            .map(|c| c.unwrap_or_else(Se3::identity))
+            .collect();
         let mut loops = self.loops.clone();
         loops.push(edge);
         let Ok(solved) = solve_corrections(&anchors, &corrections, &loops) else {
@@ -314,17 +349,24 @@ impl Map {
             judged.decision = "graph_failed".into();
             return Some(judged);
         }
-        // Move each older submap's keyframes by the change of its correction (frames follow their
-        // anchor keyframes).
-        let ends: Vec<usize> = firsts.iter().skip(1).copied().collect();
+        // Move each submap's keyframes by the change of its correction (frames follow their anchor
+        // keyframes).
+        let ends: Vec<usize> = firsts.iter().skip(1).copied().chain([self.store.len()]).collect();
         let kfs = self.store.keyframes_mut();
-        for (i, submap) in self.retired.iter_mut().enumerate() {
+        for (i, (&first, &end)) in firsts.iter().zip(&ends).enumerate() {
             let delta = solved[i] * corrections[i].inverse();
-            for kf in &mut kfs[firsts[i]..ends[i]] {
+            for kf in &mut kfs[first..end] {
                 kf.world_from_cam = delta * kf.world_from_cam;
             }
-            submap.correction = Some(solved[i]);
         }
+        for (submap, c) in self.retired.iter_mut().zip(&solved) {
+            submap.correction = Some(*c);
+        }
+        let delta = solved[active] * corrections[active].inverse();
+        *pose = delta * *pose;
+        self.motion.prev = delta * self.motion.prev;
+        self.motion.prev2 = self.motion.prev2.map(|p| delta * p);
+        self.active_correction = Some(solved[active]);
         self.loops = loops;
         judged.accepted = true;
         Some(judged)
@@ -362,6 +404,9 @@ pub struct SlamState {
     /// The loops closed so far.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub loops: Vec<LoopEdge>,
+    /// The active submap's loop-closure correction, `world_from_mapped`, once a loop moved it.
+    #[serde(with = "exact_pose_opt", default, skip_serializing_if = "Option::is_none")]
+    pub active_correction: Option<Se3>,
 }
 
 /// A retired submap in the resume state.
@@ -529,6 +574,7 @@ impl Slam {
             model,
             first_keyframe: 0,
             retired: Vec::new(),
+            active_correction: None,
             loops: Vec::new(),
             store: KeyframeStore::new(),
             tracker: Tracker::new(self.cam),
@@ -612,7 +658,11 @@ impl Slam {
             let t = Instant::now();
             let params = track_params(cfg);
             let mut rng = stream(&self.rng, frame.index, Stream::Tracking);
-            let r = map.tracker.track(map.model.as_mut(), frame, predicted, &params, &mut rng)?;
+            let guess = map.to_mapped(&predicted);
+            let mut r = map.tracker.track(map.model.as_mut(), frame, guess, &params, &mut rng)?;
+            if let Some(c) = map.active_correction {
+                r.world_from_cam = c * r.world_from_cam;
+            }
             records.counters.add_tracking(&r);
             outcome.timing.tracking_s = t.elapsed().as_secs_f64();
             records.timings.tracking_s += outcome.timing.tracking_s;
@@ -655,8 +705,10 @@ impl Slam {
             let mut params = map_params(cfg, cfg.mapping.iters, false);
             params.gauge_keyframe = map.first_keyframe;
             let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
-            let current = CurrentFrame { frame, world_from_cam: &mut pose, loss, keyframe };
-            let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
+            let stats = map.in_mapped_frame(&mut pose, |map, pose| {
+                let current = CurrentFrame { frame, world_from_cam: pose, loss, keyframe };
+                map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)
+            })?;
             records.counters.add_mapping(&stats);
             outcome.timing.mapping_s = t.elapsed().as_secs_f64();
             records.timings.mapping_s += outcome.timing.mapping_s;
@@ -666,7 +718,14 @@ impl Slam {
         }
         // After every decision above, so that it informs without changing the run: a frame leaving
         // the box starts a new submap there (from the next frame on), or is flagged.
-        let inside = inside_fraction(frame, &self.cam, &pose, &map.scene_box, self.depth_max_m, INSIDE_STRIDE_PX);
+        let inside = inside_fraction(
+            frame,
+            &self.cam,
+            &map.to_mapped(&pose),
+            &map.scene_box,
+            self.depth_max_m,
+            INSIDE_STRIDE_PX,
+        );
         let mut reason = reason;
         let switch = cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty();
         let threshold = if switch { SUBMAP_MIN_INSIDE_FRACTION } else { MIN_INSIDE_FRACTION };
@@ -694,7 +753,8 @@ impl Slam {
                         scene_box: std::mem::replace(&mut map.scene_box, scene_box),
                         model: old_model,
                         first_keyframe: std::mem::replace(&mut map.first_keyframe, k),
-                        correction: None,
+                        // The new submap's box is fitted in the world frame: it needs no correction.
+                        correction: map.active_correction.take(),
                     };
                     map.retired.push(old);
                     // The new field starts as the map did: its first frame's iterations, on this frame
@@ -731,7 +791,7 @@ impl Slam {
             && map.retired.len() >= 2
         {
             let t = Instant::now();
-            if let Some(judged) = map.close_loop(&self.cam, frame.index, k) {
+            if let Some(judged) = map.close_loop(&self.cam, frame.index, k, &mut pose) {
                 records.loops.push(judged);
             }
             let dt = t.elapsed().as_secs_f64();
@@ -802,12 +862,15 @@ impl Slam {
         self.map.as_ref().map(|m| &m.store)
     }
 
-    /// The scene model's query side (`None` before the map started).
+    /// The active submap's scene model, query side (`None` before the map started). It answers in
+    /// the frame it was mapped in: the world frame, until a loop closure moves the active submap
+    /// ([`Slam::render`] takes world poses either way).
     pub fn model(&self) -> Option<&dyn SceneQuery> {
         self.map.as_ref().map(|m| m.model.as_ref() as &dyn SceneQuery)
     }
 
-    /// The field's scene box (`None` before the map started).
+    /// The active submap's scene box, in the frame its field was mapped in (see [`Slam::model`];
+    /// `None` before the map started).
     pub fn scene_box(&self) -> Option<Aabb> {
         self.map.as_ref().map(|m| m.scene_box)
     }
@@ -902,7 +965,7 @@ impl Slam {
         camera: &PinholeCamera,
     ) -> Result<Option<s3slam_render::RenderedView>, SlamError> {
         match &self.map {
-            Some(map) => map.model.render_view(camera, world_from_cam).map(Some),
+            Some(map) => map.model.render_view(camera, &map.to_mapped(world_from_cam)).map(Some),
             None => Ok(None),
         }
     }
@@ -1119,6 +1182,7 @@ impl Slam {
                 })
                 .collect(),
             loops: map.loops.clone(),
+            active_correction: map.active_correction,
         };
         Some((state, &map.store, map.model.as_ref()))
     }
@@ -1164,6 +1228,7 @@ impl Slam {
             model,
             first_keyframe: state.first_keyframe,
             retired,
+            active_correction: state.active_correction,
             loops: state.loops,
             store,
             tracker: Tracker::new(self.cam),

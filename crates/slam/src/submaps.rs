@@ -116,15 +116,16 @@ pub fn loop_edge(
 /// New corrections for every submap after optimising the graph of their anchors: consecutive
 /// submaps are tied by the relative pose of their anchors as tracked (`anchors` are the current
 /// poses, `corrections` the current corrections, so `corrections[i]⁻¹ · anchors[i]` is the anchor
-/// as tracked), and `loops` add the verified revisits. The last submap, the active one, stays fixed.
+/// as tracked), and `loops` add the verified revisits. The first submap stays fixed, so the world
+/// frame stays that of the first frame.
 pub fn solve_corrections(anchors: &[Se3], corrections: &[Se3], loops: &[LoopEdge]) -> Result<Vec<Se3>, PoseGraphError> {
     let tracked: Vec<Se3> = anchors.iter().zip(corrections).map(|(a, c)| c.inverse() * *a).collect();
     let mut graph = PoseGraph::default();
     for a in anchors {
         graph.add_node(*a);
     }
-    if let Some(last) = graph.fixed.last_mut() {
-        *last = true;
+    if let Some(first) = graph.fixed.first_mut() {
+        *first = true;
     }
     let (wt, wr) = ODOMETRY_INFORMATION;
     for i in 1..tracked.len() {
@@ -164,19 +165,19 @@ mod tests {
     }
 
     /// Three submaps anchored 1 m apart along x. A loop from submap 0 to 2 measures them 1.9 m
-    /// apart, not 2. Submap 2 (active) stays at x = 2; with chain weight w and loop weight
-    /// L = 25 w (1e4 / 400), minimising w(x1 − x0 − 1)² + w(2 − x1 − 1)² + L(2 − x0 − 1.9)² gives
-    /// x1 = (x0 + 2) / 2 and x0 = 2.5 / 25.5: submap 0 moves 0.098 m towards +x, submap 1 half that.
+    /// apart, not 2. Submap 0 stays at x = 0; with chain weight w and loop weight L = 25 w
+    /// (1e4 / 400), minimising w(x1 − 1)² + w(x2 − x1 − 1)² + L(x2 − 1.9)² gives x1 = x2 / 2 and
+    /// 25.5 x2 = 48.5: submap 2 moves 2.5 / 25.5 = 0.098 m towards −x, submap 1 half that.
     #[test]
     fn a_loop_spreads_its_error_over_the_chain_of_submaps() {
         let anchors = [pose(0.0, 0.0, 0.0), pose(1.0, 0.0, 0.0), pose(2.0, 0.0, 0.0)];
         let id = [Se3::identity(); 3];
         let edge = LoopEdge { from_submap: 0, to_submap: 2, from_to: pose(1.9, 0.0, 0.0) };
         let c = solve_corrections(&anchors, &id, &[edge]).unwrap();
-        assert!(close(&c[2], &Se3::identity(), 1e-12), "the active submap stays: {:?}", c[2]);
-        let shift0 = 2.5 / 25.5;
-        assert!((c[0].translation.x - shift0).abs() < 1e-6, "{:?}", c[0]);
-        assert!((c[1].translation.x - shift0 / 2.0).abs() < 1e-6, "{:?}", c[1]);
+        assert!(close(&c[0], &Se3::identity(), 1e-12), "the first submap stays: {:?}", c[0]);
+        let shift2 = -2.5 / 25.5;
+        assert!((c[2].translation.x - shift2).abs() < 1e-6, "{:?}", c[2]);
+        assert!((c[1].translation.x - shift2 / 2.0).abs() < 1e-6, "{:?}", c[1]);
         for k in &c {
             assert!(k.translation.y.abs() < 1e-9 && k.rotation.angle() < 1e-9);
         }

@@ -111,7 +111,7 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
 }
 
 #[test]
-fn walking_back_to_the_start_closes_a_loop_and_moves_the_older_submaps() {
+fn walking_back_to_the_start_closes_a_loop_and_moves_the_later_submaps() {
     let seq = there_and_back();
     let dir = out_dir("loop");
     let summary = run(&seq, &submap_config(), &dir, &mut NullObserver).unwrap();
@@ -132,13 +132,23 @@ fn walking_back_to_the_start_closes_a_loop_and_moves_the_older_submaps() {
     }
     for l in &accepted {
         assert_eq!(l["decision"], "accepted");
-        assert!(l["rmse_m"].as_f64().unwrap() <= 0.02 && l["inlier_fraction"].as_f64().unwrap() >= 0.5, "{l}");
+        let f = |k: &str| l[k].as_f64().unwrap();
+        // The default gate (docs/model.md §Loop closure).
+        assert!(f("rmse_m") <= 0.02 && f("overlap_fraction") >= 0.3, "{l}");
+        assert!(f("inlier_fraction") >= 0.7 * f("overlap_fraction") && f("conditioning") >= 0.01, "{l}");
     }
     let log = std::fs::read_to_string(dir.join("log.txt")).unwrap();
     assert!(log.contains("loop candidate") && log.contains("closed"), "{log}");
+    // The pose graph holds the first submap: the world frame stays the first frame's, which the
+    // run started at its ground-truth pose, so the loops moved it by rounding at most.
+    let trajectory = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
+    let first = seq.trajectory.poses[0].world_from_cam.inverse() * trajectory.poses[0].world_from_cam;
+    assert!(first.translation.norm() < 1e-9 && first.rotation.angle() < 1e-9, "{first:?}");
     // The run stays accurate with loop closure, and not much worse than without. On this short walk the
     // difference is within run-to-run variation: 2.15 vs 2.96 cm with the one-pass renderer, 2.41 vs
-    // 2.04 cm with colour skipped below a weight of 1e-3 (the default); the bound allows that spread.
+    // 2.04 cm with colour skipped below a weight of 1e-3, 2.11 vs 2.31 cm once the gate refused the
+    // two degenerate registrations along the corridor, 2.28 vs 2.31 cm with the first submap held
+    // instead of the active one; the bound allows that spread.
     let ate = summary.ate_rmse_m.unwrap();
     let mut off = submap_config();
     off.scene.loop_closure = false;
