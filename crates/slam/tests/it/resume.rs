@@ -225,6 +225,8 @@ fn a_run_resumed_across_submap_hand_offs_and_a_loop_ends_as_the_uninterrupted_on
     assert_eq!(resume_files(&dir, "resume-submap."), n_retired, "one file per retired submap");
     let state = std::fs::read_to_string(dir.join(files::RESUME_STATE)).unwrap();
     assert!(state.contains("[[slam.loops]]") && state.contains("correction"), "loops and corrections saved");
+    // Two frames after the loop the camera is still in the submap the loop moved.
+    assert!(state.contains("active_correction"), "the active submap's correction saved");
     let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
     assert!(!done.interrupted);
     assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
