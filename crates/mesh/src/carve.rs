@@ -1,7 +1,7 @@
-//! Free-space carving of an extracted mesh: a face goes when one of its vertices lies where a
-//! keyframe's depth image saw empty space, more than a margin in front of the nearest surface it
-//! measured there (docs/model.md §Meshing; the mesh-side counterpart of the paper's
-//! free-space loss, Eq. 9).
+//! Carving an extracted mesh (docs/model.md §Meshing). Free-space carving: a face goes when one of
+//! its vertices lies where a keyframe's depth image saw empty space, more than a margin in front of
+//! the nearest surface it measured there (the mesh-side counterpart of the paper's free-space loss,
+//! Eq. 9). Back-face carving: a face goes when every keyframe that has it in view sees its back.
 //!
 //! The field is fitted on a few rays per iteration, and the tri-plane shares every plane cell along
 //! a whole axis, so zero crossings survive in space that the sensor saw through. In a static scene a
@@ -78,6 +78,12 @@ pub fn carve_free_space(mesh: &TriMesh, views: &[DepthView<'_>], margin_m: f64) 
         mesh.positions.par_iter().map(|p| through(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64))).collect();
     let is_carved = |i: u32| carved.get(i as usize).copied().unwrap_or(true);
     let kept_faces: Vec<[u32; 3]> = mesh.faces.iter().filter(|f| !f.iter().any(|&i| is_carved(i))).copied().collect();
+    Ok(keep_faces(mesh, kept_faces))
+}
+
+/// `mesh` reduced to `kept_faces` (some of its faces, in order) and the vertices they use, in their
+/// old order; also the number of faces removed.
+fn keep_faces(mesh: &TriMesh, kept_faces: Vec<[u32; 3]>) -> (TriMesh, usize) {
     let removed = mesh.faces.len() - kept_faces.len();
     // Renumber the vertices that kept faces still use, in their old order.
     let mut used = vec![false; mesh.positions.len()];
@@ -99,7 +105,48 @@ pub fn carve_free_space(mesh: &TriMesh, views: &[DepthView<'_>], margin_m: f64) 
         out.colors.clear();
     }
     out.faces = kept_faces.iter().map(|f| f.map(|i| new_index[i as usize])).collect();
-    Ok((out, removed))
+    (out, removed)
+}
+
+/// `mesh` without the faces that are seen from behind by every view that has them in view (centroid
+/// in front, closer than `max_depth_m`, projecting inside the image), and the number removed. A face
+/// no view has in view stays. Marching cubes orients faces towards positive SDF, so a surface a
+/// camera measured faces that camera. The back of the truncation band behind a measured surface
+/// (under a floor, behind a wall) is where the field, never told otherwise, turns positive again:
+/// a zero crossing there faces away from every camera that looked at the surface in front of it.
+pub fn carve_back_faces(
+    mesh: &TriMesh,
+    views: &[(PinholeCamera, Se3)],
+    max_depth_m: f64,
+) -> Result<(TriMesh, usize), MeshError> {
+    let posed: Vec<PosedCamera> =
+        views.iter().enumerate().map(|(i, (c, p))| PosedCamera::checked(i, c, p)).collect::<Result<_, _>>()?;
+    let back_facing: Vec<bool> = mesh
+        .faces
+        .par_iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| mesh.vertex(i as usize));
+            let normal = (b - a).cross(&(c - a));
+            let centroid = (a + b + c) / 3.0;
+            let (mut seen, mut front) = (false, false);
+            for view in &posed {
+                let p_cam = view.cam_point(&centroid);
+                if p_cam.z > max_depth_m || view.pixel(&p_cam).is_none() {
+                    continue;
+                }
+                seen = true;
+                // The camera centre minus the centroid, in the world frame: −Rᵀ p_cam.
+                if normal.dot(&view.world_direction(&(-p_cam))) > 0.0 {
+                    front = true;
+                    break;
+                }
+            }
+            seen && !front
+        })
+        .collect();
+    let kept: Vec<[u32; 3]> =
+        mesh.faces.iter().zip(&back_facing).filter(|(_, back)| !**back).map(|(f, _)| *f).collect();
+    Ok(keep_faces(mesh, kept))
 }
 
 #[cfg(test)]
@@ -197,5 +244,39 @@ mod tests {
         // No views: nothing is carved.
         let mesh = square(1.0, 0.2);
         assert_eq!(carve_free_space(&mesh, &[], 0.1).unwrap(), (mesh.clone(), 0));
+    }
+
+    /// `square` winds its faces so that their normals point along +z, away from a camera at the
+    /// origin looking along +z: it shows that camera its back.
+    #[test]
+    fn back_faces_go_when_every_view_sees_their_back() {
+        let away = square(2.0, 0.3);
+        let mut facing = away.clone();
+        facing.faces = vec![[0, 2, 1], [0, 3, 2]];
+        let at_origin = [(camera(), Se3::identity())];
+        let (kept, removed) = carve_back_faces(&away, &at_origin, 10.0).unwrap();
+        assert_eq!((kept.num_faces(), kept.num_vertices(), removed), (0, 0, 2));
+        assert_eq!(carve_back_faces(&facing, &at_origin, 10.0).unwrap(), (facing.clone(), 0));
+        // A camera behind the square, at z = 4 looking back along −z, sees the front of `away`:
+        // one view seeing the front keeps a face.
+        let behind =
+            Se3::new(s3slam_math::So3::exp(&Vec3::new(0.0, std::f64::consts::PI, 0.0)), Vec3::new(0.0, 0.0, 4.0));
+        let both = [(camera(), Se3::identity()), (camera(), behind)];
+        assert_eq!(carve_back_faces(&away, &both, 10.0).unwrap(), (away.clone(), 0));
+        // Out of every view's reach (beyond the depth limit, or out of the image) nothing is judged.
+        assert_eq!(carve_back_faces(&away, &at_origin, 1.5).unwrap(), (away.clone(), 0));
+        let aside =
+            TriMesh { positions: away.positions.iter().map(|p| [p[0] + 50.0, p[1], p[2]]).collect(), ..away.clone() };
+        assert_eq!(carve_back_faces(&aside, &at_origin, 10.0).unwrap(), (aside.clone(), 0));
+        // One face of each kind: the kept one keeps its vertices (renumbered in order) and colours.
+        let mixed = TriMesh { faces: vec![[0, 1, 2], [0, 3, 2]], ..away.clone() };
+        let (kept, removed) = carve_back_faces(&mixed, &at_origin, 10.0).unwrap();
+        assert_eq!(removed, 1);
+        assert_eq!(kept.faces, vec![[0, 2, 1]], "face [0, 3, 2] over vertices 0, 2, 3");
+        assert_eq!(kept.positions, vec![away.positions[0], away.positions[2], away.positions[3]]);
+        assert_eq!(kept.colors, vec![away.colors[0], away.colors[2], away.colors[3]]);
+        let mut nan = Se3::identity();
+        nan.translation.x = f64::NAN;
+        assert!(carve_back_faces(&away, &[(camera(), nan)], 10.0).is_err());
     }
 }

@@ -330,6 +330,10 @@ pub struct MeshConfig {
     /// starts), in blocks without holes. Removes floaters in observed empty space (crates/mesh/NOTES.md,
     /// "Free-space carving"). Runs saved before keyframe depth minima were recorded are meshed without it.
     pub free_space_carving: bool,
+    /// Drop mesh faces that every keyframe having them in view sees from behind: the zero crossings at
+    /// the back of the truncation band, under floors and behind walls, where no loss constrains the
+    /// field (crates/mesh/NOTES.md, "Back-face carving").
+    pub back_face_carving: bool,
 }
 
 impl Default for MeshConfig {
@@ -337,7 +341,7 @@ impl Default for MeshConfig {
         // Off by default: on the 20-frame demo it cut Completion from 1.39 to 3.87 cm (ratio 95 → 84 %)
         // and left Accuracy as it was (8.07 → 8.02 cm): surfaces seen only by non-keyframes are lost,
         // while the floaters are in front of surfaces, not behind. 0.1 (= tr) is the value to try.
-        Self { voxel_m: 0.02, depth_margin_m: -1.0, free_space_carving: true }
+        Self { voxel_m: 0.02, depth_margin_m: -1.0, free_space_carving: true, back_face_carving: true }
     }
 }
 

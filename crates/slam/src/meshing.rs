@@ -1,5 +1,5 @@
 //! Meshing a scene model (docs/model.md §Meshing): marching cubes on the SDF over the cells some
-//! keyframe saw, vertex colours from the colour decoder, then free-space carving. One step for the
+//! keyframe saw, vertex colours from the colour decoder, then free-space and back-face carving. One step for the
 //! end of a run, for re-meshing a saved run (`s3slam mesh`) and for live viewers. With several
 //! submaps, each is meshed on its own and the meshes are merged without doubled surfaces
 //! (docs/model.md §Submaps).
@@ -24,7 +24,15 @@ pub fn mesh_keyframes(
 ) -> Result<SceneMesh, SlamError> {
     let views = observed_views(cam, keyframe_poses, depth_limits, config.mesh.depth_margin_m);
     let carving = carving(config, cam, keyframe_poses, depth_limits);
-    mesh_scene(model, bounds, &views, voxel_m, config.render.depth_max_m, carving.as_ref())
+    let mut scene = mesh_scene(model, bounds, &views, voxel_m, config.render.depth_max_m, carving.as_ref())?;
+    if config.mesh.back_face_carving {
+        let cameras: Vec<(PinholeCamera, Se3)> = keyframe_poses.iter().map(|p| (*cam, *p)).collect();
+        let (mesh, removed) = s3slam_mesh::carve_back_faces(&scene.mesh, &cameras, config.render.depth_max_m)
+            .map_err(|e| SlamError::model("mesh back-face carving", e))?;
+        scene.mesh = mesh;
+        scene.back_faces = removed;
+    }
+    Ok(scene)
 }
 
 /// The keyframes as the meshing's observed-cell test sees them: frusta, limited by what each
@@ -79,56 +87,84 @@ pub fn carving<'a>(
 }
 
 /// A mesh and how it was made.
+#[derive(Default)]
 pub struct SceneMesh {
     /// The mesh.
     pub mesh: TriMesh,
     /// Faces free-space carving removed.
     pub carved_faces: usize,
+    /// Faces back-face carving removed (`mesh.back_face_carving`).
+    pub back_faces: usize,
     /// Keyframes free-space carving left out because their depth minima were not recorded (runs
     /// saved by older versions).
     pub keyframes_without_minima: usize,
 }
 
+/// A keyframe as the submap merge sees it: its pose and its submap.
+#[derive(Clone, Copy, Debug)]
+pub struct MeshOwner {
+    /// The keyframe's pose, in the world frame.
+    pub world_from_cam: Se3,
+    /// Its submap.
+    pub submap: usize,
+}
+
 /// One mesh from the submaps' meshes, added one at a time (so that only the merged mesh and one
-/// submap's are held at once), each meshed over its `bounds`: a face stays in the mesh of the submap
-/// that owns the keyframe nearest to its centroid among the submaps whose bounds hold it (`owners`:
-/// keyframe camera positions and their submap), so where two submaps meshed the same surface only
-/// one copy is kept, and a surface only one of them covers stays.
+/// submap's are held at once), each meshed over its `bounds`. A face stays in the mesh of one submap
+/// among those whose bounds hold its centroid: the one owning the nearest keyframe that has the
+/// centroid in view (in front of `camera`, closer than `depth_max_m`, inside the image) and sees the
+/// face's front; when no keyframe does, the one owning the nearest keyframe. So where two submaps
+/// meshed the same surface one copy is kept, a surface only one of them covers stays, and a
+/// submap whose keyframes stood behind a wall does not take that wall's far side from the submap
+/// that saw it.
 pub struct SubmapMeshMerge<'a> {
     bounds: &'a [Option<Aabb>],
-    owners: &'a [(Vec3, usize)],
+    owners: Vec<(MeshOwner, Se3)>,
+    camera: PinholeCamera,
+    depth_max_m: f64,
     merged: SceneMesh,
 }
 
 impl<'a> SubmapMeshMerge<'a> {
-    /// An empty merge for submaps meshed over `bounds`, with keyframe `owners`.
-    pub fn new(bounds: &'a [Option<Aabb>], owners: &'a [(Vec3, usize)]) -> Self {
-        let merged = SceneMesh { mesh: TriMesh::default(), carved_faces: 0, keyframes_without_minima: 0 };
-        Self { bounds, owners, merged }
+    /// An empty merge for submaps meshed over `bounds`, with keyframe `owners` seen through `camera`.
+    pub fn new(bounds: &'a [Option<Aabb>], owners: &[MeshOwner], camera: &PinholeCamera, depth_max_m: f64) -> Self {
+        let owners = owners.iter().map(|o| (*o, o.world_from_cam.inverse())).collect();
+        Self { bounds, owners, camera: *camera, depth_max_m, merged: SceneMesh::default() }
     }
 
-    /// The submap owning the point `p`, if any submap's bounds hold it.
-    fn owner_of(&self, p: &Vec3) -> Option<usize> {
+    /// The submap owning a face with centroid `p` and normal `normal`, if any submap's bounds hold it.
+    fn owner_of(&self, p: &Vec3, normal: &Vec3) -> Option<usize> {
         let covers = |s: usize| self.bounds.get(s).copied().flatten().is_some_and(|b| b.contains(p));
-        let candidates = self.owners.iter().filter(|o| covers(o.1));
-        let nearest = candidates.min_by(|a, b| (a.0 - p).norm_squared().total_cmp(&(b.0 - p).norm_squared()));
-        nearest.map(|o| o.1)
+        let distance = |o: &MeshOwner| (o.world_from_cam.translation - p).norm_squared();
+        let sees_front = |(o, cam_from_world): &(MeshOwner, Se3)| {
+            let q = cam_from_world.transform_point(p);
+            q.z <= self.depth_max_m
+                && self.camera.project(&q).is_some_and(|(u, v)| self.camera.contains(u, v))
+                && normal.dot(&(o.world_from_cam.translation - p)) > 0.0
+        };
+        let nearest = |it: &mut dyn Iterator<Item = &(MeshOwner, Se3)>| {
+            it.min_by(|a, b| distance(&a.0).total_cmp(&distance(&b.0))).map(|o| o.0.submap)
+        };
+        let mut candidates = self.owners.iter().filter(|o| covers(o.0.submap));
+        nearest(&mut candidates.clone().filter(|o| sees_front(o))).or_else(|| nearest(&mut candidates))
     }
 
     /// Adds submap `s`'s mesh: the faces it owns, with only the vertices they use.
     pub fn add(&mut self, s: usize, part: SceneMesh) {
         self.merged.carved_faces += part.carved_faces;
+        self.merged.back_faces += part.back_faces;
         self.merged.keyframes_without_minima += part.keyframes_without_minima;
         let mesh = part.mesh;
-        let kept: Vec<[u32; 3]> = mesh
+        use rayon::prelude::*;
+        let owned: Vec<bool> = mesh
             .faces
-            .iter()
-            .copied()
-            .filter(|f| {
+            .par_iter()
+            .map(|f| {
                 let [a, b, c] = f.map(|i| mesh.vertex(i as usize));
-                self.owner_of(&((a + b + c) / 3.0)).is_none_or(|o| o == s)
+                self.owner_of(&((a + b + c) / 3.0), &(b - a).cross(&(c - a))).is_none_or(|o| o == s)
             })
             .collect();
+        let kept: Vec<[u32; 3]> = mesh.faces.iter().zip(&owned).filter(|(_, own)| **own).map(|(f, _)| *f).collect();
         let mut index = vec![u32::MAX; mesh.positions.len()];
         let mut part_mesh = TriMesh::default();
         for f in &kept {
@@ -193,9 +229,9 @@ pub fn mesh_scene(
         Some(c) => {
             let (mesh, carved_faces) = s3slam_mesh::carve_free_space(&mesh, &c.views, c.margin_m)
                 .map_err(|e| SlamError::model("mesh free-space carving", e))?;
-            Ok(SceneMesh { mesh, carved_faces, keyframes_without_minima: c.keyframes_without_minima })
+            Ok(SceneMesh { mesh, carved_faces, keyframes_without_minima: c.keyframes_without_minima, back_faces: 0 })
         }
-        None => Ok(SceneMesh { mesh, carved_faces: 0, keyframes_without_minima: 0 }),
+        None => Ok(SceneMesh { mesh, ..Default::default() }),
     }
 }
 
@@ -206,15 +242,28 @@ mod tests {
 
     use crate::test_support::depth_limit as limit;
 
-    fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[(Vec3, usize)]) -> SceneMesh {
-        let mut merge = SubmapMeshMerge::new(bounds, owners);
+    /// A wide camera (about 136° across), so that a keyframe 1 m from the test wall sees all of it.
+    fn wide() -> PinholeCamera {
+        PinholeCamera::new(100, 100, 20.0, 20.0, 49.5, 49.5).unwrap()
+    }
+
+    /// A keyframe at (x, y, 0.5) looking along +y (`towards_plus_y`) or −y, of `submap`.
+    fn keyframe(x: f64, y: f64, towards_plus_y: bool, submap: usize) -> MeshOwner {
+        let angle = if towards_plus_y { -std::f64::consts::FRAC_PI_2 } else { std::f64::consts::FRAC_PI_2 };
+        let rotation = s3slam_math::So3::exp(&Vec3::new(angle, 0.0, 0.0));
+        MeshOwner { world_from_cam: Se3::new(rotation, Vec3::new(x, y, 0.5)), submap }
+    }
+
+    fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[MeshOwner]) -> SceneMesh {
+        let mut merge = SubmapMeshMerge::new(bounds, owners, &wide(), 10.0);
         for (s, part) in parts.into_iter().enumerate() {
             merge.add(s, part);
         }
         merge.finish()
     }
 
-    /// A 2 × 1 m wall at y = 1 split into `n` × `n / 2` squares, two faces each, all vertices coloured `rgb`.
+    /// A 2 × 1 m wall at y = 1 split into `n` × `n / 2` squares, two faces each, all vertices coloured `rgb`,
+    /// facing −y.
     fn wall(n: u32, rgb: [u8; 3]) -> SceneMesh {
         let mut mesh = TriMesh::default();
         let (nx, nz) = (n, n / 2);
@@ -231,14 +280,17 @@ mod tests {
                 mesh.faces.push([at(i, k), at(i + 1, k + 1), at(i, k + 1)]);
             }
         }
-        SceneMesh { mesh, carved_faces: 1, keyframes_without_minima: 0 }
+        SceneMesh { mesh, carved_faces: 1, ..Default::default() }
     }
 
     #[test]
     fn merged_submap_meshes_keep_one_copy_of_a_surface_both_saw() {
         // Both submaps meshed the whole wall; submap 0's keyframe stands at x = 0.5, submap 1's at
-        // x = 1.5, so faces left of x = 1 are 0's and the rest 1's.
-        let owners = [(Vec3::new(0.5, 0.0, 0.5), 0), (Vec3::new(1.5, 0.0, 0.5), 1)];
+        // x = 1.5, both 1 m in front of it, so faces left of x = 1 are 0's and the rest 1's.
+        let owners = [keyframe(0.5, 0.0, true, 0), keyframe(1.5, 0.0, true, 1)];
+        assert!(
+            wide().project(&owners[0].world_from_cam.inverse().transform_point(&Vec3::new(2.0, 1.0, 1.0))).is_some()
+        );
         let both = Some(Aabb::new(Vec3::new(-1.0, 0.0, -1.0), Vec3::new(3.0, 2.0, 2.0)));
         let merged = merge_submap_meshes(vec![wall(8, [255, 0, 0]), wall(8, [0, 0, 255])], &[both, both], &owners);
         let one = wall(8, [0; 3]).mesh;
@@ -266,6 +318,17 @@ mod tests {
             let x = f.map(|i| merged.mesh.vertex(i as usize).x).iter().sum::<f64>() / 3.0;
             assert_eq!(merged.mesh.colors[f[0] as usize][0] == 255, !(1.0..1.5).contains(&x), "face at x = {x}");
         }
+        // Submap 0's keyframe stands behind the wall, nearer than submap 1's in front: it saw the
+        // wall's back, so submap 1, which saw its front, keeps the whole of it.
+        let owners = [keyframe(1.0, 1.5, false, 0), keyframe(1.0, -0.5, true, 1)];
+        let merged = merge_submap_meshes(vec![wall(8, [255, 0, 0]), wall(8, [0, 0, 255])], &[both, both], &owners);
+        assert_eq!(merged.mesh.faces.len(), one.faces.len());
+        assert!(merged.mesh.colors.iter().all(|c| *c == [0, 0, 255]), "all of submap 1's");
+        // With only keyframes that see its back, the nearest keyframe decides as before.
+        let owners = [keyframe(1.0, 1.5, false, 0), keyframe(1.0, 2.5, false, 1)];
+        let merged = merge_submap_meshes(vec![wall(8, [255, 0, 0]), wall(8, [0, 0, 255])], &[both, both], &owners);
+        assert_eq!(merged.mesh.faces.len(), one.faces.len());
+        assert!(merged.mesh.colors.iter().all(|c| *c == [255, 0, 0]), "all of submap 0's");
         // A single part comes back whole; with no owners every face is kept.
         let alone = merge_submap_meshes(vec![wall(4, [9; 3])], &[None], &[]);
         assert_eq!(alone.mesh.faces.len(), wall(4, [9; 3]).mesh.faces.len());

@@ -305,6 +305,10 @@ pub struct RunMetrics {
     pub mesh_faces: usize,
     /// Faces free-space carving removed from the mesh (`mesh.free_space_carving`).
     pub mesh_carved_faces: usize,
+    /// Faces back-face carving removed from the mesh (`mesh.back_face_carving`; 0 in files written
+    /// before it existed).
+    #[serde(default)]
+    pub mesh_back_faces: usize,
     /// Number of flagged frames.
     pub n_flagged: usize,
     /// The run was stopped before its last frame (Ctrl-C); the folder holds what resumes it.

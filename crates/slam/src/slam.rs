@@ -919,20 +919,23 @@ impl Slam {
     /// [`Self::mesh`] with how it was made (faces carved). Each submap is meshed in the frame it was
     /// mapped in and moved by its loop-closure correction (docs/model.md §Submaps).
     pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
-        let empty = || SceneMesh { mesh: Default::default(), carved_faces: 0, keyframes_without_minima: 0 };
+        let empty = SceneMesh::default;
         let Some(map) = &self.map else { return Ok(empty()) };
         let submaps = map.submaps();
         let bounds: Vec<Option<Aabb>> = submaps.iter().map(|s| self.submap_bounds(map, s)).collect();
         let world_bounds: Vec<Option<Aabb>> =
             bounds.iter().zip(&submaps).map(|(b, s)| b.map(|b| world_box(&b, s))).collect();
-        let owners: Vec<(Vec3, usize)> = submaps
+        let owners: Vec<crate::meshing::MeshOwner> = submaps
             .iter()
             .enumerate()
             .flat_map(|(i, s)| {
-                map.store.keyframes()[s.keyframes.clone()].iter().map(move |k| (k.world_from_cam.translation, i))
+                map.store.keyframes()[s.keyframes.clone()]
+                    .iter()
+                    .map(move |k| crate::meshing::MeshOwner { world_from_cam: k.world_from_cam, submap: i })
             })
             .collect();
-        let mut merge = crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners);
+        let mut merge =
+            crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners, &self.cam, self.cfg.render.depth_max_m);
         for (i, (s, bounds)) in submaps.iter().zip(&bounds).enumerate() {
             let Some(bounds) = bounds else { continue };
             let kfs = &map.store.keyframes()[s.keyframes.clone()];
@@ -1044,6 +1047,7 @@ impl Slam {
             mesh_vertices: mesh.mesh.num_vertices(),
             mesh_faces: mesh.mesh.num_faces(),
             mesh_carved_faces: mesh.carved_faces,
+            mesh_back_faces: mesh.back_faces,
             n_flagged: records.flagged.len(),
             interrupted: run.interrupted,
             resumed: run.resumed,

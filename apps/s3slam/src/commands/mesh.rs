@@ -40,10 +40,12 @@ pub fn run(args: MeshArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| dir.join(files::MESH));
     s3slam_io::ply::write_ply(&out, &mesh)?;
     println!(
-        "mesh: {} vertices, {} faces ({} carved as seen-through free space) at {} m voxels in {:.2} s -> {}",
+        "mesh: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind) at {} m voxels \
+         in {:.2} s -> {}",
         mesh.num_vertices(),
         mesh.num_faces(),
         scene.carved_faces,
+        scene.back_faces,
         args.voxel,
         t.elapsed().as_secs_f64(),
         out.display()
