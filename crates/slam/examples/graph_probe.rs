@@ -1,0 +1,75 @@
+//! Pose-graph diagnostics (docs/model.md §Loop closure, steps 3–4): replays one loop closure offline
+//! on a run made without it, with the chain edges' information either fixed (the pipeline's) or
+//! from the drift model of the loop gate (σ growing with the path between anchors), and prints the
+//! ATE each gives after moving every submap rigidly.
+//!
+//! `cargo run --release -p s3slam-slam --example graph_probe -- DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET`
+//!
+//! FIRST_FRAMES lists each submap's first frame (`0,275,…`, from `metrics.json` `submap_starts`);
+//! SOURCE and TARGET are the loop's frames.
+
+use s3slam_math::{PoseEdge, PoseGraph, PoseGraphOptions, Se3};
+use s3slam_slam::keyframe::LoopDepth;
+use s3slam_slam::loop_closure::{DepthView, RegistrationOptions, register};
+use s3slam_slam::submaps::loop_edge;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [data, traj, firsts, source, target] = args.as_slice() else {
+        return Err("usage: graph_probe DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET".into());
+    };
+    let firsts: Vec<usize> = firsts.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    let (s, t): (usize, usize) = (source.parse()?, target.parse()?);
+    let ds = s3slam_io::open_dataset(std::path::Path::new(data), None, &s3slam_io::ReaderOptions::default())?;
+    let cam = ds.camera();
+    let poses: Vec<Se3> = s3slam_io::trajectory::read_trajectory_auto(std::path::Path::new(traj))?
+        .poses
+        .iter()
+        .map(|p| p.world_from_cam)
+        .collect();
+    let gt: Vec<Se3> = (0..poses.len())
+        .map(|f| ds.frame(f)?.world_from_cam_gt.ok_or("needs ground truth".into()))
+        .collect::<Result<_, Box<dyn std::error::Error>>>()?;
+    let (fs, ft) = (ds.frame(s)?, ds.frame(t)?);
+    let (ls, lt) = (LoopDepth::from_frame(&fs), LoopDepth::from_frame(&ft));
+    let (cs, ct) = (ls.camera(&cam).ok_or("no depth")?, lt.camera(&cam).ok_or("no depth")?);
+    let reg = register(
+        &DepthView { camera: &cs, depth_m: &ls.depth_m },
+        &DepthView { camera: &ct, depth_m: &lt.depth_m },
+        &(poses[t].inverse() * poses[s]),
+        &RegistrationOptions { stride_px: 1, ..RegistrationOptions::default() },
+    )?;
+    let submap_of = |f: usize| firsts.iter().filter(|&&first| first <= f).count() - 1;
+    let (st, ss) = (submap_of(t), submap_of(s));
+    let anchors: Vec<Se3> = firsts.iter().map(|&f| poses[f]).collect();
+    let edge = loop_edge(st, ss, &anchors[st], &poses[t], &anchors[ss], &poses[s], &reg.target_from_source);
+    let path =
+        |a: usize, b: usize| (a..b).map(|f| (poses[f + 1].translation - poses[f].translation).norm()).sum::<f64>();
+    let ate = |corrections: &[Se3]| -> Result<f64, Box<dyn std::error::Error>> {
+        let est: Vec<Se3> = poses.iter().enumerate().map(|(f, p)| corrections[submap_of(f)] * *p).collect();
+        Ok(s3slam_eval::ate::compute_ate(&gt, &est, false)?.0.rmse_m)
+    };
+    println!("without the loop: ATE {:.2} cm", 100.0 * ate(&vec![Se3::identity(); anchors.len()])?);
+    // (σ_t, σ_r) per chain edge: fixed, or the gate's drift model over the path between anchors.
+    let variants: [(&str, Box<dyn Fn(f64) -> (f64, f64)>); 2] = [
+        ("fixed 5 cm / 0.02 rad", Box::new(|_| (0.05, 0.02))),
+        ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", Box::new(|l| (0.1 + 0.03 * l, 0.05 + 0.005 * l))),
+    ];
+    for (name, sigma) in &variants {
+        let mut graph = PoseGraph::default();
+        for a in &anchors {
+            graph.add_node(*a);
+        }
+        graph.fixed[0] = true;
+        for i in 1..anchors.len() {
+            let (st, sr) = sigma(path(firsts[i - 1], firsts[i]));
+            let z = anchors[i - 1].inverse() * anchors[i];
+            graph.edges.push(PoseEdge::new(i - 1, i, z, 1.0 / (st * st), 1.0 / (sr * sr)));
+        }
+        graph.edges.push(PoseEdge::new(edge.from_submap, edge.to_submap, edge.from_to, 1.0e4, 4.0e4));
+        graph.optimise(&PoseGraphOptions::default())?;
+        let corrections: Vec<Se3> = graph.poses.iter().zip(&anchors).map(|(p, a)| *p * a.inverse()).collect();
+        println!("{name}: ATE {:.2} cm", 100.0 * ate(&corrections)?);
+    }
+    Ok(())
+}
