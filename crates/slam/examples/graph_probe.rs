@@ -51,9 +51,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     println!("without the loop: ATE {:.2} cm", 100.0 * ate(&vec![Se3::identity(); anchors.len()])?);
     // (σ_t, σ_r) per chain edge: fixed, or the gate's drift model over the path between anchors.
-    let variants: [(&str, Box<dyn Fn(f64) -> (f64, f64)>); 2] = [
-        ("fixed 5 cm / 0.02 rad", Box::new(|_| (0.05, 0.02))),
-        ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", Box::new(|l| (0.1 + 0.03 * l, 0.05 + 0.005 * l))),
+    let variants: [(&str, fn(f64) -> (f64, f64)); 2] = [
+        ("fixed 5 cm / 0.02 rad", |_| (0.05, 0.02)),
+        ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", |l| (0.1 + 0.03 * l, 0.05 + 0.005 * l)),
     ];
     for (name, sigma) in &variants {
         let mut graph = PoseGraph::default();
