@@ -13,6 +13,9 @@ use s3slam_slam::keyframe::LoopDepth;
 use s3slam_slam::loop_closure::{DepthView, RegistrationOptions, register};
 use s3slam_slam::submaps::loop_edge;
 
+/// A chain edge's (σ_t metres, σ_r radians) from the tracked path between its anchors, metres.
+type SigmasOfPath = fn(f64) -> (f64, f64);
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [data, traj, firsts, source, target] = args.as_slice() else {
@@ -51,7 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     println!("without the loop: ATE {:.2} cm", 100.0 * ate(&vec![Se3::identity(); anchors.len()])?);
     // (σ_t, σ_r) per chain edge: fixed, or the gate's drift model over the path between anchors.
-    let variants: [(&str, fn(f64) -> (f64, f64)); 2] = [
+    let variants: [(&str, SigmasOfPath); 2] = [
         ("fixed 5 cm / 0.02 rad", |_| (0.05, 0.02)),
         ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", |l| (0.1 + 0.03 * l, 0.05 + 0.005 * l)),
     ];
