@@ -108,6 +108,43 @@ fn keep_faces(mesh: &TriMesh, kept_faces: Vec<[u32; 3]>) -> (TriMesh, usize) {
     (out, removed)
 }
 
+/// A keyframe camera that tells which side of a face it sees: back-face carving and the submap merge
+/// (docs/model.md §Meshing, §Submaps) ask it the same question.
+#[derive(Clone, Copy, Debug)]
+pub struct FacingView {
+    view: PosedCamera,
+    centre: Vec3,
+    max_depth_m: f64,
+}
+
+impl FacingView {
+    /// Keyframe `i`'s camera at `world_from_cam`, seeing up to `max_depth_m`; an error for a camera
+    /// that cannot project or a pose that is not finite.
+    pub fn new(i: usize, camera: &PinholeCamera, world_from_cam: &Se3, max_depth_m: f64) -> Result<Self, MeshError> {
+        Ok(Self {
+            view: PosedCamera::checked(i, camera, world_from_cam)?,
+            centre: world_from_cam.translation,
+            max_depth_m,
+        })
+    }
+
+    /// The camera centre, world frame.
+    pub fn centre(&self) -> Vec3 {
+        self.centre
+    }
+
+    /// `None` when `p_world` is out of view (behind the camera, deeper than the limit or outside the
+    /// image); else whether a face there with normal `normal` shows the camera its front.
+    pub fn sees_front(&self, p_world: &Vec3, normal: &Vec3) -> Option<bool> {
+        let p_cam = self.view.cam_point(p_world);
+        if p_cam.z > self.max_depth_m {
+            return None;
+        }
+        self.view.pixel(&p_cam)?;
+        Some(normal.dot(&(self.centre - p_world)) > 0.0)
+    }
+}
+
 /// `mesh` without the faces that are seen from behind by every view that has them in view (centroid
 /// in front, closer than `max_depth_m`, projecting inside the image), and the number removed. A face
 /// no view has in view stays. Marching cubes orients faces towards positive SDF, so a surface a
@@ -119,8 +156,8 @@ pub fn carve_back_faces(
     views: &[(PinholeCamera, Se3)],
     max_depth_m: f64,
 ) -> Result<(TriMesh, usize), MeshError> {
-    let posed: Vec<PosedCamera> =
-        views.iter().enumerate().map(|(i, (c, p))| PosedCamera::checked(i, c, p)).collect::<Result<_, _>>()?;
+    let facing: Vec<FacingView> =
+        views.iter().enumerate().map(|(i, (c, p))| FacingView::new(i, c, p, max_depth_m)).collect::<Result<_, _>>()?;
     let back_facing: Vec<bool> = mesh
         .faces
         .par_iter()
@@ -128,20 +165,9 @@ pub fn carve_back_faces(
             let [a, b, c] = f.map(|i| mesh.vertex(i as usize));
             let normal = (b - a).cross(&(c - a));
             let centroid = (a + b + c) / 3.0;
-            let (mut seen, mut front) = (false, false);
-            for view in &posed {
-                let p_cam = view.cam_point(&centroid);
-                if p_cam.z > max_depth_m || view.pixel(&p_cam).is_none() {
-                    continue;
-                }
-                seen = true;
-                // The camera centre minus the centroid, in the world frame: −Rᵀ p_cam.
-                if normal.dot(&view.world_direction(&(-p_cam))) > 0.0 {
-                    front = true;
-                    break;
-                }
-            }
-            seen && !front
+            let mut sides = facing.iter().filter_map(|v| v.sees_front(&centroid, &normal));
+            // Seen, and from behind by every view that sees it (`all` stops at the first front).
+            sides.next().is_some_and(|front| !front && sides.all(|front| !front))
         })
         .collect();
     let kept: Vec<[u32; 3]> =

@@ -9,7 +9,7 @@ mod mc_table;
 pub mod observed;
 pub mod raycast;
 
-pub use carve::{DepthView, carve_back_faces, carve_free_space, seen_through};
+pub use carve::{DepthView, FacingView, carve_back_faces, carve_free_space, seen_through};
 pub use error::MeshError;
 pub use grid::MeshGrid;
 pub use marching_cubes::{

@@ -167,11 +167,6 @@ impl PosedCamera {
         self.cam_from_world_r * p_world + self.cam_from_world_t
     }
 
-    /// A camera-frame direction in the world frame.
-    pub(crate) fn world_direction(&self, d_cam: &Vec3) -> Vec3 {
-        self.cam_from_world_r.transpose() * d_cam
-    }
-
     /// The pixel of camera-frame point `p_cam` when it lies in front and projects inside the image.
     pub(crate) fn pixel(&self, p_cam: &Vec3) -> Option<(f64, f64)> {
         self.camera.project(p_cam).filter(|&(u, v)| self.camera.contains(u, v))

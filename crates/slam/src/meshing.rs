@@ -7,7 +7,7 @@
 use crate::model::SceneQuery;
 use crate::{SlamConfig, SlamError};
 use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
-use s3slam_mesh::{DepthLimit, DepthView, ObservedView};
+use s3slam_mesh::{DepthLimit, DepthView, FacingView, ObservedView};
 use std::sync::Mutex;
 
 /// Meshes `model` over `bounds` at `voxel_m` the way `config` says: only in cells that some
@@ -119,34 +119,39 @@ pub struct MeshOwner {
 /// that saw it.
 pub struct SubmapMeshMerge<'a> {
     bounds: &'a [Option<Aabb>],
-    owners: Vec<(MeshOwner, Se3)>,
-    camera: PinholeCamera,
-    depth_max_m: f64,
+    /// Each keyframe's view and submap.
+    owners: Vec<(FacingView, usize)>,
     merged: SceneMesh,
 }
 
 impl<'a> SubmapMeshMerge<'a> {
-    /// An empty merge for submaps meshed over `bounds`, with keyframe `owners` seen through `camera`.
-    pub fn new(bounds: &'a [Option<Aabb>], owners: &[MeshOwner], camera: &PinholeCamera, depth_max_m: f64) -> Self {
-        let owners = owners.iter().map(|o| (*o, o.world_from_cam.inverse())).collect();
-        Self { bounds, owners, camera: *camera, depth_max_m, merged: SceneMesh::default() }
+    /// An empty merge for submaps meshed over `bounds`, with keyframe `owners` seen through `camera`;
+    /// an error for a keyframe pose that is not finite.
+    pub fn new(
+        bounds: &'a [Option<Aabb>],
+        owners: &[MeshOwner],
+        camera: &PinholeCamera,
+        depth_max_m: f64,
+    ) -> Result<Self, SlamError> {
+        let owners = owners
+            .iter()
+            .enumerate()
+            .map(|(i, o)| Ok((FacingView::new(i, camera, &o.world_from_cam, depth_max_m)?, o.submap)))
+            .collect::<Result<_, s3slam_mesh::MeshError>>()
+            .map_err(|e| SlamError::model("submap mesh merge", e))?;
+        Ok(Self { bounds, owners, merged: SceneMesh::default() })
     }
 
     /// The submap owning a face with centroid `p` and normal `normal`, if any submap's bounds hold it.
     fn owner_of(&self, p: &Vec3, normal: &Vec3) -> Option<usize> {
         let covers = |s: usize| self.bounds.get(s).copied().flatten().is_some_and(|b| b.contains(p));
-        let distance = |o: &MeshOwner| (o.world_from_cam.translation - p).norm_squared();
-        let sees_front = |(o, cam_from_world): &(MeshOwner, Se3)| {
-            let q = cam_from_world.transform_point(p);
-            q.z <= self.depth_max_m
-                && self.camera.project(&q).is_some_and(|(u, v)| self.camera.contains(u, v))
-                && normal.dot(&(o.world_from_cam.translation - p)) > 0.0
+        let distance = |v: &FacingView| (v.centre() - p).norm_squared();
+        let nearest = |it: &mut dyn Iterator<Item = &(FacingView, usize)>| {
+            it.min_by(|a, b| distance(&a.0).total_cmp(&distance(&b.0))).map(|o| o.1)
         };
-        let nearest = |it: &mut dyn Iterator<Item = &(MeshOwner, Se3)>| {
-            it.min_by(|a, b| distance(&a.0).total_cmp(&distance(&b.0))).map(|o| o.0.submap)
-        };
-        let mut candidates = self.owners.iter().filter(|o| covers(o.0.submap));
-        nearest(&mut candidates.clone().filter(|o| sees_front(o))).or_else(|| nearest(&mut candidates))
+        let mut candidates = self.owners.iter().filter(|o| covers(o.1));
+        nearest(&mut candidates.clone().filter(|o| o.0.sees_front(p, normal) == Some(true)))
+            .or_else(|| nearest(&mut candidates))
     }
 
     /// Adds submap `s`'s mesh: the faces it owns, with only the vertices they use.
@@ -255,7 +260,7 @@ mod tests {
     }
 
     fn merge_submap_meshes(parts: Vec<SceneMesh>, bounds: &[Option<Aabb>], owners: &[MeshOwner]) -> SceneMesh {
-        let mut merge = SubmapMeshMerge::new(bounds, owners, &wide(), 10.0);
+        let mut merge = SubmapMeshMerge::new(bounds, owners, &wide(), 10.0).unwrap();
         for (s, part) in parts.into_iter().enumerate() {
             merge.add(s, part);
         }

@@ -935,7 +935,7 @@ impl Slam {
             })
             .collect();
         let mut merge =
-            crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners, &self.cam, self.cfg.render.depth_max_m);
+            crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners, &self.cam, self.cfg.render.depth_max_m)?;
         for (i, (s, bounds)) in submaps.iter().zip(&bounds).enumerate() {
             let Some(bounds) = bounds else { continue };
             let kfs = &map.store.keyframes()[s.keyframes.clone()];
