@@ -11,10 +11,10 @@
 use s3slam_math::{PoseEdge, PoseGraph, PoseGraphOptions, Se3};
 use s3slam_slam::keyframe::LoopDepth;
 use s3slam_slam::loop_closure::{DepthView, RegistrationOptions, register};
-use s3slam_slam::submaps::loop_edge;
+use s3slam_slam::submaps::{LOOP_INFORMATION, ODOMETRY_INFORMATION, loop_edge};
 
-/// A chain edge's (σ_t metres, σ_r radians) from the tracked path between its anchors, metres.
-type SigmasOfPath = fn(f64) -> (f64, f64);
+/// A chain edge's information (translation, rotation) from the tracked path between its anchors, metres.
+type InformationOfPath = fn(f64) -> (f64, f64);
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -53,23 +53,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Ok(s3slam_eval::ate::compute_ate(&gt, &est, false)?.0.rmse_m)
     };
     println!("without the loop: ATE {:.2} cm", 100.0 * ate(&vec![Se3::identity(); anchors.len()])?);
-    // (σ_t, σ_r) per chain edge: fixed, or the gate's drift model over the path between anchors.
-    let variants: [(&str, SigmasOfPath); 2] = [
-        ("fixed 5 cm / 0.02 rad", |_| (0.05, 0.02)),
-        ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", |l| (0.1 + 0.03 * l, 0.05 + 0.005 * l)),
+    // Information per chain edge: the pipeline's, or 1 / σ² from the gate's drift model over the path
+    // between anchors.
+    let variants: [(&str, InformationOfPath); 2] = [
+        ("the pipeline's (5 cm / 0.02 rad)", |_| ODOMETRY_INFORMATION),
+        ("drift model 0.1 m + 3 % / 0.05 rad + 0.005 rad/m", |l| {
+            let (st, sr) = (0.1 + 0.03 * l, 0.05 + 0.005 * l);
+            (1.0 / (st * st), 1.0 / (sr * sr))
+        }),
     ];
-    for (name, sigma) in &variants {
+    for (name, information) in &variants {
         let mut graph = PoseGraph::default();
         for a in &anchors {
             graph.add_node(*a);
         }
         graph.fixed[0] = true;
         for i in 1..anchors.len() {
-            let (st, sr) = sigma(path(firsts[i - 1], firsts[i]));
-            let z = anchors[i - 1].inverse() * anchors[i];
-            graph.edges.push(PoseEdge::new(i - 1, i, z, 1.0 / (st * st), 1.0 / (sr * sr)));
+            let (wt, wr) = information(path(firsts[i - 1], firsts[i]));
+            graph.edges.push(PoseEdge::new(i - 1, i, anchors[i - 1].inverse() * anchors[i], wt, wr));
         }
-        graph.edges.push(PoseEdge::new(edge.from_submap, edge.to_submap, edge.from_to, 1.0e4, 4.0e4));
+        let (wt, wr) = LOOP_INFORMATION;
+        graph.edges.push(PoseEdge::new(edge.from_submap, edge.to_submap, edge.from_to, wt, wr));
         graph.optimise(&PoseGraphOptions::default())?;
         let corrections: Vec<Se3> = graph.poses.iter().zip(&anchors).map(|(p, a)| *p * a.inverse()).collect();
         println!("{name}: ATE {:.2} cm", 100.0 * ate(&corrections)?);

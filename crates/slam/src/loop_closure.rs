@@ -141,14 +141,17 @@ fn source_points(source: &DepthView, stride: usize) -> Vec<Vec3> {
     points
 }
 
-/// The target correspondence of a source point at `target_from_source`: the target pixel it
-/// projects to (nearest), with that pixel's point and normal.
-fn correspond(target: &DepthView, q_target: &Vec3) -> Option<(Vec3, Vec3)> {
+/// The target pixel (nearest) a point in the target camera's frame projects to, if inside the image.
+fn target_pixel(target: &DepthView, q_target: &Vec3) -> Option<(i64, i64)> {
     let (u, v) = target.camera.project(q_target)?;
-    if !target.camera.contains(u, v) {
-        return None;
-    }
-    target.point_and_normal(u.round() as i64, v.round() as i64)
+    target.camera.contains(u, v).then(|| (u.round() as i64, v.round() as i64))
+}
+
+/// The target correspondence of a source point at `target_from_source`: the target pixel it
+/// projects to, with that pixel's point and normal.
+fn correspond(target: &DepthView, q_target: &Vec3) -> Option<(Vec3, Vec3)> {
+    let (col, row) = target_pixel(target, q_target)?;
+    target.point_and_normal(col, row)
 }
 
 /// The point-to-plane residual `nᵀ(T p − q)` and its Jacobian with respect to a right perturbation
@@ -265,11 +268,7 @@ fn measure(points: &[Vec3], target: &DepthView, pose: &Se3, max_pair_distance_m:
     let mut pairs: Vec<(Vec3, Vec3)> = Vec::new();
     for p in points {
         let q = pose.transform_point(p);
-        let Some((u, v)) = target.camera.project(&q) else { continue };
-        if !target.camera.contains(u, v) {
-            continue;
-        }
-        let (col, row) = (u.round() as i64, v.round() as i64);
+        let Some((col, row)) = target_pixel(target, &q) else { continue };
         if target.depth_at(col, row).is_some_and(|d| q.z <= d + max_pair_distance_m) {
             overlap += 1;
         }

@@ -36,8 +36,9 @@ pub const SEARCH_MAX_ANGLE_RAD: f64 = 0.6;
 /// Information of the edges between consecutive submaps (1 / (5 cm)², 1 / (0.02 rad)²) and of the
 /// loop edges (1 / (1 cm)², 1 / (0.005 rad)²): a verified registration is trusted well above the
 /// tracked path, so the graph spreads the loop's error along the chain of submaps.
-const ODOMETRY_INFORMATION: (f64, f64) = (400.0, 2500.0);
-const LOOP_INFORMATION: (f64, f64) = (1.0e4, 4.0e4);
+pub const ODOMETRY_INFORMATION: (f64, f64) = (400.0, 2500.0);
+/// See [`ODOMETRY_INFORMATION`].
+pub const LOOP_INFORMATION: (f64, f64) = (1.0e4, 4.0e4);
 
 /// An accepted loop: `from_to ≈ anchor_from⁻¹ · anchor_to`, between the anchors (first keyframes)
 /// of two submaps, measured through the registered keyframes.
