@@ -142,9 +142,11 @@ pub fn write_mosaic(
     let mut rows = Vec::new();
     for k in pick_keyframes(run.keyframe_poses.len(), count) {
         let frame_index = keyframe_frames[k];
-        let view =
-            render_image(&run.field, &small, &run.keyframe_poses[k], &run.config.render, &ImageRenderConfig::default())
-                .map_err(|e| ReportError::stage(format!("rendering keyframe {k}"), e))?;
+        // Each keyframe through its own submap's field, in the frame that field was mapped in.
+        let submap = run.keyframe_submap(k);
+        let pose = submap.to_mapped(&run.keyframe_poses[k]);
+        let view = render_image(&submap.field, &small, &pose, &run.config.render, &ImageRenderConfig::default())
+            .map_err(|e| ReportError::stage(format!("rendering keyframe {k}"), e))?;
         let input = match dataset.map(|d| d.frame(frame_index)) {
             Some(Ok(frame)) => Some(reduce_frame(&frame, f, depth_max_m)),
             Some(Err(e)) => {

@@ -39,7 +39,7 @@ pub use model::{PassLoss, PassMode, PointSample, SceneModel, SceneQuery, SlotLos
 pub use neural::NeuralModel;
 pub use observer::{FrameData, FrameProgress, LiveView, NullObserver, RunObserver, TeeObserver};
 pub use records::{RunMetrics, RunSummary};
-pub use run_folder::{RunFolder, SavedRun};
+pub use run_folder::{RunFolder, SavedRun, SavedSubmap};
 pub use session::{resume, run, run_with_model};
 pub use slam::{KeyframePose, ModelFactory, Slam, StepOutcome};
 pub use tracker::FrameFlag;

@@ -100,6 +100,94 @@ pub struct SceneMesh {
     pub keyframes_without_minima: usize,
 }
 
+/// One submap as [`mesh_submaps`] sees it.
+pub struct MeshPart<'a> {
+    /// Its field, queried in the frame it was mapped in.
+    pub model: &'a dyn SceneQuery,
+    /// Where to mesh it, in that frame; `None` when its keyframes observed nothing.
+    pub bounds: Option<Aabb>,
+    /// Its keyframes, a range of the keyframe list.
+    pub keyframes: std::ops::Range<usize>,
+    /// `world_from_mapped`, once loop closure has moved it.
+    pub correction: Option<Se3>,
+}
+
+impl MeshPart<'_> {
+    /// Its mesh bounds in the world frame.
+    pub fn world_bounds(&self) -> Option<Aabb> {
+        self.bounds.map(|b| self.correction.map_or(b, |c| crate::submaps::moved_box(&b, &c)))
+    }
+}
+
+/// The mesh of a map made of submap `parts` (docs/model.md §Submaps) whose keyframes have the world
+/// poses `keyframe_poses` and, when known, `depth_limits`: each part is meshed in the frame it was
+/// mapped in by [`mesh_keyframes`] over its own keyframes, moved by its correction and merged by
+/// [`SubmapMeshMerge`]. A single part's mesh is returned as it is. The step behind a run's `mesh.ply`
+/// and `s3slam mesh`, so a saved run re-meshes as the run meshed.
+pub fn mesh_submaps(
+    parts: &[MeshPart<'_>],
+    config: &SlamConfig,
+    cam: &PinholeCamera,
+    keyframe_poses: &[Se3],
+    depth_limits: Option<&[&DepthLimit]>,
+    voxel_m: f64,
+) -> Result<SceneMesh, SlamError> {
+    if let Some(p) = parts.iter().find(|p| p.keyframes.end > keyframe_poses.len() || p.keyframes.is_empty()) {
+        return Err(SlamError::model(
+            "submap meshing",
+            format!("a submap's keyframes {:?} do not lie in the {} keyframes", p.keyframes, keyframe_poses.len()),
+        ));
+    }
+    let world_bounds: Vec<Option<Aabb>> = parts.iter().map(MeshPart::world_bounds).collect();
+    let owners: Vec<MeshOwner> = parts
+        .iter()
+        .enumerate()
+        .flat_map(|(i, p)| {
+            keyframe_poses[p.keyframes.clone()].iter().map(move |&pose| MeshOwner { world_from_cam: pose, submap: i })
+        })
+        .collect();
+    let mut merge = SubmapMeshMerge::new(&world_bounds, &owners, cam, config.render.depth_max_m)?;
+    for (i, p) in parts.iter().enumerate() {
+        let Some(bounds) = &p.bounds else { continue };
+        let mapped_from_world = p.correction.map(|c| c.inverse());
+        let poses: Vec<Se3> =
+            keyframe_poses[p.keyframes.clone()].iter().map(|k| mapped_from_world.map_or(*k, |m| m * *k)).collect();
+        let limits = depth_limits.map(|d| &d[p.keyframes.clone()]);
+        let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, bounds, voxel_m)?;
+        if let Some(c) = p.correction {
+            for q in &mut part.mesh.positions {
+                let m = c.transform_point(&Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64));
+                *q = [m.x as f32, m.y as f32, m.z as f32];
+            }
+        }
+        // One submap: its mesh as it is.
+        if parts.len() == 1 {
+            return Ok(part);
+        }
+        merge.add(i, part);
+    }
+    Ok(merge.finish())
+}
+
+/// The mesh of a saved run at `voxel_m`, every submap meshed and merged as the run did
+/// ([`mesh_submaps`]); `s3slam mesh`.
+pub fn mesh_saved_run(run: crate::SavedRun, voxel_m: f64) -> Result<SceneMesh, SlamError> {
+    let crate::SavedRun { config, info, keyframe_poses, depth_limits, submaps, .. } = run;
+    let mut models = Vec::with_capacity(submaps.len());
+    let mut layout = Vec::with_capacity(submaps.len());
+    for s in submaps {
+        models.push(crate::NeuralModel::frozen(s.field, config.render, config.seed)?);
+        layout.push((s.mesh_bounds, s.keyframes, s.world_from_mapped));
+    }
+    let parts: Vec<MeshPart<'_>> = models
+        .iter()
+        .zip(layout)
+        .map(|(model, (bounds, keyframes, correction))| MeshPart { model, bounds, keyframes, correction })
+        .collect();
+    let limits: Option<Vec<&DepthLimit>> = depth_limits.as_ref().map(|d| d.iter().collect());
+    mesh_submaps(&parts, &config, &info.camera, &keyframe_poses, limits.as_deref(), voxel_m)
+}
+
 /// A keyframe as the submap merge sees it: its pose and its submap.
 #[derive(Clone, Copy, Debug)]
 pub struct MeshOwner {

@@ -203,6 +203,22 @@ impl<F: FieldBackend> KernelModel<F> {
         })
     }
 
+    /// Wraps `field` for queries only (meshing, rendering): no optimiser state or gradient buffers
+    /// are allocated, as after [`SceneModel::freeze`].
+    pub fn frozen(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
+        let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
+        Ok(Self {
+            field,
+            kernel,
+            training: None,
+            trunc_m: render.trunc_m,
+            pose_grads: Vec::new(),
+            rng: Rng::new(seed).fork(0x5A3F),
+            passes: 0,
+            optimizer_s: 0.0,
+        })
+    }
+
     /// Replaces the renderer settings (loss weights, samples, β) for the following passes; the
     /// field and its optimiser are kept. Used to track with other loss weights than mapping.
     pub fn set_render_config(&mut self, render: RenderConfig) -> Result<(), SlamError> {

@@ -47,6 +47,12 @@ pub mod files {
     pub const GT_MESH: &str = "gt_mesh.ply";
     /// The report's own numbers.
     pub const REPORT_JSON: &str = "report.json";
+
+    /// The field of submap `index` (0 the oldest) of a run with several; the last submap's is
+    /// [`FIELD`].
+    pub fn submap_field(index: usize) -> String {
+        format!("submap-{index}.safetensors")
+    }
 }
 
 /// A run folder: the path, and typed access to its files.
@@ -305,17 +311,67 @@ pub struct RunInfo {
     /// `field.safetensors` then holds the last one's field only.
     #[serde(default = "crate::records::one_submap", skip_serializing_if = "crate::records::is_one_submap")]
     pub submaps: usize,
+    /// With several submaps, each one's field file, box, mesh bounds, first keyframe and correction,
+    /// oldest first; empty with one submap (and in folders written before this list existed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub submap_fields: Vec<SubmapField>,
+}
+
+/// One submap of a run folder (docs/formats.md §run_info.json): what re-meshing and rendering need
+/// to use its field.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubmapField {
+    /// Its checkpoint, a file name in the run folder.
+    pub field: String,
+    /// Its scene box, in the frame it was mapped in.
+    pub scene_box: [[f64; 3]; 2],
+    /// The box its mesh was extracted in, in that frame; `None` when its keyframes observed nothing.
+    pub mesh_bounds: Option<[[f64; 3]; 2]>,
+    /// Its first keyframe (a row of `keyframes.txt`); its keyframes run up to the next submap's first.
+    pub first_keyframe: usize,
+    /// `world_from_mapped`, how loop closure moved it (exact); `None` when no loop did.
+    #[serde(with = "crate::resume::exact_pose_opt")]
+    pub world_from_mapped: Option<Se3>,
+}
+
+impl SubmapField {
+    /// The record of a submap whose field is in `field`, with box `scene_box`, mesh bounds
+    /// `mesh_bounds` (both in its mapped frame), first keyframe `first_keyframe` and correction.
+    pub fn new(
+        field: String,
+        scene_box: &Aabb,
+        mesh_bounds: Option<&Aabb>,
+        first_keyframe: usize,
+        world_from_mapped: Option<Se3>,
+    ) -> Self {
+        Self {
+            field,
+            scene_box: box_to_array(scene_box),
+            mesh_bounds: mesh_bounds.map(box_to_array),
+            first_keyframe,
+            world_from_mapped,
+        }
+    }
 }
 
 impl RunInfo {
     /// The info of a run with camera `camera`, mesh bounds `mesh_bounds`, scene box `scene_box` and
-    /// `submaps` submaps.
-    pub fn new(camera: &PinholeCamera, mesh_bounds: Option<&Aabb>, scene_box: &Aabb, submaps: usize) -> Self {
+    /// `submaps` submaps;
+    /// `submap_fields` lists them when there are several (empty otherwise).
+    pub fn new(
+        camera: &PinholeCamera,
+        mesh_bounds: Option<&Aabb>,
+        scene_box: &Aabb,
+        submaps: usize,
+        submap_fields: Vec<SubmapField>,
+    ) -> Self {
         Self {
             camera: *camera,
             mesh_bounds: mesh_bounds.map(box_to_array),
             scene_box: box_to_array(scene_box),
             submaps,
+            submap_fields,
         }
     }
 
@@ -346,27 +402,30 @@ pub struct SavedRun {
     pub keyframe_poses: Vec<Se3>,
     /// Keyframe depth limits, when the run wrote them.
     pub depth_limits: Option<Vec<DepthLimit>>,
-    /// The trained field.
+    /// Every submap with its trained field, oldest first: one for a run without a hand-off
+    /// (docs/model.md §Submaps).
+    pub submaps: Vec<SavedSubmap>,
+}
+
+/// One submap of a [`SavedRun`].
+pub struct SavedSubmap {
+    /// Its trained field, in the frame it was mapped in.
     pub field: Field,
+    /// Where it is meshed, in that frame; `None` when its keyframes observed nothing.
+    pub mesh_bounds: Option<Aabb>,
+    /// Its keyframes, a range of [`SavedRun::keyframe_poses`].
+    pub keyframes: std::ops::Range<usize>,
+    /// `world_from_mapped`, once loop closure moved it.
+    pub world_from_mapped: Option<Se3>,
 }
 
 impl SavedRun {
-    /// Reads the config, run info, keyframes, depth limits and `checkpoint` (default
-    /// `field.safetensors`) of the run folder `dir`.
+    /// Reads the config, run info, keyframes, depth limits and fields of the run folder `dir`;
+    /// `checkpoint` replaces the last submap's field (default `field.safetensors`).
     pub fn load(dir: &Path, checkpoint: Option<&Path>) -> Result<Self, SlamError> {
         let folder = RunFolder::open(dir);
         let config = folder.read_config()?;
         let info = folder.read_run_info()?;
-        if info.submaps > 1 {
-            return Err(SlamError::Config {
-                source_name: folder.path(files::RUN_INFO).display().to_string(),
-                msg: format!(
-                    "this run has {} submaps and its field.safetensors holds only the last one's field, so it \
-                     cannot be re-meshed or rendered from the folder yet; its mesh.ply covers every submap",
-                    info.submaps
-                ),
-            });
-        }
         let keyframe_poses: Vec<Se3> = folder.read_keyframes()?.iter().map(|k| k.world_from_cam).collect();
         let depth_limits = folder.read_keyframe_depth()?;
         if let Some(d) = depth_limits.as_ref().filter(|d| d.len() != keyframe_poses.len()) {
@@ -375,10 +434,41 @@ impl SavedRun {
                 msg: format!("{} depth limits for {} keyframes", d.len(), keyframe_poses.len()),
             });
         }
-        let ckpt_path = checkpoint.map_or_else(|| folder.path(files::FIELD), Path::to_path_buf);
-        let ckpt = s3slam_field::load_checkpoint(&ckpt_path, Some(&config.field))
-            .map_err(|e| SlamError::model("checkpoint", format!("{}: {e}", ckpt_path.display())))?;
-        Ok(Self { folder, config, info, keyframe_poses, depth_limits, field: ckpt.field })
+        let last_field = checkpoint.map_or_else(|| folder.path(files::FIELD), Path::to_path_buf);
+        let load_field = |path: &Path| -> Result<Field, SlamError> {
+            let ckpt = s3slam_field::load_checkpoint(path, Some(&config.field))
+                .map_err(|e| SlamError::model("checkpoint", format!("{}: {e}", path.display())))?;
+            Ok(ckpt.field)
+        };
+        let n = keyframe_poses.len();
+        let submaps = if info.submaps <= 1 {
+            let field = load_field(&last_field)?;
+            vec![SavedSubmap { field, mesh_bounds: Some(info.mesh_bounds()), keyframes: 0..n, world_from_mapped: None }]
+        } else {
+            let parts = submap_layout(&folder, &info, n)?;
+            let last = parts.len() - 1;
+            parts
+                .into_iter()
+                .enumerate()
+                .map(|(i, (record, keyframes))| {
+                    let path = if i == last { last_field.clone() } else { folder.path(&record.field) };
+                    let field = load_field(&path)?;
+                    let expected = array_to_box(&record.scene_box);
+                    if field.scene_box() != &expected {
+                        return Err(SlamError::Config {
+                            source_name: path.display().to_string(),
+                            msg: format!(
+                                "its scene box {:?} is not submap {i}'s box in run_info.json, {expected:?}",
+                                field.scene_box()
+                            ),
+                        });
+                    }
+                    let mesh_bounds = record.mesh_bounds.as_ref().map(array_to_box);
+                    Ok(SavedSubmap { field, mesh_bounds, keyframes, world_from_mapped: record.world_from_mapped })
+                })
+                .collect::<Result<_, SlamError>>()?
+        };
+        Ok(Self { folder, config, info, keyframe_poses, depth_limits, submaps })
     }
 
     /// The folder.
@@ -395,6 +485,71 @@ impl SavedRun {
     pub fn mesh_bounds(&self) -> Aabb {
         self.info.mesh_bounds()
     }
+
+    /// The last submap's field: the only one of a run without a hand-off.
+    pub fn field(&self) -> &Field {
+        &self.submaps[self.submaps.len() - 1].field // never empty: `load` makes at least one
+    }
+
+    /// The submap that renders a view from `world_from_cam`: the one owning the keyframe whose camera
+    /// centre is nearest, so a keyframe's own view is rendered by its own submap.
+    pub fn submap_for_view(&self, world_from_cam: &Se3) -> &SavedSubmap {
+        let centre = world_from_cam.translation;
+        let nearest = (0..self.keyframe_poses.len())
+            .min_by(|&a, &b| {
+                let d = |k: usize| (self.keyframe_poses[k].translation - centre).norm_squared();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(0);
+        self.keyframe_submap(nearest)
+    }
+
+    /// The submap keyframe `k` belongs to (the last one for an index past the keyframes).
+    pub fn keyframe_submap(&self, k: usize) -> &SavedSubmap {
+        let last = &self.submaps[self.submaps.len() - 1]; // never empty: `load` makes at least one
+        self.submaps.iter().find(|s| s.keyframes.contains(&k)).unwrap_or(last)
+    }
+}
+
+impl SavedSubmap {
+    /// `world_from_cam` in the frame this submap's field was mapped in.
+    pub fn to_mapped(&self, world_from_cam: &Se3) -> Se3 {
+        self.world_from_mapped.map_or(*world_from_cam, |c| c.inverse() * *world_from_cam)
+    }
+}
+
+/// The submaps listed in `run_info.json`, each with its keyframe range, checked against the run's
+/// `keyframes` keyframes and submap count.
+fn submap_layout(
+    folder: &RunFolder,
+    info: &RunInfo,
+    keyframes: usize,
+) -> Result<Vec<(SubmapField, std::ops::Range<usize>)>, SlamError> {
+    let bad = |msg: String| SlamError::Config { source_name: folder.path(files::RUN_INFO).display().to_string(), msg };
+    let list = &info.submap_fields;
+    if list.len() != info.submaps {
+        return Err(bad(if list.is_empty() {
+            format!(
+                "this run has {} submaps but lists none of their fields (written by a version that saved only the \
+                 last submap's field), so it cannot be re-meshed or rendered from the folder; its mesh.ply covers \
+                 every submap",
+                info.submaps
+            )
+        } else {
+            format!("{} submaps, but {} listed in submap_fields", info.submaps, list.len())
+        }));
+    }
+    let firsts: Vec<usize> = list.iter().map(|s| s.first_keyframe).collect();
+    if firsts[0] != 0 || firsts.windows(2).any(|w| w[0] >= w[1]) || firsts[firsts.len() - 1] >= keyframes {
+        return Err(bad(format!(
+            "submap first keyframes {firsts:?} must start at 0 and rise within the {keyframes} keyframes of keyframes.txt"
+        )));
+    }
+    if let Some(s) = list.iter().find(|s| Path::new(&s.field).file_name() != Some(std::ffi::OsStr::new(&s.field))) {
+        return Err(bad(format!("submap field '{}' is not a file name in the run folder", s.field)));
+    }
+    let ends = firsts.iter().skip(1).copied().chain([keyframes]);
+    Ok(list.iter().cloned().zip(firsts.iter().zip(ends).map(|(&a, b)| a..b)).collect())
 }
 
 /// Writes the keyframes' depth limits: per keyframe an f32 tensor `[rows, cols]` of block maxima

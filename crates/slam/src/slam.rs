@@ -26,7 +26,7 @@ use crate::records::{
 };
 use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::rolling_shutter;
-use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, files};
+use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, SubmapField, files};
 use crate::sampler::MappingPlan;
 use crate::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
 use crate::submaps::{LoopEdge, Submap};
@@ -894,11 +894,9 @@ impl Slam {
     pub fn mesh_bounds(&self) -> Option<Aabb> {
         let map = self.map.as_ref()?;
         let mut all = Aabb::empty();
-        for s in map.submaps() {
-            if let Some(b) = self.submap_bounds(map, &s).map(|b| world_box(&b, &s)) {
-                all.grow(&b.min);
-                all.grow(&b.max);
-            }
+        for b in self.mesh_parts(map).iter().filter_map(|p| p.world_bounds()) {
+            all.grow(&b.min);
+            all.grow(&b.max);
         }
         all.is_valid().then_some(all)
     }
@@ -919,46 +917,24 @@ impl Slam {
     /// [`Self::mesh`] with how it was made (faces carved). Each submap is meshed in the frame it was
     /// mapped in and moved by its loop-closure correction (docs/model.md §Submaps).
     pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
-        let empty = SceneMesh::default;
-        let Some(map) = &self.map else { return Ok(empty()) };
-        let submaps = map.submaps();
-        let bounds: Vec<Option<Aabb>> = submaps.iter().map(|s| self.submap_bounds(map, s)).collect();
-        let world_bounds: Vec<Option<Aabb>> =
-            bounds.iter().zip(&submaps).map(|(b, s)| b.map(|b| world_box(&b, s))).collect();
-        let owners: Vec<crate::meshing::MeshOwner> = submaps
-            .iter()
-            .enumerate()
-            .flat_map(|(i, s)| {
-                map.store.keyframes()[s.keyframes.clone()]
-                    .iter()
-                    .map(move |k| crate::meshing::MeshOwner { world_from_cam: k.world_from_cam, submap: i })
+        let Some(map) = &self.map else { return Ok(SceneMesh::default()) };
+        let parts = self.mesh_parts(map);
+        let poses: Vec<Se3> = map.store.keyframes().iter().map(|k| k.world_from_cam).collect();
+        let limits: Vec<&s3slam_mesh::DepthLimit> = map.store.keyframes().iter().map(|k| &k.depth_limit).collect();
+        crate::meshing::mesh_submaps(&parts, &self.cfg, &self.cam, &poses, Some(&limits), voxel_m)
+    }
+
+    /// Every submap as meshing sees it, oldest first.
+    fn mesh_parts<'a>(&self, map: &'a Map) -> Vec<crate::meshing::MeshPart<'a>> {
+        map.submaps()
+            .into_iter()
+            .map(|s| crate::meshing::MeshPart {
+                bounds: self.submap_bounds(map, &s),
+                model: s.model,
+                keyframes: s.keyframes,
+                correction: s.correction,
             })
-            .collect();
-        let mut merge =
-            crate::meshing::SubmapMeshMerge::new(&world_bounds, &owners, &self.cam, self.cfg.render.depth_max_m)?;
-        for (i, (s, bounds)) in submaps.iter().zip(&bounds).enumerate() {
-            let Some(bounds) = bounds else { continue };
-            let kfs = &map.store.keyframes()[s.keyframes.clone()];
-            let mapped_from_world = s.mapped_from_world();
-            let poses: Vec<Se3> =
-                kfs.iter().map(|k| mapped_from_world.map_or(k.world_from_cam, |m| m * k.world_from_cam)).collect();
-            let limits: Vec<&s3slam_mesh::DepthLimit> = kfs.iter().map(|k| &k.depth_limit).collect();
-            let cfg = &self.cfg;
-            let mut part =
-                crate::meshing::mesh_keyframes(s.model, cfg, &self.cam, &poses, Some(&limits), bounds, voxel_m)?;
-            if let Some(c) = s.correction {
-                for p in &mut part.mesh.positions {
-                    let q = c.transform_point(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-                    *p = [q.x as f32, q.y as f32, q.z as f32];
-                }
-            }
-            // One submap: its mesh as it is.
-            if submaps.len() == 1 {
-                return Ok(part);
-            }
-            merge.add(i, part);
-        }
-        Ok(merge.finish())
+            .collect()
     }
 
     /// Colour and depth rendered through `camera` at `world_from_cam`; `None` before the map started.
@@ -988,7 +964,28 @@ impl Slam {
         folder.write_gt_trajectory(&self.gt_trajectory())?;
         folder.write_keyframes(&KeyframeRow::of_store(&map.store))?;
         let mesh_bounds = self.mesh_bounds();
-        folder.write_run_info(&RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, map.retired.len() + 1))?;
+        let submaps = map.submaps();
+        // With several submaps every field is saved, so the folder re-meshes and renders them all.
+        let mut submap_fields = Vec::new();
+        if submaps.len() > 1 {
+            let last = submaps.len() - 1;
+            for (i, s) in submaps.iter().enumerate() {
+                let name = if i == last { files::FIELD.to_string() } else { files::submap_field(i) };
+                if i < last {
+                    s.model.save_checkpoint(&folder.path(&name))?;
+                }
+                let bounds = self.submap_bounds(map, s);
+                submap_fields.push(SubmapField::new(
+                    name,
+                    s.scene_box,
+                    bounds.as_ref(),
+                    s.keyframes.start,
+                    s.correction,
+                ));
+            }
+        }
+        let info = RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, submaps.len(), submap_fields);
+        folder.write_run_info(&info)?;
         folder.write_keyframe_depth(&map.store)?;
         folder.write_mesh(&mesh.mesh)?;
         map.model.save_checkpoint(&folder.path(files::FIELD))?;
@@ -1249,10 +1246,6 @@ impl Slam {
 
 /// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
 /// A submap's box `b` (in the frame it was mapped in) as it lies in the world now.
-fn world_box(b: &Aabb, s: &SubmapView) -> Aabb {
-    s.correction.map_or(*b, |c| crate::submaps::moved_box(b, &c))
-}
-
 fn record(map: &mut Map, frame: &Frame, pose: Se3) {
     let anchor = map.store.len() - 1; // never empty once started
     let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;

@@ -3,9 +3,8 @@
 
 use crate::cli::MeshArgs;
 use anyhow::{Context, Result, bail};
-use s3slam_slam::NeuralModel;
 use s3slam_slam::SavedRun;
-use s3slam_slam::meshing::mesh_keyframes;
+use s3slam_slam::meshing::mesh_saved_run;
 use s3slam_slam::run_folder::files;
 use std::time::Instant;
 
@@ -16,31 +15,28 @@ pub fn run(args: MeshArgs) -> Result<()> {
     let dir = args.checkpoint.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
     let run = SavedRun::load(&dir, Some(&args.checkpoint))
         .with_context(|| format!("loading the run in {}", dir.display()))?;
-    let cam = run.camera();
-    let bounds = run.mesh_bounds();
-    let cfg = run.config.clone();
+    let free_space_carving = run.config.mesh.free_space_carving;
+    let (keyframes, submaps) = (run.keyframe_poses.len(), run.submaps.len());
     if run.depth_limits.is_none() {
         tracing::warn!("{} has no keyframe depth limits: meshing whole keyframe frusta", dir.display());
     }
-    let limits: Option<Vec<_>> = run.depth_limits.as_ref().map(|d| d.iter().collect());
-    let poses = &run.keyframe_poses;
-    let model = NeuralModel::with_field(run.field, cfg.render, cfg.seed)?;
     let t = Instant::now();
-    let scene = mesh_keyframes(&model, &cfg, &cam, poses, limits.as_deref(), &bounds, args.voxel)?;
-    if scene.keyframes_without_minima > 0 && cfg.mesh.free_space_carving {
+    let scene = mesh_saved_run(run, args.voxel)?;
+    if scene.keyframes_without_minima > 0 && free_space_carving {
         tracing::warn!(
             "{} of {} keyframes have no recorded depth minima (a run saved by an older version): \
              free-space carving used the other {}",
             scene.keyframes_without_minima,
-            poses.len(),
-            poses.len() - scene.keyframes_without_minima
+            keyframes,
+            keyframes - scene.keyframes_without_minima
         );
     }
     let mesh = scene.mesh;
     let out = args.out.unwrap_or_else(|| dir.join(files::MESH));
     s3slam_io::ply::write_ply(&out, &mesh)?;
+    let from = if submaps > 1 { format!(" from {submaps} submaps") } else { String::new() };
     println!(
-        "mesh: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind) at {} m voxels \
+        "mesh{from}: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind) at {} m voxels \
          in {:.2} s -> {}",
         mesh.num_vertices(),
         mesh.num_faces(),

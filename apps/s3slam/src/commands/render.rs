@@ -48,7 +48,10 @@ pub fn run(args: RenderArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     for (name, pose) in views {
-        let view = render_image(&run.field, &cam, &pose, &run.config.render, &ImageRenderConfig::default())
+        // With several submaps, the one whose keyframe is nearest renders the view.
+        let submap = run.submap_for_view(&pose);
+        let mapped = submap.to_mapped(&pose);
+        let view = render_image(&submap.field, &cam, &mapped, &run.config.render, &ImageRenderConfig::default())
             .with_context(|| format!("rendering view {name}"))?;
         let rgb_path = args.out.join(format!("rgb_{name}.png"));
         let depth_path = args.out.join(format!("depth_{name}.png"));

@@ -104,9 +104,15 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
     let count = |keep: &dyn Fn(f32) -> bool| mesh.positions.iter().filter(|p| keep(p[0])).count();
     let (start, end) = (count(&|x| x < -1.2), count(&|x| x > 3.0));
     assert!(start > 100 && end > 100, "{start} and {end} of {} vertices at the ends", mesh.positions.len());
-    // Re-meshing from the folder would see the last submap only: refused, saying why.
-    let e = s3slam_slam::SavedRun::load(&dir, None).err().expect("a run with submaps is not re-meshed").to_string();
-    assert!(e.contains("submaps") && e.contains("run_info.json"), "{e}");
+    // The folder keeps every submap's field, so it re-meshes to the run's own mesh.
+    assert_remesh_matches_run(&dir);
+    // A folder that lists no submap fields (as versions before that list wrote) is refused, saying why.
+    let info_path = dir.join("run_info.json");
+    let mut info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
+    info.as_object_mut().unwrap().remove("submap_fields");
+    std::fs::write(&info_path, info.to_string()).unwrap();
+    let e = s3slam_slam::SavedRun::load(&dir, None).err().expect("no submap fields listed").to_string();
+    assert!(e.contains("run_info.json") && e.contains("lists none of their fields"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -149,6 +155,8 @@ fn walking_back_to_the_start_closes_a_loop_and_moves_the_later_submaps() {
     // 2.04 cm with colour skipped below a weight of 1e-3, 2.11 vs 2.31 cm once the gate refused the
     // two degenerate registrations along the corridor, 2.28 vs 2.31 cm with the first submap held
     // instead of the active one; the bound allows that spread.
+    // The submaps the loop moved re-mesh from the folder where the run put them.
+    assert_remesh_matches_run(&dir);
     let ate = summary.ate_rmse_m.unwrap();
     let mut off = submap_config();
     off.scene.loop_closure = false;
@@ -159,4 +167,27 @@ fn walking_back_to_the_start_closes_a_loop_and_moves_the_later_submaps() {
     assert!(ate < 0.05 && ate <= ate_off * 1.25, "ATE {ate} with loops, {ate_off} without");
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&dir_off);
+}
+
+/// Re-meshing the run folder `dir` (`s3slam mesh`) at the run's voxel size gives the run's
+/// `mesh.ply`: same faces, vertices within 1e-5 m. Not bit for bit, since `keyframes.txt` stores the
+/// poses to 1e-9.
+fn assert_remesh_matches_run(dir: &std::path::Path) {
+    let saved = s3slam_slam::SavedRun::load(dir, None).unwrap();
+    let submaps = saved.submaps.len();
+    assert!(submaps > 1, "{submaps} submaps");
+    let first_keyframes: Vec<usize> = saved.submaps.iter().map(|s| s.keyframes.start).collect();
+    assert_eq!(first_keyframes[0], 0);
+    let voxel_m = saved.config.mesh.voxel_m;
+    let remeshed = s3slam_slam::meshing::mesh_saved_run(saved, voxel_m).unwrap().mesh;
+    let run_mesh = s3slam_io::read_ply(&dir.join("mesh.ply")).unwrap();
+    assert!(run_mesh.num_faces() > 100, "{} faces", run_mesh.num_faces());
+    assert_eq!(remeshed.faces, run_mesh.faces, "{submaps} submaps, first keyframes {first_keyframes:?}");
+    let worst = remeshed
+        .positions
+        .iter()
+        .zip(&run_mesh.positions)
+        .map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0f32, f32::max))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "vertices {worst} m apart");
 }
