@@ -693,6 +693,31 @@ mod tests {
     }
 
     #[test]
+    fn submap_layouts_are_checked_against_the_keyframes() {
+        let f = folder("layout");
+        let cam = PinholeCamera::new(4, 3, 2.0, 2.0, 1.5, 1.0).unwrap();
+        let b = Aabb::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0));
+        let moved = Se3::new(So3::exp(&Vec3::new(0.0, 0.1, 0.0)), Vec3::new(0.5, 0.0, 0.0));
+        let sub = |name: &str, first: usize| SubmapField::new(name.into(), &b, Some(&b), first, Some(moved));
+        let info = |list: Vec<SubmapField>, n: usize| RunInfo::new(&cam, Some(&b), &b, n, list);
+        let good = info(vec![sub("submap-0.safetensors", 0), sub(files::FIELD, 3)], 2);
+        // The list round-trips through run_info.json exactly, the correction included.
+        f.write_run_info(&good).unwrap();
+        assert_eq!(f.read_run_info().unwrap(), good);
+        let layout = submap_layout(&f, &good, 5).unwrap();
+        assert_eq!(layout.iter().map(|(_, r)| r.clone()).collect::<Vec<_>>(), vec![0..3, 3..5]);
+        let err = |i: &RunInfo, n: usize| submap_layout(&f, i, n).unwrap_err().to_string();
+        // Keyframe ranges past keyframes.txt, not starting at 0, or not rising.
+        assert!(err(&good, 3).contains("rise within the 3 keyframes"));
+        assert!(err(&info(vec![sub("a", 1), sub("b", 3)], 2), 5).contains("must start at 0"));
+        assert!(err(&info(vec![sub("a", 0), sub("b", 0)], 2), 5).contains("[0, 0]"));
+        // A count that disagrees with the list, no list at all, and a name that is a path.
+        assert!(err(&info(vec![sub("a", 0), sub("b", 3)], 3), 5).contains("3 submaps, but 2 listed"));
+        assert!(err(&info(Vec::new(), 2), 5).contains("lists none of their fields"));
+        assert!(err(&info(vec![sub("a", 0), sub("../b", 3)], 2), 5).contains("'../b' is not a file name"));
+    }
+
+    #[test]
     fn metrics_of_an_older_run_read_with_defaults() {
         let f = folder("metrics");
         std::fs::write(f.path(files::METRICS), r#"{"dataset": "old", "frames": 3, "ate_rmse_m": null}"#).unwrap();
