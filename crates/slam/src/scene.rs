@@ -45,6 +45,13 @@ pub const MIN_INSIDE_FRACTION: f64 = 0.5;
 /// scene (`crates/slam/NOTES.md`, "Submaps and loop closure").
 pub const SUBMAP_MIN_INSIDE_FRACTION: f64 = 0.8;
 
+/// ... and only once the camera is at least this share of the active box's largest side away from
+/// the submap's first keyframe. A camera that turns where it stands to look at far surfaces has not
+/// left the region its field covers; a new field there would start over in the same place (the TUM
+/// fr1/rpy head hands off to a 17.6 m box in a 7 m one otherwise). On the floor scene every hand-off
+/// comes 5.6–8.2 m from its submap's first keyframe, in 15.8 m boxes (`crates/slam/NOTES.md`).
+pub const SUBMAP_MIN_TRAVEL_SIDES: f64 = 0.25;
+
 /// The share of `frame`'s valid depth points, back-projected under `world_from_cam`, that lie inside
 /// `scene_box`, over every `stride`-th pixel of every `stride`-th row. `None` without valid depth there.
 pub fn inside_fraction(

@@ -28,7 +28,10 @@ use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::rolling_shutter;
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, SubmapField, files};
 use crate::sampler::MappingPlan;
-use crate::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction, observed_bounds};
+use crate::scene::{
+    MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, SUBMAP_MIN_TRAVEL_SIDES, auto_scene_box, inside_fraction,
+    observed_bounds,
+};
 use crate::submaps::{LoopEdge, Submap};
 use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
@@ -727,7 +730,10 @@ impl Slam {
             INSIDE_STRIDE_PX,
         );
         let mut reason = reason;
-        let switch = cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty();
+        let anchor = map.store.keyframes()[map.first_keyframe].world_from_cam.translation;
+        let travelled = (pose.translation - anchor).norm() >= SUBMAP_MIN_TRAVEL_SIDES * map.scene_box.largest_side();
+        let switch =
+            cfg.scene.submaps && matches!(cfg.scene.bounds, SceneBounds::Auto) && flags.is_empty() && travelled;
         let threshold = if switch { SUBMAP_MIN_INSIDE_FRACTION } else { MIN_INSIDE_FRACTION };
         if let Some(inside_fraction) = inside.filter(|&f| f < threshold) {
             let new_box = switch

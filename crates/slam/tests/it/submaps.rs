@@ -117,6 +117,37 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
 }
 
 #[test]
+fn a_camera_turning_where_it_stands_keeps_its_submap() {
+    // From the walk's first pose, the camera pans from the near wall to face down the corridor,
+    // whose far end (10 m off) lies outside the first box: the view leaves the box, but the camera
+    // has not, so no submap starts; the frames mostly outside are flagged instead.
+    let mut trajectory = Trajectory::default();
+    let position = Vec3::new(-1.5, -0.5, 1.3);
+    for i in 0..40 {
+        let yaw = std::f64::consts::FRAC_PI_2 * (1.0 - (i as f64 / 39.0));
+        trajectory.push(i as f64 / FPS, Se3::new(look_rotation(yaw, -0.25, 0.0), position));
+    }
+    let seq = BoxRoom { camera: tiny_camera(), trajectory, room: CORRIDOR };
+    let dir = out_dir("submaps-turn");
+    let summary = run(&seq, &submap_config(), &dir, &mut NullObserver).unwrap();
+    let m = metrics(&dir);
+    assert_eq!(m["submaps"], 1, "{}", m["submap_starts"]);
+    let outside: Vec<f64> = m["flagged"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|r| r["flags"].as_array().unwrap().iter())
+        .filter(|f| f["kind"] == "outside_scene_box")
+        .map(|f| f["inside_fraction"].as_f64().unwrap())
+        .collect();
+    assert!(!outside.is_empty() && outside.iter().all(|&f| f < 0.5), "{outside:?}");
+    let ate = summary.ate_rmse_m.unwrap();
+    eprintln!("{} frames flagged outside the box, ATE {ate} m", outside.len());
+    assert!(ate < 0.05, "ATE {ate} m");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn walking_back_to_the_start_closes_a_loop_and_moves_the_later_submaps() {
     let seq = there_and_back();
     let dir = out_dir("loop");
