@@ -223,7 +223,8 @@ fn time_pass(
 }
 
 /// Runs the benchmark on a local pool of `threads` threads (clamped to ≥ 1): paper configuration,
-/// a 12 m scene box (the default `auto` side), chunks of 8 rays × 64 samples.
+/// a 12 m scene box (the `auto` side until the 7 m default; the README's speed tables use it), chunks of 8
+/// rays × 64 samples.
 pub fn bench_field(threads: usize) -> FieldBenchReport {
     bench_field_box(threads, 12.0)
 }

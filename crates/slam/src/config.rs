@@ -91,8 +91,9 @@ pub struct SceneConfig {
     /// a fixed box `{ min = [x, y, z], max = [x, y, z] }`. Points outside the box get no features and no
     /// loss.
     pub bounds: SceneBounds,
-    /// Smallest side of the `auto` cube. Hashing makes a large box cheap, so the default is generous: a 12 m
-    /// cube centred on the first view holds a typical room or apartment floor.
+    /// Smallest side of the `auto` cube. 7 m is the largest cube whose tables, at the paper's settings, stay
+    /// within the paper's 4.51 M parameters (4.37 M); a first view reaching further widens it, and a camera
+    /// that walks out of it starts a new submap.
     pub min_side_m: f64,
     /// With `bounds = "auto"`: when less than 80 % of a tracked view lies inside the current box, start a
     /// new submap there (docs/model.md §Submaps): a new field in a new `auto` box centred on that view, which
@@ -108,7 +109,7 @@ pub struct SceneConfig {
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { bounds: SceneBounds::Auto, min_side_m: 12.0, submaps: true, loop_closure: true }
+        Self { bounds: SceneBounds::Auto, min_side_m: 7.0, submaps: true, loop_closure: true }
     }
 }
 
@@ -612,7 +613,7 @@ mod tests {
         assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
         assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
         assert_eq!(c.scene.bounds, SceneBounds::Auto);
-        assert_eq!(c.scene.min_side_m, 12.0);
+        assert_eq!(c.scene.min_side_m, 7.0);
         c.validate().unwrap();
     }
 
