@@ -1251,7 +1251,6 @@ impl Slam {
 }
 
 /// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
-/// A submap's box `b` (in the frame it was mapped in) as it lies in the world now.
 fn record(map: &mut Map, frame: &Frame, pose: Se3) {
     let anchor = map.store.len() - 1; // never empty once started
     let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;
