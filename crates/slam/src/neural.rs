@@ -189,18 +189,9 @@ impl NeuralModel {
 impl<F: FieldBackend> KernelModel<F> {
     /// Wraps `field` with a kernel for `render`; `seed` drives the ray samples.
     pub fn with_field(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
-        let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
-        let training = Some((field.new_optimizer(), field.new_grads()));
-        Ok(Self {
-            field,
-            kernel,
-            training,
-            trunc_m: render.trunc_m,
-            pose_grads: Vec::new(),
-            rng: Rng::new(seed).fork(0x5A3F),
-            passes: 0,
-            optimizer_s: 0.0,
-        })
+        let mut model = Self::frozen(field, render, seed)?;
+        model.training = Some((model.field.new_optimizer(), model.field.new_grads()));
+        Ok(model)
     }
 
     /// Wraps `field` for queries only (meshing, rendering): no optimiser state or gradient buffers

@@ -899,12 +899,7 @@ impl Slam {
     /// scene box; `None` when nothing was observed.
     pub fn mesh_bounds(&self) -> Option<Aabb> {
         let map = self.map.as_ref()?;
-        let mut all = Aabb::empty();
-        for b in self.mesh_parts(map).iter().filter_map(|p| p.world_bounds()) {
-            all.grow(&b.min);
-            all.grow(&b.max);
-        }
-        all.is_valid().then_some(all)
+        bounds_of(&self.mesh_parts(map))
     }
 
     /// Submap `s`'s mesh bounds, in the frame it was mapped in.
@@ -924,10 +919,14 @@ impl Slam {
     /// mapped in and moved by its loop-closure correction (docs/model.md §Submaps).
     pub fn scene_mesh(&self, voxel_m: f64) -> Result<SceneMesh, SlamError> {
         let Some(map) = &self.map else { return Ok(SceneMesh::default()) };
-        let parts = self.mesh_parts(map);
+        self.mesh_of(map, &self.mesh_parts(map), voxel_m)
+    }
+
+    /// The mesh of `map`'s submaps `parts` at `voxel_m`.
+    fn mesh_of(&self, map: &Map, parts: &[crate::meshing::MeshPart<'_>], voxel_m: f64) -> Result<SceneMesh, SlamError> {
         let poses: Vec<Se3> = map.store.keyframes().iter().map(|k| k.world_from_cam).collect();
         let limits: Vec<&s3slam_mesh::DepthLimit> = map.store.keyframes().iter().map(|k| &k.depth_limit).collect();
-        crate::meshing::mesh_submaps(&parts, &self.cfg, &self.cam, &poses, Some(&limits), voxel_m)
+        crate::meshing::mesh_submaps(parts, &self.cfg, &self.cam, &poses, Some(&limits), voxel_m)
     }
 
     /// Every submap as meshing sees it, oldest first.
@@ -960,34 +959,30 @@ impl Slam {
     /// `mesh.ply` and `field.safetensors` (the mesh and write times go into the records).
     pub(crate) fn write_outputs(&mut self, folder: &RunFolder) -> Result<Outputs, SlamError> {
         let not_started = || SlamError::model("run folder", "no frame has started the map yet");
-        let t = Instant::now();
-        let mesh = self.scene_mesh(self.cfg.mesh.voxel_m)?;
-        self.records.timings.mesh_s = t.elapsed().as_secs_f64();
-        let t = Instant::now();
         let map = self.map.as_ref().ok_or_else(not_started)?;
+        let t = Instant::now();
+        // Each submap's bounds walk its keyframes' rays: once, for the mesh, run_info.json and the records.
+        let parts = self.mesh_parts(map);
+        let mesh = self.mesh_of(map, &parts, self.cfg.mesh.voxel_m)?;
+        let mesh_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
         folder.write_trajectory(&self.trajectory())?;
         // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
         folder.write_gt_trajectory(&self.gt_trajectory())?;
         folder.write_keyframes(&KeyframeRow::of_store(&map.store))?;
-        let mesh_bounds = self.mesh_bounds();
+        let mesh_bounds = bounds_of(&parts);
         let submaps = map.submaps();
         // With several submaps every field is saved, so the folder re-meshes and renders them all.
         let mut submap_fields = Vec::new();
         if submaps.len() > 1 {
             let last = submaps.len() - 1;
-            for (i, s) in submaps.iter().enumerate() {
+            for (i, (s, part)) in submaps.iter().zip(&parts).enumerate() {
                 let name = if i == last { files::FIELD.to_string() } else { files::submap_field(i) };
                 if i < last {
                     s.model.save_checkpoint(&folder.path(&name))?;
                 }
-                let bounds = self.submap_bounds(map, s);
-                submap_fields.push(SubmapField::new(
-                    name,
-                    s.scene_box,
-                    bounds.as_ref(),
-                    s.keyframes.start,
-                    s.correction,
-                ));
+                let bounds = part.bounds.as_ref();
+                submap_fields.push(SubmapField::new(name, s.scene_box, bounds, s.keyframes.start, s.correction));
             }
         }
         let info = RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, submaps.len(), submap_fields);
@@ -995,6 +990,7 @@ impl Slam {
         folder.write_keyframe_depth(&map.store)?;
         folder.write_mesh(&mesh.mesh)?;
         map.model.save_checkpoint(&folder.path(files::FIELD))?;
+        self.records.timings.mesh_s = mesh_s;
         self.records.timings.write_s = t.elapsed().as_secs_f64();
         Ok(Outputs { mesh, mesh_bounds })
     }
@@ -1248,6 +1244,16 @@ impl Slam {
         self.records = state.records;
         Ok(())
     }
+}
+
+/// The box around every part's world bounds; `None` when no part observed anything.
+fn bounds_of(parts: &[crate::meshing::MeshPart<'_>]) -> Option<Aabb> {
+    let mut all = Aabb::empty();
+    for b in parts.iter().filter_map(|p| p.world_bounds()) {
+        all.grow(&b.min);
+        all.grow(&b.max);
+    }
+    all.is_valid().then_some(all)
 }
 
 /// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
