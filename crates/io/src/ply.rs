@@ -604,10 +604,10 @@ mod tests {
     use super::*;
     use crate::testdata::shared_data_dir;
 
-    fn tmp(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("s3slam-io-ply-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join(name)
+    /// A file path `name` in a scratch folder of its own, removed when the pair drops.
+    fn tmp(name: &str) -> (std::path::PathBuf, crate::testdata::ScratchDir) {
+        let dir = crate::testdata::ScratchDir::new(&format!("io-ply-{name}"));
+        (dir.join(name), dir)
     }
 
     fn sample_mesh(colours: bool) -> TriMesh {
@@ -649,7 +649,7 @@ mod tests {
     fn round_trip_binary_with_and_without_colours() {
         for colours in [true, false] {
             let m = sample_mesh(colours);
-            let p = tmp(&format!("rt-{colours}.ply"));
+            let (p, _dir_p) = tmp(&format!("rt-{colours}.ply"));
             write_ply(&p, &m).unwrap();
             assert_eq!(read_ply(&p).unwrap(), m);
         }
@@ -658,7 +658,7 @@ mod tests {
     #[test]
     fn round_trip_of_replica_mesh_is_exact() {
         let m = read_ply(&shared_data_dir().unwrap().join("replica-office0/office0_mesh.ply")).unwrap();
-        let p = tmp("office0-rt.ply");
+        let (p, _dir_p) = tmp("office0-rt.ply");
         write_ply(&p, &m).unwrap();
         assert_eq!(read_ply(&p).unwrap(), m);
     }
@@ -677,7 +677,7 @@ mod tests {
             0 1 -0.25 1  0.0470588 0.133333 0.219608 1  0\n\
             9 4 0 1 2 3\n\
             0 1\n";
-        let p = tmp("ascii.ply");
+        let (p, _dir_p) = tmp("ascii.ply");
         std::fs::write(&p, text).unwrap();
         let m = read_ply(&p).unwrap();
         assert_eq!(m, sample_mesh(true));
@@ -702,7 +702,7 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
         for i in 0..4i32 {
             b.extend_from_slice(&i.to_be_bytes());
         }
-        let p = tmp("be.ply");
+        let (p, _dir_p) = tmp("be.ply");
         std::fs::write(&p, &b).unwrap();
         assert_eq!(read_ply(&p).unwrap(), m);
     }
@@ -711,7 +711,7 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
     fn malformed_inputs_are_errors_naming_the_problem() {
         let good = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
             element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
-        let p0 = tmp("good.ply");
+        let (p0, _dir_p0) = tmp("good.ply");
         std::fs::write(&p0, good).unwrap();
         assert_eq!(read_ply(&p0).unwrap().num_faces(), 1);
 
@@ -743,20 +743,20 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
             ),
         ];
         for (name, text, want) in cases {
-            let p = tmp(&format!("{name}.ply"));
+            let (p, _dir_p) = tmp(&format!("{name}.ply"));
             std::fs::write(&p, text).unwrap();
             let msg = ply_message(read_ply(&p).unwrap_err());
             assert!(msg.contains(want), "{name}: `{msg}` lacks `{want}`");
         }
         // Truncated binary body.
         let m = sample_mesh(true);
-        let p = tmp("trunc.ply");
+        let (p, _dir_p) = tmp("trunc.ply");
         write_ply(&p, &m).unwrap();
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 5]).unwrap();
         assert!(ply_message(read_ply(&p).unwrap_err()).contains("unexpected end of file"));
         // Missing file is an OS error naming the path.
-        let missing = tmp("does-not-exist.ply");
+        let (missing, _dir_missing) = tmp("does-not-exist.ply");
         let e = read_ply(&missing).unwrap_err();
         assert!(e.to_string().contains("does-not-exist.ply"), "{e}");
     }
@@ -801,6 +801,6 @@ element face 1\nproperty list int int vertex_indices\nend_header\n"
     fn writer_rejects_invalid_mesh() {
         let mut m = sample_mesh(true);
         m.faces.push([0, 1, 9]);
-        assert!(ply_message(write_ply(&tmp("bad-write.ply"), &m).unwrap_err()).contains("invalid mesh"));
+        assert!(ply_message(write_ply(&tmp("bad-write.ply").0, &m).unwrap_err()).contains("invalid mesh"));
     }
 }

@@ -1,14 +1,12 @@
 //! Helpers shared by the crate's unit tests: scratch folders and hand-made trajectory files.
 
+use s3slam_io::testdata::ScratchDir;
 use s3slam_math::{Se3, Trajectory};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// A fresh scratch folder unique to this process and `name`.
-pub fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("s3slam-report-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    dir
+/// A fresh scratch folder unique to this process and `name`, removed when dropped (kept on failure).
+pub fn tmp_dir(name: &str) -> ScratchDir {
+    ScratchDir::new(&format!("report-{name}"))
 }
 
 /// Writes `poses` as a TUM file with timestamps 0.1·i.

@@ -725,7 +725,8 @@ mod builtin_preset_tests {
         assert_eq!(tum.tracking.iters, 3);
         let e = load_preset(Some("nope"), &[]).unwrap_err().to_string();
         assert!(e.contains("nope") && e.contains("replica") && e.contains("fast"), "{e}");
-        let path = std::env::temp_dir().join(format!("s3slam-preset-{}.toml", std::process::id()));
+        let dir = s3slam_io::testdata::ScratchDir::new("preset");
+        let path = dir.join("preset.toml");
         std::fs::write(&path, "[mapping]\niters = 4\n").unwrap();
         assert_eq!(load_preset(path.to_str(), &[]).unwrap().mapping.iters, 4);
         assert_eq!(load_preset(None, &[]).unwrap(), SlamConfig::default());

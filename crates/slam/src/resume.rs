@@ -459,8 +459,10 @@ mod tests {
         Se3::new(So3::exp(&Vec3::new(0.1 * a, -0.37, 1.3 * a)), Vec3::new(a / 3.0, 1e-17, -2.0 / 7.0))
     }
 
-    fn dir(name: &str) -> RunFolder {
-        RunFolder::create(&std::env::temp_dir().join(format!("s3slam-resume-{name}-{}", std::process::id()))).unwrap()
+    /// A run folder in a scratch folder that is removed when the pair drops.
+    fn dir(name: &str) -> (RunFolder, s3slam_io::testdata::ScratchDir) {
+        let scratch = s3slam_io::testdata::ScratchDir::new(&format!("resume-{name}"));
+        (RunFolder::create(&scratch).unwrap(), scratch)
     }
 
     #[test]
@@ -544,7 +546,7 @@ mod tests {
         assert_eq!(scrub(back), scrub(state.clone()));
 
         // The arrays of the same store.
-        let f = dir("arrays");
+        let (f, _dir) = dir("arrays");
         let path = f.path(&arrays_name(7));
         write_arrays(&path, &store).unwrap();
         let kfs = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes).unwrap();
@@ -567,7 +569,7 @@ mod tests {
 
     #[test]
     fn a_corrupt_or_older_state_is_a_clear_error() {
-        let f = dir("bad");
+        let (f, _dir) = dir("bad");
         std::fs::write(f.path(files::RESUME_STATE), "format = \"s3slam-resume-v2\"\ngeneration = \"x\"\n").unwrap();
         let e = load(&f).err().unwrap().to_string();
         assert!(e.contains(files::RESUME_STATE), "{e}");

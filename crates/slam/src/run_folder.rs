@@ -626,17 +626,20 @@ mod tests {
     use s3slam_math::So3;
 
     use crate::test_support::depth_limit as limit;
+    use s3slam_io::testdata::ScratchDir;
 
-    fn folder(name: &str) -> RunFolder {
-        RunFolder::create(&std::env::temp_dir().join(format!("s3slam-run-folder-{name}-{}", std::process::id())))
-            .unwrap()
+    /// A run folder in a scratch folder that is removed when the pair drops.
+    fn folder(name: &str) -> (RunFolder, ScratchDir) {
+        let dir = ScratchDir::new(&format!("run-folder-{name}"));
+        (RunFolder::create(&dir).unwrap(), dir)
     }
 
     #[test]
     fn depth_limits_round_trip_with_minima() {
         let (a, b) = (limit(0.0), limit(0.5));
         assert!(a.has_min() && a.min_depth_m[0] == 0.0, "the holed first block has no minimum");
-        let path = folder("minima").path(files::KEYFRAME_DEPTH);
+        let (f, _dir) = folder("minima");
+        let path = f.path(files::KEYFRAME_DEPTH);
         write_depth_limits(&path, &[&a, &b]).unwrap();
         assert_eq!(read_depth_limits(&path).unwrap(), vec![a, b]);
     }
@@ -645,14 +648,15 @@ mod tests {
     fn depth_limits_without_minima_read_back_without_them() {
         // Files from before the minima existed hold only `kf.N`.
         let old = DepthLimit { min_depth_m: Vec::new(), ..limit(0.0) };
-        let path = folder("old").path(files::KEYFRAME_DEPTH);
+        let (f, _dir) = folder("old");
+        let path = f.path(files::KEYFRAME_DEPTH);
         write_depth_limits(&path, &[&old]).unwrap();
         assert_eq!(read_depth_limits(&path).unwrap(), vec![old]);
     }
 
     #[test]
     fn keyframe_rows_round_trip_and_older_files_read() {
-        let f = folder("keyframes");
+        let (f, _dir) = folder("keyframes");
         let pose = Se3::new(So3::exp(&Vec3::new(0.1, -0.2, 0.3)), Vec3::new(1.0, 2.0, -3.0));
         let rows = [
             KeyframeRow {
@@ -694,7 +698,7 @@ mod tests {
 
     #[test]
     fn submap_layouts_are_checked_against_the_keyframes() {
-        let f = folder("layout");
+        let (f, _dir) = folder("layout");
         let cam = PinholeCamera::new(4, 3, 2.0, 2.0, 1.5, 1.0).unwrap();
         let b = Aabb::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0));
         let moved = Se3::new(So3::exp(&Vec3::new(0.0, 0.1, 0.0)), Vec3::new(0.5, 0.0, 0.0));
@@ -719,7 +723,7 @@ mod tests {
 
     #[test]
     fn metrics_of_an_older_run_read_with_defaults() {
-        let f = folder("metrics");
+        let (f, _dir) = folder("metrics");
         std::fs::write(f.path(files::METRICS), r#"{"dataset": "old", "frames": 3, "ate_rmse_m": null}"#).unwrap();
         let m = f.read_metrics().unwrap();
         assert_eq!((m.dataset.as_str(), m.frames, m.ate_rmse_m, m.keyframes), ("old", 3, None, 0));

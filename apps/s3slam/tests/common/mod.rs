@@ -2,7 +2,7 @@
 //! each one includes this module; not every crate uses every helper).
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+pub use s3slam_io::testdata::ScratchDir;
 use std::process::{Command, Output};
 
 /// The `s3slam` binary under test.
@@ -15,13 +15,11 @@ pub fn output(cmd: &mut Command) -> Output {
     cmd.output().unwrap_or_else(|e| panic!("could not start s3slam: {e}"))
 }
 
-/// A fresh, empty temporary folder, unique per test crate, `name` and process.
-pub fn tmp_dir(name: &str) -> PathBuf {
+/// A fresh, empty temporary folder, unique per test crate, `name` and process; removed when the
+/// returned guard drops (kept when the test fails).
+pub fn tmp_dir(name: &str) -> ScratchDir {
     let suite = module_path!().split("::").next().unwrap_or("tests");
-    let dir = std::env::temp_dir().join(format!("s3slam-{suite}-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    ScratchDir::new(&format!("{suite}-{name}"))
 }
 
 /// `--set` arguments that make a demo or a run take seconds: few iterations and a coarse mesh.

@@ -5,6 +5,7 @@
 
 use super::*;
 use crate::resample::RemapTable;
+use crate::testdata::ScratchDir;
 use crate::testdata::shared_data_dir;
 use crate::{Frame, Prefetcher};
 use image::{ImageBuffer, Luma, Rgb};
@@ -12,12 +13,28 @@ use s3slam_math::Se3;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-/// A fresh, empty temporary folder unique to this test process and `name`.
-fn fresh_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("s3slam-io-{}", std::process::id())).join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+/// A fresh, empty temporary folder unique to this test process and `name`, removed when dropped.
+fn fresh_dir(name: &str) -> ScratchDir {
+    ScratchDir::new(&format!("io-{name}"))
+}
+
+/// A sequence folder made by a fixture, inside the scratch folder that is removed with it.
+struct Fixture {
+    path: PathBuf,
+    _scratch: ScratchDir,
+}
+
+impl std::ops::Deref for Fixture {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<Path> for Fixture {
+    fn as_ref(&self) -> &Path {
+        &self.path
+    }
 }
 
 fn write_rgb(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) {
@@ -227,8 +244,9 @@ fn prefetched_frames_equal_direct_reads_and_bench_reports() {
 
 /// A 3-frame 7-Scenes folder of 8×6 images; depth (x, y) = 100·x + y + 1 mm, except 0 and 65535
 /// at two pixels.
-fn seven_scenes_fixture(name: &str) -> PathBuf {
-    let dir = fresh_dir(name);
+fn seven_scenes_fixture(name: &str) -> Fixture {
+    let scratch = fresh_dir(name);
+    let dir = scratch.to_path_buf();
     for k in 0..3 {
         write_rgb(&dir.join(format!("frame-{k:06}.color.png")), 8, 6, |x, y| [x as u8, y as u8, k as u8]);
         write_depth(&dir.join(format!("frame-{k:06}.depth.png")), 8, 6, |x, y| match (x, y) {
@@ -239,7 +257,7 @@ fn seven_scenes_fixture(name: &str) -> PathBuf {
         write(&dir.join(format!("frame-{k:06}.pose.txt")), &matrix_text(&pose(k)));
     }
     write(&dir.join("camera-intrinsics.txt"), "5 0 3.5\n0 6 2.5\n0 0 1\n");
-    dir
+    Fixture { path: dir, _scratch: scratch }
 }
 
 #[test]
@@ -417,8 +435,9 @@ fn format_names_parse_and_print() {
 
 // ---------------------------------------------------------------- Replica fixtures
 
-fn replica_fixture(name: &str, n_images: usize, n_poses: usize) -> PathBuf {
-    let dir = fresh_dir(name).join("seq");
+fn replica_fixture(name: &str, n_images: usize, n_poses: usize) -> Fixture {
+    let scratch = fresh_dir(name);
+    let dir = scratch.join("seq");
     for k in 0..n_images {
         write_rgb(&dir.join(format!("results/frame{k:06}.jpg")), 12, 8, |_, _| [200, 100, 50]);
         write_depth(&dir.join(format!("results/depth{k:06}.png")), 12, 8, |x, _| 6553 + x as u16);
@@ -434,7 +453,7 @@ fn replica_fixture(name: &str, n_images: usize, n_poses: usize) -> PathBuf {
         &dir.join("../cam_params.json"),
         r#"{"camera": {"w": 12, "h": 8, "fx": 6.0, "fy": 6.5, "cx": 5.5, "cy": 3.5, "scale": 6553.5}}"#,
     );
-    dir
+    Fixture { path: dir, _scratch: scratch }
 }
 
 #[test]
@@ -503,8 +522,9 @@ fn replica_bad_input() {
 
 /// TUM fixture in a folder named like an fr1 sequence. Depth image j has the constant value
 /// 5000·(j + 1), i.e. j + 1 metres, so a frame shows which depth it was paired with.
-fn tum_fixture(name: &str, rgb_t: &[f64], depth_t: &[f64], gt_t: &[f64]) -> PathBuf {
-    let dir = fresh_dir(name).join("rgbd_dataset_freiburg1_fixture");
+fn tum_fixture(name: &str, rgb_t: &[f64], depth_t: &[f64], gt_t: &[f64]) -> Fixture {
+    let scratch = fresh_dir(name);
+    let dir = scratch.join("rgbd_dataset_freiburg1_fixture");
     let mut rgb = String::from("# color images\n# file: 'fixture'\n# timestamp filename\n");
     for (i, t) in rgb_t.iter().enumerate() {
         let file = format!("rgb/{t:.6}.png");
@@ -525,7 +545,7 @@ fn tum_fixture(name: &str, rgb_t: &[f64], depth_t: &[f64], gt_t: &[f64]) -> Path
         gt.push_str(&format!("{t:.4} {} {} {} {} {} {} {}\n", tr[0], tr[1], tr[2], q[0], q[1], q[2], q[3]));
     }
     write(&dir.join("groundtruth.txt"), &gt);
-    dir
+    Fixture { path: dir, _scratch: scratch }
 }
 
 #[test]
@@ -589,7 +609,8 @@ fn tum_colour_is_undistorted_with_the_fr1_coefficients() {
 #[test]
 fn tum_layout_with_cam_params_uses_that_camera_without_undistortion() {
     // The synthesiser's TUM output: any size, a cam_params.json, no Freiburg name.
-    let dir = fresh_dir("tum-synth").join("sequence");
+    let scratch = fresh_dir("tum-synth");
+    let dir = scratch.join("sequence");
     write_rgb(&dir.join("rgb/1.000000.png"), 32, 24, |_, _| [7, 8, 9]);
     write_depth(&dir.join("depth/1.000000.png"), 32, 24, |x, _| 5000 + x as u16);
     write(&dir.join("rgb.txt"), "1.000000 rgb/1.000000.png\n");
@@ -650,7 +671,8 @@ fn tum_bad_input() {
     assert_err_mentions(err_of(ds.frame(0)), &["1.000000.png", "320x240", "640x480"]);
 
     // No camera in the folder name and none in the options.
-    let plain = fresh_dir("tum-unnamed").join("sequence");
+    let scratch = fresh_dir("tum-unnamed");
+    let plain = scratch.join("sequence");
     std::fs::rename(tum_fixture("tum-unnamed-src", &[1.0], &[1.0], &[1.0]), &plain).unwrap();
     assert_err_mentions(
         err_of(open_dataset(&plain, None, &ReaderOptions::default())),
@@ -665,8 +687,9 @@ fn tum_bad_input() {
 /// ScanNet fixture: frames 0, 1, 2, 10 (so lexicographic and numeric order differ). Colour is
 /// 2× the 40×30 depth size, in 2×2 blocks of one value, so the area resize is exact. Depth at
 /// (x, y) is 10·x + y + 100·n mm. Frame 2's pose is all −inf.
-fn scannet_fixture(name: &str) -> PathBuf {
-    let dir = fresh_dir(name);
+fn scannet_fixture(name: &str) -> Fixture {
+    let scratch = fresh_dir(name);
+    let dir = scratch.to_path_buf();
     for n in [0u16, 1, 2, 10] {
         write_rgb(&dir.join(format!("color/{n}.png")), 80, 60, |x, y| [(x / 2) as u8, (y / 2) as u8, n as u8]);
         write_depth(&dir.join(format!("depth/{n}.png")), 40, 30, |x, y| 10 * x as u16 + y as u16 + 100 * n);
@@ -675,7 +698,7 @@ fn scannet_fixture(name: &str) -> PathBuf {
     }
     write(&dir.join("intrinsic/intrinsic_depth.txt"), "30 0 19.5 0\n0 31 14.5 0\n0 0 1 0\n0 0 0 1\n");
     write(&dir.join("intrinsic/intrinsic_color.txt"), "60 0 39.5 0\n0 62 29.5 0\n0 0 1 0\n0 0 0 1\n");
-    dir
+    Fixture { path: dir, _scratch: scratch }
 }
 
 #[test]
