@@ -201,6 +201,10 @@ pub struct MeshArgs {
     /// Output PLY (default: mesh.ply next to the checkpoint).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Mesh only near surfaces some frame measured (`mesh.measured_surfaces_only`; the run must have
+    /// saved its surface voxels).
+    #[arg(long)]
+    pub measured_surfaces_only: bool,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]

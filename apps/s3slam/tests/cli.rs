@@ -111,6 +111,7 @@ fn tiny_demo_writes_a_complete_run_folder() {
         "log.txt",
         "demo_eval.json",
         "run_info.json",
+        "surface_voxels.safetensors",
     ] {
         let p = dir.join(file);
         assert!(p.exists(), "missing {}", p.display());
@@ -141,6 +142,20 @@ fn tiny_demo_writes_a_complete_run_folder() {
     let out = run(bin().args(["mesh", "--voxel", "0.2", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&coarse));
     assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     assert!(std::fs::metadata(&coarse).unwrap().len() > 100);
+    // Meshing only near measured surfaces reads the saved surface voxels; without them it says so.
+    let measured = dir.join("measured.ply");
+    let out = run(bin()
+        .args(["mesh", "--voxel", "0.2", "--measured-surfaces-only", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--out")
+        .arg(&measured));
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::metadata(&measured).unwrap().len() > 100);
+    std::fs::remove_file(dir.join("surface_voxels.safetensors")).unwrap();
+    let out =
+        run(bin().args(["mesh", "--measured-surfaces-only", "--checkpoint"]).arg(&ckpt).arg("--out").arg(&measured));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("surface_voxels.safetensors"), "stderr: {stderr}");
     let views = dir.join("views");
     let out = run(bin()
         .args(["render", "--frame", "0,2", "--intrinsics", "40,30,30,30,19.5,14.5", "--checkpoint"])

@@ -335,6 +335,23 @@ pub struct MeshConfig {
     /// the back of the truncation band, under floors and behind walls, where no loss constrains the
     /// field (crates/mesh/NOTES.md, "Back-face carving").
     pub back_face_carving: bool,
+    /// Side of the surface voxels that every mapped frame's depth points mark (docs/model.md §Meshing),
+    /// saved with the run for `measured_surfaces_only`; 0 records none.
+    pub surface_voxel_m: f64,
+    /// Mesh only cells within one surface voxel of a surface some frame measured (`s3slam mesh
+    /// --measured-surfaces-only` for a saved run). Removes what the field grew where no frame measured
+    /// anything: on the floor scene Accuracy 7.3 → 3.2 cm for Completion 5.4 → 7.3 cm; rooms unchanged
+    /// under Co-SLAM's culling, but the completions of unseen surfaces that the frustum rule scores go too
+    /// (the demo's Completion 1.50 → 3.68 cm). Off: the field's completions are the paper's
+    /// (crates/mesh/NOTES.md, "Surfaces no frame measured").
+    pub measured_surfaces_only: bool,
+}
+
+impl MeshConfig {
+    /// An empty surface-voxel set of the configured side, `None` when off.
+    pub fn new_surface_voxels(&self) -> Option<crate::surface_voxels::SurfaceVoxels> {
+        (self.surface_voxel_m > 0.0).then(|| crate::surface_voxels::SurfaceVoxels::new(self.surface_voxel_m))
+    }
 }
 
 impl Default for MeshConfig {
@@ -342,7 +359,14 @@ impl Default for MeshConfig {
         // Off by default: on the 20-frame demo it cut Completion from 1.39 to 3.87 cm (ratio 95 → 84 %)
         // and left Accuracy as it was (8.07 → 8.02 cm): surfaces seen only by non-keyframes are lost,
         // while the floaters are in front of surfaces, not behind. 0.1 (= tr) is the value to try.
-        Self { voxel_m: 0.02, depth_margin_m: -1.0, free_space_carving: true, back_face_carving: true }
+        Self {
+            voxel_m: 0.02,
+            depth_margin_m: -1.0,
+            free_space_carving: true,
+            back_face_carving: true,
+            surface_voxel_m: 0.05,
+            measured_surfaces_only: false,
+        }
     }
 }
 
@@ -497,6 +521,10 @@ impl SlamConfig {
         positive("mesh.voxel_m", self.mesh.voxel_m)?;
         if !self.mesh.depth_margin_m.is_finite() {
             return Err(bad("mesh.depth_margin_m", self.mesh.depth_margin_m, "must be finite"));
+        }
+        let surface = self.mesh.surface_voxel_m;
+        if !(surface.is_finite() && surface >= 0.0) {
+            return Err(bad("mesh.surface_voxel_m", surface, "must be 0 (off) or a positive size"));
         }
         Ok(())
     }

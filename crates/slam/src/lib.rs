@@ -27,6 +27,7 @@ pub mod scene;
 pub mod session;
 pub mod slam;
 pub mod submaps;
+pub mod surface_voxels;
 pub mod tracker;
 
 #[cfg(test)]

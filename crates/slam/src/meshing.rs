@@ -5,26 +5,31 @@
 //! (docs/model.md §Submaps).
 
 use crate::model::SceneQuery;
+use crate::surface_voxels::SurfaceVoxels;
 use crate::{SlamConfig, SlamError};
 use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
 use s3slam_mesh::{DepthLimit, DepthView, FacingView, ObservedView};
 use std::sync::Mutex;
 
 /// Meshes `model` over `bounds` at `voxel_m` the way `config` says: only in cells that some
-/// keyframe (`keyframe_poses`, with their `depth_limits` when known) saw, then carved by what
-/// their depth saw through. The step behind a run's `mesh.ply`, `s3slam mesh` and live meshes.
+/// keyframe (`keyframe_poses`, with their `depth_limits` when known) saw and, when `surface` is
+/// given, near a surface some frame measured; then carved by what their depth saw through. The step
+/// behind a run's `mesh.ply`, `s3slam mesh` and live meshes.
+#[allow(clippy::too_many_arguments)]
 pub fn mesh_keyframes(
     model: &dyn SceneQuery,
     config: &SlamConfig,
     cam: &PinholeCamera,
     keyframe_poses: &[Se3],
     depth_limits: Option<&[&DepthLimit]>,
+    surface: Option<&SurfaceVoxels>,
     bounds: &Aabb,
     voxel_m: f64,
 ) -> Result<SceneMesh, SlamError> {
     let views = observed_views(cam, keyframe_poses, depth_limits, config.mesh.depth_margin_m);
     let carving = carving(config, cam, keyframe_poses, depth_limits);
-    let mut scene = mesh_scene(model, bounds, &views, voxel_m, config.render.depth_max_m, carving.as_ref())?;
+    let observed = Observed { views: &views, depth_max_m: config.render.depth_max_m, surface };
+    let mut scene = mesh_scene(model, bounds, &observed, voxel_m, carving.as_ref())?;
     if config.mesh.back_face_carving {
         let cameras: Vec<(PinholeCamera, Se3)> = keyframe_poses.iter().map(|p| (*cam, *p)).collect();
         let (mesh, removed) = s3slam_mesh::carve_back_faces(&scene.mesh, &cameras, config.render.depth_max_m)
@@ -110,6 +115,9 @@ pub struct MeshPart<'a> {
     pub keyframes: std::ops::Range<usize>,
     /// `world_from_mapped`, once loop closure has moved it.
     pub correction: Option<Se3>,
+    /// Where its frames measured surfaces (`None` when not recorded); with `mesh.measured_surfaces_only`
+    /// only cells near them are meshed.
+    pub surface: Option<&'a SurfaceVoxels>,
 }
 
 impl MeshPart<'_> {
@@ -153,7 +161,8 @@ pub fn mesh_submaps(
         let poses: Vec<Se3> =
             keyframe_poses[p.keyframes.clone()].iter().map(|k| mapped_from_world.map_or(*k, |m| m * *k)).collect();
         let limits = depth_limits.map(|d| &d[p.keyframes.clone()]);
-        let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, bounds, voxel_m)?;
+        let surface = p.surface.filter(|_| config.mesh.measured_surfaces_only);
+        let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, surface, bounds, voxel_m)?;
         if let Some(c) = p.correction {
             for q in &mut part.mesh.positions {
                 let m = c.transform_point(&Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64));
@@ -177,12 +186,18 @@ pub fn mesh_saved_run(run: crate::SavedRun, voxel_m: f64) -> Result<SceneMesh, S
     let mut layout = Vec::with_capacity(submaps.len());
     for s in submaps {
         models.push(crate::NeuralModel::frozen(s.field, config.render, config.seed)?);
-        layout.push((s.mesh_bounds, s.keyframes, s.world_from_mapped));
+        layout.push((s.mesh_bounds, s.keyframes, s.world_from_mapped, s.surface));
     }
     let parts: Vec<MeshPart<'_>> = models
         .iter()
-        .zip(layout)
-        .map(|(model, (bounds, keyframes, correction))| MeshPart { model, bounds, keyframes, correction })
+        .zip(&layout)
+        .map(|(model, (bounds, keyframes, correction, surface))| MeshPart {
+            model,
+            bounds: *bounds,
+            keyframes: keyframes.clone(),
+            correction: *correction,
+            surface: surface.as_ref(),
+        })
         .collect();
     let limits: Option<Vec<&DepthLimit>> = depth_limits.as_ref().map(|d| d.iter().collect());
     mesh_submaps(&parts, &config, &info.camera, &keyframe_poses, limits.as_deref(), voxel_m)
@@ -283,18 +298,27 @@ impl<'a> SubmapMeshMerge<'a> {
     }
 }
 
-/// Marching cubes over `bounds` on the model's SDF, visiting only cells that some keyframe saw
-/// (`views`, closer than `depth_max_m`), with vertex colours from the colour decoder; then
-/// free-space carving when `carving` is given.
+/// Which cells marching cubes visits: those some keyframe saw (`views`, closer than `depth_max_m`)
+/// and, when `surface` is given, within one of its voxels of a surface some frame measured.
+pub struct Observed<'a> {
+    /// The keyframes' views.
+    pub views: &'a [ObservedView<'a>],
+    /// Depth limit of the views, metres.
+    pub depth_max_m: f64,
+    /// The surface voxels, in the model's frame.
+    pub surface: Option<&'a SurfaceVoxels>,
+}
+
+/// Marching cubes over `bounds` on the model's SDF, visiting only the `observed` cells, with vertex
+/// colours from the colour decoder; then free-space carving when `carving` is given.
 pub fn mesh_scene(
     model: &dyn SceneQuery,
     bounds: &Aabb,
-    views: &[ObservedView<'_>],
+    observed: &Observed<'_>,
     voxel_m: f64,
-    depth_max_m: f64,
     carving: Option<&Carving<'_>>,
 ) -> Result<SceneMesh, SlamError> {
-    let observed = s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, views, depth_max_m)
+    let seen = s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, observed.views, observed.depth_max_m)
         .map_err(|e| SlamError::model("mesh observed mask", e))?;
     // The closures cannot return errors: keep the first one and report it after extraction.
     let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
@@ -311,7 +335,7 @@ pub fn mesh_scene(
             *o = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
         }
     };
-    let observed_fn = |p: [f32; 3]| observed.contains(p);
+    let observed_fn = |p: [f32; 3]| seen.contains(p) && observed.surface.is_none_or(|s| s.near(p));
     let mesh_cfg = s3slam_mesh::MeshingConfig { voxel_size_m: voxel_m, ..Default::default() };
     let mesh = s3slam_mesh::extract_mesh(bounds, &mesh_cfg, &sdf, Some(&observed_fn), Some(&color))
         .map_err(|e| SlamError::model("mesh extraction", e))?;
@@ -441,5 +465,61 @@ mod tests {
         off.mesh.free_space_carving = false;
         assert!(carving(&off, &cam, &[Se3::identity()], Some(&[&with])).is_none());
         assert!(carving(&config, &cam, &[Se3::identity()], None).is_none());
+    }
+
+    /// A slab whose SDF crosses zero at z = 1.0, the surface a camera at the origin measured, and again
+    /// at z = 1.3 behind it, as a field's unconstrained back does. Both are in the keyframe's view;
+    /// with the frame's surface voxels only the measured one is meshed, and all of it.
+    #[test]
+    fn cells_no_frame_measured_are_not_meshed() {
+        struct Slab;
+        impl SceneQuery for Slab {
+            fn param_count(&self) -> usize {
+                0
+            }
+            fn param_bytes(&self) -> usize {
+                0
+            }
+            fn query_sdf_m(&self, p: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError> {
+                for (o, q) in out.iter_mut().zip(p) {
+                    *o = 0.15 - (q[2] - 1.15).abs();
+                }
+                Ok(())
+            }
+            fn query_rgb(&self, p: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
+                out[..p.len()].fill([0.5; 3]);
+                Ok(())
+            }
+            fn query_point_grads(&self, _: &[[f32; 3]], _: &mut [crate::model::PointSample]) -> Result<(), SlamError> {
+                Err(crate::test_support::not_modelled("Slab", "gradients"))
+            }
+            fn render_view(&self, _: &PinholeCamera, _: &Se3) -> Result<s3slam_render::RenderedView, SlamError> {
+                Err(crate::test_support::not_modelled("Slab", "rendering"))
+            }
+            fn memory_bytes(&self) -> Vec<(&'static str, usize)> {
+                Vec::new()
+            }
+            fn phase_times_s(&self) -> Vec<(&'static str, f64)> {
+                Vec::new()
+            }
+        }
+        let cam = PinholeCamera { width: 64, height: 48, fx: 40.0, fy: 40.0, cx: 31.5, cy: 23.5 };
+        let pose = Se3::identity();
+        let mut config = SlamConfig::default();
+        config.mesh.free_space_carving = false;
+        config.mesh.back_face_carving = false;
+        let bounds = Aabb::new(Vec3::new(-0.3, -0.3, 0.8), Vec3::new(0.3, 0.3, 1.5));
+        let mut surface = SurfaceVoxels::new(0.05);
+        surface.mark_frame(&vec![1.0f32; 64 * 48], 64, &cam, &pose, 10.0);
+        let faces_at = |s: Option<&SurfaceVoxels>| {
+            let m = mesh_keyframes(&Slab, &config, &cam, &[pose], None, s, &bounds, 0.02).unwrap().mesh;
+            let at = |z: f32| {
+                m.faces.iter().filter(|f| f.iter().all(|&v| (m.positions[v as usize][2] - z).abs() < 0.01)).count()
+            };
+            (at(1.0), at(1.3), m.faces.len())
+        };
+        let (front, back, all) = faces_at(None);
+        assert!(front > 1000 && back > 1000 && front + back == all, "{front} {back} {all}");
+        assert_eq!(faces_at(Some(&surface)), (front, 0, front));
     }
 }

@@ -197,7 +197,7 @@ pub fn save(folder: &RunFolder, session: SessionState, slam: &Slam) -> Result<u6
     let generation = old.iter().map(|(g, _)| g + 1).max().unwrap_or(0);
     let arrays_path = folder.path(&arrays_name(generation));
     let field_path = folder.path(&field_name(generation));
-    let mut bytes = write_arrays(&arrays_path, store)?;
+    let mut bytes = write_arrays(&arrays_path, store, &slam.surfaces())?;
     model.save_checkpoint(&field_path)?;
     bytes += std::fs::metadata(&field_path).map_err(|e| SlamError::os(&field_path, e))?.len();
     for (i, submap) in slam.retired_models().into_iter().enumerate() {
@@ -226,8 +226,13 @@ fn remove_file(path: &Path) -> Result<(), SlamError> {
     }
 }
 
-/// Writes the keyframes' stored rays and depth limits; returns the bytes written.
-fn write_arrays(arrays_path: &Path, store: &KeyframeStore) -> Result<u64, SlamError> {
+/// Writes the keyframes' stored rays and depth limits and the submaps' surface voxels; returns the
+/// bytes written.
+fn write_arrays(
+    arrays_path: &Path,
+    store: &KeyframeStore,
+    surfaces: &[Option<&crate::surface_voxels::SurfaceVoxels>],
+) -> Result<u64, SlamError> {
     let kfs = store.keyframes();
     let n: usize = kfs.iter().map(|k| k.rays.len()).sum();
     let (mut pixel, mut rgb, mut depth) =
@@ -264,9 +269,12 @@ fn write_arrays(arrays_path: &Path, store: &KeyframeStore) -> Result<u64, SlamEr
     if !loop_depth.is_empty() {
         tensors.push(("loop_depth.depth_m", Dtype::F32, vec![loop_depth.len() / 4], &loop_depth));
     }
+    let surface_tensors = crate::surface_voxels::to_tensors(surfaces);
     let views = tensors
         .iter()
-        .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.to_string(), v)))
+        .map(|(name, dt, shape, bytes)| (name.to_string(), *dt, shape, bytes.as_slice()))
+        .chain(surface_tensors.iter().map(|(name, dt, shape, bytes)| (name.clone(), *dt, shape, bytes.as_slice())))
+        .map(|(name, dt, shape, bytes)| TensorView::new(dt, shape.clone(), bytes).map(|v| (name, v)))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| err(arrays_path, format!("building tensors: {e}")))?;
     let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
@@ -295,6 +303,8 @@ pub struct Loaded {
     pub field_checkpoint: std::path::PathBuf,
     /// The retired submaps' field checkpoints, oldest first.
     pub submap_checkpoints: Vec<std::path::PathBuf>,
+    /// Every submap's surface voxels, oldest first and the active one last (`None` where not recorded).
+    pub surfaces: Vec<Option<crate::surface_voxels::SurfaceVoxels>>,
 }
 
 /// Reads the state of `folder` and rebuilds its keyframe store.
@@ -326,13 +336,30 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
     let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
     let arrays_path = folder.path(&arrays_name(state.generation));
     let keyframes = read_arrays(&arrays_path, &state_path, &state.slam.keyframes)?;
+    let surfaces = read_surfaces(&arrays_path, state.slam.retired_submaps.len() + 1)?;
     if let Some(bad) = state.slam.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
         return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
     }
     let field_checkpoint = folder.path(&field_name(state.generation));
     let submap_checkpoints =
         (0..state.slam.retired_submaps.len()).map(|i| folder.path(&submap_name(state.generation, i))).collect();
-    Ok(Loaded { state, store: KeyframeStore::from_keyframes(keyframes), field_checkpoint, submap_checkpoints })
+    Ok(Loaded {
+        state,
+        store: KeyframeStore::from_keyframes(keyframes),
+        field_checkpoint,
+        submap_checkpoints,
+        surfaces,
+    })
+}
+
+/// The `count` submaps' surface voxels in the arrays file.
+fn read_surfaces(
+    arrays_path: &Path,
+    count: usize,
+) -> Result<Vec<Option<crate::surface_voxels::SurfaceVoxels>>, SlamError> {
+    let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("not safetensors: {e}")))?;
+    crate::surface_voxels::from_tensors(&st, count, arrays_path)
 }
 
 /// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays.
@@ -548,8 +575,12 @@ mod tests {
         // The arrays of the same store.
         let (f, _dir) = dir("arrays");
         let path = f.path(&arrays_name(7));
-        write_arrays(&path, &store).unwrap();
+        let mut surface = crate::surface_voxels::SurfaceVoxels::new(0.05);
+        surface.mark(&Vec3::new(1.0, -2.0, 3.0));
+        write_arrays(&path, &store, &[None, Some(&surface)]).unwrap();
         let kfs = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes).unwrap();
+        // The submaps' surface voxels ride along, a missing one stays missing.
+        assert_eq!(read_surfaces(&path, 2).unwrap(), vec![None, Some(surface)]);
         let back_store = KeyframeStore::from_keyframes(kfs);
         for (x, y) in back_store.keyframes().iter().zip(store.keyframes()) {
             assert_eq!(x.rays, y.rays);

@@ -5,6 +5,7 @@
 
 use crate::SlamError;
 use crate::records::RunMetrics;
+use crate::surface_voxels::SurfaceVoxels;
 use crate::{SlamConfig, keyframe::KeyframeStore};
 use s3slam_field::Field;
 use s3slam_math::{Aabb, PinholeCamera, Se3, Trajectory, TriMesh, Vec3};
@@ -35,6 +36,9 @@ pub mod files {
     pub const FIELD: &str = "field.safetensors";
     /// The keyframes' per-block depth limits, for re-meshing.
     pub const KEYFRAME_DEPTH: &str = "keyframe_depth.safetensors";
+    /// Every submap's surface voxels (crate::surface_voxels), for re-meshing; absent when
+    /// `mesh.surface_voxel_m = 0`.
+    pub const SURFACE_VOXELS: &str = "surface_voxels.safetensors";
     /// The resume state; present only while the run can be continued.
     pub const RESUME_STATE: &str = "resume.toml";
     /// Where the frames came from (written by the CLI for the report).
@@ -194,6 +198,37 @@ impl RunFolder {
             return Ok(None);
         }
         read_depth_limits(&path).map(Some)
+    }
+
+    /// Writes `surface_voxels.safetensors` with every submap's set (oldest first), or nothing when no
+    /// submap has one.
+    pub fn write_surface_voxels(&self, sets: &[Option<&SurfaceVoxels>]) -> Result<(), SlamError> {
+        if sets.iter().all(Option::is_none) {
+            return Ok(());
+        }
+        let path = self.path(files::SURFACE_VOXELS);
+        let tensors = crate::surface_voxels::to_tensors(sets);
+        let views = tensors
+            .iter()
+            .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.clone(), v)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| SlamError::model("surface voxels", format!("{}: {e}", path.display())))?;
+        let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
+            .map_err(|e| SlamError::model("surface voxels", format!("{}: {e}", path.display())))?;
+        std::fs::write(&path, bytes).map_err(|e| SlamError::os(&path, e))
+    }
+
+    /// Reads `count` submaps' surface voxels; `None` for each when the file is absent (runs without
+    /// them re-mesh every observed cell).
+    pub fn read_surface_voxels(&self, count: usize) -> Result<Vec<Option<SurfaceVoxels>>, SlamError> {
+        let path = self.path(files::SURFACE_VOXELS);
+        if !path.exists() {
+            return Ok(vec![None; count]);
+        }
+        let bytes = std::fs::read(&path).map_err(|e| SlamError::os(&path, e))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| SlamError::model("surface voxels", format!("{}: not safetensors: {e}", path.display())))?;
+        crate::surface_voxels::from_tensors(&st, count, &path)
     }
 
     /// Writes `mesh.ply`.
@@ -417,6 +452,8 @@ pub struct SavedSubmap {
     pub keyframes: std::ops::Range<usize>,
     /// `world_from_mapped`, once loop closure moved it.
     pub world_from_mapped: Option<Se3>,
+    /// Where its frames measured surfaces, in the frame it was mapped in (`None` when not saved).
+    pub surface: Option<SurfaceVoxels>,
 }
 
 impl SavedRun {
@@ -443,7 +480,13 @@ impl SavedRun {
         let n = keyframe_poses.len();
         let submaps = if info.submaps <= 1 {
             let field = load_field(&last_field)?;
-            vec![SavedSubmap { field, mesh_bounds: Some(info.mesh_bounds()), keyframes: 0..n, world_from_mapped: None }]
+            vec![SavedSubmap {
+                field,
+                mesh_bounds: Some(info.mesh_bounds()),
+                keyframes: 0..n,
+                world_from_mapped: None,
+                surface: None,
+            }]
         } else {
             let parts = submap_layout(&folder, &info, n)?;
             let last = parts.len() - 1;
@@ -464,10 +507,16 @@ impl SavedRun {
                         });
                     }
                     let mesh_bounds = record.mesh_bounds.as_ref().map(array_to_box);
-                    Ok(SavedSubmap { field, mesh_bounds, keyframes, world_from_mapped: record.world_from_mapped })
+                    let world_from_mapped = record.world_from_mapped;
+                    Ok(SavedSubmap { field, mesh_bounds, keyframes, world_from_mapped, surface: None })
                 })
                 .collect::<Result<_, SlamError>>()?
         };
+        let mut submaps: Vec<SavedSubmap> = submaps;
+        let surfaces = folder.read_surface_voxels(submaps.len())?;
+        for (s, surface) in submaps.iter_mut().zip(surfaces) {
+            s.surface = surface;
+        }
         Ok(Self { folder, config, info, keyframe_poses, depth_limits, submaps })
     }
 

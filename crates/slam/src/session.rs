@@ -148,7 +148,13 @@ fn session(
     let mut state = match resumed {
         Some(loaded) => {
             let state = loaded.state.session;
-            slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint, &loaded.submap_checkpoints)?;
+            slam.restore(
+                loaded.state.slam,
+                loaded.store,
+                loaded.surfaces,
+                &loaded.field_checkpoint,
+                &loaded.submap_checkpoints,
+            )?;
             log.info(
                 hooks,
                 &format!(

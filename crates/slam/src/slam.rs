@@ -33,6 +33,7 @@ use crate::scene::{
     observed_bounds,
 };
 use crate::submaps::{LoopEdge, Submap};
+use crate::surface_voxels::SurfaceVoxels;
 use crate::tracker::{FailureDetector, FrameFlag, TrackMethod, TrackParams, Tracker, constant_velocity};
 use s3slam_io::Frame;
 use s3slam_math::{Aabb, PinholeCamera, Rng, Se3, Tangent6, Trajectory, TriMesh, Vec3};
@@ -184,6 +185,8 @@ struct Map {
     detector: FailureDetector,
     motion: MotionModel,
     poses: Vec<FramePose>,
+    /// The active submap's surface voxels, in its mapped frame (`None` with `mesh.surface_voxel_m = 0`).
+    surface: Option<SurfaceVoxels>,
 }
 
 /// One submap as meshing and the records see it.
@@ -193,6 +196,7 @@ struct SubmapView<'a> {
     keyframes: std::ops::Range<usize>,
     /// `world_from_mapped`, once a loop moved it.
     correction: Option<Se3>,
+    surface: Option<&'a SurfaceVoxels>,
 }
 
 impl SubmapView<'_> {
@@ -212,18 +216,19 @@ impl Map {
     fn submaps(&self) -> Vec<SubmapView<'_>> {
         let firsts = self.firsts();
         let ends = firsts.iter().skip(1).copied().chain([self.store.len()]);
-        let parts = self.retired.iter().map(|s| (&s.scene_box, s.model.as_ref(), s.correction)).chain([(
-            &self.scene_box,
-            self.model.as_ref(),
-            self.active_correction,
-        )]);
+        let parts = self
+            .retired
+            .iter()
+            .map(|s| (&s.scene_box, s.model.as_ref(), s.correction, s.surface.as_ref()))
+            .chain([(&self.scene_box, self.model.as_ref(), self.active_correction, self.surface.as_ref())]);
         parts
             .zip(firsts.iter().zip(ends))
-            .map(|((scene_box, model, correction), (&first, end))| SubmapView {
+            .map(|((scene_box, model, correction, surface), (&first, end))| SubmapView {
                 scene_box,
                 model,
                 keyframes: first..end,
                 correction,
+                surface,
             })
             .collect()
     }
@@ -586,6 +591,7 @@ impl Slam {
             detector: failure_detector(&self.cfg),
             motion: MotionModel { prev: pose0, prev2: None },
             poses: Vec::new(),
+            surface: cfg.mesh.new_surface_voxels(),
         });
 
         // Keyframe 0 (the gauge) and the first frame's mapping iterations.
@@ -600,6 +606,9 @@ impl Slam {
         self.records.counters.add_mapping(&stats);
         let kf = &mut map.store.keyframes_mut()[k];
         kf.best_loss = kf.loss_ema;
+        if let Some(surface) = &mut map.surface {
+            surface.mark_frame(&frame.depth_m, frame.width, &self.cam, &pose0, self.depth_max_m);
+        }
         record(map, frame, pose0);
         let mapping_s = t.elapsed().as_secs_f64();
         self.records.timings.first_frame_mapping_s = mapping_s;
@@ -761,6 +770,7 @@ impl Slam {
                         first_keyframe: std::mem::replace(&mut map.first_keyframe, k),
                         // The new submap's box is fitted in the world frame: it needs no correction.
                         correction: map.active_correction.take(),
+                        surface: std::mem::replace(&mut map.surface, cfg.mesh.new_surface_voxels()),
                     };
                     map.retired.push(old);
                     // The new field starts as the map did: its first frame's iterations, on this frame
@@ -805,6 +815,10 @@ impl Slam {
             records.timings.mapping_s += dt;
         }
         records.flag(frame.index, &flags);
+        let mapped_from_cam = map.to_mapped(&pose);
+        if let Some(surface) = &mut map.surface {
+            surface.mark_frame(&frame.depth_m, frame.width, &self.cam, &mapped_from_cam, self.depth_max_m);
+        }
         record(map, frame, pose);
         outcome.world_from_cam = Some(pose);
         outcome.keyframe = reason;
@@ -938,6 +952,7 @@ impl Slam {
                 model: s.model,
                 keyframes: s.keyframes,
                 correction: s.correction,
+                surface: s.surface,
             })
             .collect()
     }
@@ -988,6 +1003,7 @@ impl Slam {
         let info = RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, submaps.len(), submap_fields);
         folder.write_run_info(&info)?;
         folder.write_keyframe_depth(&map.store)?;
+        folder.write_surface_voxels(&self.surfaces())?;
         folder.write_mesh(&mesh.mesh)?;
         map.model.save_checkpoint(&folder.path(files::FIELD))?;
         self.records.timings.mesh_s = mesh_s;
@@ -1100,7 +1116,13 @@ impl Slam {
         let cam = folder.read_run_info()?.camera;
         let loaded = crate::resume::load(&folder)?;
         let mut slam = Self::new(cfg, cam)?;
-        slam.restore(loaded.state.slam, loaded.store, &loaded.field_checkpoint, &loaded.submap_checkpoints)?;
+        slam.restore(
+            loaded.state.slam,
+            loaded.store,
+            loaded.surfaces,
+            &loaded.field_checkpoint,
+            &loaded.submap_checkpoints,
+        )?;
         Ok(slam)
     }
 
@@ -1155,6 +1177,11 @@ impl Slam {
         m
     }
 
+    /// Every submap's surface voxels, oldest first and the active one last (the resume arrays save them).
+    pub(crate) fn surfaces(&self) -> Vec<Option<&SurfaceVoxels>> {
+        self.map.iter().flat_map(|m| m.retired.iter().map(|s| s.surface.as_ref()).chain([m.surface.as_ref()])).collect()
+    }
+
     /// The core's state (`None` before the map started), with the keyframe store for its arrays.
     pub(crate) fn state(&self) -> Option<(SlamState, &KeyframeStore, &dyn SceneModel)> {
         let map = self.map.as_ref()?;
@@ -1195,14 +1222,24 @@ impl Slam {
         self.map.iter().flat_map(|m| m.retired.iter().map(|s| s.model.as_ref())).collect()
     }
 
-    /// Continues from `state` and `store`, with the model restored from `checkpoint`.
+    /// Continues from `state` and `store`, with the model restored from `checkpoint` and every
+    /// submap's surface voxels from `surfaces` (oldest first, the active one last; `None` where not
+    /// recorded).
     pub(crate) fn restore(
         &mut self,
         state: SlamState,
         store: KeyframeStore,
+        surfaces: Vec<Option<SurfaceVoxels>>,
         checkpoint: &std::path::Path,
         submap_checkpoints: &[std::path::PathBuf],
     ) -> Result<(), SlamError> {
+        if surfaces.len() != state.retired_submaps.len() + 1 {
+            return Err(SlamError::model(
+                "resume",
+                format!("{} surface-voxel sets for {} submaps", surfaces.len(), state.retired_submaps.len() + 1),
+            ));
+        }
+        let mut surfaces = surfaces.into_iter();
         let scene_box = Aabb::new(Vec3::from(state.scene_box_min), Vec3::from(state.scene_box_max));
         let mut model = (self.factory)(&scene_box, &self.cam)?;
         model.restore(checkpoint, state.model_counter)?;
@@ -1222,7 +1259,14 @@ impl Slam {
             let mut model = (self.factory)(&scene_box, &self.cam)?;
             model.freeze();
             model.restore(path, s.model_counter)?;
-            retired.push(Submap { scene_box, model, first_keyframe: s.first_keyframe, correction: s.correction });
+            let surface = surfaces.next().flatten();
+            retired.push(Submap {
+                scene_box,
+                model,
+                first_keyframe: s.first_keyframe,
+                correction: s.correction,
+                surface,
+            });
         }
         let mut detector = failure_detector(&self.cfg);
         detector.restore(&state.detector);
@@ -1240,6 +1284,7 @@ impl Slam {
             detector,
             motion: state.motion,
             poses: state.frames,
+            surface: surfaces.next().flatten(),
         });
         self.records = state.records;
         Ok(())

@@ -22,6 +22,8 @@ pub struct Submap {
     /// `world_from_mapped`: how loop closure has moved the submap since it was mapped (`None` until
     /// a loop moves it). Its keyframes' poses include it; its field answers at `correction⁻¹ · p`.
     pub correction: Option<Se3>,
+    /// Where its frames measured surfaces, in the frame it was mapped in (meshing keeps cells near them).
+    pub surface: Option<crate::surface_voxels::SurfaceVoxels>,
 }
 
 /// A revisit candidate is an older keyframe whose camera centre lies within this distance of the

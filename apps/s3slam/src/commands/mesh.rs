@@ -13,12 +13,23 @@ pub fn run(args: MeshArgs) -> Result<()> {
         bail!("--voxel must be a positive size in metres, got {}", args.voxel);
     }
     let dir = args.checkpoint.parent().map(std::path::Path::to_path_buf).unwrap_or_default();
-    let run = SavedRun::load(&dir, Some(&args.checkpoint))
+    let mut run = SavedRun::load(&dir, Some(&args.checkpoint))
         .with_context(|| format!("loading the run in {}", dir.display()))?;
     let free_space_carving = run.config.mesh.free_space_carving;
     let (keyframes, submaps) = (run.keyframe_poses.len(), run.submaps.len());
     if run.depth_limits.is_none() {
         tracing::warn!("{} has no keyframe depth limits: meshing whole keyframe frusta", dir.display());
+    }
+    if args.measured_surfaces_only {
+        run.config.mesh.measured_surfaces_only = true;
+    }
+    if run.config.mesh.measured_surfaces_only && run.submaps.iter().any(|s| s.surface.is_none()) {
+        bail!(
+            "{} has no surface voxels ({}; written from this version on unless mesh.surface_voxel_m = 0), \
+             so it cannot be meshed with measured surfaces only",
+            dir.display(),
+            files::SURFACE_VOXELS
+        );
     }
     let t = Instant::now();
     let scene = mesh_saved_run(run, args.voxel)?;
