@@ -32,8 +32,14 @@ fn bytes(dir: &Path, file: &str) -> Vec<u8> {
 }
 
 /// Byte-identical between runs, checkpoints included (their headers are written with sorted keys).
-const SAME_FILES: [&str; 5] =
-    ["trajectory.txt", "keyframes.txt", "mesh.ply", "field.safetensors", "keyframe_depth.safetensors"];
+const SAME_FILES: [&str; 6] = [
+    "trajectory.txt",
+    "keyframes.txt",
+    "mesh.ply",
+    "field.safetensors",
+    "keyframe_depth.safetensors",
+    "surface_voxels.safetensors",
+];
 
 /// Asserts that two safetensors files hold the same tensors (names, dtypes, shapes, bytes) and the
 /// same metadata: says which tensor differs when the bytes do.
