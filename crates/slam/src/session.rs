@@ -147,14 +147,7 @@ fn session(
 
     let mut state = match resumed {
         Some(loaded) => {
-            let state = loaded.state.session;
-            slam.restore(
-                loaded.state.slam,
-                loaded.store,
-                loaded.surfaces,
-                &loaded.field_checkpoint,
-                &loaded.submap_checkpoints,
-            )?;
+            let state = slam.restore(loaded)?;
             log.info(
                 hooks,
                 &format!(

@@ -1116,13 +1116,7 @@ impl Slam {
         let cam = folder.read_run_info()?.camera;
         let loaded = crate::resume::load(&folder)?;
         let mut slam = Self::new(cfg, cam)?;
-        slam.restore(
-            loaded.state.slam,
-            loaded.store,
-            loaded.surfaces,
-            &loaded.field_checkpoint,
-            &loaded.submap_checkpoints,
-        )?;
+        slam.restore(loaded)?;
         Ok(slam)
     }
 
@@ -1222,17 +1216,12 @@ impl Slam {
         self.map.iter().flat_map(|m| m.retired.iter().map(|s| s.model.as_ref())).collect()
     }
 
-    /// Continues from `state` and `store`, with the model restored from `checkpoint` and every
-    /// submap's surface voxels from `surfaces` (oldest first, the active one last; `None` where not
-    /// recorded).
-    pub(crate) fn restore(
-        &mut self,
-        state: SlamState,
-        store: KeyframeStore,
-        surfaces: Vec<Option<SurfaceVoxels>>,
-        checkpoint: &std::path::Path,
-        submap_checkpoints: &[std::path::PathBuf],
-    ) -> Result<(), SlamError> {
+    /// Continues from a loaded resume state: its core state, keyframe store, every submap's surface
+    /// voxels and field checkpoints. Returns the session part of the state.
+    pub(crate) fn restore(&mut self, loaded: crate::resume::Loaded) -> Result<crate::resume::SessionState, SlamError> {
+        let crate::resume::Loaded { state, store, field_checkpoint, submap_checkpoints, surfaces } = loaded;
+        let (session, state) = (state.session, state.slam);
+        let (checkpoint, submap_checkpoints) = (field_checkpoint.as_path(), submap_checkpoints.as_slice());
         if surfaces.len() != state.retired_submaps.len() + 1 {
             return Err(SlamError::model(
                 "resume",
@@ -1287,7 +1276,7 @@ impl Slam {
             surface: surfaces.next().flatten(),
         });
         self.records = state.records;
-        Ok(())
+        Ok(session)
     }
 }
 
