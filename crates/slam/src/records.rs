@@ -82,6 +82,8 @@ pub struct MemoryAccount {
     pub keyframe_depth_for_meshing: usize,
     /// Per-frame records that grow with the sequence: poses, tracking and flag records.
     pub per_frame_records: usize,
+    /// Every submap's surface voxels (docs/model.md §Meshing), as hash-set capacity.
+    pub surface_voxels: usize,
     /// Reusable ray and gradient buffers of the tracker, the mapper and the kernel.
     pub buffers: usize,
     /// Sum of the above (the depth limits counted once).

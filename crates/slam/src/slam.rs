@@ -1160,14 +1160,20 @@ impl Slam {
             keyframe_store: map.store.memory_bytes(),
             keyframe_depth_for_meshing: map.store.depth_limit_bytes(),
             per_frame_records,
+            surface_voxels: self.surfaces().iter().flatten().map(|s| s.memory_bytes()).sum(),
             buffers,
             accounted: 0,
             peak_rss: crate::records::peak_rss_bytes(),
             rss_at_end: crate::records::rss_bytes(),
             samples,
         };
-        m.accounted =
-            m.parameters + m.optimizer_state + m.gradient_buffers + m.keyframe_store + m.per_frame_records + m.buffers;
+        m.accounted = m.parameters
+            + m.optimizer_state
+            + m.gradient_buffers
+            + m.keyframe_store
+            + m.per_frame_records
+            + m.surface_voxels
+            + m.buffers;
         m
     }
 

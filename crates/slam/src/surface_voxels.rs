@@ -72,6 +72,12 @@ impl SurfaceVoxels {
         self.keys.is_empty()
     }
 
+    /// Bytes the set holds: its capacity in keys plus one control byte each (the standard hash
+    /// table's layout).
+    pub fn memory_bytes(&self) -> usize {
+        self.keys.capacity() * (size_of::<u64>() + 1)
+    }
+
     /// The voxel index of `p`, `None` outside the packable range (±52 km at 5 cm).
     fn index(&self, p: [f64; 3]) -> Option<[i64; 3]> {
         let mut out = [0i64; 3];

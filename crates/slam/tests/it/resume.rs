@@ -174,11 +174,17 @@ fn memory_is_accounted_by_owner() {
     assert!(get("gradient_buffers") >= p, "{mem}");
     assert_eq!(get("keyframe_store"), m["keyframe_store_bytes"].as_u64().unwrap());
     assert!(get("keyframe_depth_for_meshing") > 0 && get("keyframe_depth_for_meshing") < get("keyframe_store"));
-    assert!(get("buffers") > 0 && get("per_frame_records") > 0);
-    let sum = ["parameters", "optimizer_state", "gradient_buffers", "keyframe_store", "per_frame_records", "buffers"]
-        .iter()
-        .map(|k| get(k))
-        .sum::<u64>();
+    assert!(get("buffers") > 0 && get("per_frame_records") > 0 && get("surface_voxels") > 0);
+    let owners = [
+        "parameters",
+        "optimizer_state",
+        "gradient_buffers",
+        "keyframe_store",
+        "per_frame_records",
+        "surface_voxels",
+        "buffers",
+    ];
+    let sum = owners.iter().map(|k| get(k)).sum::<u64>();
     assert_eq!(get("accounted"), sum);
     if cfg!(target_os = "linux") {
         assert!(get("peak_rss") >= get("rss_at_end"));
