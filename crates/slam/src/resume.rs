@@ -22,7 +22,7 @@ use crate::records::MemorySample;
 use crate::run_folder::{RunFolder, files};
 use crate::slam::{Slam, SlamState};
 use s3slam_math::{Mat3, Se3, So3, Vec3};
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -270,18 +270,11 @@ fn write_arrays(
         tensors.push(("loop_depth.depth_m", Dtype::F32, vec![loop_depth.len() / 4], &loop_depth));
     }
     let surface_tensors = crate::surface_voxels::to_tensors(surfaces);
-    let views = tensors
-        .iter()
-        .map(|(name, dt, shape, bytes)| (name.to_string(), *dt, shape, bytes.as_slice()))
-        .chain(surface_tensors.iter().map(|(name, dt, shape, bytes)| (name.clone(), *dt, shape, bytes.as_slice())))
-        .map(|(name, dt, shape, bytes)| TensorView::new(dt, shape.clone(), bytes).map(|v| (name, v)))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| err(arrays_path, format!("building tensors: {e}")))?;
-    let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
-        .map_err(|e| err(arrays_path, format!("serialising: {e}")))?;
-    let written = bytes.len() as u64;
-    std::fs::write(arrays_path, bytes).map_err(|e| SlamError::os(arrays_path, e))?;
-    Ok(written)
+    let named =
+        tensors.iter().map(|(name, dt, shape, bytes)| (name.to_string(), *dt, shape.clone(), bytes.as_slice())).chain(
+            surface_tensors.iter().map(|(name, dt, shape, bytes)| (name.clone(), *dt, shape.clone(), bytes.as_slice())),
+        );
+    crate::run_folder::write_safetensors(arrays_path, named, None, "resume arrays")
 }
 
 /// Removes the resume files of `folder` (after a run completed), if present.
@@ -335,8 +328,8 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
     }
     let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
     let arrays_path = folder.path(&arrays_name(state.generation));
-    let keyframes = read_arrays(&arrays_path, &state_path, &state.slam.keyframes)?;
-    let surfaces = read_surfaces(&arrays_path, state.slam.retired_submaps.len() + 1)?;
+    let submaps = state.slam.retired_submaps.len() + 1;
+    let (keyframes, surfaces) = read_arrays(&arrays_path, &state_path, &state.slam.keyframes, submaps)?;
     if let Some(bad) = state.slam.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
         return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
     }
@@ -352,20 +345,17 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
     })
 }
 
-/// The `count` submaps' surface voxels in the arrays file.
-fn read_surfaces(
+/// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays,
+/// and the `submaps` submaps' surface voxels.
+fn read_arrays(
     arrays_path: &Path,
-    count: usize,
-) -> Result<Vec<Option<crate::surface_voxels::SurfaceVoxels>>, SlamError> {
-    let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("not safetensors: {e}")))?;
-    crate::surface_voxels::from_tensors(&st, count, arrays_path)
-}
-
-/// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays.
-fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]) -> Result<Vec<Keyframe>, SlamError> {
+    state_path: &Path,
+    records: &[KeyframeRecord],
+    submaps: usize,
+) -> Result<(Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>), SlamError> {
     let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("unreadable: {e}")))?;
+    let surfaces = crate::surface_voxels::from_tensors(&st, submaps, arrays_path)?;
     let n: usize = records.iter().map(|k| k.rays).sum();
     let m: usize = records.iter().map(|k| k.depth_cols as usize * k.depth_rows as usize).sum();
     let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8], SlamError> {
@@ -437,7 +427,7 @@ fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord]
             depth_limit,
         });
     }
-    Ok(keyframes)
+    Ok((keyframes, surfaces))
 }
 
 /// The record of keyframe `k` for [`SlamState::keyframes`].
@@ -578,9 +568,9 @@ mod tests {
         let mut surface = crate::surface_voxels::SurfaceVoxels::new(0.05);
         surface.mark(&Vec3::new(1.0, -2.0, 3.0));
         write_arrays(&path, &store, &[None, Some(&surface)]).unwrap();
-        let kfs = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes).unwrap();
+        let (kfs, surfaces) = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes, 2).unwrap();
         // The submaps' surface voxels ride along, a missing one stays missing.
-        assert_eq!(read_surfaces(&path, 2).unwrap(), vec![None, Some(surface)]);
+        assert_eq!(surfaces, vec![None, Some(surface)]);
         let back_store = KeyframeStore::from_keyframes(kfs);
         for (x, y) in back_store.keyframes().iter().zip(store.keyframes()) {
             assert_eq!(x.rays, y.rays);

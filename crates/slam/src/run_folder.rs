@@ -206,16 +206,9 @@ impl RunFolder {
         if sets.iter().all(Option::is_none) {
             return Ok(());
         }
-        let path = self.path(files::SURFACE_VOXELS);
         let tensors = crate::surface_voxels::to_tensors(sets);
-        let views = tensors
-            .iter()
-            .map(|(name, dt, shape, bytes)| TensorView::new(*dt, shape.clone(), bytes).map(|v| (name.clone(), v)))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| SlamError::model("surface voxels", format!("{}: {e}", path.display())))?;
-        let bytes = s3slam_field::checkpoint::serialize_sorted(views, None)
-            .map_err(|e| SlamError::model("surface voxels", format!("{}: {e}", path.display())))?;
-        std::fs::write(&path, bytes).map_err(|e| SlamError::os(&path, e))
+        let named = tensors.iter().map(|(name, dt, shape, bytes)| (name.clone(), *dt, shape.clone(), bytes.as_slice()));
+        write_safetensors(&self.path(files::SURFACE_VOXELS), named, None, "surface voxels").map(|_| ())
     }
 
     /// Reads `count` submaps' surface voxels; `None` for each when the file is absent (runs without
@@ -603,6 +596,26 @@ fn submap_layout(
 
 /// Writes the keyframes' depth limits: per keyframe an f32 tensor `[rows, cols]` of block maxima
 /// (`kf.N`) and, when recorded, one of block minima (`kf_min.N`).
+/// Writes `tensors` (name, dtype, shape, little-endian bytes) and `meta` to the safetensors file `path`,
+/// header keys sorted so that the same contents always give the same bytes; returns the bytes written.
+/// `what` names the kind of file in errors.
+pub(crate) fn write_safetensors<'a>(
+    path: &Path,
+    tensors: impl IntoIterator<Item = (String, Dtype, Vec<usize>, &'a [u8])>,
+    meta: Option<std::collections::HashMap<String, String>>,
+    what: &'static str,
+) -> Result<u64, SlamError> {
+    let bad = |e: String| SlamError::model(what, format!("{}: {e}", path.display()));
+    let views = tensors
+        .into_iter()
+        .map(|(name, dt, shape, bytes)| TensorView::new(dt, shape, bytes).map(|v| (name, v)))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| bad(format!("building tensors: {e}")))?;
+    let data = s3slam_field::checkpoint::serialize_sorted(views, meta).map_err(|e| bad(format!("serialising: {e}")))?;
+    std::fs::write(path, &data).map_err(|e| SlamError::os(path, e))?;
+    Ok(data.len() as u64)
+}
+
 fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), SlamError> {
     let to_bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
     let mut named: Vec<(String, [usize; 2], Vec<u8>)> = Vec::new();
@@ -613,19 +626,13 @@ fn write_depth_limits(path: &Path, limits: &[&DepthLimit]) -> Result<(), SlamErr
             named.push((format!("kf_min.{k:06}"), shape, to_bytes(&l.min_depth_m)));
         }
     }
-    let views = named
-        .iter()
-        .map(|(name, shape, b)| TensorView::new(Dtype::F32, shape.to_vec(), b).map(|v| (name.clone(), v)))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| SlamError::model("keyframe depth file", e))?;
     let block = limits.first().map_or(0, |l| l.block_px);
     let meta = std::collections::HashMap::from([
         ("block_px".to_string(), block.to_string()),
         ("count".to_string(), limits.len().to_string()),
     ]);
-    let data = s3slam_field::checkpoint::serialize_sorted(views, Some(meta))
-        .map_err(|e| SlamError::model("keyframe depth file", e))?;
-    std::fs::write(path, data).map_err(|e| SlamError::os(path, e))
+    let tensors = named.iter().map(|(name, shape, b)| (name.clone(), Dtype::F32, shape.to_vec(), b.as_slice()));
+    write_safetensors(path, tensors, Some(meta), "keyframe depth file").map(|_| ())
 }
 
 /// Reads [`write_depth_limits`]' file.

@@ -233,6 +233,14 @@ impl Map {
             .collect()
     }
 
+    /// Marks `frame`'s depth, seen from `world_from_cam`, in the active submap's surface voxels.
+    fn mark_surface(&mut self, frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, depth_max_m: f32) {
+        let mapped_from_cam = self.to_mapped(world_from_cam);
+        if let Some(surface) = &mut self.surface {
+            surface.mark_frame(&frame.depth_m, frame.width, cam, &mapped_from_cam, depth_max_m);
+        }
+    }
+
     /// A world pose in the frame the active submap's field was mapped in.
     fn to_mapped(&self, world_from_cam: &Se3) -> Se3 {
         self.active_correction.map_or(*world_from_cam, |c| c.inverse() * *world_from_cam)
@@ -606,9 +614,7 @@ impl Slam {
         self.records.counters.add_mapping(&stats);
         let kf = &mut map.store.keyframes_mut()[k];
         kf.best_loss = kf.loss_ema;
-        if let Some(surface) = &mut map.surface {
-            surface.mark_frame(&frame.depth_m, frame.width, &self.cam, &pose0, self.depth_max_m);
-        }
+        map.mark_surface(frame, &self.cam, &pose0, self.depth_max_m);
         record(map, frame, pose0);
         let mapping_s = t.elapsed().as_secs_f64();
         self.records.timings.first_frame_mapping_s = mapping_s;
@@ -815,10 +821,7 @@ impl Slam {
             records.timings.mapping_s += dt;
         }
         records.flag(frame.index, &flags);
-        let mapped_from_cam = map.to_mapped(&pose);
-        if let Some(surface) = &mut map.surface {
-            surface.mark_frame(&frame.depth_m, frame.width, &self.cam, &mapped_from_cam, self.depth_max_m);
-        }
+        map.mark_surface(frame, &self.cam, &pose, self.depth_max_m);
         record(map, frame, pose);
         outcome.world_from_cam = Some(pose);
         outcome.keyframe = reason;
@@ -1179,7 +1182,7 @@ impl Slam {
 
     /// Every submap's surface voxels, oldest first and the active one last (the resume arrays save them).
     pub(crate) fn surfaces(&self) -> Vec<Option<&SurfaceVoxels>> {
-        self.map.iter().flat_map(|m| m.retired.iter().map(|s| s.surface.as_ref()).chain([m.surface.as_ref()])).collect()
+        self.map.iter().flat_map(Map::submaps).map(|s| s.surface).collect()
     }
 
     /// The core's state (`None` before the map started), with the keyframe store for its arrays.
