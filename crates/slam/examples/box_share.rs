@@ -3,23 +3,29 @@
 //! share and the frames under the hand-off (0.8) and flag (0.5) thresholds. With `SIDES_M` (comma-separated)
 //! it also prints, for cubes of those sides around the same centre, the lowest share and the parameter count
 //! of the default field in that cube: how small a room's box can be before the sequence hands off.
+//! Trailing `KEY=VALUE` arguments override the config (`scene.auto_center=view`, `scene.auto_depth_quantile=1`:
+//! the rule until the twentieth session).
 //!
-//! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M]`
+//! `cargo run --release -p s3slam-slam --example box_share -- FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M] [KEY=VALUE ...]`
 
 use s3slam_math::Aabb;
 use s3slam_slam::scene::{MIN_INSIDE_FRACTION, SUBMAP_MIN_INSIDE_FRACTION, auto_scene_box, inside_fraction};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let folder = args.first().ok_or("usage: box_share FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M]")?;
+    let (overrides, args): (Vec<String>, Vec<String>) = std::env::args().skip(1).partition(|a| a.contains('='));
+    let folder = args.first().ok_or("usage: box_share FOLDER [FRAMES] [MIN_SIDE_M] [SIDES_M] [KEY=VALUE ...]")?;
     let ds = s3slam_io::open_dataset(std::path::Path::new(folder), None, &s3slam_io::ReaderOptions::default())?;
     let n = args.get(1).map_or(Ok(ds.len()), |s| s.parse::<usize>())?.min(ds.len());
-    let min_side_m = args.get(2).map_or(Ok(12.0), |s| s.parse::<f64>())?;
+    let mut cfg = s3slam_slam::SlamConfig::load(None, &overrides)?;
+    if let Some(side) = args.get(2) {
+        cfg.scene.min_side_m = side.parse()?;
+    }
     let cam = ds.camera();
-    let depth_max_m = s3slam_slam::SlamConfig::default().render.depth_max_m as f32;
+    let depth_max_m = cfg.render.depth_max_m as f32;
     let first = ds.frame(0)?;
     let pose0 = first.world_from_cam_gt.ok_or("frame 0 has no ground-truth pose")?;
-    let scene_box = auto_scene_box(&first, &cam, &pose0, min_side_m, depth_max_m).ok_or("frame 0 has no depth")?;
+    let scene_box = auto_scene_box(&first, &cam, &pose0, cfg.scene.auto_center, &cfg.scene, depth_max_m)
+        .ok_or("frame 0 has no depth")?;
     println!("box {:?} .. {:?}", scene_box.min, scene_box.max);
     let sides_m: Vec<f64> = match args.get(3) {
         Some(list) => list.split(',').map(str::parse).collect::<Result<_, _>>()?,

@@ -317,8 +317,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let depth_max = cfg.render.depth_max_m as f32;
     let f0 = ds.frame(0)?;
     let gt0 = f0.world_from_cam_gt.ok_or("needs ground truth")?;
-    let scene_box =
-        s3slam_slam::scene::auto_scene_box(&f0, &cam, &gt0, cfg.scene.min_side_m, depth_max).ok_or("no depth")?;
+    let scene_box = s3slam_slam::scene::auto_scene_box(&f0, &cam, &gt0, cfg.scene.auto_center, &cfg.scene, depth_max)
+        .ok_or("no depth")?;
     let mut model = NeuralModel::new(&cfg, &scene_box)?;
     let map_render = *model.render_config();
     let mut store = KeyframeStore::new();

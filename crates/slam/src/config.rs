@@ -39,7 +39,8 @@ pub struct SlamConfig {
 /// The axis-aligned box the tri-plane covers (docs/model.md §Scene box).
 #[derive(Clone, Debug, PartialEq)]
 pub enum SceneBounds {
-    /// A cube centred on frame 0's back-projected points, side `max(2 × depth range, min_side_m)`.
+    /// A cube fitted to frame 0's view by `scene.auto_center`, `scene.auto_depth_quantile` and
+    /// `scene.min_side_m`.
     Auto,
     /// A box given in metres (world frame).
     Fixed {
@@ -82,15 +83,35 @@ impl<'de> Deserialize<'de> for SceneBounds {
     }
 }
 
+/// Where an `auto` scene box is centred (docs/model.md §Scene box).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutoCenter {
+    /// On the camera centre of the frame the box is fitted to.
+    Camera,
+    /// On the centre of the bounding box of that frame's back-projected valid depth points.
+    View,
+}
+
 /// The scene box (depth validity is `render.depth_max_m`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SceneConfig {
-    /// Box the tri-plane covers, in world coordinates. `"auto"`: a cube centred on the first frame's
-    /// back-projected depth points, side max(2 × farthest valid depth of that frame, `scene.min_side_m`). Or
-    /// a fixed box `{ min = [x, y, z], max = [x, y, z] }`. Points outside the box get no features and no
-    /// loss.
+    /// Box the tri-plane covers, in world coordinates. `"auto"`: a cube around the first frame's camera
+    /// (`scene.auto_center`), side max(2 × the `scene.auto_depth_quantile` of that frame's valid depths,
+    /// `scene.min_side_m`), and a new one for each submap. Or a fixed box `{ min = [x, y, z], max = [x, y, z] }`. Points outside the box
+    /// get no features and no loss.
     pub bounds: SceneBounds,
+    /// Where the first `auto` cube is centred: `"camera"`, on frame 0's camera centre, so that a camera
+    /// turning where it starts finds as much box behind it as ahead; or `"view"`, on the centre of the
+    /// bounding box of frame 0's back-projected valid depth points (the rule until the twentieth session,
+    /// which puts most of the box ahead of the first view). A submap's box is always centred on its view:
+    /// the camera that left the last box walks on into what it sees.
+    pub auto_center: AutoCenter,
+    /// The quantile of a frame's valid depths that sizes its `auto` cube (side 2 × it; the first box and
+    /// every submap's). Below 1, a few far pixels (a window, a doorway, depth noise) do not widen the box;
+    /// 1 takes the farthest valid depth (the rule until the twentieth session).
+    pub auto_depth_quantile: f64,
     /// Smallest side of the `auto` cube. 7 m is the largest cube whose tables, at the paper's settings, stay
     /// within the paper's 4.51 M parameters (4.37 M); a first view reaching further widens it, and a camera
     /// that walks out of it starts a new submap.
@@ -109,7 +130,14 @@ pub struct SceneConfig {
 
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { bounds: SceneBounds::Auto, min_side_m: 7.0, submaps: true, loop_closure: true }
+        Self {
+            bounds: SceneBounds::Auto,
+            auto_center: AutoCenter::Camera,
+            auto_depth_quantile: 0.99,
+            min_side_m: 7.0,
+            submaps: true,
+            loop_closure: true,
+        }
     }
 }
 
@@ -461,6 +489,9 @@ impl SlamConfig {
             if v > 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be positive and finite")) }
         };
         positive("scene.min_side_m", self.scene.min_side_m)?;
+        if !(self.scene.auto_depth_quantile > 0.0 && self.scene.auto_depth_quantile <= 1.0) {
+            return Err(bad("scene.auto_depth_quantile", self.scene.auto_depth_quantile, "must lie in (0, 1]"));
+        }
         if let SceneBounds::Fixed { min, max } = &self.scene.bounds
             && !(0..3).all(|i| min[i].is_finite() && max[i].is_finite() && min[i] < max[i])
         {

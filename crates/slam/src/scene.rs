@@ -2,36 +2,47 @@
 //! share of a frame's view that lies inside the box, and the tight box around everything the keyframes
 //! observed, which bounds marching cubes.
 
+use crate::config::{AutoCenter, SceneConfig};
 use crate::keyframe::Keyframe;
 use s3slam_io::Frame;
 use s3slam_io::frame::is_valid_depth;
 use s3slam_math::{Aabb, PinholeCamera, Se3, Vec3};
 
-/// The `auto` box: a cube centred on the centre of the bounding box of `frame`'s back-projected
-/// valid points (under `world_from_cam`), with side `max(2 × farthest valid depth, min_side_m)`.
-/// `None` when the frame has no valid depth.
+/// An `auto` box for `frame` under `world_from_cam` (docs/model.md §Scene box): a cube centred on the
+/// camera or on the centre of the bounding box of the back-projected valid points (`center`), with side
+/// `max(2 × the scene.auto_depth_quantile of the valid depths, scene.min_side_m)`. The first box is
+/// centred by `scene.auto_center`, a submap's always on its view (§Submaps). `None` when the frame has
+/// no valid depth.
 pub fn auto_scene_box(
     frame: &Frame,
     cam: &PinholeCamera,
     world_from_cam: &Se3,
-    min_side_m: f64,
+    center: AutoCenter,
+    scene: &SceneConfig,
     depth_max_m: f32,
 ) -> Option<Aabb> {
-    let mut points_box = Aabb::empty();
-    let mut farthest = 0.0f64;
     let w = frame.width as usize;
-    for (i, &d) in frame.depth_m.iter().enumerate() {
-        if !is_valid_depth(d, depth_max_m) {
-            continue;
-        }
-        let p_cam = cam.backproject((i % w) as f64, (i / w) as f64, d as f64);
-        points_box.grow(&world_from_cam.transform_point(&p_cam));
-        farthest = farthest.max(d as f64);
-    }
-    if farthest <= 0.0 {
+    let mut depths_m: Vec<f32> = frame.depth_m.iter().copied().filter(|&d| is_valid_depth(d, depth_max_m)).collect();
+    if depths_m.is_empty() {
         return None;
     }
-    Some(Aabb::cube(points_box.center(), (2.0 * farthest).max(min_side_m)))
+    let center = match center {
+        AutoCenter::Camera => world_from_cam.translation,
+        AutoCenter::View => {
+            let mut points_box = Aabb::empty();
+            for (i, &d) in frame.depth_m.iter().enumerate() {
+                if is_valid_depth(d, depth_max_m) {
+                    let p_cam = cam.backproject((i % w) as f64, (i / w) as f64, d as f64);
+                    points_box.grow(&world_from_cam.transform_point(&p_cam));
+                }
+            }
+            points_box.center()
+        }
+    };
+    // Nearest rank: the quantile is one of the depths, and 1 gives the farthest.
+    let rank = ((depths_m.len() - 1) as f64 * scene.auto_depth_quantile).round() as usize;
+    let (_, &mut depth_m, _) = depths_m.select_nth_unstable_by(rank, f32::total_cmp);
+    Some(Aabb::cube(center, (2.0 * depth_m as f64).max(scene.min_side_m)))
 }
 
 /// Below this share of a frame's valid depth points inside the scene box the frame is flagged
@@ -48,9 +59,10 @@ pub const SUBMAP_MIN_INSIDE_FRACTION: f64 = 0.8;
 /// ... and only once the camera is at least this share of the active box's largest side away from
 /// the submap's first keyframe. A camera that turns where it stands to look at far surfaces has not
 /// left the region its field covers; a new field there would start over in the same place (the TUM
-/// fr1/rpy head hands off to a 17.6 m box in a 7 m one otherwise). On the floor scene every hand-off
-/// comes 5.6–8.2 m from its submap's first keyframe, in 15.8 m boxes (`crates/slam/NOTES.md`).
-pub const SUBMAP_MIN_TRAVEL_SIDES: f64 = 0.25;
+/// fr1/rpy head travels 0.13 m, 0.02 of its 7 m box). A walking camera leaves a box centred on it
+/// soon: on the floor scene the first view is under 0.8 inside after 1.25 m, 0.08 of its 14.8 m box
+/// (`crates/slam/NOTES.md`, "The first box around the camera").
+pub const SUBMAP_MIN_TRAVEL_SIDES: f64 = 0.1;
 
 /// The share of `frame`'s valid depth points, back-projected under `world_from_cam`, that lie inside
 /// `scene_box`, over every `stride`-th pixel of every `stride`-th row. `None` without valid depth there.
@@ -138,19 +150,42 @@ mod tests {
     #[test]
     fn auto_box_by_hand() {
         // A fronto-parallel wall at 2 m: points span x ∈ 2·[−19.5, 19.5]/20, y ∈ 2·[−14.5, 14.5]/20,
-        // z = 2, so the centre is (0, 0, 2); side max(2·2, 3) = 4, or the 12 m floor.
+        // z = 2, so the view's centre is (0, 0, 2); side max(2·2, 3) = 4, or the 12 m floor.
         let (frame, cam) = wall(2.0);
-        let b = auto_scene_box(&frame, &cam, &Se3::identity(), 3.0, 10.0).unwrap();
+        let view =
+            |min_side_m, auto_depth_quantile| SceneConfig { auto_depth_quantile, min_side_m, ..SceneConfig::default() };
+        let b = auto_scene_box(&frame, &cam, &Se3::identity(), AutoCenter::View, &view(3.0, 1.0), 10.0).unwrap();
         assert!((b.center() - Vec3::new(0.0, 0.0, 2.0)).norm() < 1e-12);
         assert!((b.largest_side() - 4.0).abs() < 1e-12);
-        let b = auto_scene_box(&frame, &cam, &Se3::identity(), 12.0, 10.0).unwrap();
+        let b = auto_scene_box(&frame, &cam, &Se3::identity(), AutoCenter::View, &view(12.0, 1.0), 10.0).unwrap();
         assert!((b.largest_side() - 12.0).abs() < 1e-12);
-        // Moved camera: the centre moves with the pose.
+        // Moved camera: the centre moves with the pose; centred on the camera it sits at the camera.
         let pose = Se3::new(So3::identity(), Vec3::new(1.0, 2.0, 3.0));
-        let b = auto_scene_box(&frame, &cam, &pose, 3.0, 10.0).unwrap();
+        let b = auto_scene_box(&frame, &cam, &pose, AutoCenter::View, &view(3.0, 1.0), 10.0).unwrap();
         assert!((b.center() - Vec3::new(1.0, 2.0, 5.0)).norm() < 1e-12);
+        let b = auto_scene_box(&frame, &cam, &pose, AutoCenter::Camera, &view(3.0, 1.0), 10.0).unwrap();
+        assert!((b.center() - Vec3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
         let (empty, _) = wall(0.0);
-        assert!(auto_scene_box(&empty, &cam, &Se3::identity(), 3.0, 10.0).is_none());
+        assert!(auto_scene_box(&empty, &cam, &Se3::identity(), AutoCenter::View, &view(3.0, 1.0), 10.0).is_none());
+    }
+
+    #[test]
+    fn auto_box_depth_quantile_by_hand() {
+        // 1199 valid pixels: 1187 at 2 m and 12 at 5 m (a window). The 0.99 quantile's rank is
+        // round(1198 · 0.99) = 1186, a 2 m pixel: side 4. Quantile 1 takes the 5 m: side 10.
+        let (mut frame, cam) = wall(2.0);
+        for d in &mut frame.depth_m[1188..] {
+            *d = 5.0;
+        }
+        let scene = |auto_depth_quantile| SceneConfig { auto_depth_quantile, min_side_m: 3.0, ..Default::default() };
+        let side = |q| {
+            auto_scene_box(&frame, &cam, &Se3::identity(), AutoCenter::Camera, &scene(q), 10.0).unwrap().largest_side()
+        };
+        assert_eq!(side(0.99), 4.0);
+        assert_eq!(side(1.0), 10.0);
+        // Rank 1187 (quantile 1187/1198) is the first 5 m pixel.
+        assert_eq!(side(1187.0 / 1198.0), 10.0);
+        assert_eq!(side(1186.4 / 1198.0), 4.0);
     }
 
     #[test]

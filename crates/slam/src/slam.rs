@@ -14,7 +14,7 @@
 
 use crate::SlamError;
 use crate::config::TrackingMethod;
-use crate::config::{SceneBounds, SlamConfig};
+use crate::config::{AutoCenter, SceneBounds, SlamConfig};
 use crate::keyframe::{Candidate, Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore};
 use crate::mapper::{CurrentFrame, MapParams, Mapper};
 use crate::meshing::SceneMesh;
@@ -578,11 +578,13 @@ impl Slam {
         let pose0 = crate::pose_adam::reorthonormalize(&frame.world_from_cam_gt.unwrap_or_else(Se3::identity));
         let scene_box = match &cfg.scene.bounds {
             SceneBounds::Fixed { min, max } => Aabb::new(Vec3::from(*min), Vec3::from(*max)),
-            SceneBounds::Auto => auto_scene_box(frame, &self.cam, &pose0, cfg.scene.min_side_m, self.depth_max_m)
-                .ok_or_else(|| SlamError::BadSequence {
-                    dataset: format!("frame {}", frame.index),
-                    msg: "no valid depth for the auto box".into(),
-                })?,
+            SceneBounds::Auto => {
+                auto_scene_box(frame, &self.cam, &pose0, cfg.scene.auto_center, &cfg.scene, self.depth_max_m)
+                    .ok_or_else(|| SlamError::BadSequence {
+                        dataset: format!("frame {}", frame.index),
+                        msg: "no valid depth for the auto box".into(),
+                    })?
+            }
         };
         let model = (self.factory)(&scene_box, &self.cam)?;
         let map = self.map.insert(Map {
@@ -752,7 +754,7 @@ impl Slam {
         let threshold = if switch { SUBMAP_MIN_INSIDE_FRACTION } else { MIN_INSIDE_FRACTION };
         if let Some(inside_fraction) = inside.filter(|&f| f < threshold) {
             let new_box = switch
-                .then(|| auto_scene_box(frame, &self.cam, &pose, cfg.scene.min_side_m, self.depth_max_m))
+                .then(|| auto_scene_box(frame, &self.cam, &pose, AutoCenter::View, &cfg.scene, self.depth_max_m))
                 .flatten();
             match new_box {
                 Some(scene_box) => {

@@ -91,7 +91,19 @@ fn a_camera_leaving_its_box_starts_a_submap_and_the_run_goes_on() {
         assert!(mm["flagged"].as_array().unwrap().iter().any(|r| r["flags"][0]["kind"] == "outside_scene_box"));
         mm["param_count"].as_u64().unwrap()
     };
-    assert_eq!(m["param_count"].as_u64().unwrap(), one_field * m["submaps"].as_u64().unwrap());
+    // Each submap's box is sized by its own first view: the total is the first box's count plus the
+    // count of a field in each later box.
+    let later: u64 = starts
+        .iter()
+        .map(|s| {
+            let corner = |key: &str| {
+                Vec3::new(s[key][0].as_f64().unwrap(), s[key][1].as_f64().unwrap(), s[key][2].as_f64().unwrap())
+            };
+            let scene_box = s3slam_math::Aabb::new(corner("scene_box_min"), corner("scene_box_max"));
+            s3slam_field::Field::new(submap_config().field, scene_box, 0).unwrap().param_count() as u64
+        })
+        .sum();
+    assert_eq!(m["param_count"].as_u64().unwrap(), one_field + later);
     // With zero-initialised tables the stored parameters are those the samples reached: the active
     // submap's checkpoint holds part of the total, and the total is well under the tables' full size.
     let stored = m["stored_param_count"].as_u64().unwrap();
