@@ -673,6 +673,7 @@ mod tests {
         assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
         assert_eq!(c.scene.bounds, SceneBounds::Auto);
         assert_eq!(c.scene.min_side_m, 7.0);
+        assert_eq!((c.scene.auto_center, c.scene.auto_depth_quantile), (AutoCenter::Camera, 0.99));
         c.validate().unwrap();
     }
 
@@ -726,6 +727,10 @@ mod tests {
             "tracking.photometric_weight=-1",
             "tracking.photometric_weight=nan",
             "scene.bounds=cube",
+            "scene.auto_depth_quantile=0",
+            "scene.auto_depth_quantile=1.01",
+            "scene.auto_depth_quantile=nan",
+            "scene.auto_center=middle",
             "render.trunc_m=-1",
             "field.levels=0",
             "noequals",
