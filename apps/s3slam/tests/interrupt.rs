@@ -136,14 +136,7 @@ fn kill_9_after_a_periodic_checkpoint_resumes_to_the_uninterrupted_result() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let log = std::fs::read_to_string(part.join("log.txt")).unwrap();
     assert!(log.contains("resumed at frame"), "{log}");
-    for f in [
-        "trajectory.txt",
-        "keyframes.txt",
-        "mesh.ply",
-        "field.safetensors",
-        "keyframe_depth.safetensors",
-        "surface_voxels.safetensors",
-    ] {
+    for f in s3slam_slam::run_folder::files::REPRODUCIBLE {
         let (a, b) = (std::fs::read(full.join(f)).unwrap(), std::fs::read(part.join(f)).unwrap());
         assert!(a == b, "{f}: killed + resumed differs from uninterrupted");
     }

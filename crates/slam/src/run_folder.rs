@@ -52,6 +52,11 @@ pub mod files {
     /// The report's own numbers.
     pub const REPORT_JSON: &str = "report.json";
 
+    /// The files that are byte for byte the same between runs of one configuration and seed, whatever
+    /// the thread count, and after an interrupted run is resumed (checkpoint headers are written with
+    /// sorted keys).
+    pub const REPRODUCIBLE: [&str; 6] = [TRAJECTORY, KEYFRAMES, MESH, FIELD, KEYFRAME_DEPTH, SURFACE_VOXELS];
+
     /// The field of submap `index` (0 the oldest) of a run with several; the last submap's is
     /// [`FIELD`].
     pub fn submap_field(index: usize) -> String {

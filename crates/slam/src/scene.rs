@@ -22,22 +22,23 @@ pub fn auto_scene_box(
     depth_max_m: f32,
 ) -> Option<Aabb> {
     let w = frame.width as usize;
-    let mut depths_m: Vec<f32> = frame.depth_m.iter().copied().filter(|&d| is_valid_depth(d, depth_max_m)).collect();
+    let (mut depths_m, mut points_box) = (Vec::new(), Aabb::empty());
+    for (i, &d) in frame.depth_m.iter().enumerate() {
+        if !is_valid_depth(d, depth_max_m) {
+            continue;
+        }
+        depths_m.push(d);
+        if center == AutoCenter::View {
+            let p_cam = cam.backproject((i % w) as f64, (i / w) as f64, d as f64);
+            points_box.grow(&world_from_cam.transform_point(&p_cam));
+        }
+    }
     if depths_m.is_empty() {
         return None;
     }
     let center = match center {
         AutoCenter::Camera => world_from_cam.translation,
-        AutoCenter::View => {
-            let mut points_box = Aabb::empty();
-            for (i, &d) in frame.depth_m.iter().enumerate() {
-                if is_valid_depth(d, depth_max_m) {
-                    let p_cam = cam.backproject((i % w) as f64, (i / w) as f64, d as f64);
-                    points_box.grow(&world_from_cam.transform_point(&p_cam));
-                }
-            }
-            points_box.center()
-        }
+        AutoCenter::View => points_box.center(),
     };
     // Nearest rank: the quantile is one of the depths, and 1 gives the farthest.
     let rank = ((depths_m.len() - 1) as f64 * scene.auto_depth_quantile).round() as usize;

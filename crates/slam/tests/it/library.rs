@@ -25,9 +25,7 @@ fn stepping_by_hand_equals_the_dataset_run_and_save_resume_continues_it() {
     }
     let by_hand = out_dir("lib-by-hand");
     slam.save(&by_hand).unwrap();
-    for f in
-        [files::TRAJECTORY, files::KEYFRAMES, files::MESH, files::FIELD, files::KEYFRAME_DEPTH, files::SURFACE_VOXELS]
-    {
+    for f in files::REPRODUCIBLE {
         assert!(bytes(&full, f) == bytes(&by_hand, f), "{f}: Slam::step differs from run()");
     }
     // The saved folder is a complete run folder: metrics read back, and it can be resumed.

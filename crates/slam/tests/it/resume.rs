@@ -31,16 +31,6 @@ fn bytes(dir: &Path, file: &str) -> Vec<u8> {
     std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(file).display()))
 }
 
-/// Byte-identical between runs, checkpoints included (their headers are written with sorted keys).
-const SAME_FILES: [&str; 6] = [
-    "trajectory.txt",
-    "keyframes.txt",
-    "mesh.ply",
-    "field.safetensors",
-    "keyframe_depth.safetensors",
-    "surface_voxels.safetensors",
-];
-
 /// Asserts that two safetensors files hold the same tensors (names, dtypes, shapes, bytes) and the
 /// same metadata: says which tensor differs when the bytes do.
 fn assert_same_tensors(a: &Path, b: &Path) {
@@ -74,7 +64,7 @@ fn one_and_two_threads_give_bit_identical_runs() {
         })
         .collect();
     assert_same_tensors(&dirs[0].join("field.safetensors"), &dirs[1].join("field.safetensors"));
-    for f in SAME_FILES {
+    for f in files::REPRODUCIBLE {
         assert!(bytes(&dirs[0], f) == bytes(&dirs[1], f), "{f} differs between 1 and 2 threads");
     }
     let mesh = s3slam_io::read_ply(&dirs[0].join("mesh.ply")).unwrap();
@@ -126,7 +116,7 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     assert_eq!(done.frames, 8);
     // Field parameters and Adam state too (tensor by tensor first, for a precise message).
     assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
-    for f in SAME_FILES {
+    for f in files::REPRODUCIBLE {
         assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
     }
     let m = metrics(&dir);
@@ -205,7 +195,7 @@ fn a_run_interrupted_mid_swing_keeps_its_turn_back_keyframe() {
     resume(&seq, &dir, &[], &mut NullObserver).unwrap();
     assert_eq!(keyframe_frames(&dir), keyframe_frames(&full));
     assert_eq!(metrics(&dir)["turn_back_keyframes"], 1);
-    for f in SAME_FILES {
+    for f in files::REPRODUCIBLE {
         assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
     }
     let _ = std::fs::remove_dir_all(&full);
@@ -242,7 +232,7 @@ fn a_run_resumed_across_submap_hand_offs_and_a_loop_ends_as_the_uninterrupted_on
     let done = resume(&seq, &dir, &[], &mut NullObserver).unwrap();
     assert!(!done.interrupted);
     assert_same_tensors(&full.join("field.safetensors"), &dir.join("field.safetensors"));
-    for f in SAME_FILES {
+    for f in files::REPRODUCIBLE {
         assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after resuming across hand-offs and a loop");
     }
     let d = metrics(&dir);
