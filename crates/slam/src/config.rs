@@ -195,8 +195,8 @@ pub struct TrackingConfig {
     /// Random pixels per Adam iteration (the paper's tracker, `method = "adam"`).
     pub rays: u32,
     /// Random pixels of Gauss-Newton's two loss-only rendering passes, at the guess and at its solution.
-    /// They measure the tracking loss (the loss-jump check, a new keyframe's starting loss,
-    /// `tracking.jsonl`); the pose does not depend on them. 256 instead of 1024 made tracking 1.5× cheaper at
+    /// They measure the tracking loss (the loss-jump check, a new keyframe's starting loss, the
+    /// `tracking` list of `metrics.json`); the pose does not depend on them. 256 instead of 1024 made tracking 1.5× cheaper at
     /// ATEs within seed noise (crates/slam/NOTES.md, "Fewer loss-pass rays").
     pub loss_rays: u32,
     /// Depth points per frame for Gauss-Newton, drawn once and kept for all its steps.
