@@ -217,6 +217,15 @@ pub struct TrackingConfig {
     /// Weight of the photometric residuals relative to the SDF residuals in Gauss-Newton, after each kind
     /// is divided by its robust (MAD) scale. 1 weighs a point's two residuals alike.
     pub photometric_weight: f64,
+    /// σ of Gauss-Newton's motion prior on the translation, in metres: a Gaussian on the pose's departure
+    /// from the motion model's guess, per axis (docs/model.md §Tracking). 0 turns it off. The depth and
+    /// colour outweigh it wherever they constrain the pose; it holds the directions a view leaves nearly
+    /// free, such as a sideways slide traded against a turn in front of a flat wall. Measured in
+    /// crates/slam/NOTES.md ("A motion prior"): it halved the floor scene's jitter in front of a flat wall, but
+    /// the floor's loop-closed ATE and most room-size cases got worse, so no preset sets it.
+    pub motion_prior_m: f64,
+    /// σ of the same prior on the rotation, in radians; 0 turns it off.
+    pub motion_prior_rad: f64,
     /// Rolling-shutter readout of the sensor, as a fraction of the frame interval: rows are read top to bottom
     /// over this share of the time between frames, and the frame's pose is that of its middle row. Above 0,
     /// every frame after the second is re-imaged at its middle row's time with the constant-velocity motion
@@ -266,6 +275,8 @@ impl Default for TrackingConfig {
             stop_step: 1e-5,
             photometric: true,
             photometric_weight: 1.0,
+            motion_prior_m: 0.0,
+            motion_prior_rad: 0.0,
             rolling_shutter_readout: 0.0,
             border_px: 20,
             lr_rot: 0.005,
@@ -527,6 +538,8 @@ impl SlamConfig {
         unit("tracking.min_valid_depth_fraction", self.tracking.min_valid_depth_fraction)?;
         for (key, v) in [
             ("tracking.photometric_weight", self.tracking.photometric_weight),
+            ("tracking.motion_prior_m", self.tracking.motion_prior_m),
+            ("tracking.motion_prior_rad", self.tracking.motion_prior_rad),
             ("tracking.lr_rot", self.tracking.lr_rot),
             ("tracking.lr_trans", self.tracking.lr_trans),
             ("mapping.lr_rot", self.mapping.lr_rot),
@@ -726,6 +739,8 @@ mod tests {
             "tracking.rolling_shutter_readout=-0.1",
             "tracking.photometric_weight=-1",
             "tracking.photometric_weight=nan",
+            "tracking.motion_prior_m=-0.01",
+            "tracking.motion_prior_rad=inf",
             "scene.bounds=cube",
             "scene.auto_depth_quantile=0",
             "scene.auto_depth_quantile=1.01",

@@ -14,6 +14,11 @@
 //! Points whose residual reaches the truncation (the SDF saturates there and says "far") or that
 //! the model cannot evaluate count with a constant cost, so every candidate pose is judged on the
 //! same point set: a step is kept only if it lowers that cost.
+//!
+//! An optional motion prior adds ½·Σ_i ξ_i²/σ_i² for ξ = log(T_guess⁻¹·T), the pose's departure from
+//! the motion model's guess (σ per translation and rotation axis; its Jacobian is taken as the
+//! identity, exact at the guess). Where the points constrain the pose, their information is orders of
+//! magnitude larger and the prior does not move it; it holds the directions a view leaves nearly free.
 
 use crate::SlamError;
 use crate::model::{PointSample, SceneQuery};
@@ -74,6 +79,33 @@ pub struct GnParams {
     pub photometric: bool,
     /// Weight of the photometric kind relative to the SDF kind, both whitened by their robust scale.
     pub photometric_weight: f64,
+    /// σ of the motion prior on each translation axis (metres); 0 or infinite: no prior there.
+    pub prior_sigma_m: f64,
+    /// σ of the motion prior on each rotation axis (radians); 0 or infinite: no prior there.
+    pub prior_sigma_rad: f64,
+}
+
+impl GnParams {
+    /// The motion prior's information 1/σ² per axis of ξ = [ρ; φ] (0 where it is off).
+    pub fn prior_information(&self) -> Tangent6 {
+        let info = |sigma: f64| if sigma > 0.0 && sigma.is_finite() { 1.0 / (sigma * sigma) } else { 0.0 };
+        let (t, r) = (info(self.prior_sigma_m), info(self.prior_sigma_rad));
+        Tangent6::new(t, t, t, r, r, r)
+    }
+}
+
+/// The motion prior at a pose ξ = log(T_guess⁻¹·T) away from the guess: its cost ½·Σ info_i·ξ_i², and
+/// its terms of the normal equations for a right increment, H += diag(info) and b += info ∘ ξ.
+fn add_prior(info: &Tangent6, xi: &Tangent6, h: &mut Mat6, b: &mut Tangent6) {
+    for i in 0..6 {
+        h[(i, i)] += info[i];
+        b[i] += info[i] * xi[i];
+    }
+}
+
+/// The motion prior's cost ½·Σ info_i·ξ_i².
+fn prior_cost(info: &Tangent6, xi: &Tangent6) -> f64 {
+    0.5 * info.iter().zip(xi.iter()).map(|(w, x)| w * x * x).sum::<f64>()
 }
 
 /// What a refinement did.
@@ -216,12 +248,20 @@ impl PoseGaussNewton {
         if current.usable() < 6 {
             return Ok(result); // too few constraints for six unknowns: keep the guess
         }
+        let info = p.prior_information();
+        let has_prior = info.iter().any(|&w| w > 0.0);
+        let guess_inv = init.inverse();
+        // The pose's departure from the guess, and the prior's cost there (0 without a prior).
+        let departure = |pose: &Se3| if has_prior { (guess_inv * *pose).log() } else { Tangent6::zeros() };
         let mut scales = self.scales(&current);
         let mut cost = robust_cost(points, &current, &scales, p);
         let mut lambda = 0.0f64;
         let mut candidate = Evaluation::default();
         for _ in 0..p.max_steps {
-            let (h, b) = normal_equations(points, &current, &scales, p);
+            let (mut h, mut b) = normal_equations(points, &current, &scales, p);
+            if has_prior {
+                add_prior(&info, &departure(&result.world_from_cam), &mut h, &mut b);
+            }
             let Some(delta) = solve_damped(&h, &b, lambda) else {
                 lambda = (lambda * 10.0).max(1e-4);
                 continue;
@@ -229,14 +269,14 @@ impl PoseGaussNewton {
             let pose = result.world_from_cam * Se3::exp(&delta);
             self.evaluate(model, points, &pose, p, &mut candidate)?;
             result.evaluations += 1;
-            let new_cost = robust_cost(points, &candidate, &scales, p);
+            let new_cost = robust_cost(points, &candidate, &scales, p) + prior_cost(&info, &departure(&pose));
             if new_cost < cost {
                 result.world_from_cam = pose;
                 result.accepted_steps += 1;
                 std::mem::swap(&mut current, &mut candidate);
                 // The new pose's scales; both poses were compared at the old ones.
                 scales = self.scales(&current);
-                cost = robust_cost(points, &current, &scales, p);
+                cost = robust_cost(points, &current, &scales, p) + prior_cost(&info, &departure(&pose));
                 lambda = if lambda <= 1e-4 { 0.0 } else { lambda * 0.1 };
                 let (rho, phi) = (delta.fixed_rows::<3>(0).norm(), delta.fixed_rows::<3>(3).norm());
                 if rho < p.stop_step && phi < p.stop_step {
@@ -401,6 +441,8 @@ mod tests {
             stop_step: 1e-9,
             photometric: false,
             photometric_weight: 1.0,
+            prior_sigma_m: 0.0,
+            prior_sigma_rad: 0.0,
         }
     }
 
@@ -516,6 +558,62 @@ mod tests {
         let pulls = [0.0, 1.0, 20.0].map(pull);
         assert!(pulls[0] < 1e-9, "{pulls:?}");
         assert!(pulls[1] > 1e-4 && pulls[2] > 1.5 * pulls[1], "{pulls:?}");
+    }
+
+    #[test]
+    fn the_motion_prior_adds_its_information_to_the_normal_equations_and_cost() {
+        // σ = 1 cm and 0.02 rad: information 1e4 per translation axis, 2 500 per rotation axis.
+        let p = GnParams { prior_sigma_m: 0.01, prior_sigma_rad: 0.02, ..params() };
+        let info = p.prior_information();
+        assert_eq!(info, Tangent6::new(1e4, 1e4, 1e4, 2500.0, 2500.0, 2500.0));
+        let xi = Tangent6::new(0.01, -0.02, 0.0, 0.01, 0.0, -0.04);
+        let (mut h, mut b) = (Mat6::identity(), Tangent6::zeros());
+        add_prior(&info, &xi, &mut h, &mut b);
+        let expected_h = Mat6::from_diagonal(&Tangent6::new(1e4 + 1.0, 1e4 + 1.0, 1e4 + 1.0, 2501.0, 2501.0, 2501.0));
+        assert!((h - expected_h).abs().max() < 1e-9, "{h}");
+        assert!((b - Tangent6::new(100.0, -200.0, 0.0, 25.0, 0.0, -100.0)).abs().max() < 1e-9, "{b}");
+        // ½·(1e4·(1e-4 + 4e-4) + 2 500·(1e-4 + 1.6e-3)) = ½·(5 + 4.25).
+        assert!((prior_cost(&info, &xi) - 4.625).abs() < 1e-12);
+        // Off (σ 0) or infinite σ: no information at all.
+        assert_eq!(params().prior_information(), Tangent6::zeros());
+        let inf = GnParams { prior_sigma_m: f64::INFINITY, ..params() };
+        assert_eq!(inf.prior_information(), Tangent6::zeros());
+    }
+
+    #[test]
+    fn a_weak_prior_leaves_a_well_constrained_pose_where_the_points_put_it() {
+        // The main recovery case with a 1 cm / 1° prior about the 3 cm / 2° wrong guess. The 180 points
+        // carry about 1e6 information per translation axis against the prior's 1e4, less on rotation (each
+        // ball's SDF is blind to turns about its centre), so the prior keeps the solution within 5 % of the
+        // guess's error from the truth (1.7 mm of 44 mm here), and does pull it.
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
+        let points = surface_points(&b, &truth);
+        let offset = Se3::exp(&Tangent6::new(0.02, -0.015, 0.01, 0.02, 0.025, -0.015));
+        let p = GnParams { prior_sigma_m: 0.01, prior_sigma_rad: 1f64.to_radians(), ..params() };
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p).unwrap();
+        let err = (truth.inverse() * r.world_from_cam).log().norm();
+        assert!(err < 0.05 * offset.log().norm() && err > 1e-9, "pose error {err} of {}", offset.log().norm());
+        assert!(r.converged, "{r:?}");
+    }
+
+    #[test]
+    fn the_prior_trades_the_guess_against_the_points() {
+        // Observations 0.05 too bright pull the pose off the truth, which is also the guess. No prior:
+        // the full pull; a very tight prior (10 µm, 10 µrad): the guess; 1 cm / 1°: in between.
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(-0.01, 0.02, 0.03)), Vec3::new(-0.03, 0.04, 0.02));
+        let brighter: Vec<DepthPoint> =
+            surface_points(&b, &truth).iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
+        let pull = |sigma_m: f64, sigma_rad: f64| {
+            let p = GnParams { photometric: true, prior_sigma_m: sigma_m, prior_sigma_rad: sigma_rad, ..params() };
+            let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+            (truth.inverse() * r.world_from_cam).log().norm()
+        };
+        let (free, tight, weak) = (pull(0.0, 0.0), pull(1e-5, 1e-5), pull(0.01, 1f64.to_radians()));
+        assert!(free > 1e-4, "{free}");
+        assert!(tight < 1e-3 * free, "{tight} vs {free}");
+        assert!(weak < free && weak > tight, "{weak} between {tight} and {free}");
     }
 
     #[test]

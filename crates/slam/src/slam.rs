@@ -1334,6 +1334,8 @@ pub fn track_params(cfg: &SlamConfig) -> TrackParams {
                 stop_step: t.stop_step,
                 photometric: t.photometric,
                 photometric_weight: t.photometric_weight,
+                prior_sigma_m: t.motion_prior_m,
+                prior_sigma_rad: t.motion_prior_rad,
             },
         },
     };
