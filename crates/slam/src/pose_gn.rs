@@ -483,13 +483,18 @@ mod tests {
         }
     }
 
-    #[test]
-    fn gauss_newton_recovers_a_known_pose_offset() {
+    /// The balls seen from a known pose, and a guess 3 cm and 2° off it, as a constant-velocity guess of
+    /// a fast frame may be: (scene, truth, points, offset of the guess).
+    fn known_offset_case() -> (Balls, Se3, Vec<DepthPoint>, Se3) {
         let b = balls();
         let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
         let points = surface_points(&b, &truth);
-        // 3 cm and 2° off, as a constant-velocity guess of a fast frame may be.
-        let offset = Se3::exp(&Tangent6::new(0.02, -0.015, 0.01, 0.02, 0.025, -0.015));
+        (b, truth, points, Se3::exp(&Tangent6::new(0.02, -0.015, 0.01, 0.02, 0.025, -0.015)))
+    }
+
+    #[test]
+    fn gauss_newton_recovers_a_known_pose_offset() {
+        let (b, truth, points, offset) = known_offset_case();
         let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params()).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log();
         assert!(err.norm() < 1e-6, "pose error {err:?} after {} evaluations", r.evaluations);
@@ -542,19 +547,23 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_heavier_photometric_weight_follows_the_intensities_further() {
-        // Observations 0.05 too bright pull the photometric optimum off the truth: not at all with
-        // weight 0 (the SDF alone fixes the pose), more with each heavier weight.
+    /// How far observations 0.05 too bright pull the pose off the truth, started at the truth, under `p`
+    /// (with the photometric term on).
+    fn pull_of_brighter_intensities(p: GnParams) -> f64 {
         let b = balls();
         let truth = Se3::new(So3::exp(&Vec3::new(-0.01, 0.02, 0.03)), Vec3::new(-0.03, 0.04, 0.02));
         let brighter: Vec<DepthPoint> =
             surface_points(&b, &truth).iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
-        let pull = |lambda: f64| {
-            let p = GnParams { photometric: true, photometric_weight: lambda, ..params() };
-            let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
-            (truth.inverse() * r.world_from_cam).log().norm()
-        };
+        let p = GnParams { photometric: true, ..p };
+        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+        (truth.inverse() * r.world_from_cam).log().norm()
+    }
+
+    #[test]
+    fn a_heavier_photometric_weight_follows_the_intensities_further() {
+        // Observations 0.05 too bright pull the photometric optimum off the truth: not at all with
+        // weight 0 (the SDF alone fixes the pose), more with each heavier weight.
+        let pull = |lambda: f64| pull_of_brighter_intensities(GnParams { photometric_weight: lambda, ..params() });
         let pulls = [0.0, 1.0, 20.0].map(pull);
         assert!(pulls[0] < 1e-9, "{pulls:?}");
         assert!(pulls[1] > 1e-4 && pulls[2] > 1.5 * pulls[1], "{pulls:?}");
@@ -586,10 +595,7 @@ mod tests {
         // carry about 1e6 information per translation axis against the prior's 1e4, less on rotation (each
         // ball's SDF is blind to turns about its centre), so the prior keeps the solution within 5 % of the
         // guess's error from the truth (1.7 mm of 44 mm here), and does pull it.
-        let b = balls();
-        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
-        let points = surface_points(&b, &truth);
-        let offset = Se3::exp(&Tangent6::new(0.02, -0.015, 0.01, 0.02, 0.025, -0.015));
+        let (b, truth, points, offset) = known_offset_case();
         let p = GnParams { prior_sigma_m: 0.01, prior_sigma_rad: 1f64.to_radians(), ..params() };
         let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log().norm();
@@ -601,14 +607,8 @@ mod tests {
     fn the_prior_trades_the_guess_against_the_points() {
         // Observations 0.05 too bright pull the pose off the truth, which is also the guess. No prior:
         // the full pull; a very tight prior (10 µm, 10 µrad): the guess; 1 cm / 1°: in between.
-        let b = balls();
-        let truth = Se3::new(So3::exp(&Vec3::new(-0.01, 0.02, 0.03)), Vec3::new(-0.03, 0.04, 0.02));
-        let brighter: Vec<DepthPoint> =
-            surface_points(&b, &truth).iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
         let pull = |sigma_m: f64, sigma_rad: f64| {
-            let p = GnParams { photometric: true, prior_sigma_m: sigma_m, prior_sigma_rad: sigma_rad, ..params() };
-            let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
-            (truth.inverse() * r.world_from_cam).log().norm()
+            pull_of_brighter_intensities(GnParams { prior_sigma_m: sigma_m, prior_sigma_rad: sigma_rad, ..params() })
         };
         let (free, tight, weak) = (pull(0.0, 0.0), pull(1e-5, 1e-5), pull(0.01, 1f64.to_radians()));
         assert!(free > 1e-4, "{free}");
