@@ -94,8 +94,9 @@ impl GnParams {
     }
 }
 
-/// The motion prior at a pose ξ = log(T_guess⁻¹·T) away from the guess: its cost ½·Σ info_i·ξ_i², and
-/// its terms of the normal equations for a right increment, H += diag(info) and b += info ∘ ξ.
+/// Adds the motion prior's terms of the normal equations at a pose ξ = log(T_guess⁻¹·T) away from the
+/// guess, for a right increment: H += diag(info) and b += info ∘ ξ (the gradient of its cost to first
+/// order in ξ).
 fn add_prior(info: &Tangent6, xi: &Tangent6, h: &mut Mat6, b: &mut Tangent6) {
     for i in 0..6 {
         h[(i, i)] += info[i];
@@ -587,6 +588,24 @@ mod tests {
         assert_eq!(params().prior_information(), Tangent6::zeros());
         let inf = GnParams { prior_sigma_m: f64::INFINITY, ..params() };
         assert_eq!(inf.prior_information(), Tangent6::zeros());
+    }
+
+    #[test]
+    fn the_prior_gradient_matches_finite_differences_of_its_cost() {
+        // b = info ∘ ξ is the gradient of ½·Σ info_i·ξ_i² with respect to a right increment δ, to first
+        // order in ξ (the log's Jacobian is I + O(ξ)): at |ξ| ≈ 3e-3 it matches central differences to
+        // 0.5 % of its largest entry.
+        let info = GnParams { prior_sigma_m: 0.01, prior_sigma_rad: 0.02, ..params() }.prior_information();
+        let xi = Tangent6::new(2e-3, -1e-3, 1.5e-3, -1e-3, 2e-3, 0.5e-3);
+        let (mut h, mut b) = (Mat6::zeros(), Tangent6::zeros());
+        add_prior(&info, &xi, &mut h, &mut b);
+        let cost_at = |d: &Tangent6| prior_cost(&info, &(Se3::exp(&xi) * Se3::exp(d)).log());
+        for i in 0..6 {
+            let mut d = Tangent6::zeros();
+            d[i] = 1e-7;
+            let fd = (cost_at(&d) - cost_at(&-d)) / 2e-7;
+            assert!((fd - b[i]).abs() < 5e-3 * b.amax(), "component {i}: fd {fd} vs {}", b[i]);
+        }
     }
 
     #[test]
