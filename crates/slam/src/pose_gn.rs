@@ -252,8 +252,9 @@ impl PoseGaussNewton {
         let info = p.prior_information();
         let has_prior = info.iter().any(|&w| w > 0.0);
         let guess_inv = init.inverse();
-        // The pose's departure from the guess, and the prior's cost there (0 without a prior).
+        // A pose's departure from the guess (zero without a prior), kept for the current pose.
         let departure = |pose: &Se3| if has_prior { (guess_inv * *pose).log() } else { Tangent6::zeros() };
+        let mut current_departure = departure(&init);
         let mut scales = self.scales(&current);
         let mut cost = robust_cost(points, &current, &scales, p);
         let mut lambda = 0.0f64;
@@ -261,7 +262,7 @@ impl PoseGaussNewton {
         for _ in 0..p.max_steps {
             let (mut h, mut b) = normal_equations(points, &current, &scales, p);
             if has_prior {
-                add_prior(&info, &departure(&result.world_from_cam), &mut h, &mut b);
+                add_prior(&info, &current_departure, &mut h, &mut b);
             }
             let Some(delta) = solve_damped(&h, &b, lambda) else {
                 lambda = (lambda * 10.0).max(1e-4);
@@ -270,14 +271,17 @@ impl PoseGaussNewton {
             let pose = result.world_from_cam * Se3::exp(&delta);
             self.evaluate(model, points, &pose, p, &mut candidate)?;
             result.evaluations += 1;
-            let new_cost = robust_cost(points, &candidate, &scales, p) + prior_cost(&info, &departure(&pose));
+            let candidate_departure = departure(&pose);
+            let candidate_prior_cost = prior_cost(&info, &candidate_departure);
+            let new_cost = robust_cost(points, &candidate, &scales, p) + candidate_prior_cost;
             if new_cost < cost {
                 result.world_from_cam = pose;
                 result.accepted_steps += 1;
                 std::mem::swap(&mut current, &mut candidate);
                 // The new pose's scales; both poses were compared at the old ones.
                 scales = self.scales(&current);
-                cost = robust_cost(points, &current, &scales, p) + prior_cost(&info, &departure(&pose));
+                current_departure = candidate_departure;
+                cost = robust_cost(points, &current, &scales, p) + candidate_prior_cost;
                 lambda = if lambda <= 1e-4 { 0.0 } else { lambda * 0.1 };
                 let (rho, phi) = (delta.fixed_rows::<3>(0).norm(), delta.fixed_rows::<3>(3).norm());
                 if rho < p.stop_step && phi < p.stop_step {
