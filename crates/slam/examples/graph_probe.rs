@@ -1,17 +1,18 @@
 //! Pose-graph diagnostics (docs/model.md §Loop closure, steps 3–4): replays one loop closure offline
 //! on a run made without it, with the chain edges' information either fixed (the pipeline's) or
 //! from the drift model of the loop gate (σ growing with the path between anchors), and prints the
-//! ATE each gives after moving every submap rigidly. With a run's `keyframes.txt` it also solves a
-//! graph over the keyframes (chain edges of equal information, the loop between the keyframes of
+//! ATE each gives after moving every submap rigidly. Given the run's folder it also solves a graph
+//! over the keyframes of its `keyframes.txt` (chain edges of equal information, the loop between the keyframes of
 //! SOURCE and TARGET), every frame following the keyframe before it: how much a correction spread
 //! smoothly along the path would give over one step per submap.
 //!
-//! `cargo run --release -p s3slam-slam --example graph_probe -- DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET [KEYFRAMES]`
+//! `cargo run --release -p s3slam-slam --example graph_probe -- DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET [RUN]`
 //!
 //! FIRST_FRAMES lists each submap's first frame (`0,275,…`, from `metrics.json` `submap_starts`);
 //! SOURCE and TARGET are the loop's frames (keyframes, for the keyframe graph).
 
 use s3slam_math::{PoseEdge, PoseGraph, PoseGraphOptions, Se3};
+use s3slam_slam::RunFolder;
 use s3slam_slam::keyframe::LoopDepth;
 use s3slam_slam::loop_closure::{DepthView, RegistrationOptions, register};
 use s3slam_slam::submaps::{LOOP_INFORMATION, ODOMETRY_INFORMATION, loop_edge};
@@ -19,12 +20,34 @@ use s3slam_slam::submaps::{LOOP_INFORMATION, ODOMETRY_INFORMATION, loop_edge};
 /// A chain edge's information (translation, rotation) from the tracked path between its anchors, metres.
 type InformationOfPath = fn(f64) -> (f64, f64);
 
+/// Solves a chain of `nodes` (the first fixed; edge i−1 → i with `chain_information(i)`) closed by one
+/// loop edge `from → to` measuring `from_to`, and returns each node's correction `solved · tracked⁻¹`.
+fn solve_chain(
+    nodes: &[Se3],
+    chain_information: impl Fn(usize) -> (f64, f64),
+    (from, to, from_to): (usize, usize, Se3),
+) -> Result<Vec<Se3>, Box<dyn std::error::Error>> {
+    let mut graph = PoseGraph::default();
+    for n in nodes {
+        graph.add_node(*n);
+    }
+    graph.fixed[0] = true;
+    for i in 1..nodes.len() {
+        let (wt, wr) = chain_information(i);
+        graph.edges.push(PoseEdge::new(i - 1, i, nodes[i - 1].inverse() * nodes[i], wt, wr));
+    }
+    let (wt, wr) = LOOP_INFORMATION;
+    graph.edges.push(PoseEdge::new(from, to, from_to, wt, wr));
+    graph.optimise(&PoseGraphOptions::default())?;
+    Ok(graph.poses.iter().zip(nodes).map(|(p, n)| *p * n.inverse()).collect())
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let (data, traj, firsts, source, target, keyframes) = match args.as_slice() {
+    let (data, traj, firsts, source, target, run) = match args.as_slice() {
         [d, t, f, s, g] => (d, t, f, s, g, None),
-        [d, t, f, s, g, k] => (d, t, f, s, g, Some(k)),
-        _ => return Err("usage: graph_probe DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET [KEYFRAMES]".into()),
+        [d, t, f, s, g, r] => (d, t, f, s, g, Some(r)),
+        _ => return Err("usage: graph_probe DATA TRAJECTORY FIRST_FRAMES SOURCE TARGET [RUN]".into()),
     };
     let firsts: Vec<usize> = firsts.split(',').map(str::parse).collect::<Result<_, _>>()?;
     let (s, t): (usize, usize) = (source.parse()?, target.parse()?);
@@ -70,44 +93,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }),
     ];
     for (name, information) in &variants {
-        let mut graph = PoseGraph::default();
-        for a in &anchors {
-            graph.add_node(*a);
-        }
-        graph.fixed[0] = true;
-        for i in 1..anchors.len() {
-            let (wt, wr) = information(path(firsts[i - 1], firsts[i]));
-            graph.edges.push(PoseEdge::new(i - 1, i, anchors[i - 1].inverse() * anchors[i], wt, wr));
-        }
-        let (wt, wr) = LOOP_INFORMATION;
-        graph.edges.push(PoseEdge::new(edge.from_submap, edge.to_submap, edge.from_to, wt, wr));
-        graph.optimise(&PoseGraphOptions::default())?;
-        let corrections: Vec<Se3> = graph.poses.iter().zip(&anchors).map(|(p, a)| *p * a.inverse()).collect();
+        let chain = |i: usize| information(path(firsts[i - 1], firsts[i]));
+        let corrections = solve_chain(&anchors, chain, (edge.from_submap, edge.to_submap, edge.from_to))?;
         println!("{name}: ATE {:.2} cm", 100.0 * ate(&corrections)?);
     }
-    if let Some(path) = keyframes {
-        let text = std::fs::read_to_string(path)?;
-        let frames: Vec<usize> = text
-            .lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-            .map(|l| l.split_whitespace().next().unwrap_or("").parse())
-            .collect::<Result<_, _>>()?;
+    if let Some(run) = run {
+        let frames: Vec<usize> =
+            RunFolder::open(std::path::Path::new(run)).read_keyframes()?.iter().map(|k| k.frame_index).collect();
         let (Some(ks), Some(kt)) = (frames.iter().position(|&f| f == s), frames.iter().position(|&f| f == t)) else {
             return Err("SOURCE and TARGET must be keyframes for the keyframe graph".into());
         };
-        let mut graph = PoseGraph::default();
-        for &f in &frames {
-            graph.add_node(poses[f]);
-        }
-        graph.fixed[0] = true;
-        let (wt, wr) = ODOMETRY_INFORMATION;
-        for i in 1..frames.len() {
-            graph.edges.push(PoseEdge::new(i - 1, i, poses[frames[i - 1]].inverse() * poses[frames[i]], wt, wr));
-        }
-        let (wt, wr) = LOOP_INFORMATION;
-        graph.edges.push(PoseEdge::new(kt, ks, reg.target_from_source, wt, wr));
-        graph.optimise(&PoseGraphOptions::default())?;
-        let corrections: Vec<Se3> = graph.poses.iter().zip(&frames).map(|(p, &f)| *p * poses[f].inverse()).collect();
+        let nodes: Vec<Se3> = frames.iter().map(|&f| poses[f]).collect();
+        let corrections = solve_chain(&nodes, |_| ODOMETRY_INFORMATION, (kt, ks, reg.target_from_source))?;
         let keyframe_of = |f: usize| frames.iter().filter(|&&k| k <= f).count().max(1) - 1;
         println!("keyframe graph, {} nodes: ATE {:.2} cm", frames.len(), 100.0 * ate_of(&corrections, &keyframe_of)?);
     }
