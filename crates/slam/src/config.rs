@@ -226,6 +226,13 @@ pub struct TrackingConfig {
     pub motion_prior_m: f64,
     /// σ of the same prior on the rotation, in radians; 0 turns it off.
     pub motion_prior_rad: f64,
+    /// Weight of Gauss-Newton's frame-to-frame photometric residuals: each depth point's observed intensity
+    /// against the previous frame's image where the point projects into it (docs/model.md §Tracking),
+    /// normalised by its own robust scale like the other kinds. 0 turns it off.
+    pub frame_to_frame_weight: f64,
+    /// Smoothing of both images in the frame-to-frame term: passes of the 5-tap binomial filter per axis,
+    /// σ = √passes pixels. It widens the term's basin beyond a pixel or two of motion blur and guess error.
+    pub frame_to_frame_smoothing_passes: u32,
     /// Rolling-shutter readout of the sensor, as a fraction of the frame interval: rows are read top to bottom
     /// over this share of the time between frames, and the frame's pose is that of its middle row. Above 0,
     /// every frame after the second is re-imaged at its middle row's time with the constant-velocity motion
@@ -277,6 +284,8 @@ impl Default for TrackingConfig {
             photometric_weight: 1.0,
             motion_prior_m: 0.0,
             motion_prior_rad: 0.0,
+            frame_to_frame_weight: 0.0,
+            frame_to_frame_smoothing_passes: 3,
             rolling_shutter_readout: 0.0,
             border_px: 20,
             lr_rot: 0.005,
@@ -540,6 +549,7 @@ impl SlamConfig {
             ("tracking.photometric_weight", self.tracking.photometric_weight),
             ("tracking.motion_prior_m", self.tracking.motion_prior_m),
             ("tracking.motion_prior_rad", self.tracking.motion_prior_rad),
+            ("tracking.frame_to_frame_weight", self.tracking.frame_to_frame_weight),
             ("tracking.lr_rot", self.tracking.lr_rot),
             ("tracking.lr_trans", self.tracking.lr_trans),
             ("mapping.lr_rot", self.mapping.lr_rot),

@@ -9,6 +9,7 @@
 pub mod config;
 pub mod config_doc;
 pub mod error;
+pub mod intensity;
 pub mod keyframe;
 pub mod loop_closure;
 pub mod mapper;

@@ -22,7 +22,7 @@
 
 use crate::SlamError;
 use crate::model::{PointSample, SceneQuery};
-use s3slam_math::{Mat6, Se3, Tangent6, Vec3};
+use s3slam_math::{Mat6, PinholeCamera, Se3, Tangent6, Vec3};
 
 /// Huber's loss ρ(u) = u²/2 for |u| ≤ c, c·(|u| − c/2) beyond.
 pub fn huber_cost(u: f64, c: f64) -> f64 {
@@ -62,6 +62,8 @@ pub struct DepthPoint {
     pub sigma_m: f64,
     /// Observed intensity (mean of the pixel's channels) in [0, 1].
     pub intensity: f64,
+    /// The same after the smoothing the frame-to-frame term applies to both images.
+    pub smooth_intensity: f64,
 }
 
 /// Settings of one refinement.
@@ -83,6 +85,9 @@ pub struct GnParams {
     pub prior_sigma_m: f64,
     /// σ of the motion prior on each rotation axis (radians); 0 or infinite: no prior there.
     pub prior_sigma_rad: f64,
+    /// Weight of the frame-to-frame photometric kind (the previous frame's image at the point's
+    /// projection minus the observed intensity); 0: off.
+    pub frame_to_frame_weight: f64,
 }
 
 impl GnParams {
@@ -126,12 +131,70 @@ pub struct GnResult {
     pub cost: f64,
 }
 
-/// The two residual kinds of a point.
-const TERMS: usize = 2;
+/// A previous frame's (smoothed) intensity image at its tracked pose: the reference of the
+/// frame-to-frame photometric residual `I_ref(π(T_ref⁻¹·T·p_c)) − I_obs`. The image gradient is
+/// central differences, interpolated bilinearly like the intensity (crate::intensity).
+#[derive(Clone, Copy, Debug)]
+pub struct ReferenceImage<'a> {
+    camera: PinholeCamera,
+    intensity: &'a [f32],
+    gradient: &'a [[f32; 2]],
+    ref_from_world: Se3,
+}
+
+impl<'a> ReferenceImage<'a> {
+    /// The reference of an intensity image and its gradient (row-major, `camera`'s size) seen from
+    /// `world_from_cam`; `None` when the sizes disagree.
+    pub fn new(
+        camera: &PinholeCamera,
+        intensity: &'a [f32],
+        gradient: &'a [[f32; 2]],
+        world_from_cam: &Se3,
+    ) -> Option<Self> {
+        let n = camera.num_pixels();
+        (intensity.len() == n && gradient.len() == n && camera.width >= 4 && camera.height >= 4).then(|| Self {
+            camera: *camera,
+            intensity,
+            gradient,
+            ref_from_world: world_from_cam.inverse(),
+        })
+    }
+
+    /// Intensity and its gradient with respect to the world point, bilinear at the projection of
+    /// `p_world`; `None` behind the camera or where the 2 × 2 neighbourhood leaves the gradient's
+    /// support (one pixel in from the border).
+    fn sample(&self, p_world: &Vec3) -> Option<(f64, Vec3)> {
+        let p = self.ref_from_world.transform_point(p_world);
+        let (u, v) = self.camera.project(&p)?;
+        let (w, h) = (self.camera.width as usize, self.camera.height as usize);
+        if !(u >= 1.0 && v >= 1.0 && u < (w - 2) as f64 && v < (h - 2) as f64) {
+            return None;
+        }
+        let (c0, r0) = (u.floor() as usize, v.floor() as usize);
+        let (a, b) = (u - c0 as f64, v - r0 as f64);
+        let i = r0 * w + c0;
+        let taps = [(i, (1.0 - a) * (1.0 - b)), (i + 1, a * (1.0 - b)), (i + w, (1.0 - a) * b), (i + w + 1, a * b)];
+        let (mut value, mut gu, mut gv) = (0.0, 0.0, 0.0);
+        for (k, wt) in taps {
+            value += wt * f64::from(self.intensity[k]);
+            gu += wt * f64::from(self.gradient[k][0]);
+            gv += wt * f64::from(self.gradient[k][1]);
+        }
+        // ∂I/∂p_ref through the projection, then to the world frame.
+        let (fx, fy, z) = (self.camera.fx, self.camera.fy, p.z);
+        let d_ref = Vec3::new(gu * fx / z, gv * fy / z, -(gu * fx * p.x + gv * fy * p.y) / (z * z));
+        Some((value, self.ref_from_world.rotation.matrix().transpose() * d_ref))
+    }
+}
+
+/// The three residual kinds of a point.
+const TERMS: usize = 3;
 /// Geometric: the SDF at the point, whitened by the depth noise σ(z).
 const SDF: usize = 0;
-/// Photometric: intensity difference, unit σ (its robust scale sets its weight).
+/// Photometric against the map: intensity difference, unit σ (its robust scale sets its weight).
 const PHOTO: usize = 1;
+/// Photometric against the previous frame's image, unit σ.
+const F2F: usize = 2;
 
 /// The residuals of all points at one pose: per term, the residual divided by its σ (`None` when
 /// unusable) and the gradient of the raw residual in the camera frame.
@@ -148,8 +211,8 @@ impl Evaluation {
 }
 
 /// Smallest robust scale per term: the sensor's σ(z) for the SDF (residuals cannot be trusted
-/// below the depth noise), and 2/255 for the intensity (8-bit quantisation).
-const SCALE_FLOOR: [f64; TERMS] = [1.0, 2.0 / 255.0];
+/// below the depth noise), and 2/255 for the intensities (8-bit quantisation).
+const SCALE_FLOOR: [f64; TERMS] = [1.0, 2.0 / 255.0, 2.0 / 255.0];
 
 /// The whitened value an unusable residual counts with: a saturated SDF, an intensity off by 1.
 fn saturated(term: usize, d: &DepthPoint, p: &GnParams) -> f64 {
@@ -158,7 +221,20 @@ fn saturated(term: usize, d: &DepthPoint, p: &GnParams) -> f64 {
 
 /// The relative weight of a term in the cost and the normal equations.
 fn term_weight(term: usize, p: &GnParams) -> f64 {
-    if term == SDF { 1.0 } else { p.photometric_weight }
+    match term {
+        SDF => 1.0,
+        PHOTO => p.photometric_weight,
+        _ => p.frame_to_frame_weight,
+    }
+}
+
+/// Whether a term enters the cost (the SDF always; the others when switched on and possible).
+fn term_active(term: usize, p: &GnParams, reference: Option<&ReferenceImage>) -> bool {
+    match term {
+        SDF => true,
+        PHOTO => p.photometric,
+        _ => p.frame_to_frame_weight > 0.0 && reference.is_some(),
+    }
 }
 
 /// σ of a term's raw residual for point `d`.
@@ -188,6 +264,7 @@ impl PoseGaussNewton {
         points: &[DepthPoint],
         pose: &Se3,
         p: &GnParams,
+        reference: Option<&ReferenceImage>,
         out: &mut Evaluation,
     ) -> Result<(), SlamError> {
         self.points_world.clear();
@@ -213,6 +290,13 @@ impl PoseGaussNewton {
             out.grad_cam[SDF].push(if on_surface { r_t * g } else { Vec3::zeros() });
             out.whitened[PHOTO].push(photo.then_some(ri));
             out.grad_cam[PHOTO].push(if photo { r_t * gi } else { Vec3::zeros() });
+            let f2f = reference
+                .filter(|_| p.frame_to_frame_weight > 0.0)
+                .and_then(|r| r.sample(&pose.transform_point(&d.p_cam)))
+                .map(|(value, g)| (value - d.smooth_intensity, g))
+                .filter(|(r, g)| r.is_finite() && g.iter().all(|x| x.is_finite()));
+            out.whitened[F2F].push(f2f.map(|(r, _)| r));
+            out.grad_cam[F2F].push(f2f.map_or(Vec3::zeros(), |(_, g)| r_t * g));
         }
         Ok(())
     }
@@ -228,16 +312,18 @@ impl PoseGaussNewton {
     }
 
     /// Refines `init` so that `points` (camera frame) land on the zero level set of `model` (and,
-    /// with `photometric`, match its intensity).
+    /// with `photometric`, match its intensity; with a `reference` and a frame-to-frame weight,
+    /// match the reference image where they project into it).
     pub fn refine(
         &mut self,
         model: &dyn SceneQuery,
         points: &[DepthPoint],
         init: Se3,
         p: &GnParams,
+        reference: Option<&ReferenceImage>,
     ) -> Result<GnResult, SlamError> {
         let mut current = Evaluation::default();
-        self.evaluate(model, points, &init, p, &mut current)?;
+        self.evaluate(model, points, &init, p, reference, &mut current)?;
         let mut result = GnResult {
             world_from_cam: init,
             evaluations: 1,
@@ -256,7 +342,7 @@ impl PoseGaussNewton {
         let departure = |pose: &Se3| if has_prior { (guess_inv * *pose).log() } else { Tangent6::zeros() };
         let mut current_departure = departure(&init);
         let mut scales = self.scales(&current);
-        let mut cost = robust_cost(points, &current, &scales, p);
+        let mut cost = robust_cost(points, &current, &scales, p, reference);
         let mut lambda = 0.0f64;
         let mut candidate = Evaluation::default();
         for _ in 0..p.max_steps {
@@ -269,11 +355,11 @@ impl PoseGaussNewton {
                 continue;
             };
             let pose = result.world_from_cam * Se3::exp(&delta);
-            self.evaluate(model, points, &pose, p, &mut candidate)?;
+            self.evaluate(model, points, &pose, p, reference, &mut candidate)?;
             result.evaluations += 1;
             let candidate_departure = departure(&pose);
             let candidate_prior_cost = prior_cost(&info, &candidate_departure);
-            let new_cost = robust_cost(points, &candidate, &scales, p) + candidate_prior_cost;
+            let new_cost = robust_cost(points, &candidate, &scales, p, reference) + candidate_prior_cost;
             if new_cost < cost {
                 result.world_from_cam = pose;
                 result.accepted_steps += 1;
@@ -281,7 +367,7 @@ impl PoseGaussNewton {
                 // The new pose's scales; both poses were compared at the old ones.
                 scales = self.scales(&current);
                 current_departure = candidate_departure;
-                cost = robust_cost(points, &current, &scales, p) + candidate_prior_cost;
+                cost = robust_cost(points, &current, &scales, p, reference) + candidate_prior_cost;
                 lambda = if lambda <= 1e-4 { 0.0 } else { lambda * 0.1 };
                 let (rho, phi) = (delta.fixed_rows::<3>(0).norm(), delta.fixed_rows::<3>(3).norm());
                 if rho < p.stop_step && phi < p.stop_step {
@@ -300,9 +386,15 @@ impl PoseGaussNewton {
 
 /// Σ over terms of the term's weight times Σ over points of ρ_k(u/ŝ), for the whitened residual u
 /// and the term's scale ŝ; unusable residuals count as saturated.
-fn robust_cost(points: &[DepthPoint], e: &Evaluation, scales: &[f64; TERMS], p: &GnParams) -> f64 {
-    let terms = if p.photometric { TERMS } else { 1 };
-    (0..terms)
+fn robust_cost(
+    points: &[DepthPoint],
+    e: &Evaluation,
+    scales: &[f64; TERMS],
+    p: &GnParams,
+    reference: Option<&ReferenceImage>,
+) -> f64 {
+    (0..TERMS)
+        .filter(|&t| term_active(t, p, reference))
         .map(|t| {
             let u = |(d, w): (&DepthPoint, &Option<f64>)| w.unwrap_or_else(|| saturated(t, d, p)) / scales[t];
             term_weight(t, p) * points.iter().zip(&e.whitened[t]).map(|x| huber_cost(u(x), p.huber_k)).sum::<f64>()
@@ -429,7 +521,7 @@ mod tests {
                 let n = Vec3::new(polar.sin() * a.cos(), polar.sin() * a.sin(), -polar.cos());
                 let p_world = c + b.radius * n;
                 let p_cam = cam_from_world.transform_point(&p_world);
-                pts.push(DepthPoint { p_cam, sigma_m: DEFAULT_NOISE.sigma_m(p_cam.z), intensity: intensity(&p_world) });
+                pts.push(DepthPoint { p_cam, sigma_m: DEFAULT_NOISE.sigma_m(p_cam.z), intensity: intensity(&p_world), smooth_intensity: intensity(&p_world) });
             }
         }
         pts
@@ -448,6 +540,7 @@ mod tests {
             photometric_weight: 1.0,
             prior_sigma_m: 0.0,
             prior_sigma_rad: 0.0,
+            frame_to_frame_weight: 0.0,
         }
     }
 
@@ -500,7 +593,7 @@ mod tests {
     #[test]
     fn gauss_newton_recovers_a_known_pose_offset() {
         let (b, truth, points, offset) = known_offset_case();
-        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params()).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params(), None).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log();
         assert!(err.norm() < 1e-6, "pose error {err:?} after {} evaluations", r.evaluations);
         assert!(r.converged && r.accepted_steps >= 2, "{r:?}");
@@ -514,14 +607,14 @@ mod tests {
         let points = surface_points(&b, &truth);
         let offset = Se3::exp(&Tangent6::new(-0.015, 0.02, 0.01, -0.02, 0.01, 0.02));
         let p = GnParams { photometric: true, ..params() };
-        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p, None).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log();
         assert!(err.norm() < 1e-6, "pose error {err:?}: {r:?}");
         // A wrong observed intensity moves the photometric optimum, so the term is really used:
         // with every observation 0.05 too bright the solution is pulled off the truth.
         let brighter: Vec<DepthPoint> =
             points.iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
-        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p, None).unwrap();
         assert!((truth.inverse() * r.world_from_cam).log().norm() > 1e-4, "{r:?}");
     }
 
@@ -530,12 +623,12 @@ mod tests {
         // One point at p = (0, 0, 2) with σ = 4 mm, SDF residual 2 mm with gradient (0, 0, 1), and
         // intensity residual 0.01 with gradient (1, 0, 0); both inside Huber's threshold (scales 1 and
         // 0.02), so the IRLS weights are 1/σ² = 62 500 (SDF) and λ/0.02² = 2 500·λ (photometric).
-        let point = DepthPoint { p_cam: Vec3::new(0.0, 0.0, 2.0), sigma_m: 0.004, intensity: 0.5 };
+        let point = DepthPoint { p_cam: Vec3::new(0.0, 0.0, 2.0), sigma_m: 0.004, intensity: 0.5, smooth_intensity: 0.5 };
         let e = Evaluation {
-            whitened: [vec![Some(0.002 / 0.004)], vec![Some(0.01)]],
-            grad_cam: [vec![Vec3::new(0.0, 0.0, 1.0)], vec![Vec3::new(1.0, 0.0, 0.0)]],
+            whitened: [vec![Some(0.002 / 0.004)], vec![Some(0.01)], vec![None]],
+            grad_cam: [vec![Vec3::new(0.0, 0.0, 1.0)], vec![Vec3::new(1.0, 0.0, 0.0)], vec![Vec3::zeros()]],
         };
-        let scales = [1.0, 0.02];
+        let scales = [1.0, 0.02, SCALE_FLOOR[F2F]];
         let p = |lambda: f64| GnParams { photometric: true, photometric_weight: lambda, ..params() };
         for lambda in [0.0, 1.0, 20.0] {
             let (h, b) = normal_equations(&[point], &e, &scales, &p(lambda));
@@ -547,7 +640,7 @@ mod tests {
             assert!((b[2] - w_sdf * 0.002).abs() < 1e-9 && (b[0] - w_photo * 0.01).abs() < 1e-9, "{b}");
             assert!((b[4] - 2.0 * w_photo * 0.01).abs() < 1e-9);
             // Cost: ρ(0.5) + λ·ρ(0.01/0.02) = 0.125 + 0.125·λ.
-            let cost = robust_cost(&[point], &e, &scales, &p(lambda));
+            let cost = robust_cost(&[point], &e, &scales, &p(lambda), None);
             assert!((cost - 0.125 * (1.0 + lambda)).abs() < 1e-12, "{lambda}: {cost}");
         }
     }
@@ -560,7 +653,7 @@ mod tests {
         let brighter: Vec<DepthPoint> =
             surface_points(&b, &truth).iter().map(|d| DepthPoint { intensity: d.intensity + 0.05, ..*d }).collect();
         let p = GnParams { photometric: true, ..p };
-        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &brighter, truth, &p, None).unwrap();
         (truth.inverse() * r.world_from_cam).log().norm()
     }
 
@@ -620,7 +713,7 @@ mod tests {
         // guess's error from the truth (1.7 mm of 44 mm here), and does pull it.
         let (b, truth, points, offset) = known_offset_case();
         let p = GnParams { prior_sigma_m: 0.01, prior_sigma_rad: 1f64.to_radians(), ..params() };
-        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &p, None).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log().norm();
         assert!(err < 0.05 * offset.log().norm() && err > 1e-9, "pose error {err} of {}", offset.log().norm());
         assert!(r.converged, "{r:?}");
@@ -649,10 +742,10 @@ mod tests {
             d.p_cam *= 1.0 - 0.03 / d.p_cam.norm();
         }
         for k in 0..5 {
-            points.push(DepthPoint { p_cam: Vec3::new(0.1 * k as f64, 0.0, 0.5), sigma_m: 0.002, intensity: 0.0 });
+            points.push(DepthPoint { p_cam: Vec3::new(0.1 * k as f64, 0.0, 0.5), sigma_m: 0.002, intensity: 0.0, smooth_intensity: 0.0 });
         }
         let offset = Se3::exp(&Tangent6::new(0.01, 0.01, -0.01, 0.01, -0.01, 0.01));
-        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params()).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params(), None).unwrap();
         let err = (truth.inverse() * r.world_from_cam).log();
         // Least squares would be pulled by about the outliers' share of 3 cm; Huber stays within 2 mm.
         assert!(err.fixed_rows::<3>(0).norm() < 2e-3, "{err:?}");
@@ -664,7 +757,91 @@ mod tests {
         let b = balls();
         let points = surface_points(&b, &Se3::identity())[..5].to_vec();
         let init = Se3::exp(&Tangent6::new(0.01, 0.0, 0.0, 0.0, 0.0, 0.0));
-        let r = PoseGaussNewton::default().refine(&b, &points, init, &params()).unwrap();
+        let r = PoseGaussNewton::default().refine(&b, &points, init, &params(), None).unwrap();
         assert_eq!((r.world_from_cam, r.evaluations, r.accepted_steps), (init, 1, 0));
+    }
+
+    /// A smooth intensity pattern (periods of 60–90 px) on a 160 × 120 image, with its gradient.
+    struct SmoothImage {
+        camera: PinholeCamera,
+        intensity: Vec<f32>,
+        gradient: Vec<[f32; 2]>,
+    }
+
+    fn smooth_image() -> SmoothImage {
+        let camera = PinholeCamera::new(160, 120, 150.0, 150.0, 79.5, 59.5).unwrap();
+        let intensity: Vec<f32> = (0..120)
+            .flat_map(|row| (0..160).map(move |col| (col, row)))
+            .map(|(col, row): (i32, i32)| 0.5 + 0.3 * ((col as f32) * 0.07).sin() * ((row as f32) * 0.1 + 0.3).cos())
+            .collect();
+        let mut gradient = Vec::new();
+        crate::intensity::central_gradient(&intensity, 160, 120, &mut gradient);
+        SmoothImage { camera, intensity, gradient }
+    }
+
+    #[test]
+    fn the_reference_image_gradient_matches_finite_differences() {
+        // The gradient is central differences interpolated bilinearly, the value bilinear: on a
+        // pattern this smooth they agree with the value's finite differences to 2 %.
+        let img = smooth_image();
+        let ref_pose = Se3::new(So3::exp(&Vec3::new(0.02, -0.01, 0.03)), Vec3::new(0.05, 0.0, -0.1));
+        let reference = ReferenceImage::new(&img.camera, &img.intensity, &img.gradient, &ref_pose).unwrap();
+        let pose = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.02)), Vec3::new(0.02, -0.03, 0.0));
+        for p_cam in [Vec3::new(0.1, -0.05, 1.7), Vec3::new(-0.3, 0.2, 1.2), Vec3::new(0.25, 0.1, 2.3)] {
+            let r = |d: &Tangent6| reference.sample(&(pose * Se3::exp(d)).transform_point(&p_cam)).unwrap().0;
+            let (_, g_world) = reference.sample(&pose.transform_point(&p_cam)).unwrap();
+            let g = pose.rotation.matrix().transpose() * g_world;
+            let pxg = p_cam.cross(&g);
+            let j = Tangent6::new(g.x, g.y, g.z, pxg.x, pxg.y, pxg.z);
+            let h = 2e-4; // a fraction of a pixel: the bilinear value is piecewise linear
+            let fd = Tangent6::from_fn(|i, _| {
+                let mut d = Tangent6::zeros();
+                d[i] = h;
+                (r(&d) - r(&-d)) / (2.0 * h)
+            });
+            assert!((fd - j).norm() < 0.02 * j.norm(), "point {p_cam:?}: fd {fd:?} vs {j:?}");
+        }
+        // Sizes that disagree are refused, and points that project off the image are unusable.
+        assert!(ReferenceImage::new(&img.camera, &img.intensity[1..], &img.gradient, &ref_pose).is_none());
+        assert!(reference.sample(&ref_pose.transform_point(&Vec3::new(5.0, 0.0, 1.0))).is_none());
+        assert!(reference.sample(&ref_pose.transform_point(&Vec3::new(0.0, 0.0, -1.0))).is_none());
+    }
+
+    /// Where the balls' pose ends when the points' observed intensities are the reference image's
+    /// at `seen_from` (the SDF says `truth`), for a frame-to-frame weight: the distance to `truth`.
+    fn pull_of_the_reference(weight: f64) -> (Se3, f64) {
+        let b = balls();
+        let img = smooth_image();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
+        let seen_from = truth * Se3::exp(&Tangent6::new(0.004, -0.003, 0.002, 0.003, -0.002, 0.002));
+        let ref_pose = truth * Se3::exp(&Tangent6::new(0.01, 0.0, -0.01, 0.0, 0.01, 0.0));
+        let reference = ReferenceImage::new(&img.camera, &img.intensity, &img.gradient, &ref_pose).unwrap();
+        let points: Vec<DepthPoint> = surface_points(&b, &truth)
+            .into_iter()
+            .filter_map(|d| {
+                let (value, _) = reference.sample(&seen_from.transform_point(&d.p_cam))?;
+                Some(DepthPoint { smooth_intensity: value, ..d })
+            })
+            .collect();
+        assert!(points.len() > 50, "{} points see the reference", points.len());
+        let p = GnParams { frame_to_frame_weight: weight, ..params() };
+        let r = PoseGaussNewton::default().refine(&b, &points, truth, &p, Some(&reference)).unwrap();
+        let d = |a: &Se3, b: &Se3| (a.inverse() * *b).log().norm();
+        (r.world_from_cam, d(&r.world_from_cam, &truth) / d(&seen_from, &truth))
+    }
+
+    #[test]
+    fn the_frame_to_frame_term_pulls_toward_the_pose_its_intensities_were_seen_from() {
+        // Weight 0 is the SDF alone, bit for bit, and stays at the truth; heavier weights follow the
+        // intensities further toward the pose they were seen from.
+        let b = balls();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
+        let sdf_only = PoseGaussNewton::default().refine(&b, &surface_points(&b, &truth), truth, &params(), None);
+        let (at_zero, pull_zero) = pull_of_the_reference(0.0);
+        assert!(pull_zero < 1e-6, "{pull_zero}");
+        assert_eq!(at_zero, sdf_only.unwrap().world_from_cam);
+        let pulls: Vec<f64> = [0.1, 1.0, 100.0].into_iter().map(|w| pull_of_the_reference(w).1).collect();
+        assert!(pulls[0] > 1e-3 && pulls[0] < pulls[1] && pulls[1] < pulls[2], "{pulls:?}");
+        assert!(pulls[2] < 1.05, "{pulls:?}");
     }
 }

@@ -31,6 +31,8 @@ const ARRAYS_PREFIX: &str = "resume-arrays.";
 const FIELD_PREFIX: &str = "resume-field.";
 /// Retired submaps' fields: `resume-submap.G.I.safetensors` for submap I (0 = the oldest).
 const SUBMAP_PREFIX: &str = "resume-submap.";
+/// The tracker's reference image (the last frame's smoothed intensity) in the arrays file.
+const TRACKING_REFERENCE: &str = "tracking.reference_intensity";
 
 /// A pose stored exactly: the rotation matrix row by row and the translation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -197,7 +199,7 @@ pub fn save(folder: &RunFolder, session: SessionState, slam: &Slam) -> Result<u6
     let generation = old.iter().map(|(g, _)| g + 1).max().unwrap_or(0);
     let arrays_path = folder.path(&arrays_name(generation));
     let field_path = folder.path(&field_name(generation));
-    let mut bytes = write_arrays(&arrays_path, store, &slam.surfaces())?;
+    let mut bytes = write_arrays(&arrays_path, store, &slam.surfaces(), slam.tracking_reference())?;
     model.save_checkpoint(&field_path)?;
     bytes += std::fs::metadata(&field_path).map_err(|e| SlamError::os(&field_path, e))?.len();
     for (i, submap) in slam.retired_models().into_iter().enumerate() {
@@ -232,6 +234,7 @@ fn write_arrays(
     arrays_path: &Path,
     store: &KeyframeStore,
     surfaces: &[Option<&crate::surface_voxels::SurfaceVoxels>],
+    tracking_reference: Option<&[f32]>,
 ) -> Result<u64, SlamError> {
     let kfs = store.keyframes();
     let n: usize = kfs.iter().map(|k| k.rays.len()).sum();
@@ -269,6 +272,10 @@ fn write_arrays(
     if !loop_depth.is_empty() {
         tensors.push(("loop_depth.depth_m", Dtype::F32, vec![loop_depth.len() / 4], &loop_depth));
     }
+    let reference: Vec<u8> = tracking_reference.unwrap_or_default().iter().flat_map(|v| v.to_le_bytes()).collect();
+    if !reference.is_empty() {
+        tensors.push((TRACKING_REFERENCE, Dtype::F32, vec![reference.len() / 4], &reference));
+    }
     let surface_tensors = crate::surface_voxels::to_tensors(surfaces);
     let named =
         tensors.iter().map(|(name, dt, shape, bytes)| (name.to_string(), *dt, shape.clone(), bytes.as_slice())).chain(
@@ -298,6 +305,8 @@ pub struct Loaded {
     pub submap_checkpoints: Vec<std::path::PathBuf>,
     /// Every submap's surface voxels, oldest first and the active one last (`None` where not recorded).
     pub surfaces: Vec<Option<crate::surface_voxels::SurfaceVoxels>>,
+    /// The tracker's reference image for the frame-to-frame term, when the run keeps one.
+    pub tracking_reference: Option<Vec<f32>>,
 }
 
 /// Reads the state of `folder` and rebuilds its keyframe store.
@@ -329,7 +338,8 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
     let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
     let arrays_path = folder.path(&arrays_name(state.generation));
     let submaps = state.slam.retired_submaps.len() + 1;
-    let (keyframes, surfaces) = read_arrays(&arrays_path, &state_path, &state.slam.keyframes, submaps)?;
+    let (keyframes, surfaces, tracking_reference) =
+        read_arrays(&arrays_path, &state_path, &state.slam.keyframes, submaps)?;
     if let Some(bad) = state.slam.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
         return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
     }
@@ -342,17 +352,16 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
         field_checkpoint,
         submap_checkpoints,
         surfaces,
+        tracking_reference,
     })
 }
 
+/// What the arrays file holds: keyframes, every submap's surface voxels, the tracker's reference image.
+type Arrays = (Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>, Option<Vec<f32>>);
+
 /// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays,
-/// and the `submaps` submaps' surface voxels.
-fn read_arrays(
-    arrays_path: &Path,
-    state_path: &Path,
-    records: &[KeyframeRecord],
-    submaps: usize,
-) -> Result<(Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>), SlamError> {
+/// the `submaps` submaps' surface voxels and the tracker's reference image, if saved.
+fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord], submaps: usize) -> Result<Arrays, SlamError> {
     let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("unreadable: {e}")))?;
     let surfaces = crate::surface_voxels::from_tensors(&st, submaps, arrays_path)?;
@@ -384,6 +393,18 @@ fn read_arrays(
     };
     let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
     let u16_at = |b: &[u8], i: usize| u16::from_le_bytes([b[2 * i], b[2 * i + 1]]);
+    let tracking_reference = match st.tensor(TRACKING_REFERENCE) {
+        Ok(t) if t.dtype() == Dtype::F32 && t.shape().len() == 1 => {
+            Some((0..t.shape()[0]).map(|i| f32_at(t.data(), i)).collect())
+        }
+        Ok(t) => {
+            return Err(err(
+                arrays_path,
+                format!("tensor `{TRACKING_REFERENCE}` is {:?} {:?}, expected F32 [pixels]", t.dtype(), t.shape()),
+            ));
+        }
+        Err(_) => None,
+    };
 
     let (mut ray, mut limit, mut sample) = (0usize, 0usize, 0usize);
     let mut keyframes = Vec::with_capacity(records.len());
@@ -427,7 +448,7 @@ fn read_arrays(
             depth_limit,
         });
     }
-    Ok((keyframes, surfaces))
+    Ok((keyframes, surfaces, tracking_reference))
 }
 
 /// The record of keyframe `k` for [`SlamState::keyframes`].

@@ -595,7 +595,7 @@ impl Slam {
             active_correction: None,
             loops: Vec::new(),
             store: KeyframeStore::new(),
-            tracker: Tracker::new(self.cam),
+            tracker: Tracker::new(self.cam).with_frame_to_frame(frame_to_frame_passes(&self.cfg)),
             mapper: Mapper::new(self.cam),
             selector: KeyframeSelector::default(),
             detector: failure_detector(&self.cfg),
@@ -679,7 +679,8 @@ impl Slam {
             let params = track_params(cfg);
             let mut rng = stream(&self.rng, frame.index, Stream::Tracking);
             let guess = map.to_mapped(&predicted);
-            let mut r = map.tracker.track(map.model.as_mut(), frame, guess, &params, &mut rng)?;
+            let reference_pose = map.to_mapped(&map.motion.prev);
+            let mut r = map.tracker.track(map.model.as_mut(), frame, guess, Some(reference_pose), &params, &mut rng)?;
             if let Some(c) = map.active_correction {
                 r.world_from_cam = c * r.world_from_cam;
             }
@@ -1182,6 +1183,12 @@ impl Slam {
         m
     }
 
+    /// The tracker's reference image for the frame-to-frame term, if it keeps one (the resume arrays
+    /// save it).
+    pub(crate) fn tracking_reference(&self) -> Option<&[f32]> {
+        self.map.as_ref()?.tracker.reference_intensity()
+    }
+
     /// Every submap's surface voxels, oldest first and the active one last (the resume arrays save them).
     pub(crate) fn surfaces(&self) -> Vec<Option<&SurfaceVoxels>> {
         self.map.iter().flat_map(Map::submaps).map(|s| s.surface).collect()
@@ -1230,7 +1237,8 @@ impl Slam {
     /// Continues from a loaded resume state: its core state, keyframe store, every submap's surface
     /// voxels and field checkpoints. Returns the session part of the state.
     pub(crate) fn restore(&mut self, loaded: crate::resume::Loaded) -> Result<crate::resume::SessionState, SlamError> {
-        let crate::resume::Loaded { state, store, field_checkpoint, submap_checkpoints, surfaces } = loaded;
+        let crate::resume::Loaded { state, store, field_checkpoint, submap_checkpoints, surfaces, tracking_reference } =
+            loaded;
         let (session, state) = (state.session, state.slam);
         let (checkpoint, submap_checkpoints) = (field_checkpoint.as_path(), submap_checkpoints.as_slice());
         if surfaces.len() != state.retired_submaps.len() + 1 {
@@ -1270,6 +1278,10 @@ impl Slam {
         }
         let mut detector = failure_detector(&self.cfg);
         detector.restore(&state.detector);
+        let mut tracker = Tracker::new(self.cam).with_frame_to_frame(frame_to_frame_passes(&self.cfg));
+        if let Some(reference) = tracking_reference {
+            tracker.restore_reference(reference)?;
+        }
         self.map = Some(Map {
             scene_box,
             model,
@@ -1278,7 +1290,7 @@ impl Slam {
             active_correction: state.active_correction,
             loops: state.loops,
             store,
-            tracker: Tracker::new(self.cam),
+            tracker,
             mapper: Mapper::new(self.cam),
             selector: state.selector,
             detector,
@@ -1312,11 +1324,18 @@ fn record(map: &mut Map, frame: &Frame, pose: Se3) {
         gt: frame.world_from_cam_gt,
     });
     map.motion.advance(pose);
+    map.tracker.remember_frame(frame);
 }
 
 fn failure_detector(cfg: &SlamConfig) -> FailureDetector {
     let t = &cfg.tracking;
     FailureDetector::new(t.loss_jump_factor, t.loss_ema_alpha, t.max_step_m, t.max_step_deg)
+}
+
+/// The frame-to-frame photometric term's smoothing passes, `None` when `cfg` turns the term off.
+fn frame_to_frame_passes(cfg: &SlamConfig) -> Option<u32> {
+    let t = &cfg.tracking;
+    (t.frame_to_frame_weight > 0.0 && t.method == TrackingMethod::GaussNewton).then_some(t.frame_to_frame_smoothing_passes)
 }
 
 /// The tracker's settings under `cfg`.
@@ -1336,6 +1355,7 @@ pub fn track_params(cfg: &SlamConfig) -> TrackParams {
                 photometric_weight: t.photometric_weight,
                 prior_sigma_m: t.motion_prior_m,
                 prior_sigma_rad: t.motion_prior_rad,
+                frame_to_frame_weight: t.frame_to_frame_weight,
             },
         },
     };

@@ -13,7 +13,7 @@ use crate::SlamError;
 use crate::config::DepthNoiseConfig;
 use crate::model::{PassMode, SceneModel, SlotLoss};
 use crate::pose_adam::{PoseAdam, PoseAdamParams, reorthonormalize};
-use crate::pose_gn::{DepthPoint, GnParams, PoseGaussNewton};
+use crate::pose_gn::{DepthPoint, GnParams, PoseGaussNewton, ReferenceImage};
 use crate::sampler::sample_frame_pixels;
 use s3slam_io::Frame;
 use s3slam_math::{PinholeCamera, Rng, Se3, Tangent6};
@@ -87,6 +87,14 @@ pub struct Tracker {
     slot_loss: Vec<SlotLoss>,
     points: Vec<DepthPoint>,
     solver: PoseGaussNewton,
+    /// Smoothing passes of the frame-to-frame photometric term; `None`: the term is off.
+    frame_to_frame_passes: Option<u32>,
+    /// The newest frame's smoothed intensity, and that frame's index.
+    current: (Option<usize>, Vec<f32>),
+    /// The previous frame's smoothed intensity (the reference image; empty before any frame).
+    reference: Vec<f32>,
+    reference_gradient: Vec<[f32; 2]>,
+    scratch: Vec<f32>,
 }
 
 impl Tracker {
@@ -99,7 +107,48 @@ impl Tracker {
             slot_loss: Vec::new(),
             points: Vec::new(),
             solver: PoseGaussNewton::default(),
+            frame_to_frame_passes: None,
+            current: (None, Vec::new()),
+            reference: Vec::new(),
+            reference_gradient: Vec::new(),
+            scratch: Vec::new(),
         }
+    }
+
+    /// Keeps each frame's smoothed intensity (`passes` binomial passes) as the next frame's
+    /// reference image, for the frame-to-frame photometric term; `None` turns that off.
+    pub fn with_frame_to_frame(mut self, passes: Option<u32>) -> Self {
+        self.frame_to_frame_passes = passes;
+        self
+    }
+
+    /// Makes `frame` the reference image of the next frame's frame-to-frame term (once its pose is
+    /// known; the caller passes that pose to [`Tracker::track`]). A no-op when the term is off.
+    pub fn remember_frame(&mut self, frame: &Frame) {
+        let Some(passes) = self.frame_to_frame_passes else { return };
+        if self.current.0 != Some(frame.index) {
+            crate::intensity::smoothed_intensity(frame, passes, &mut self.current.1, &mut self.scratch);
+        }
+        self.current.0 = None;
+        std::mem::swap(&mut self.reference, &mut self.current.1);
+    }
+
+    /// The reference image (the previous frame's smoothed intensity), if the term is on and a frame
+    /// was remembered: part of the resume state.
+    pub fn reference_intensity(&self) -> Option<&[f32]> {
+        (self.frame_to_frame_passes.is_some() && !self.reference.is_empty()).then_some(self.reference.as_slice())
+    }
+
+    /// Restores the reference image from a resume state; one of another size is an error.
+    pub fn restore_reference(&mut self, intensity: Vec<f32>) -> Result<(), SlamError> {
+        if intensity.len() != self.camera.num_pixels() {
+            return Err(SlamError::model(
+                "resume",
+                format!("tracking reference image of {} pixels, the camera has {}", intensity.len(), self.camera.num_pixels()),
+            ));
+        }
+        self.reference = intensity;
+        Ok(())
     }
 
     /// Bytes held by the reusable buffers.
@@ -109,14 +158,18 @@ impl Tracker {
             + self.slot_loss.capacity() * size_of::<SlotLoss>()
             + self.points.capacity() * size_of::<DepthPoint>()
             + self.solver.memory_bytes()
+            + (self.current.1.capacity() + self.reference.capacity() + self.scratch.capacity()) * size_of::<f32>()
+            + self.reference_gradient.capacity() * size_of::<[f32; 2]>()
     }
 
-    /// Tracks `frame` from `init` with the field frozen.
+    /// Tracks `frame` from `init` with the field frozen. `reference_pose` is the pose of the last
+    /// remembered frame, in the frame of `init` (the frame-to-frame term needs it).
     pub fn track(
         &mut self,
         model: &mut dyn SceneModel,
         frame: &Frame,
         init: Se3,
+        reference_pose: Option<Se3>,
         p: &TrackParams,
         rng: &mut Rng,
     ) -> Result<TrackResult, SlamError> {
@@ -134,7 +187,7 @@ impl Tracker {
         match p.method {
             TrackMethod::Adam(adam) => self.track_adam(model, frame, p, &adam, rng, &mut result)?,
             TrackMethod::GaussNewton { points, noise, solver } => {
-                self.track_gauss_newton(model, frame, p, points, &noise, &solver, rng, &mut result)?
+                self.track_gauss_newton(model, frame, reference_pose, p, points, &noise, &solver, rng, &mut result)?
             }
         }
         Ok(result)
@@ -161,6 +214,7 @@ impl Tracker {
         &mut self,
         model: &mut dyn SceneModel,
         frame: &Frame,
+        reference_pose: Option<Se3>,
         p: &TrackParams,
         n_points: usize,
         noise: &DepthNoiseConfig,
@@ -173,7 +227,11 @@ impl Tracker {
         sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
         result.initial_loss = self.render_loss(model, &init, PassMode::Evaluate)?;
         sample_depth_points(frame, &self.camera, p.border_px, n_points, p.depth_max_m, noise, rng, &mut self.points);
-        let gn = self.solver.refine(&*model, &self.points, init, solver)?;
+        let reference = match (self.prepare_frame_to_frame(frame, solver), reference_pose) {
+            (true, Some(pose)) => ReferenceImage::new(&self.camera, &self.reference, &self.reference_gradient, &pose),
+            _ => None,
+        };
+        let gn = self.solver.refine(&*model, &self.points, init, solver, reference.as_ref())?;
         result.iterations = gn.evaluations;
         result.converged = gn.converged;
         if !gn.world_from_cam.is_finite() {
@@ -191,6 +249,29 @@ impl Tracker {
             result.skipped_iterations += 2;
         }
         Ok(())
+    }
+
+    /// With the frame-to-frame term on: smooths `frame` (kept for [`Tracker::remember_frame`]), gives
+    /// the depth points their smoothed intensities and the reference image its gradient. False when
+    /// the term is off or no reference image of this frame's size is remembered yet.
+    fn prepare_frame_to_frame(&mut self, frame: &Frame, solver: &GnParams) -> bool {
+        let Some(passes) = self.frame_to_frame_passes.filter(|_| solver.frame_to_frame_weight > 0.0) else {
+            return false;
+        };
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        crate::intensity::smoothed_intensity(frame, passes, &mut self.current.1, &mut self.scratch);
+        self.current.0 = Some(frame.index);
+        for d in &mut self.points {
+            // The points were back-projected from pixel centres, so projecting gives the pixel back.
+            let (u, v) = self.camera.project(&d.p_cam).unwrap_or_default();
+            let (col, row) = ((u.round().max(0.0) as usize).min(w - 1), (v.round().max(0.0) as usize).min(h - 1));
+            d.smooth_intensity = f64::from(self.current.1[row * w + col]);
+        }
+        if self.reference.len() != w * h {
+            return false;
+        }
+        crate::intensity::central_gradient(&self.reference, w, h, &mut self.reference_gradient);
+        true
     }
 
     /// The paper's tracker: Adam steps on fresh random rays; the lowest-loss pose is kept.
@@ -258,7 +339,7 @@ pub fn sample_depth_points(
             let p_cam = camera.backproject(f64::from(col), f64::from(row), z);
             let rgb = frame.rgb[(row * w + col) as usize];
             let intensity = (f64::from(rgb[0]) + f64::from(rgb[1]) + f64::from(rgb[2])) / (3.0 * 255.0);
-            out.push(DepthPoint { p_cam, sigma_m: noise.sigma_m(z), intensity });
+            out.push(DepthPoint { p_cam, sigma_m: noise.sigma_m(z), intensity, smooth_intensity: intensity });
         }
     }
 }
@@ -503,7 +584,7 @@ mod tests {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
         let mut model = PoseWell::new(target);
         let p = adam_params(30, 0.002);
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(model.passes, 30);
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (0, 0));
         assert!(r.best_loss < 0.2 * r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
@@ -517,7 +598,7 @@ mod tests {
         // Every pass NaN: nothing moves, the guess is kept with an infinite loss (flagged upstream).
         let mut model = PoseWell::new(target);
         model.nan_loss = (0..12).collect();
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, Se3::identity());
         assert!(r.best_loss.is_infinite() && r.initial_loss.is_nan());
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (12, 0));
@@ -526,7 +607,7 @@ mod tests {
         let mut model = PoseWell::new(target);
         model.nan_loss = vec![3, 4, 9];
         model.nan_grad = vec![0, 5];
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (3, 2), "NaN losses skip, NaN gradients refuse");
         assert!(r.best_loss.is_finite() && r.best_loss < r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
         assert!(r.world_from_cam.is_finite());
@@ -538,7 +619,7 @@ mod tests {
         let mut model = PoseWell::new(Se3::identity());
         let init = Se3::new(So3::identity(), Vec3::new(0.3, 0.0, 0.0));
         let p = adam_params(0, 0.01);
-        let r = Tracker::new(camera()).track(&mut model, &frame(), init, &p, &mut Rng::new(0)).unwrap();
+        let r = Tracker::new(camera()).track(&mut model, &frame(), init, None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, init);
         assert!(r.best_loss.is_infinite());
     }

@@ -11,6 +11,7 @@ use s3slam_slam::{FrameProgress, NullObserver, RunObserver, resume, run};
 use s3slam_synth::default_trajectory;
 use safetensors::SafeTensors;
 use std::path::Path;
+use s3slam_io::Dataset;
 
 /// Asks the run to stop once `after` frames have been processed.
 struct StopAfter {
@@ -136,6 +137,39 @@ fn an_interrupted_run_resumes_to_the_uninterrupted_result() {
     assert!(e.to_string().contains("no resume state"), "{e}");
     let _ = std::fs::remove_dir_all(&full);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_run_with_the_frame_to_frame_term_resumes_bit_for_bit() {
+    // The term's reference image (the last frame's smoothed intensity) is part of the resume state.
+    let seq = sequence(default_trajectory(6));
+    let mut cfg = tiny_config();
+    cfg.tracking.frame_to_frame_weight = 0.3;
+    let full = out_dir("f2f_uninterrupted");
+    run(&seq, &cfg, &full, &mut NullObserver).unwrap();
+    let dir = out_dir("f2f_interrupted");
+    assert!(run(&seq, &cfg, &dir, &mut StopAfter { after: 3, seen: 0 }).unwrap().interrupted);
+    let arrays = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("resume-arrays."))
+        .unwrap();
+    let data = std::fs::read(&arrays).unwrap();
+    let st = SafeTensors::deserialize(&data).unwrap();
+    let reference = st.tensor("tracking.reference_intensity").unwrap();
+    assert_eq!(reference.shape(), [seq.camera().num_pixels()]);
+    assert!(!resume(&seq, &dir, &[], &mut NullObserver).unwrap().interrupted);
+    for f in files::REPRODUCIBLE {
+        assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
+    }
+    // The term is in effect: without it the trajectory differs.
+    cfg.tracking.frame_to_frame_weight = 0.0;
+    let off = out_dir("f2f_off");
+    run(&seq, &cfg, &off, &mut NullObserver).unwrap();
+    assert!(bytes(&full, "trajectory.txt") != bytes(&off, "trajectory.txt"));
+    for d in [full, dir, off] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }
 
 #[test]

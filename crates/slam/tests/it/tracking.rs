@@ -78,7 +78,7 @@ fn tracking_pulls_a_perturbed_pose_back_to_the_truth() {
     let (t0, r0) = pose_error(&truth, &init);
     let adam = TrackMethod::Adam(PoseAdamParams::new(0.003, 0.003));
     let params = TrackParams { iters: 60, rays: 1024, border_px: 4, depth_max_m: 10.0, method: adam };
-    let result = Tracker::new(cam).track(&mut model, &frame, init, &params, &mut Rng::new(9)).unwrap();
+    let result = Tracker::new(cam).track(&mut model, &frame, init, None, &params, &mut Rng::new(9)).unwrap();
     let (t1, r1) = pose_error(&truth, &result.world_from_cam);
     assert!(result.best_loss < result.initial_loss);
     assert!(t1 < 0.3 * t0 && r1 < 0.3 * r0, "translation {t0:.4} -> {t1:.4} m, rotation {r0:.4} -> {r1:.4} rad");
