@@ -588,10 +588,14 @@ mod tests {
         let path = f.path(&arrays_name(7));
         let mut surface = crate::surface_voxels::SurfaceVoxels::new(0.05);
         surface.mark(&Vec3::new(1.0, -2.0, 3.0));
-        write_arrays(&path, &store, &[None, Some(&surface)]).unwrap();
-        let (kfs, surfaces) = read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes, 2).unwrap();
-        // The submaps' surface voxels ride along, a missing one stays missing.
+        let reference = [0.25f32, f32::MIN_POSITIVE, 1.0, 0.1];
+        write_arrays(&path, &store, &[None, Some(&surface)], Some(&reference)).unwrap();
+        let (kfs, surfaces, tracking_reference) =
+            read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes, 2).unwrap();
+        // The submaps' surface voxels ride along, a missing one stays missing; so does the tracker's
+        // reference image, bit for bit.
         assert_eq!(surfaces, vec![None, Some(surface)]);
+        assert_eq!(tracking_reference.as_deref(), Some(&reference[..]));
         let back_store = KeyframeStore::from_keyframes(kfs);
         for (x, y) in back_store.keyframes().iter().zip(store.keyframes()) {
             assert_eq!(x.rays, y.rays);
