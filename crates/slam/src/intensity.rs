@@ -27,18 +27,29 @@ pub fn smoothed_intensity(frame: &Frame, passes: u32, out: &mut Vec<f32>, tmp: &
     }
 }
 
-/// One binomial pass along a row, edge pixels repeated.
+/// One binomial pass along a row, edge pixels repeated. The interior is five shifted
+/// multiply-adds over the whole row (they vectorise); the sums run in tap order either way.
 fn filter_row(src: &[f32], dst: &mut [f32]) {
     let w = src.len();
     let at = |i: isize| src[i.clamp(0, w as isize - 1) as usize];
-    for (x, d) in dst.iter_mut().enumerate() {
-        if (2..w.saturating_sub(2)).contains(&x) {
-            let s = &src[x - 2..x + 3];
-            *d = BINOMIAL[0] * s[0] + BINOMIAL[1] * s[1] + BINOMIAL[2] * s[2] + BINOMIAL[3] * s[3] + BINOMIAL[4] * s[4];
-        } else {
-            let x = x as isize;
-            *d = (0..5).map(|k| BINOMIAL[k] * at(x + k as isize - 2)).sum();
+    let clamped = |x: usize| -> f32 { (0..5).map(|k| BINOMIAL[k] * at(x as isize + k as isize - 2)).sum() };
+    if w < 5 {
+        for (x, d) in dst.iter_mut().enumerate() {
+            *d = clamped(x);
         }
+        return;
+    }
+    let interior = &mut dst[2..w - 2];
+    for (d, &s) in interior.iter_mut().zip(&src[..w - 4]) {
+        *d = BINOMIAL[0] * s;
+    }
+    for k in 1..5 {
+        for (d, &s) in interior.iter_mut().zip(&src[k..k + w - 4]) {
+            *d += BINOMIAL[k] * s;
+        }
+    }
+    for x in [0, 1, w - 2, w - 1] {
+        dst[x] = clamped(x);
     }
 }
 
@@ -51,27 +62,35 @@ fn filter_columns(src: &[f32], dst: &mut [f32], w: usize, h: usize) {
             &src[r * w..(r + 1) * w]
         });
         let out = &mut dst[y * w..(y + 1) * w];
-        for (x, d) in out.iter_mut().enumerate() {
-            *d = BINOMIAL[0] * rows[0][x]
-                + BINOMIAL[1] * rows[1][x]
-                + BINOMIAL[2] * rows[2][x]
-                + BINOMIAL[3] * rows[3][x]
-                + BINOMIAL[4] * rows[4][x];
+        for (d, &s) in out.iter_mut().zip(rows[0]) {
+            *d = BINOMIAL[0] * s;
+        }
+        for k in 1..5 {
+            for (d, &s) in out.iter_mut().zip(rows[k]) {
+                *d += BINOMIAL[k] * s;
+            }
         }
     }
 }
 
-/// Central-difference gradient (∂I/∂u, ∂I/∂v) of a w × h image, per pixel; zero on the one-pixel
-/// border, where the differences would need pixels outside.
-pub fn central_gradient(image: &[f32], w: usize, h: usize, out: &mut Vec<[f32; 2]>) {
+/// Halves a w × h image by 2 × 2 means into ⌊w/2⌋ × ⌊h/2⌋ (an odd last column or row is dropped).
+/// Each output pixel sits where `PinholeCamera::scaled` puts it: the centre of its four inputs.
+pub fn half_resolution(image: &[f32], w: usize, h: usize, out: &mut Vec<f32>) {
+    let (w2, h2) = (w / 2, h / 2);
     out.clear();
-    out.resize(w * h, [0.0; 2]);
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            out[i] = [0.5 * (image[i + 1] - image[i - 1]), 0.5 * (image[i + w] - image[i - w])];
-        }
+    out.reserve(w2 * h2);
+    for r in 0..h2 {
+        let (top, bottom) = (&image[2 * r * w..2 * r * w + 2 * w2], &image[(2 * r + 1) * w..(2 * r + 1) * w + 2 * w2]);
+        out.extend(
+            top.chunks_exact(2).zip(bottom.chunks_exact(2)).map(|(t, b)| 0.25 * ((t[0] + t[1]) + (b[0] + b[1]))),
+        );
     }
+}
+
+/// Central-difference gradient (∂I/∂u, ∂I/∂v) at pixel `i` of an image `w` pixels wide; `i` must not
+/// lie on the image's one-pixel border (the differences read its four neighbours).
+pub fn central_difference(image: &[f32], w: usize, i: usize) -> [f32; 2] {
+    [0.5 * (image[i + 1] - image[i - 1]), 0.5 * (image[i + w] - image[i - w])]
 }
 
 #[cfg(test)]
@@ -94,12 +113,18 @@ mod tests {
     fn reference_smoothing(img: &[f32], w: usize, h: usize, passes: u32) -> Vec<f32> {
         let mut a = img.to_vec();
         for _ in 0..passes {
-            let at = |v: &[f32], x: isize, y: isize| v[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize];
+            let at = |v: &[f32], x: isize, y: isize| {
+                v[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
+            };
             let b: Vec<f32> = (0..w * h)
-                .map(|i| (0..5).map(|k| BINOMIAL[k] * at(&a, (i % w) as isize + k as isize - 2, (i / w) as isize)).sum())
+                .map(|i| {
+                    (0..5).map(|k| BINOMIAL[k] * at(&a, (i % w) as isize + k as isize - 2, (i / w) as isize)).sum()
+                })
                 .collect();
             a = (0..w * h)
-                .map(|i| (0..5).map(|k| BINOMIAL[k] * at(&b, (i % w) as isize, (i / w) as isize + k as isize - 2)).sum())
+                .map(|i| {
+                    (0..5).map(|k| BINOMIAL[k] * at(&b, (i % w) as isize, (i / w) as isize + k as isize - 2)).sum()
+                })
                 .collect();
         }
         a
@@ -136,18 +161,23 @@ mod tests {
     }
 
     #[test]
+    fn halving_takes_two_by_two_means() {
+        // 5 × 3: the last column and row are dropped; out (0, 0) = mean of 0, 1, 5, 6 = 3.
+        let img: Vec<f32> = (0..15).map(|i| i as f32).collect();
+        let mut out = Vec::new();
+        half_resolution(&img, 5, 3, &mut out);
+        assert_eq!(out, vec![3.0, 5.0]);
+    }
+
+    #[test]
     fn the_gradient_of_a_ramp_is_its_slope() {
-        // I = 0.01·u + 0.02·v: central differences are exact inside, zero on the border.
+        // I = 0.01·u + 0.02·v: central differences are exact at every interior pixel.
         let (w, h) = (6, 5);
         let img: Vec<f32> = (0..w * h).map(|i| 0.01 * (i % w) as f32 + 0.02 * (i / w) as f32).collect();
-        let mut g = Vec::new();
-        central_gradient(&img, w, h, &mut g);
-        for y in 0..h {
-            for x in 0..w {
-                let inside = x > 0 && y > 0 && x < w - 1 && y < h - 1;
-                let expected = if inside { [0.01, 0.02] } else { [0.0, 0.0] };
-                let got = g[y * w + x];
-                assert!((got[0] - expected[0]).abs() < 1e-6 && (got[1] - expected[1]).abs() < 1e-6, "({x}, {y}): {got:?}");
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let g = central_difference(&img, w, y * w + x);
+                assert!((g[0] - 0.01).abs() < 1e-6 && (g[1] - 0.02).abs() < 1e-6, "({x}, {y}): {g:?}");
             }
         }
     }

@@ -133,58 +133,70 @@ pub struct GnResult {
 
 /// A previous frame's (smoothed) intensity image at its tracked pose: the reference of the
 /// frame-to-frame photometric residual `I_ref(π(T_ref⁻¹·T·p_c)) − I_obs`. The image gradient is
-/// central differences, interpolated bilinearly like the intensity (crate::intensity).
+/// central differences at the four pixels around the projection, interpolated bilinearly like the
+/// intensity (crate::intensity).
 #[derive(Clone, Copy, Debug)]
 pub struct ReferenceImage<'a> {
     camera: PinholeCamera,
     intensity: &'a [f32],
-    gradient: &'a [[f32; 2]],
     ref_from_world: Se3,
 }
 
 impl<'a> ReferenceImage<'a> {
-    /// The reference of an intensity image and its gradient (row-major, `camera`'s size) seen from
-    /// `world_from_cam`; `None` when the sizes disagree.
-    pub fn new(
-        camera: &PinholeCamera,
-        intensity: &'a [f32],
-        gradient: &'a [[f32; 2]],
-        world_from_cam: &Se3,
-    ) -> Option<Self> {
-        let n = camera.num_pixels();
-        (intensity.len() == n && gradient.len() == n && camera.width >= 4 && camera.height >= 4).then(|| Self {
+    /// The reference of an intensity image (row-major, `camera`'s size) seen from `world_from_cam`;
+    /// `None` when the sizes disagree.
+    pub fn new(camera: &PinholeCamera, intensity: &'a [f32], world_from_cam: &Se3) -> Option<Self> {
+        (intensity.len() == camera.num_pixels() && camera.width >= 4 && camera.height >= 4).then(|| Self {
             camera: *camera,
             intensity,
-            gradient,
             ref_from_world: world_from_cam.inverse(),
         })
     }
 
-    /// Intensity and its gradient with respect to the world point, bilinear at the projection of
-    /// `p_world`; `None` behind the camera or where the 2 × 2 neighbourhood leaves the gradient's
-    /// support (one pixel in from the border).
-    fn sample(&self, p_world: &Vec3) -> Option<(f64, Vec3)> {
-        let p = self.ref_from_world.transform_point(p_world);
-        let (u, v) = self.camera.project(&p)?;
+    /// Where `p_world` projects: the top-left pixel of its 2 × 2 neighbourhood, the bilinear
+    /// fractions and the point in the reference camera; `None` behind the camera or where the
+    /// neighbourhood leaves the gradient's support (one pixel in from the border).
+    fn locate(&self, p_world: &Vec3) -> Option<Tap> {
+        let p_ref = self.ref_from_world.transform_point(p_world);
+        let (u, v) = self.camera.project(&p_ref)?;
         let (w, h) = (self.camera.width as usize, self.camera.height as usize);
         if !(u >= 1.0 && v >= 1.0 && u < (w - 2) as f64 && v < (h - 2) as f64) {
             return None;
         }
         let (c0, r0) = (u.floor() as usize, v.floor() as usize);
-        let (a, b) = (u - c0 as f64, v - r0 as f64);
-        let i = r0 * w + c0;
+        Some(Tap { pixel: r0 * w + c0, frac: (u - c0 as f64, v - r0 as f64), p_ref })
+    }
+
+    /// Intensity and its gradient with respect to the world point at a located projection.
+    fn read(&self, tap: &Tap) -> (f64, Vec3) {
+        let (w, i, (a, b), p) = (self.camera.width as usize, tap.pixel, tap.frac, tap.p_ref);
         let taps = [(i, (1.0 - a) * (1.0 - b)), (i + 1, a * (1.0 - b)), (i + w, (1.0 - a) * b), (i + w + 1, a * b)];
         let (mut value, mut gu, mut gv) = (0.0, 0.0, 0.0);
         for (k, wt) in taps {
+            let g = crate::intensity::central_difference(self.intensity, w, k);
             value += wt * f64::from(self.intensity[k]);
-            gu += wt * f64::from(self.gradient[k][0]);
-            gv += wt * f64::from(self.gradient[k][1]);
+            gu += wt * f64::from(g[0]);
+            gv += wt * f64::from(g[1]);
         }
         // ∂I/∂p_ref through the projection, then to the world frame.
         let (fx, fy, z) = (self.camera.fx, self.camera.fy, p.z);
         let d_ref = Vec3::new(gu * fx / z, gv * fy / z, -(gu * fx * p.x + gv * fy * p.y) / (z * z));
-        Some((value, self.ref_from_world.rotation.matrix().transpose() * d_ref))
+        (value, self.ref_from_world.rotation.matrix().transpose() * d_ref)
     }
+
+    /// [`Self::locate`] then [`Self::read`].
+    #[cfg(test)]
+    fn sample(&self, p_world: &Vec3) -> Option<(f64, Vec3)> {
+        self.locate(p_world).map(|tap| self.read(&tap))
+    }
+}
+
+/// A point's projection into the reference image.
+#[derive(Clone, Copy, Debug)]
+struct Tap {
+    pixel: usize,
+    frac: (f64, f64),
+    p_ref: Vec3,
 }
 
 /// The three residual kinds of a point.
@@ -248,6 +260,9 @@ pub struct PoseGaussNewton {
     points_world: Vec<[f32; 3]>,
     samples: Vec<PointSample>,
     abs_whitened: Vec<f64>,
+    taps: Vec<Option<Tap>>,
+    read_order: Vec<u64>,
+    reference_reads: Vec<Option<(f64, Vec3)>>,
 }
 
 impl PoseGaussNewton {
@@ -256,6 +271,9 @@ impl PoseGaussNewton {
         self.points_world.capacity() * size_of::<[f32; 3]>()
             + self.samples.capacity() * size_of::<PointSample>()
             + self.abs_whitened.capacity() * size_of::<f64>()
+            + self.taps.capacity() * size_of::<Option<Tap>>()
+            + self.read_order.capacity() * size_of::<u64>()
+            + self.reference_reads.capacity() * size_of::<Option<(f64, Vec3)>>()
     }
 
     fn evaluate(
@@ -276,11 +294,30 @@ impl PoseGaussNewton {
         model.query_point_grads(&self.points_world, &mut self.samples)?;
         let r_t = pose.rotation.matrix().transpose();
         let vec3 = |g: [f32; 3]| Vec3::new(f64::from(g[0]), f64::from(g[1]), f64::from(g[2]));
+        // The reference image is read in image order (the values do not depend on it): points at
+        // random pixels would miss the cache on nearly every read, as the field query between two
+        // evaluations evicts the image.
+        self.reference_reads.clear();
+        self.reference_reads.resize(points.len(), None);
+        if let Some(r) = reference.filter(|_| p.frame_to_frame_weight > 0.0) {
+            self.taps.clear();
+            self.taps.extend(points.iter().map(|d| r.locate(&pose.transform_point(&d.p_cam))));
+            // Keys pixel · 2³² + point: sorting them orders the reads by pixel.
+            self.read_order.clear();
+            self.read_order.extend(
+                self.taps.iter().enumerate().filter_map(|(k, t)| t.map(|t| ((t.pixel as u64) << 32) | k as u64)),
+            );
+            self.read_order.sort_unstable();
+            for key in &self.read_order {
+                let k = (key & 0xffff_ffff) as usize;
+                self.reference_reads[k] = self.taps[k].map(|t| r.read(&t));
+            }
+        }
         for t in 0..TERMS {
             out.whitened[t].clear();
             out.grad_cam[t].clear();
         }
-        for (s, d) in self.samples.iter().zip(points) {
+        for (k, (s, d)) in self.samples.iter().zip(points).enumerate() {
             let r = f64::from(s.sdf_m);
             let (g, gi) = (vec3(s.grad_world), vec3(s.intensity_grad_world));
             let on_surface = s.inside && r.is_finite() && r.abs() < p.max_residual_m && g.iter().all(|x| x.is_finite());
@@ -290,9 +327,7 @@ impl PoseGaussNewton {
             out.grad_cam[SDF].push(if on_surface { r_t * g } else { Vec3::zeros() });
             out.whitened[PHOTO].push(photo.then_some(ri));
             out.grad_cam[PHOTO].push(if photo { r_t * gi } else { Vec3::zeros() });
-            let f2f = reference
-                .filter(|_| p.frame_to_frame_weight > 0.0)
-                .and_then(|r| r.sample(&pose.transform_point(&d.p_cam)))
+            let f2f = self.reference_reads[k]
                 .map(|(value, g)| (value - d.smooth_intensity, g))
                 .filter(|(r, g)| r.is_finite() && g.iter().all(|x| x.is_finite()));
             out.whitened[F2F].push(f2f.map(|(r, _)| r));
@@ -521,7 +556,12 @@ mod tests {
                 let n = Vec3::new(polar.sin() * a.cos(), polar.sin() * a.sin(), -polar.cos());
                 let p_world = c + b.radius * n;
                 let p_cam = cam_from_world.transform_point(&p_world);
-                pts.push(DepthPoint { p_cam, sigma_m: DEFAULT_NOISE.sigma_m(p_cam.z), intensity: intensity(&p_world), smooth_intensity: intensity(&p_world) });
+                pts.push(DepthPoint {
+                    p_cam,
+                    sigma_m: DEFAULT_NOISE.sigma_m(p_cam.z),
+                    intensity: intensity(&p_world),
+                    smooth_intensity: intensity(&p_world),
+                });
             }
         }
         pts
@@ -623,7 +663,8 @@ mod tests {
         // One point at p = (0, 0, 2) with σ = 4 mm, SDF residual 2 mm with gradient (0, 0, 1), and
         // intensity residual 0.01 with gradient (1, 0, 0); both inside Huber's threshold (scales 1 and
         // 0.02), so the IRLS weights are 1/σ² = 62 500 (SDF) and λ/0.02² = 2 500·λ (photometric).
-        let point = DepthPoint { p_cam: Vec3::new(0.0, 0.0, 2.0), sigma_m: 0.004, intensity: 0.5, smooth_intensity: 0.5 };
+        let point =
+            DepthPoint { p_cam: Vec3::new(0.0, 0.0, 2.0), sigma_m: 0.004, intensity: 0.5, smooth_intensity: 0.5 };
         let e = Evaluation {
             whitened: [vec![Some(0.002 / 0.004)], vec![Some(0.01)], vec![None]],
             grad_cam: [vec![Vec3::new(0.0, 0.0, 1.0)], vec![Vec3::new(1.0, 0.0, 0.0)], vec![Vec3::zeros()]],
@@ -742,7 +783,12 @@ mod tests {
             d.p_cam *= 1.0 - 0.03 / d.p_cam.norm();
         }
         for k in 0..5 {
-            points.push(DepthPoint { p_cam: Vec3::new(0.1 * k as f64, 0.0, 0.5), sigma_m: 0.002, intensity: 0.0, smooth_intensity: 0.0 });
+            points.push(DepthPoint {
+                p_cam: Vec3::new(0.1 * k as f64, 0.0, 0.5),
+                sigma_m: 0.002,
+                intensity: 0.0,
+                smooth_intensity: 0.0,
+            });
         }
         let offset = Se3::exp(&Tangent6::new(0.01, 0.01, -0.01, 0.01, -0.01, 0.01));
         let r = PoseGaussNewton::default().refine(&b, &points, truth * offset, &params(), None).unwrap();
@@ -761,11 +807,10 @@ mod tests {
         assert_eq!((r.world_from_cam, r.evaluations, r.accepted_steps), (init, 1, 0));
     }
 
-    /// A smooth intensity pattern (periods of 60–90 px) on a 160 × 120 image, with its gradient.
+    /// A smooth intensity pattern (periods of 60–90 px) on a 160 × 120 image.
     struct SmoothImage {
         camera: PinholeCamera,
         intensity: Vec<f32>,
-        gradient: Vec<[f32; 2]>,
     }
 
     fn smooth_image() -> SmoothImage {
@@ -774,9 +819,7 @@ mod tests {
             .flat_map(|row| (0..160).map(move |col| (col, row)))
             .map(|(col, row): (i32, i32)| 0.5 + 0.3 * ((col as f32) * 0.07).sin() * ((row as f32) * 0.1 + 0.3).cos())
             .collect();
-        let mut gradient = Vec::new();
-        crate::intensity::central_gradient(&intensity, 160, 120, &mut gradient);
-        SmoothImage { camera, intensity, gradient }
+        SmoothImage { camera, intensity }
     }
 
     #[test]
@@ -785,7 +828,7 @@ mod tests {
         // pattern this smooth they agree with the value's finite differences to 2 %.
         let img = smooth_image();
         let ref_pose = Se3::new(So3::exp(&Vec3::new(0.02, -0.01, 0.03)), Vec3::new(0.05, 0.0, -0.1));
-        let reference = ReferenceImage::new(&img.camera, &img.intensity, &img.gradient, &ref_pose).unwrap();
+        let reference = ReferenceImage::new(&img.camera, &img.intensity, &ref_pose).unwrap();
         let pose = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.02)), Vec3::new(0.02, -0.03, 0.0));
         for p_cam in [Vec3::new(0.1, -0.05, 1.7), Vec3::new(-0.3, 0.2, 1.2), Vec3::new(0.25, 0.1, 2.3)] {
             let r = |d: &Tangent6| reference.sample(&(pose * Se3::exp(d)).transform_point(&p_cam)).unwrap().0;
@@ -802,7 +845,7 @@ mod tests {
             assert!((fd - j).norm() < 0.02 * j.norm(), "point {p_cam:?}: fd {fd:?} vs {j:?}");
         }
         // Sizes that disagree are refused, and points that project off the image are unusable.
-        assert!(ReferenceImage::new(&img.camera, &img.intensity[1..], &img.gradient, &ref_pose).is_none());
+        assert!(ReferenceImage::new(&img.camera, &img.intensity[1..], &ref_pose).is_none());
         assert!(reference.sample(&ref_pose.transform_point(&Vec3::new(5.0, 0.0, 1.0))).is_none());
         assert!(reference.sample(&ref_pose.transform_point(&Vec3::new(0.0, 0.0, -1.0))).is_none());
     }
@@ -815,7 +858,7 @@ mod tests {
         let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
         let seen_from = truth * Se3::exp(&Tangent6::new(0.004, -0.003, 0.002, 0.003, -0.002, 0.002));
         let ref_pose = truth * Se3::exp(&Tangent6::new(0.01, 0.0, -0.01, 0.0, 0.01, 0.0));
-        let reference = ReferenceImage::new(&img.camera, &img.intensity, &img.gradient, &ref_pose).unwrap();
+        let reference = ReferenceImage::new(&img.camera, &img.intensity, &ref_pose).unwrap();
         let points: Vec<DepthPoint> = surface_points(&b, &truth)
             .into_iter()
             .filter_map(|d| {
@@ -843,5 +886,30 @@ mod tests {
         let pulls: Vec<f64> = [0.1, 1.0, 100.0].into_iter().map(|w| pull_of_the_reference(w).1).collect();
         assert!(pulls[0] > 1e-3 && pulls[0] < pulls[1] && pulls[1] < pulls[2], "{pulls:?}");
         assert!(pulls[2] < 1.05, "{pulls:?}");
+    }
+
+    #[test]
+    fn evaluation_reads_the_reference_in_image_order_with_the_same_values() {
+        // `evaluate` reads the reference image sorted by pixel; each point's residual and gradient
+        // must be what `sample` gives it in point order, bit for bit.
+        let b = balls();
+        let img = smooth_image();
+        let truth = Se3::new(So3::exp(&Vec3::new(0.02, -0.03, 0.01)), Vec3::new(0.05, -0.02, 0.1));
+        let ref_pose = truth * Se3::exp(&Tangent6::new(0.01, 0.0, -0.01, 0.0, 0.01, 0.0));
+        let reference = ReferenceImage::new(&img.camera, &img.intensity, &ref_pose).unwrap();
+        let points: Vec<DepthPoint> =
+            surface_points(&b, &truth).into_iter().map(|d| DepthPoint { smooth_intensity: 0.4, ..d }).collect();
+        let p = GnParams { frame_to_frame_weight: 1.0, ..params() };
+        let mut e = Evaluation::default();
+        PoseGaussNewton::default().evaluate(&b, &points, &truth, &p, Some(&reference), &mut e).unwrap();
+        let r_t = truth.rotation.matrix().transpose();
+        let mut usable = 0;
+        for (k, d) in points.iter().enumerate() {
+            let expected = reference.sample(&truth.transform_point(&d.p_cam));
+            assert_eq!(e.whitened[F2F][k], expected.map(|(v, _)| v - 0.4), "point {k}");
+            assert_eq!(e.grad_cam[F2F][k], expected.map_or(Vec3::zeros(), |(_, g)| r_t * g), "point {k}");
+            usable += usize::from(expected.is_some());
+        }
+        assert!(usable > 50 && usable < points.len(), "{usable} of {} project inside", points.len());
     }
 }

@@ -361,7 +361,12 @@ type Arrays = (Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>,
 
 /// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays,
 /// the `submaps` submaps' surface voxels and the tracker's reference image, if saved.
-fn read_arrays(arrays_path: &Path, state_path: &Path, records: &[KeyframeRecord], submaps: usize) -> Result<Arrays, SlamError> {
+fn read_arrays(
+    arrays_path: &Path,
+    state_path: &Path,
+    records: &[KeyframeRecord],
+    submaps: usize,
+) -> Result<Arrays, SlamError> {
     let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| err(arrays_path, format!("unreadable: {e}")))?;
     let surfaces = crate::surface_voxels::from_tensors(&st, submaps, arrays_path)?;

@@ -1335,7 +1335,8 @@ fn failure_detector(cfg: &SlamConfig) -> FailureDetector {
 /// The frame-to-frame photometric term's smoothing passes, `None` when `cfg` turns the term off.
 fn frame_to_frame_passes(cfg: &SlamConfig) -> Option<u32> {
     let t = &cfg.tracking;
-    (t.frame_to_frame_weight > 0.0 && t.method == TrackingMethod::GaussNewton).then_some(t.frame_to_frame_smoothing_passes)
+    (t.frame_to_frame_weight > 0.0 && t.method == TrackingMethod::GaussNewton)
+        .then_some(t.frame_to_frame_smoothing_passes)
 }
 
 /// The tracker's settings under `cfg`.

@@ -91,9 +91,11 @@ pub struct Tracker {
     frame_to_frame_passes: Option<u32>,
     /// The newest frame's smoothed intensity, and that frame's index.
     current: (Option<usize>, Vec<f32>),
-    /// The previous frame's smoothed intensity (the reference image; empty before any frame).
+    /// The previous frame's smoothed intensity at half resolution (the reference image; empty before
+    /// any frame). Half, so that it stays in cache while the field is queried between reads.
     reference: Vec<f32>,
-    reference_gradient: Vec<[f32; 2]>,
+    /// The camera of the reference image.
+    reference_camera: PinholeCamera,
     scratch: Vec<f32>,
 }
 
@@ -110,7 +112,7 @@ impl Tracker {
             frame_to_frame_passes: None,
             current: (None, Vec::new()),
             reference: Vec::new(),
-            reference_gradient: Vec::new(),
+            reference_camera: camera.scaled(camera.width / 2, camera.height / 2),
             scratch: Vec::new(),
         }
     }
@@ -128,9 +130,10 @@ impl Tracker {
         let Some(passes) = self.frame_to_frame_passes else { return };
         if self.current.0 != Some(frame.index) {
             crate::intensity::smoothed_intensity(frame, passes, &mut self.current.1, &mut self.scratch);
+            self.current.0 = Some(frame.index);
         }
-        self.current.0 = None;
-        std::mem::swap(&mut self.reference, &mut self.current.1);
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        crate::intensity::half_resolution(&self.current.1, w, h, &mut self.reference);
     }
 
     /// The reference image (the previous frame's smoothed intensity), if the term is on and a frame
@@ -141,10 +144,14 @@ impl Tracker {
 
     /// Restores the reference image from a resume state; one of another size is an error.
     pub fn restore_reference(&mut self, intensity: Vec<f32>) -> Result<(), SlamError> {
-        if intensity.len() != self.camera.num_pixels() {
+        let expected = self.reference_camera.num_pixels();
+        if intensity.len() != expected {
             return Err(SlamError::model(
                 "resume",
-                format!("tracking reference image of {} pixels, the camera has {}", intensity.len(), self.camera.num_pixels()),
+                format!(
+                    "tracking reference image of {} pixels, expected {expected} (half the camera's)",
+                    intensity.len()
+                ),
             ));
         }
         self.reference = intensity;
@@ -159,7 +166,6 @@ impl Tracker {
             + self.points.capacity() * size_of::<DepthPoint>()
             + self.solver.memory_bytes()
             + (self.current.1.capacity() + self.reference.capacity() + self.scratch.capacity()) * size_of::<f32>()
-            + self.reference_gradient.capacity() * size_of::<[f32; 2]>()
     }
 
     /// Tracks `frame` from `init` with the field frozen. `reference_pose` is the pose of the last
@@ -228,7 +234,7 @@ impl Tracker {
         result.initial_loss = self.render_loss(model, &init, PassMode::Evaluate)?;
         sample_depth_points(frame, &self.camera, p.border_px, n_points, p.depth_max_m, noise, rng, &mut self.points);
         let reference = match (self.prepare_frame_to_frame(frame, solver), reference_pose) {
-            (true, Some(pose)) => ReferenceImage::new(&self.camera, &self.reference, &self.reference_gradient, &pose),
+            (true, Some(pose)) => ReferenceImage::new(&self.reference_camera, &self.reference, &pose),
             _ => None,
         };
         let gn = self.solver.refine(&*model, &self.points, init, solver, reference.as_ref())?;
@@ -252,8 +258,8 @@ impl Tracker {
     }
 
     /// With the frame-to-frame term on: smooths `frame` (kept for [`Tracker::remember_frame`]), gives
-    /// the depth points their smoothed intensities and the reference image its gradient. False when
-    /// the term is off or no reference image of this frame's size is remembered yet.
+    /// the depth points their smoothed intensities. False when the term is off or no reference image
+    /// of this frame's size is remembered yet.
     fn prepare_frame_to_frame(&mut self, frame: &Frame, solver: &GnParams) -> bool {
         let Some(passes) = self.frame_to_frame_passes.filter(|_| solver.frame_to_frame_weight > 0.0) else {
             return false;
@@ -261,17 +267,16 @@ impl Tracker {
         let (w, h) = (frame.width as usize, frame.height as usize);
         crate::intensity::smoothed_intensity(frame, passes, &mut self.current.1, &mut self.scratch);
         self.current.0 = Some(frame.index);
+        // The points were back-projected from pixel centres, so projecting gives the pixel back.
+        let pixel = |camera: &PinholeCamera, d: &DepthPoint| {
+            let (u, v) = camera.project(&d.p_cam).unwrap_or_default();
+            (u.round().max(0.0) as usize).min(w - 1) + w * (v.round().max(0.0) as usize).min(h - 1)
+        };
+        let camera = self.camera;
         for d in &mut self.points {
-            // The points were back-projected from pixel centres, so projecting gives the pixel back.
-            let (u, v) = self.camera.project(&d.p_cam).unwrap_or_default();
-            let (col, row) = ((u.round().max(0.0) as usize).min(w - 1), (v.round().max(0.0) as usize).min(h - 1));
-            d.smooth_intensity = f64::from(self.current.1[row * w + col]);
+            d.smooth_intensity = f64::from(self.current.1[pixel(&camera, d)]);
         }
-        if self.reference.len() != w * h {
-            return false;
-        }
-        crate::intensity::central_gradient(&self.reference, w, h, &mut self.reference_gradient);
-        true
+        self.reference.len() == self.reference_camera.num_pixels()
     }
 
     /// The paper's tracker: Adam steps on fresh random rays; the lowest-loss pose is kept.
@@ -584,7 +589,8 @@ mod tests {
         let target = Se3::new(So3::exp(&Vec3::new(0.01, 0.02, -0.01)), Vec3::new(0.02, -0.01, 0.015));
         let mut model = PoseWell::new(target);
         let p = adam_params(30, 0.002);
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
+        let r =
+            Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(model.passes, 30);
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (0, 0));
         assert!(r.best_loss < 0.2 * r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
@@ -598,7 +604,8 @@ mod tests {
         // Every pass NaN: nothing moves, the guess is kept with an infinite loss (flagged upstream).
         let mut model = PoseWell::new(target);
         model.nan_loss = (0..12).collect();
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
+        let r =
+            Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!(r.world_from_cam, Se3::identity());
         assert!(r.best_loss.is_infinite() && r.initial_loss.is_nan());
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (12, 0));
@@ -607,7 +614,8 @@ mod tests {
         let mut model = PoseWell::new(target);
         model.nan_loss = vec![3, 4, 9];
         model.nan_grad = vec![0, 5];
-        let r = Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
+        let r =
+            Tracker::new(camera()).track(&mut model, &frame(), Se3::identity(), None, &p, &mut Rng::new(0)).unwrap();
         assert_eq!((r.skipped_iterations, r.refused_pose_steps), (3, 2), "NaN losses skip, NaN gradients refuse");
         assert!(r.best_loss.is_finite() && r.best_loss < r.initial_loss, "{} -> {}", r.initial_loss, r.best_loss);
         assert!(r.world_from_cam.is_finite());

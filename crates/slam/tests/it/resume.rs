@@ -6,12 +6,12 @@
 use crate::pipeline::{
     assert_complete, keyframe_frames, metrics, out_dir, sequence, swing_config, swing_trajectory, tiny_config,
 };
+use s3slam_io::Dataset;
 use s3slam_slam::run_folder::files;
 use s3slam_slam::{FrameProgress, NullObserver, RunObserver, resume, run};
 use s3slam_synth::default_trajectory;
 use safetensors::SafeTensors;
 use std::path::Path;
-use s3slam_io::Dataset;
 
 /// Asks the run to stop once `after` frames have been processed.
 struct StopAfter {
@@ -157,7 +157,8 @@ fn a_run_with_the_frame_to_frame_term_resumes_bit_for_bit() {
     let data = std::fs::read(&arrays).unwrap();
     let st = SafeTensors::deserialize(&data).unwrap();
     let reference = st.tensor("tracking.reference_intensity").unwrap();
-    assert_eq!(reference.shape(), [seq.camera().num_pixels()]);
+    let camera = seq.camera();
+    assert_eq!(reference.shape(), [(camera.width / 2 * (camera.height / 2)) as usize], "half resolution");
     assert!(!resume(&seq, &dir, &[], &mut NullObserver).unwrap().interrupted);
     for f in files::REPRODUCIBLE {
         assert!(bytes(&full, f) == bytes(&dir, f), "{f} differs after interrupt + resume");
