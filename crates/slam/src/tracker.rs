@@ -1,7 +1,8 @@
 //! Camera tracking (paper §5.1, docs/model.md §Tracking): a constant-velocity initial guess
 //! T_t = T_{t−1}·(T_{t−2}⁻¹·T_{t−1}), then one of two pose optimisers with the field frozen:
 //! - `gauss_newton` (the default): Levenberg-Marquardt on point-to-SDF residuals of a fixed set of
-//!   the frame's depth points, whitened by the sensor's noise and robustified (crate::pose_gn);
+//!   the frame's depth points, whitened by the sensor's noise and robustified (crate::pose_gn),
+//!   optionally also against the previous frame's smoothed image, which the tracker keeps;
 //! - `adam` (the paper's): per iteration a fresh set of random pixels (border excluded), one
 //!   pose-only rendering pass, and an Adam step on the right se(3) increment; the lowest-loss pose
 //!   seen is kept.
