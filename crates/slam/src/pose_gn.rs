@@ -285,11 +285,17 @@ impl PoseGaussNewton {
         reference: Option<&ReferenceImage>,
         out: &mut Evaluation,
     ) -> Result<(), SlamError> {
+        // The frame-to-frame kind locates each point in the reference image from the same world point.
+        let reference = reference.filter(|_| p.frame_to_frame_weight > 0.0);
         self.points_world.clear();
-        self.points_world.extend(points.iter().map(|d| {
+        self.taps.clear();
+        for d in points {
             let w = pose.transform_point(&d.p_cam);
-            [w.x as f32, w.y as f32, w.z as f32]
-        }));
+            self.points_world.push([w.x as f32, w.y as f32, w.z as f32]);
+            if let Some(r) = reference {
+                self.taps.push(r.locate(&w));
+            }
+        }
         self.samples.resize(points.len(), PointSample::default());
         model.query_point_grads(&self.points_world, &mut self.samples)?;
         let r_t = pose.rotation.matrix().transpose();
@@ -297,11 +303,10 @@ impl PoseGaussNewton {
         // The reference image is read in image order (the values do not depend on it): points at
         // random pixels would miss the cache on nearly every read, as the field query between two
         // evaluations evicts the image.
+        // Empty when the kind is off, so that every point reads as unusable there at no cost.
         self.reference_reads.clear();
-        self.reference_reads.resize(points.len(), None);
-        if let Some(r) = reference.filter(|_| p.frame_to_frame_weight > 0.0) {
-            self.taps.clear();
-            self.taps.extend(points.iter().map(|d| r.locate(&pose.transform_point(&d.p_cam))));
+        if let Some(r) = reference {
+            self.reference_reads.resize(points.len(), None);
             // Keys pixel · 2³² + point: sorting them orders the reads by pixel.
             self.read_order.clear();
             self.read_order.extend(
@@ -327,7 +332,11 @@ impl PoseGaussNewton {
             out.grad_cam[SDF].push(if on_surface { r_t * g } else { Vec3::zeros() });
             out.whitened[PHOTO].push(photo.then_some(ri));
             out.grad_cam[PHOTO].push(if photo { r_t * gi } else { Vec3::zeros() });
-            let f2f = self.reference_reads[k]
+            let f2f = self
+                .reference_reads
+                .get(k)
+                .copied()
+                .flatten()
                 .map(|(value, g)| (value - d.smooth_intensity, g))
                 .filter(|(r, g)| r.is_finite() && g.iter().all(|x| x.is_finite()));
             out.whitened[F2F].push(f2f.map(|(r, _)| r));

@@ -233,8 +233,21 @@ impl Tracker {
         self.batch.clear();
         sample_frame_pixels(frame, &self.camera, p.border_px, p.rays, 0, rng, &mut self.batch);
         result.initial_loss = self.render_loss(model, &init, PassMode::Evaluate)?;
-        sample_depth_points(frame, &self.camera, p.border_px, n_points, p.depth_max_m, noise, rng, &mut self.points);
-        let reference = match (self.prepare_frame_to_frame(frame, solver), reference_pose) {
+        let smoothed = self.smooth_for_frame_to_frame(frame, solver);
+        let smooth = smoothed.then_some(self.current.1.as_slice());
+        sample_depth_points(
+            frame,
+            &self.camera,
+            p.border_px,
+            n_points,
+            p.depth_max_m,
+            noise,
+            smooth,
+            rng,
+            &mut self.points,
+        );
+        let has_reference = self.reference.len() == self.reference_camera.num_pixels();
+        let reference = match (smoothed && has_reference, reference_pose) {
             (true, Some(pose)) => ReferenceImage::new(&self.reference_camera, &self.reference, &pose),
             _ => None,
         };
@@ -258,26 +271,15 @@ impl Tracker {
         Ok(())
     }
 
-    /// With the frame-to-frame term on: smooths `frame` (kept for [`Tracker::remember_frame`]), gives
-    /// the depth points their smoothed intensities. False when the term is off or no reference image
-    /// of this frame's size is remembered yet.
-    fn prepare_frame_to_frame(&mut self, frame: &Frame, solver: &GnParams) -> bool {
+    /// With the frame-to-frame term on: smooths `frame` into `current` (its depth points take their
+    /// smoothed intensities from it, and [`Tracker::remember_frame`] keeps it). False when the term is off.
+    fn smooth_for_frame_to_frame(&mut self, frame: &Frame, solver: &GnParams) -> bool {
         let Some(passes) = self.frame_to_frame_passes.filter(|_| solver.frame_to_frame_weight > 0.0) else {
             return false;
         };
-        let (w, h) = (frame.width as usize, frame.height as usize);
         crate::intensity::smoothed_intensity(frame, passes, &mut self.current.1, &mut self.scratch);
         self.current.0 = Some(frame.index);
-        // The points were back-projected from pixel centres, so projecting gives the pixel back.
-        let pixel = |camera: &PinholeCamera, d: &DepthPoint| {
-            let (u, v) = camera.project(&d.p_cam).unwrap_or_default();
-            (u.round().max(0.0) as usize).min(w - 1) + w * (v.round().max(0.0) as usize).min(h - 1)
-        };
-        let camera = self.camera;
-        for d in &mut self.points {
-            d.smooth_intensity = f64::from(self.current.1[pixel(&camera, d)]);
-        }
-        self.reference.len() == self.reference_camera.num_pixels()
+        true
     }
 
     /// The paper's tracker: Adam steps on fresh random rays; the lowest-loss pose is kept.
@@ -318,7 +320,8 @@ impl Tracker {
 
 /// Up to `n` pixels with valid depth (0 < z < `depth_max_m`) drawn uniformly from the image minus
 /// `border_px`, back-projected into the camera frame with their noise σ(z). Draws stop after 4·n
-/// tries, so a frame with little depth gives fewer points.
+/// tries, so a frame with little depth gives fewer points. `smooth` is the frame's smoothed
+/// intensity for the frame-to-frame term (else a point's smoothed intensity is its own).
 #[allow(clippy::too_many_arguments)]
 pub fn sample_depth_points(
     frame: &Frame,
@@ -327,6 +330,7 @@ pub fn sample_depth_points(
     n: usize,
     depth_max_m: f64,
     noise: &DepthNoiseConfig,
+    smooth: Option<&[f32]>,
     rng: &mut Rng,
     out: &mut Vec<DepthPoint>,
 ) {
@@ -345,7 +349,8 @@ pub fn sample_depth_points(
             let p_cam = camera.backproject(f64::from(col), f64::from(row), z);
             let rgb = frame.rgb[(row * w + col) as usize];
             let intensity = (f64::from(rgb[0]) + f64::from(rgb[1]) + f64::from(rgb[2])) / (3.0 * 255.0);
-            out.push(DepthPoint { p_cam, sigma_m: noise.sigma_m(z), intensity, smooth_intensity: intensity });
+            let smooth_intensity = smooth.map_or(intensity, |img| f64::from(img[(row * w + col) as usize]));
+            out.push(DepthPoint { p_cam, sigma_m: noise.sigma_m(z), intensity, smooth_intensity });
         }
     }
 }
