@@ -28,7 +28,7 @@ closed form) to the ground-truth positions by least squares, and the RMSE of
 the remaining position differences over all frames with ground truth is
 reported.
 
-Two sequence layouts are read in place:
+Three sequence layouts are read in place:
 
 * TUM RGB-D (``rgb.txt``, ``depth.txt``, ``groundtruth.txt``, ``rgb/``,
   ``depth/``): colour and depth are associated like the TUM ``associate.py``
@@ -47,6 +47,12 @@ Two sequence layouts are read in place:
   with one row-major 4x4 world_from_cam per line, ``cam_params.json`` in the
   folder or its parent (else the Replica camera 1200x680, f=600,
   c=(599.5, 339.5)). Timestamps are frame indices.
+* 7-Scenes / 3DMatch (detected by ``frame-000000.depth.png``):
+  ``frame-NNNNNN.color.jpg`` (or ``.png``), ``.depth.png`` (mm; 0 and 65535
+  mean no depth), ``.pose.txt`` (4x4 world_from_cam), ``camera-intrinsics.txt``
+  in the folder or its parent. The one K serves colour and depth; 7-Scenes
+  colour is not registered to its depth, so the photometric terms see a
+  shifted image there.
 
 Usage::
 
@@ -128,6 +134,8 @@ class Sequence:
     camera: Camera
     depth_scale: float
     frames: list = field(default_factory=list)
+    # A raw depth value that means "no measurement" besides 0 (7-Scenes writes 65535).
+    invalid_raw_depth: int | None = None
 
 
 def read_cam_params(path: str) -> tuple[Camera, float]:
@@ -278,12 +286,52 @@ def open_replica(root: str) -> Sequence:
     return Sequence("replica", camera, depth_scale, frames)
 
 
+def read_seven_scenes_intrinsics(root: str, width: int, height: int) -> Camera:
+    """``camera-intrinsics.txt`` (a 3x3 row-major K) in the folder or its parent."""
+    for path in (os.path.join(root, "camera-intrinsics.txt"), os.path.join(root, "..", "camera-intrinsics.txt")):
+        if os.path.isfile(path):
+            K = np.loadtxt(path)
+            if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+                sys.exit(f"{path}: expected a finite 3x3 matrix, got shape {K.shape}")
+            return Camera(width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2], label="camera-intrinsics.txt")
+    sys.exit(f"{root}: no camera-intrinsics.txt in the folder or its parent")
+
+
+def open_seven_scenes(root: str) -> Sequence:
+    """A 7-Scenes / 3DMatch folder: frame-NNNNNN.{color.jpg|color.png,depth.png,pose.txt}, depth in mm
+    (0 and 65535 mean no depth), poses world_from_cam. Frames pair by index; timestamps are indices / 30 Hz."""
+    frames = []
+    k = 0
+    while True:
+        stem = os.path.join(root, f"frame-{k:06d}")
+        colour = next((stem + ext for ext in (".color.jpg", ".color.png") if os.path.isfile(stem + ext)), None)
+        depth = stem + ".depth.png"
+        if colour is None or not os.path.isfile(depth):
+            break
+        pose = None
+        if os.path.isfile(stem + ".pose.txt"):
+            pose = np.loadtxt(stem + ".pose.txt")
+            if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+                pose = None
+        frames.append(Frame(k / 30.0, colour, depth, pose))
+        k += 1
+    if not frames:
+        sys.exit(f"{root}: no frame-000000.color.jpg/.png with its depth.png")
+    first = o3d.io.read_image(frames[0].depth_path)
+    height, width = np.asarray(first).shape[:2]
+    return Sequence("7scenes", read_seven_scenes_intrinsics(root, width, height), 1000.0, frames,
+                    invalid_raw_depth=65535)
+
+
 def open_sequence(root: str, camera_name: str | None) -> Sequence:
     if os.path.isfile(os.path.join(root, "traj.txt")):
         return open_replica(root)
     if os.path.isfile(os.path.join(root, "rgb.txt")):
         return open_tum(root, camera_name)
-    sys.exit(f"{root}: neither a TUM folder (rgb.txt) nor a Replica folder (traj.txt)")
+    if os.path.isfile(os.path.join(root, "frame-000000.depth.png")):
+        return open_seven_scenes(root)
+    sys.exit(f"{root}: not a TUM folder (rgb.txt), a Replica folder (traj.txt) "
+             "or a 7-Scenes folder (frame-000000.depth.png)")
 
 
 class ImageLoader:
@@ -291,8 +339,9 @@ class ImageLoader:
     both to the camera's own pinhole intrinsics when it has distortion and
     OpenCV is available."""
 
-    def __init__(self, camera: Camera):
+    def __init__(self, camera: Camera, invalid_raw_depth: int | None = None):
         self.camera = camera
+        self.invalid_raw_depth = invalid_raw_depth
         has_distortion = any(abs(d) > 0 for d in camera.distortion)
         self.maps = None
         if has_distortion and cv2 is not None:
@@ -319,6 +368,8 @@ class ImageLoader:
             colour = np.repeat(colour[:, :, None], 3, axis=2)
         if depth.dtype != np.uint16:
             sys.exit(f"{frame.depth_path}: expected 16-bit depth, got {depth.dtype}")
+        if self.invalid_raw_depth is not None:
+            depth = np.where(depth == self.invalid_raw_depth, 0, depth).astype(np.uint16)
         if self.maps is not None:
             mx, my = self.maps
             colour = cv2.remap(colour, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -481,7 +532,7 @@ def traj_path(base: str, method: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("dataset", help="TUM RGB-D folder or Replica (s3slam synth) folder")
+    ap.add_argument("dataset", help="TUM RGB-D, Replica (s3slam synth) or 7-Scenes / 3DMatch folder")
     ap.add_argument("--method", default="both", choices=["f2f", "f2m", "f2m-raycast", "both", "all"],
                     help="both = f2f and f2m; all adds f2m-raycast (tensor API)")
     ap.add_argument("--camera", choices=sorted(TUM_CAMERAS), default=None,
@@ -509,7 +560,7 @@ def main() -> None:
         seq.frames = seq.frames[: args.max_frames]
     if len(seq.frames) < 2:
         sys.exit(f"{args.dataset}: fewer than two frames")
-    loader = ImageLoader(seq.camera)
+    loader = ImageLoader(seq.camera, seq.invalid_raw_depth)
     methods = {"both": ["f2f", "f2m"], "all": ["f2f", "f2m", "f2m-raycast"]}.get(args.method, [args.method])
 
     for method in methods:
