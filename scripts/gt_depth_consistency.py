@@ -59,7 +59,7 @@ import open3d as o3d
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from open3d_odometry import (  # noqa: E402  (the sibling script is the layout reader)
-    ImageLoader, align_rigid, matrix_to_quat, open_sequence, quat_to_matrix, read_stamped_list,
+    ImageLoader, open_sequence, pose_from_tum_fields, position_ate, read_stamped_list, write_tum_trajectory,
 )
 
 REG = o3d.pipelines.registration
@@ -75,26 +75,8 @@ def rotation_vector(R: np.ndarray) -> np.ndarray:
     return axis * (0.5 if s < 1e-9 else angle / (2.0 * s))
 
 
-def ate(est: np.ndarray, gt: np.ndarray, with_scale: bool = False) -> tuple[float, float]:
-    """ATE RMSE (m) after rigid (or similarity) alignment of est onto gt, and the scale used."""
-    if not with_scale:
-        R, t = align_rigid(est, gt)
-        err = gt - (est @ R.T + t)
-        return float(np.sqrt(np.mean(np.sum(err * err, axis=1)))), 1.0
-    mu_e, mu_g = est.mean(axis=0), gt.mean(axis=0)
-    cov = (gt - mu_g).T @ (est - mu_e) / len(est)
-    U, D, Vt = np.linalg.svd(cov)
-    S = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        S[2, 2] = -1.0
-    R = U @ S @ Vt
-    scale = float(np.trace(np.diag(D) @ S) / np.mean(np.sum((est - mu_e) ** 2, axis=1)))
-    err = gt - (scale * est @ R.T + (mu_g - scale * R @ mu_e))
-    return float(np.sqrt(np.mean(np.sum(err * err, axis=1)))), scale
-
-
 def depth_cloud(loader: ImageLoader, frame, seq, args) -> o3d.geometry.PointCloud:
-    _, depth = loader.load(frame)
+    depth = loader.load_depth(frame)
     image = o3d.geometry.Image(depth)
     cloud = o3d.geometry.PointCloud.create_from_depth_image(
         image, seq.camera.o3d_intrinsic(), depth_scale=seq.depth_scale, depth_trunc=args.depth_trunc)
@@ -108,11 +90,7 @@ def read_tum_poses(path: str) -> list[tuple[float, np.ndarray]]:
     for t, fields in read_stamped_list(path):
         if len(fields) < 7:
             sys.exit(f"{path}: a line at t={t} has {len(fields)} pose fields, expected 7 (tx ty tz qx qy qz qw)")
-        tx, ty, tz, qx, qy, qz, qw = (float(v) for v in fields[:7])
-        T = np.eye(4)
-        T[:3, :3] = quat_to_matrix(qx, qy, qz, qw)
-        T[:3, 3] = (tx, ty, tz)
-        poses.append((t, T))
+        poses.append((t, pose_from_tum_fields(fields)))
     return poses
 
 
@@ -204,7 +182,7 @@ def main() -> None:
                                      reference_node=0))
     consistent = np.array([node.pose[:3, 3] for node in graph.nodes])
     gt_pos = np.array([pose[:3, 3] for pose in gt])
-    ate_rigid, _ = ate(consistent, gt_pos)
+    ate_rigid, _ = position_ate(consistent, gt_pos)
     result = {
         "dataset": args.dataset, "layout": seq.layout, "frames": len(frames), "gaps": gaps,
         "pairs": len(graph.edges), "pairs_skipped": skipped,
@@ -212,7 +190,7 @@ def main() -> None:
         "open3d_version": o3d.__version__,
     }
     if args.sim3:
-        result["consistent_vs_gt_sim3_ate_rmse_m"], result["consistent_vs_gt_sim3_scale"] = ate(
+        result["consistent_vs_gt_sim3_ate_rmse_m"], result["consistent_vs_gt_sim3_scale"] = position_ate(
             consistent, gt_pos, with_scale=True)
     if rot_icp:
         a, b = np.array(rot_icp), np.array(rot_gt)
@@ -229,17 +207,13 @@ def main() -> None:
         est = np.array([p for _, p in matched])
         result["compare"].append({
             "trajectory": path, "matched": len(idx),
-            "vs_gt_ate_rmse_m": ate(est, gt_pos[idx])[0],
-            "vs_consistent_ate_rmse_m": ate(est, consistent[idx])[0],
+            "vs_gt_ate_rmse_m": position_ate(est, gt_pos[idx])[0],
+            "vs_consistent_ate_rmse_m": position_ate(est, consistent[idx])[0],
         })
     result["wall_s"] = round(time.perf_counter() - start, 1)
     if args.out_traj:
-        with open(args.out_traj, "w") as f:
-            f.write("# timestamp tx ty tz qx qy qz qw (world_from_cam, depth-consistent, nearest the ground truth)\n")
-            for frame, node in zip(frames, graph.nodes):
-                qx, qy, qz, qw = matrix_to_quat(node.pose[:3, :3])
-                tx, ty, tz = node.pose[:3, 3]
-                f.write(f"{frame.timestamp:.6f} {tx:.9f} {ty:.9f} {tz:.9f} {qx:.9f} {qy:.9f} {qz:.9f} {qw:.9f}\n")
+        write_tum_trajectory(args.out_traj, [node.pose for node in graph.nodes], frames,
+                             note="depth-consistent, nearest the ground truth")
     if args.json:
         print(json.dumps(result))
         return

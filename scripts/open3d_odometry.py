@@ -215,6 +215,15 @@ def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in q)
 
 
+def pose_from_tum_fields(fields: list[str]) -> np.ndarray:
+    """world_from_cam from a TUM line's ``tx ty tz qx qy qz qw``."""
+    tx, ty, tz, qx, qy, qz, qw = (float(v) for v in fields[:7])
+    pose = np.eye(4)
+    pose[:3, :3] = quat_to_matrix(qx, qy, qz, qw)
+    pose[:3, 3] = (tx, ty, tz)
+    return pose
+
+
 def tum_camera_from_name(path: str) -> str | None:
     """'fr1' etc. from a path component containing freiburgN or equal to frN."""
     for part in reversed(os.path.abspath(path).split(os.sep)):
@@ -256,10 +265,7 @@ def open_tum(root: str, camera_name: str | None) -> Sequence:
             k = int(np.searchsorted(gt_t, t))
             near = min((c for c in (k - 1, k) if 0 <= c < len(gt_t)), key=lambda c: abs(gt_t[c] - t))
             if abs(gt_t[near] - t) < MAX_GT_DT:
-                tx, ty, tz, qx, qy, qz, qw = (float(v) for v in gt[near][1][:7])
-                pose = np.eye(4)
-                pose[:3, :3] = quat_to_matrix(qx, qy, qz, qw)
-                pose[:3, 3] = (tx, ty, tz)
+                pose = pose_from_tum_fields(gt[near][1])
         frames.append(Frame(t, os.path.join(root, rgb[i][1][0]), os.path.join(root, depth[j][1][0]), pose))
     return Sequence("tum", camera, depth_scale, frames)
 
@@ -359,23 +365,36 @@ class ImageLoader:
 
     def load(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         if cv2 is not None:
-            colour = cv2.cvtColor(cv2.imread(frame.colour_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            depth = cv2.imread(frame.depth_path, cv2.IMREAD_UNCHANGED)
+            colour = cv2.imread(frame.colour_path, cv2.IMREAD_COLOR)
+            if colour is None:
+                sys.exit(f"{frame.colour_path}: cannot be read as an image")
+            colour = cv2.cvtColor(colour, cv2.COLOR_BGR2RGB)
         else:
             colour = np.asarray(o3d.io.read_image(frame.colour_path))
-            depth = np.asarray(o3d.io.read_image(frame.depth_path))
         if colour.ndim == 2:
             colour = np.repeat(colour[:, :, None], 3, axis=2)
+        if self.maps is not None:
+            mx, my = self.maps
+            colour = cv2.remap(colour, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        return np.ascontiguousarray(colour), self.load_depth(frame)
+
+    def load_depth(self, frame: Frame) -> np.ndarray:
+        """The frame's raw depth alone (no colour decoded), undistorted like ``load``'s."""
+        if cv2 is not None:
+            depth = cv2.imread(frame.depth_path, cv2.IMREAD_UNCHANGED)
+            if depth is None:
+                sys.exit(f"{frame.depth_path}: cannot be read as an image")
+        else:
+            depth = np.asarray(o3d.io.read_image(frame.depth_path))
         if depth.dtype != np.uint16:
             sys.exit(f"{frame.depth_path}: expected 16-bit depth, got {depth.dtype}")
         if self.invalid_raw_depth is not None:
             depth = np.where(depth == self.invalid_raw_depth, 0, depth).astype(np.uint16)
         if self.maps is not None:
             mx, my = self.maps
-            colour = cv2.remap(colour, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             # Nearest neighbour: never blend depths across edges; holes stay 0.
             depth = cv2.remap(depth, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
-        return np.ascontiguousarray(colour), np.ascontiguousarray(depth)
+        return np.ascontiguousarray(depth)
 
 
 def legacy_rgbd(colour: np.ndarray, depth: np.ndarray, seq: Sequence, depth_trunc: float,
@@ -491,16 +510,24 @@ TRACKERS = {"f2f": track_f2f, "f2m": track_f2m, "f2m-raycast": track_f2m_raycast
 # Evaluation
 # ---------------------------------------------------------------------------
 
-def align_rigid(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising sum |gt_i - (R est_i + t)|^2 (Umeyama 1991 without scale)."""
+def align(est: np.ndarray, gt: np.ndarray, with_scale: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+    """s, R, t minimising sum |gt_i - (s R est_i + t)|^2 (Umeyama 1991; s = 1 without scale)."""
     mu_e, mu_g = est.mean(axis=0), gt.mean(axis=0)
     cov = (gt - mu_g).T @ (est - mu_e) / len(est)
-    U, _, Vt = np.linalg.svd(cov)
+    U, D, Vt = np.linalg.svd(cov)
     S = np.eye(3)
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:  # reflection: flip the weakest axis
         S[2, 2] = -1.0
     R = U @ S @ Vt
-    return R, mu_g - R @ mu_e
+    s = float(np.trace(np.diag(D) @ S) / np.mean(np.sum((est - mu_e) ** 2, axis=1))) if with_scale else 1.0
+    return s, R, mu_g - s * R @ mu_e
+
+
+def position_ate(est: np.ndarray, gt: np.ndarray, with_scale: bool = False) -> tuple[float, float]:
+    """RMSE (m) of positions est (N x 3) against gt after alignment, and the scale used."""
+    s, R, t = align(est, gt, with_scale)
+    err = gt - (s * est @ R.T + t)
+    return float(np.sqrt(np.mean(np.sum(err * err, axis=1)))), s
 
 
 def ate_rmse(poses: list[np.ndarray], frames: list[Frame]) -> tuple[float, int]:
@@ -510,14 +537,13 @@ def ate_rmse(poses: list[np.ndarray], frames: list[Frame]) -> tuple[float, int]:
         return float("nan"), len(idx)
     est = np.array([poses[k][:3, 3] for k in idx])
     gt = np.array([frames[k].world_from_cam_gt[:3, 3] for k in idx])
-    R, t = align_rigid(est, gt)
-    err = gt - (est @ R.T + t)
-    return float(np.sqrt(np.mean(np.sum(err * err, axis=1)))), len(idx)
+    return position_ate(est, gt)[0], len(idx)
 
 
-def write_tum_trajectory(path: str, poses: list[np.ndarray], frames: list[Frame]) -> None:
+def write_tum_trajectory(path: str, poses: list[np.ndarray], frames: list[Frame],
+                         note: str = "Open3D baseline") -> None:
     with open(path, "w") as f:
-        f.write("# timestamp tx ty tz qx qy qz qw (world_from_cam, Open3D baseline)\n")
+        f.write(f"# timestamp tx ty tz qx qy qz qw (world_from_cam, {note})\n")
         for pose, frame in zip(poses, frames):
             tx, ty, tz = pose[:3, 3]
             qx, qy, qz, qw = matrix_to_quat(pose[:3, :3])
