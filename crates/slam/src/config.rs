@@ -124,7 +124,8 @@ pub struct SceneConfig {
     /// With submaps: register each new keyframe onto the nearest keyframe of an older submap (not the
     /// previous one) when one lies within 2 m and 35°, and when the revisit passes the gate, move
     /// the submaps rigidly by a pose graph over their anchors, the first one held (docs/model.md
-    /// §Loop closure). Every candidate is logged and listed in `metrics.json` `loops`.
+    /// §Loop closure). Every candidate is logged and listed in `metrics.json` `loops`. Off in
+    /// `run.gt_poses` mode, whose poses stay the ground truth's.
     pub loop_closure: bool,
 }
 
@@ -423,7 +424,7 @@ impl Default for MeshConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     /// Keep every pose at ground truth and only map (`s3slam run --gt-poses`): separates mapping problems
-    /// from tracking problems.
+    /// from tracking problems. Loop closure does not run in this mode.
     pub gt_poses: bool,
     /// Index of the first frame of the sequence to process.
     pub start_frame: usize,

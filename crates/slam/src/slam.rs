@@ -809,10 +809,12 @@ impl Slam {
                 None => {}
             }
         }
-        // A new keyframe in the third submap or later may revisit an older one.
+        // A new keyframe in the third submap or later may revisit an older one. With the poses
+        // given (gt_poses) there is no drift to close, and a loop would move them off the truth.
         if let Some(k) = keyframe
             && reason != Some(KeyframeReason::Submap)
             && cfg.scene.loop_closure
+            && !cfg.run.gt_poses
             && map.retired.len() >= 2
         {
             let t = Instant::now();

@@ -212,6 +212,30 @@ fn walking_back_to_the_start_closes_a_loop_and_moves_the_later_submaps() {
     let _ = std::fs::remove_dir_all(&dir_off);
 }
 
+#[test]
+fn with_the_poses_given_the_walk_back_closes_no_loop_and_keeps_the_truth() {
+    // The walk back passes over the first submap's keyframes, where a tracked run closes a loop
+    // (above). With the ground-truth poses there is no drift to close: a loop's correction would
+    // be registration noise, and it would move the poses off the truth.
+    let seq = there_and_back();
+    let mut cfg = submap_config();
+    cfg.run.gt_poses = true;
+    let dir = out_dir("loop-gt-poses");
+    run(&seq, &cfg, &dir, &mut NullObserver).unwrap();
+    let m = metrics(&dir);
+    assert!(m["submaps"].as_u64().unwrap() >= 3, "{}", m["submap_starts"]);
+    assert!(m["loops"].as_array().is_none_or(|l| l.is_empty()), "{}", m["loops"]);
+    assert_eq!(m["loops_accepted"].as_u64().unwrap_or(0), 0);
+    let trajectory = s3slam_io::trajectory::read_tum(&dir.join("trajectory.txt")).unwrap();
+    assert_eq!(trajectory.poses.len(), seq.trajectory.poses.len());
+    for (est, truth) in trajectory.poses.iter().zip(&seq.trajectory.poses) {
+        // trajectory.txt keeps 9 decimals.
+        let d = truth.world_from_cam.inverse() * est.world_from_cam;
+        assert!(d.translation.norm() < 1e-8 && d.rotation.angle() < 1e-8, "frame at {} s: {d:?}", est.timestamp);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Re-meshing the run folder `dir` (`s3slam mesh`) at the run's voxel size gives the run's
 /// `mesh.ply`: same faces, vertices within 1e-5 m. Not bit for bit, since `keyframes.txt` stores the
 /// poses to 1e-9.
