@@ -1,7 +1,8 @@
 //! Pose-graph diagnostics (docs/model.md §Loop closure, steps 3–4): replays one loop closure offline
 //! on a run made without it, with the chain edges' information either fixed (the pipeline's) or
 //! from the drift model of the loop gate (σ growing with the path between anchors), and prints the
-//! ATE each gives after moving every submap rigidly. Given the run's folder it also solves a graph
+//! ATE each gives after moving every submap rigidly, beside two bounds from the ground truth (chain
+//! weights from each edge's own error, and every submap fitted on its own). Given the run's folder it also solves a graph
 //! over the keyframes of its `keyframes.txt` (chain edges of equal information, the loop between the keyframes of
 //! SOURCE and TARGET), every frame following the keyframe before it: how much a correction spread
 //! smoothly along the path would give over one step per submap.
@@ -97,6 +98,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let corrections = solve_chain(&anchors, chain, (edge.from_submap, edge.to_submap, edge.from_to))?;
         println!("{name}: ATE {:.2} cm", 100.0 * ate(&corrections)?);
     }
+    // Two bounds from the ground truth, neither available to a run. Oracle weights: each chain edge's
+    // information is 1 / (its own error against the ground truth)², so the loop's error goes where the
+    // drift was; no choice of per-edge weights spreads one loop better. Rigid bound: every submap
+    // moved onto the ground truth by its own best rigid fit, which no single loop can tell apart.
+    let gt_anchors: Vec<Se3> = firsts.iter().map(|&f| gt[f]).collect();
+    let oracle = |i: usize| {
+        let err = (gt_anchors[i - 1].inverse() * gt_anchors[i]).inverse() * (anchors[i - 1].inverse() * anchors[i]);
+        let (et, er) = (err.translation.norm().max(1e-4), err.rotation.log().norm().max(1e-5));
+        (1.0 / (et * et), 1.0 / (er * er))
+    };
+    let corrections = solve_chain(&anchors, oracle, (edge.from_submap, edge.to_submap, edge.from_to))?;
+    println!(
+        "oracle weights (each chain edge's own error against the ground truth): ATE {:.2} cm",
+        100.0 * ate(&corrections)?
+    );
+    let rigid: Vec<Se3> = (0..anchors.len())
+        .map(|i| {
+            let frames: Vec<usize> = (firsts[i]..firsts.get(i + 1).copied().unwrap_or(poses.len())).collect();
+            let src: Vec<_> = frames.iter().map(|&f| poses[f].translation).collect();
+            let dst: Vec<_> = frames.iter().map(|&f| gt[f].translation).collect();
+            s3slam_math::align::align_rigid(&src, &dst, false).map(|a| a.target_from_source)
+        })
+        .collect::<Result<_, _>>()?;
+    println!("rigid bound (every submap fitted to the ground truth on its own): ATE {:.2} cm", 100.0 * ate(&rigid)?);
     if let Some(run) = run {
         let frames: Vec<usize> =
             RunFolder::open(std::path::Path::new(run)).read_keyframes()?.iter().map(|k| k.frame_index).collect();
