@@ -94,17 +94,22 @@ def read_tum_poses(path: str) -> list[tuple[float, np.ndarray]]:
     return poses
 
 
-def match_positions(traj: list[tuple[float, np.ndarray]], stamps: np.ndarray | None) -> list[tuple[int, np.ndarray]]:
-    """(frame index, position) for each trajectory pose: the frame whose timestamp is within MAX_MATCH_DT
-    (TUM), or the frame of the same line number when the layout has no timestamps (stamps None)."""
+def match_poses(traj: list[tuple[float, np.ndarray]], stamps: np.ndarray | None) -> list[tuple[int, np.ndarray]]:
+    """(frame index, world_from_cam) for each trajectory pose: the frame whose timestamp is within
+    MAX_MATCH_DT (TUM), or the frame of the same line number when the layout has no timestamps (stamps None)."""
     if stamps is None:
-        return [(k, T[:3, 3]) for k, (_, T) in enumerate(traj)]
+        return [(k, T) for k, (_, T) in enumerate(traj)]
     out = []
     for t, T in traj:
         k = int(np.argmin(np.abs(stamps - t)))
         if abs(stamps[k] - t) < MAX_MATCH_DT:
-            out.append((k, T[:3, 3]))
+            out.append((k, T))
     return out
+
+
+def match_positions(traj: list[tuple[float, np.ndarray]], stamps: np.ndarray | None) -> list[tuple[int, np.ndarray]]:
+    """As match_poses, with each pose's position only."""
+    return [(k, T[:3, 3]) for k, T in match_poses(traj, stamps)]
 
 
 def main() -> None:
