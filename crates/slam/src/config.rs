@@ -389,7 +389,7 @@ pub struct MeshConfig {
     pub surface_voxel_m: f64,
     /// Mesh only cells within one surface voxel of a surface some frame measured (`s3slam mesh
     /// --measured-surfaces-only` for a saved run). Removes what the field grew where no frame measured
-    /// anything: on the floor scene Accuracy 7.3 → 3.2 cm for Completion 5.4 → 7.3 cm; rooms unchanged
+    /// anything: on the floor scene Accuracy 6.05 → 2.89 cm for Completion 4.89 → 5.84 cm; rooms unchanged
     /// under Co-SLAM's culling, but the completions of unseen surfaces that the frustum rule scores go too
     /// (the demo's Completion 1.50 → 3.68 cm). Off: the field's completions are the paper's
     /// (crates/mesh/NOTES.md, "Surfaces no frame measured").

@@ -155,13 +155,19 @@ pub fn mesh_submaps(
         })
         .collect();
     let mut merge = SubmapMeshMerge::new(&world_bounds, &owners, cam, config.render.depth_max_m)?;
+    let marks: Vec<(Option<&SurfaceVoxels>, Option<Se3>)> = parts.iter().map(|p| (p.surface, p.correction)).collect();
     for (i, p) in parts.iter().enumerate() {
         let Some(bounds) = &p.bounds else { continue };
         let mapped_from_world = p.correction.map(|c| c.inverse());
         let poses: Vec<Se3> =
             keyframe_poses[p.keyframes.clone()].iter().map(|k| mapped_from_world.map_or(*k, |m| m * *k)).collect();
         let limits = depth_limits.map(|d| &d[p.keyframes.clone()]);
-        let surface = p.surface.filter(|_| config.mesh.measured_surfaces_only);
+        // A surface one submap's frames measured may be meshed from another submap's field (the merge
+        // picks each face's owner by the keyframes that see its front), so each part is judged
+        // against every submap's marks, moved into its own mapped frame.
+        let union = (config.mesh.measured_surfaces_only && parts.len() > 1 && p.surface.is_some())
+            .then(|| surface_marks_in_frame_of(&marks, i));
+        let surface = union.as_ref().or(p.surface).filter(|_| config.mesh.measured_surfaces_only);
         let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, surface, bounds, voxel_m)?;
         if let Some(c) = p.correction {
             for q in &mut part.mesh.positions {
@@ -176,6 +182,24 @@ pub fn mesh_submaps(
         merge.add(i, part);
     }
     Ok(merge.finish())
+}
+
+/// Every submap's surface marks (`(marks, world_from_mapped)` per submap, `None` where it has none or
+/// was not moved) in the mapped frame of submap `i`: `mapped_i_from_world · world_from_mapped_j`.
+fn surface_marks_in_frame_of(marks: &[(Option<&SurfaceVoxels>, Option<Se3>)], i: usize) -> SurfaceVoxels {
+    let voxel_m = marks[i].0.map_or(0.05, SurfaceVoxels::voxel_m);
+    let mut union = SurfaceVoxels::new(voxel_m);
+    let mapped_i_from_world = marks[i].1.map(|c| c.inverse());
+    for (j, &(set, world_from_mapped_j)) in marks.iter().enumerate() {
+        let Some(set) = set else { continue };
+        let moved = match (mapped_i_from_world, world_from_mapped_j) {
+            _ if j == i => None,
+            (None, None) => None,
+            (a, b) => Some(a.unwrap_or_else(Se3::identity) * b.unwrap_or_else(Se3::identity)),
+        };
+        union.mark_moved(set, moved.as_ref());
+    }
+    union
 }
 
 /// The mesh of a saved run at `voxel_m`, every submap meshed and merged as the run did
@@ -358,6 +382,29 @@ mod tests {
     use super::*;
 
     use crate::test_support::depth_limit as limit;
+
+    #[test]
+    fn each_submap_is_judged_against_every_submaps_marks_in_its_own_frame() {
+        let f = |p: Vec3| [p.x as f32, p.y as f32, p.z as f32];
+        // Submap 0 measured a point at world x = 2.02 (not moved); submap 1 was moved by 1 m along x
+        // (world_from_mapped) and measured its own point at mapped x = 0.52; submap 2 has no marks.
+        let (mut a, mut b) = (SurfaceVoxels::new(0.05), SurfaceVoxels::new(0.05));
+        let (pa, pb) = (Vec3::new(2.02, 0.31, 1.17), Vec3::new(0.52, -0.4, 0.9));
+        a.mark(&pa);
+        b.mark(&pb);
+        let shift = Se3::new(s3slam_math::So3::exp(&Vec3::new(0.0, 0.0, 0.3)), Vec3::new(1.0, 0.0, 0.0));
+        let marks = [(Some(&a), None), (Some(&b), Some(shift)), (None, None)];
+        let in1 = surface_marks_in_frame_of(&marks, 1);
+        // Its own marks as they are; submap 0's point where it lies in submap 1's mapped frame.
+        assert!(in1.near(f(pb)));
+        assert!(in1.near(f(shift.inverse().transform_point(&pa))));
+        assert!(!in1.near(f(pa)), "submap 0's mark must be moved, not copied");
+        assert_eq!(in1.len(), 2);
+        let in0 = surface_marks_in_frame_of(&marks, 0);
+        assert!(in0.near(f(pa)) && in0.near(f(shift.transform_point(&pb))) && !in0.near(f(pb)));
+        // A submap without marks of its own still sees the others'.
+        assert_eq!(surface_marks_in_frame_of(&marks, 2).len(), 2);
+    }
 
     /// A wide camera (about 136° across), so that a keyframe 1 m from the test wall sees all of it.
     fn wide() -> PinholeCamera {

@@ -132,6 +132,29 @@ impl SurfaceVoxels {
         })
     }
 
+    /// The centres of the marked voxels, in no particular order.
+    fn centres(&self) -> impl Iterator<Item = Vec3> + '_ {
+        self.keys.iter().map(|&k| {
+            let c = |shift: u32| ((k >> shift) & AXIS_MASK) as i64 - AXIS_OFFSET;
+            let [x, y, z] = [c(2 * AXIS_BITS), c(AXIS_BITS), c(0)].map(|i| (i as f64 + 0.5) * self.voxel_m);
+            Vec3::new(x, y, z)
+        })
+    }
+
+    /// Marks `other`'s voxels too, moved into this set's frame by `this_from_other`, each voxel by its
+    /// centre (`None`: the same frame, keys copied as they are).
+    pub fn mark_moved(&mut self, other: &SurfaceVoxels, this_from_other: Option<&Se3>) {
+        match this_from_other {
+            None if other.voxel_m == self.voxel_m => self.keys.extend(other.keys.iter().copied()),
+            _ => {
+                let moved = this_from_other.copied().unwrap_or_else(Se3::identity);
+                for c in other.centres() {
+                    self.mark(&moved.transform_point(&c));
+                }
+            }
+        }
+    }
+
     /// The marked keys, sorted (the saved form: the same set always writes the same bytes).
     pub fn sorted_keys(&self) -> Vec<u64> {
         let mut k: Vec<u64> = self.keys.iter().copied().collect();
@@ -216,6 +239,33 @@ pub fn from_tensors(
 mod tests {
     use super::*;
     use s3slam_math::So3;
+
+    #[test]
+    fn moved_marks_land_on_the_voxel_of_their_moved_centre() {
+        let mut other = SurfaceVoxels::new(0.05);
+        for p in [Vec3::new(1.23, -4.56, 0.01), Vec3::new(-0.2, 0.0, 3.0), Vec3::new(7.0, 7.0, -7.0)] {
+            other.mark(&p);
+        }
+        let mut copy = SurfaceVoxels::new(0.05);
+        copy.mark_moved(&other, None);
+        assert_eq!(copy, other);
+        let t = Se3::new(So3::exp(&Vec3::new(0.1, -0.2, 0.7)), Vec3::new(0.3, -1.2, 0.05));
+        let mut moved = SurfaceVoxels::new(0.05);
+        moved.mark_moved(&other, Some(&t));
+        assert_eq!(moved.len(), other.len());
+        for c in other.centres() {
+            let m = t.transform_point(&c);
+            assert!(moved.near([m.x as f32, m.y as f32, m.z as f32]));
+            // The voxel centre itself is marked, not only a neighbour.
+            let i = moved.index([m.x, m.y, m.z]).unwrap();
+            assert!(moved.keys.contains(&SurfaceVoxels::key(i)));
+        }
+        // Centres decode to the voxel they came from.
+        for c in other.centres() {
+            let i = other.index([c.x, c.y, c.z]).unwrap();
+            assert!(other.keys.contains(&SurfaceVoxels::key(i)));
+        }
+    }
 
     #[test]
     fn marked_points_are_near_themselves_and_their_neighbours_only() {
