@@ -41,7 +41,7 @@ import numpy as np
 import open3d as o3d
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from open3d_odometry import ImageLoader, open_sequence, pose_from_tum_fields  # noqa: E402
+from open3d_odometry import ImageLoader, open_sequence, pose_from_tum_fields, read_stamped_list  # noqa: E402
 
 OCCLUSION_EPS_M = 0.03
 NEAR_M, FAR_M = 0.01, 10.0
@@ -49,19 +49,17 @@ DEFAULT_BANDS = "below floor:-0.05,floor:0.05,walls and furniture:2.9,ceiling:3.
 
 
 def read_poses(path: str) -> list[np.ndarray]:
+    """world_from_cam of each line: TUM (timestamp and 7 fields) or a 16-float row-major matrix."""
     if not os.path.isfile(path):
         sys.exit(f"{path}: no such trajectory file")
     poses = []
-    for n, line in enumerate(open(path), 1):
-        fields = line.split()
-        if not fields or fields[0].startswith("#"):
-            continue
-        if len(fields) == 16:
-            T = np.array([float(x) for x in fields]).reshape(4, 4)
-        elif len(fields) == 8:
-            T = pose_from_tum_fields(fields[1:])
+    for first, rest in read_stamped_list(path):
+        if len(rest) == 15:
+            T = np.array([first] + [float(x) for x in rest]).reshape(4, 4)
+        elif len(rest) == 7:
+            T = pose_from_tum_fields(rest)
         else:
-            sys.exit(f"{path}:{n}: {len(fields)} fields, expected 8 (TUM) or 16 (a 4x4 matrix)")
+            sys.exit(f"{path}: a line has {len(rest) + 1} fields, expected 8 (TUM) or 16 (a 4x4 matrix)")
         if np.all(np.isfinite(T)):
             poses.append(T)
     if not poses:

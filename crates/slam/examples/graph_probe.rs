@@ -115,9 +115,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let rigid: Vec<Se3> = (0..anchors.len())
         .map(|i| {
-            let frames: Vec<usize> = (firsts[i]..firsts.get(i + 1).copied().unwrap_or(poses.len())).collect();
-            let src: Vec<_> = frames.iter().map(|&f| poses[f].translation).collect();
-            let dst: Vec<_> = frames.iter().map(|&f| gt[f].translation).collect();
+            let frames = firsts[i]..firsts.get(i + 1).copied().unwrap_or(poses.len());
+            let src: Vec<_> = frames.clone().map(|f| poses[f].translation).collect();
+            let dst: Vec<_> = frames.map(|f| gt[f].translation).collect();
             s3slam_math::align::align_rigid(&src, &dst, false).map(|a| a.target_from_source)
         })
         .collect::<Result<_, _>>()?;

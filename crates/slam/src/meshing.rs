@@ -187,14 +187,19 @@ pub fn mesh_submaps(
 /// Every submap's surface marks (`(marks, world_from_mapped)` per submap, `None` where it has none or
 /// was not moved) in the mapped frame of submap `i`: `mapped_i_from_world · world_from_mapped_j`.
 fn surface_marks_in_frame_of(marks: &[(Option<&SurfaceVoxels>, Option<Se3>)], i: usize) -> SurfaceVoxels {
-    let voxel_m = marks[i].0.map_or(0.05, SurfaceVoxels::voxel_m);
+    // Every set has the run's `mesh.surface_voxel_m`; a submap without marks takes the others'.
+    let voxel_m = marks[i]
+        .0
+        .or_else(|| marks.iter().find_map(|m| m.0))
+        .map_or_else(|| crate::config::MeshConfig::default().surface_voxel_m, SurfaceVoxels::voxel_m);
     let mut union = SurfaceVoxels::new(voxel_m);
     let mapped_i_from_world = marks[i].1.map(|c| c.inverse());
     for (j, &(set, world_from_mapped_j)) in marks.iter().enumerate() {
         let Some(set) = set else { continue };
+        // Its own marks, and those of submaps in the same frame, are copied as they are.
         let moved = match (mapped_i_from_world, world_from_mapped_j) {
-            _ if j == i => None,
             (None, None) => None,
+            _ if j == i => None,
             (a, b) => Some(a.unwrap_or_else(Se3::identity) * b.unwrap_or_else(Se3::identity)),
         };
         union.mark_moved(set, moved.as_ref());
