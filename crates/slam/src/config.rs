@@ -385,14 +385,17 @@ pub struct MeshConfig {
     /// field (crates/mesh/NOTES.md, "Back-face carving").
     pub back_face_carving: bool,
     /// Side of the surface voxels that every mapped frame's depth points mark (docs/model.md §Meshing),
-    /// saved with the run for `measured_surfaces_only`; 0 records none.
+    /// saved with the run. Meshing visits the cells near them as well as the keyframes' cells: frames
+    /// between keyframes measure surfaces no keyframe sees (floor scene Completion 4.89 → 2.77 cm,
+    /// office0 0–599 1.225 → 1.158 cm). 0 records none, and only the keyframes' cells are meshed.
     pub surface_voxel_m: f64,
-    /// Mesh only cells within one surface voxel of a surface some frame measured (`s3slam mesh
-    /// --measured-surfaces-only` for a saved run). Removes what the field grew where no frame measured
-    /// anything: on the floor scene Accuracy 6.05 → 2.89 cm for Completion 4.89 → 5.84 cm; rooms unchanged
-    /// under Co-SLAM's culling, but the completions of unseen surfaces that the frustum rule scores go too
-    /// (the demo's Completion 1.50 → 3.68 cm). Off: the field's completions are the paper's
-    /// (crates/mesh/NOTES.md, "Surfaces no frame measured").
+    /// Mesh only cells within one surface voxel of a surface some frame measured, not the rest of the
+    /// keyframes' views (`s3slam mesh --measured-surfaces-only` for a saved run). Removes what the field
+    /// grew where no frame measured anything: on the floor scene Accuracy 5.34 → 3.03 cm for Completion
+    /// 2.77 → 3.45 cm. It also removes the completions of unseen surfaces that the paper shows and the
+    /// frustum rule scores (the demo's Completion 1.37 → 3.63 cm). Off: the field's
+    /// completions are the paper's (crates/mesh/NOTES.md, "Surfaces no frame measured", "Frames between
+    /// keyframes").
     pub measured_surfaces_only: bool,
 }
 

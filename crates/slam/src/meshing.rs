@@ -1,5 +1,6 @@
 //! Meshing a scene model (docs/model.md §Meshing): marching cubes on the SDF over the cells some
-//! keyframe saw, vertex colours from the colour decoder, then free-space and back-face carving. One step for the
+//! keyframe saw or some mapped frame measured a surface near, vertex colours from the colour decoder,
+//! then free-space and back-face carving. One step for the
 //! end of a run, for re-meshing a saved run (`s3slam mesh`) and for live viewers. With several
 //! submaps, each is meshed on its own and the meshes are merged without doubled surfaces
 //! (docs/model.md §Submaps).
@@ -11,10 +12,11 @@ use s3slam_math::{Aabb, PinholeCamera, Se3, TriMesh, Vec3};
 use s3slam_mesh::{DepthLimit, DepthView, FacingView, ObservedView};
 use std::sync::Mutex;
 
-/// Meshes `model` over `bounds` at `voxel_m` the way `config` says: only in cells that some
-/// keyframe (`keyframe_poses`, with their `depth_limits` when known) saw and, when `surface` is
-/// given, near a surface some frame measured; then carved by what their depth saw through. The step
-/// behind a run's `mesh.ply`, `s3slam mesh` and live meshes.
+/// Meshes `model` over `bounds` at `voxel_m` the way `config` says: in the cells that some keyframe
+/// (`keyframe_poses`, with their `depth_limits` when known) saw or that lie near a surface some mapped
+/// frame measured (`surface`, when recorded), or with `mesh.measured_surfaces_only` only in the
+/// latter; then carved by what the keyframes' depth saw through. The step behind a run's `mesh.ply`,
+/// `s3slam mesh` and live meshes.
 #[allow(clippy::too_many_arguments)]
 pub fn mesh_keyframes(
     model: &dyn SceneQuery,
@@ -28,7 +30,12 @@ pub fn mesh_keyframes(
 ) -> Result<SceneMesh, SlamError> {
     let views = observed_views(cam, keyframe_poses, depth_limits, config.mesh.depth_margin_m);
     let carving = carving(config, cam, keyframe_poses, depth_limits);
-    let observed = Observed { views: &views, depth_max_m: config.render.depth_max_m, surface };
+    let observed = Observed {
+        views: &views,
+        depth_max_m: config.render.depth_max_m,
+        surface,
+        measured_only: config.mesh.measured_surfaces_only,
+    };
     let mut scene = mesh_scene(model, bounds, &observed, voxel_m, carving.as_ref())?;
     if config.mesh.back_face_carving {
         let cameras: Vec<(PinholeCamera, Se3)> = keyframe_poses.iter().map(|p| (*cam, *p)).collect();
@@ -165,9 +172,8 @@ pub fn mesh_submaps(
         // A surface one submap's frames measured may be meshed from another submap's field (the merge
         // picks each face's owner by the keyframes that see its front), so each part is judged
         // against every submap's marks, moved into its own mapped frame.
-        let union = (config.mesh.measured_surfaces_only && parts.len() > 1 && p.surface.is_some())
-            .then(|| surface_marks_in_frame_of(&marks, i));
-        let surface = union.as_ref().or(p.surface).filter(|_| config.mesh.measured_surfaces_only);
+        let union = (parts.len() > 1 && p.surface.is_some()).then(|| surface_marks_in_frame_of(&marks, i));
+        let surface = union.as_ref().or(p.surface);
         let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, surface, bounds, voxel_m)?;
         if let Some(c) = p.correction {
             for q in &mut part.mesh.positions {
@@ -328,7 +334,9 @@ impl<'a> SubmapMeshMerge<'a> {
 }
 
 /// Which cells marching cubes visits: those some keyframe saw (`views`, closer than `depth_max_m`)
-/// and, when `surface` is given, within one of its voxels of a surface some frame measured.
+/// or, when `surface` is given, within one of its voxels of a surface some mapped frame measured;
+/// with `measured_only`, only the latter. The keyframes alone miss what the frames between them saw
+/// (the floor scene keeps 55 keyframes of 2 000 frames).
 pub struct Observed<'a> {
     /// The keyframes' views.
     pub views: &'a [ObservedView<'a>],
@@ -336,6 +344,19 @@ pub struct Observed<'a> {
     pub depth_max_m: f64,
     /// The surface voxels, in the model's frame.
     pub surface: Option<&'a SurfaceVoxels>,
+    /// Visit only cells near `surface` (`mesh.measured_surfaces_only`); without it, the keyframes' cells.
+    pub measured_only: bool,
+}
+
+impl Observed<'_> {
+    /// Whether the cell with centre `p` (model frame) is visited, `seen` being the keyframes' cells.
+    fn visits(&self, seen: &s3slam_mesh::ObservedGrid, p: [f32; 3]) -> bool {
+        match self.surface {
+            Some(s) if self.measured_only => s.near(p),
+            Some(s) => seen.contains(p) || s.near(p),
+            None => seen.contains(p),
+        }
+    }
 }
 
 /// Marching cubes over `bounds` on the model's SDF, visiting only the `observed` cells, with vertex
@@ -364,7 +385,7 @@ pub fn mesh_scene(
             *o = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
         }
     };
-    let observed_fn = |p: [f32; 3]| seen.contains(p) && observed.surface.is_none_or(|s| s.near(p));
+    let observed_fn = |p: [f32; 3]| observed.visits(&seen, p);
     let mesh_cfg = s3slam_mesh::MeshingConfig { voxel_size_m: voxel_m, ..Default::default() };
     let mesh = s3slam_mesh::extract_mesh(bounds, &mesh_cfg, &sdf, Some(&observed_fn), Some(&color))
         .map_err(|e| SlamError::model("mesh extraction", e))?;
@@ -521,7 +542,9 @@ mod tests {
 
     /// A slab whose SDF crosses zero at z = 1.0, the surface a camera at the origin measured, and again
     /// at z = 1.3 behind it, as a field's unconstrained back does. Both are in the keyframe's view;
-    /// with the frame's surface voxels only the measured one is meshed, and all of it.
+    /// with the frame's surface voxels and `mesh.measured_surfaces_only` only the measured one is
+    /// meshed, and all of it. By default the keyframe's cells are meshed and so are the cells near
+    /// what a frame measured outside the keyframe's view.
     #[test]
     fn cells_no_frame_measured_are_not_meshed() {
         struct Slab;
@@ -563,15 +586,27 @@ mod tests {
         let bounds = Aabb::new(Vec3::new(-0.3, -0.3, 0.8), Vec3::new(0.3, 0.3, 1.5));
         let mut surface = SurfaceVoxels::new(0.05);
         surface.mark_frame(&vec![1.0f32; 64 * 48], 64, &cam, &pose, 10.0);
-        let faces_at = |s: Option<&SurfaceVoxels>| {
-            let m = mesh_keyframes(&Slab, &config, &cam, &[pose], None, s, &bounds, 0.02).unwrap().mesh;
+        let faces_at = |config: &SlamConfig, keyframe: &Se3, s: Option<&SurfaceVoxels>| {
+            let m = mesh_keyframes(&Slab, config, &cam, &[*keyframe], None, s, &bounds, 0.02).unwrap().mesh;
             let at = |z: f32| {
                 m.faces.iter().filter(|f| f.iter().all(|&v| (m.positions[v as usize][2] - z).abs() < 0.01)).count()
             };
             (at(1.0), at(1.3), m.faces.len())
         };
-        let (front, back, all) = faces_at(None);
+        let (front, back, all) = faces_at(&config, &pose, None);
         assert!(front > 1000 && back > 1000 && front + back == all, "{front} {back} {all}");
-        assert_eq!(faces_at(Some(&surface)), (front, 0, front));
+        // The frame's marks cover what the keyframe saw: nothing to add by default.
+        assert_eq!(faces_at(&config, &pose, Some(&surface)), (front, back, all));
+        let mut measured_only = config.clone();
+        measured_only.mesh.measured_surfaces_only = true;
+        assert_eq!(faces_at(&measured_only, &pose, Some(&surface)), (front, 0, front));
+        // A keyframe 0.9 m to the side sees only a third of the slab: a frame between keyframes measured
+        // the rest, which is meshed by default from its marks, and the back sheet only where the keyframe looks.
+        let aside = Se3::new(s3slam_math::So3::identity(), Vec3::new(0.9, 0.0, 0.0));
+        let (front_kf, back_kf, _) = faces_at(&config, &aside, None);
+        assert!(front_kf > 100 && front_kf < front * 3 / 4, "{front_kf} of {front}");
+        let (front_all, back_all, _) = faces_at(&config, &aside, Some(&surface));
+        assert_eq!((front_all, back_all), (front, back_kf));
+        assert_eq!(faces_at(&measured_only, &aside, Some(&surface)), (front, 0, front));
     }
 }

@@ -1,9 +1,10 @@
 //! The voxels where some frame measured a surface (docs/model.md §Meshing, step 2): every mapped
-//! frame's depth points, a few per voxel, marked in its submap's mapped frame. With
-//! `mesh.measured_surfaces_only` meshing keeps a cell only within one voxel of a marked one, so
-//! surfaces the field grew where no frame measured anything (a second floor under the real one, sheets
-//! past the edges of what was seen) are not meshed. Not in the paper; keyframes alone are too few for
-//! this (the floor scene has 55 for 2 000 frames).
+//! frame's depth points, a few per voxel, marked in its submap's mapped frame. Meshing visits the
+//! cells within one voxel of a marked one besides the keyframes' cells, since the frames between
+//! keyframes measure surfaces no keyframe sees (the floor scene has 55 keyframes for 2 000 frames).
+//! With `mesh.measured_surfaces_only` it visits only those, so surfaces the field grew where no frame
+//! measured anything (a second floor under the real one, sheets past the edges of what was seen) are
+//! not meshed. Not in the paper.
 
 use crate::SlamError;
 use s3slam_io::frame::is_valid_depth;
