@@ -349,12 +349,19 @@ pub struct Observed<'a> {
 }
 
 impl Observed<'_> {
-    /// Whether the cell with centre `p` (model frame) is visited, `seen` being the keyframes' cells.
-    fn visits(&self, seen: &s3slam_mesh::ObservedGrid, p: [f32; 3]) -> bool {
+    /// Whether the rule asks the keyframes' cells at all (not with `measured_only` and marks).
+    fn uses_keyframe_cells(&self) -> bool {
+        !(self.measured_only && self.surface.is_some())
+    }
+
+    /// Whether the cell with centre `p` (model frame) is visited, `seen` being the keyframes' cells
+    /// (built only when [`Self::uses_keyframe_cells`]).
+    fn visits(&self, seen: Option<&s3slam_mesh::ObservedGrid>, p: [f32; 3]) -> bool {
+        let keyframes_saw = || seen.is_some_and(|g| g.contains(p));
         match self.surface {
             Some(s) if self.measured_only => s.near(p),
-            Some(s) => seen.contains(p) || s.near(p),
-            None => seen.contains(p),
+            Some(s) => keyframes_saw() || s.near(p),
+            None => keyframes_saw(),
         }
     }
 }
@@ -368,7 +375,11 @@ pub fn mesh_scene(
     voxel_m: f64,
     carving: Option<&Carving<'_>>,
 ) -> Result<SceneMesh, SlamError> {
-    let seen = s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, observed.views, observed.depth_max_m)
+    // The keyframes' cells, a bitmap over the whole box: not built when the rule does not ask it.
+    let seen = observed
+        .uses_keyframe_cells()
+        .then(|| s3slam_mesh::ObservedGrid::from_views(bounds, voxel_m, observed.views, observed.depth_max_m))
+        .transpose()
         .map_err(|e| SlamError::model("mesh observed mask", e))?;
     // The closures cannot return errors: keep the first one and report it after extraction.
     let first_error: Mutex<Option<SlamError>> = Mutex::new(None);
@@ -385,7 +396,7 @@ pub fn mesh_scene(
             *o = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
         }
     };
-    let observed_fn = |p: [f32; 3]| observed.visits(&seen, p);
+    let observed_fn = |p: [f32; 3]| observed.visits(seen.as_ref(), p);
     let mesh_cfg = s3slam_mesh::MeshingConfig { voxel_size_m: voxel_m, ..Default::default() };
     let mesh = s3slam_mesh::extract_mesh(bounds, &mesh_cfg, &sdf, Some(&observed_fn), Some(&color))
         .map_err(|e| SlamError::model("mesh extraction", e))?;
