@@ -205,6 +205,10 @@ pub struct MeshArgs {
     /// saved its surface voxels).
     #[arg(long)]
     pub measured_surfaces_only: bool,
+    /// Drop connected pieces of the mesh smaller than this many square metres (`mesh.min_component_area_m2`;
+    /// default: the run's setting); 0 keeps every piece.
+    #[arg(long, value_name = "M2")]
+    pub min_component_area: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]

@@ -1,7 +1,9 @@
 //! Meshes from fields and meshes as geometry: marching cubes with colouring (docs/model.md §Meshing),
-//! free-space carving of the result, BVH ray casting of triangle meshes (synthesiser, Depth L1, culling).
+//! free-space carving of the result and dropping its small components, BVH ray casting of triangle
+//! meshes (synthesiser, Depth L1, culling).
 
 pub mod carve;
+pub mod components;
 pub mod error;
 pub mod grid;
 pub mod marching_cubes;
@@ -10,6 +12,7 @@ pub mod observed;
 pub mod raycast;
 
 pub use carve::{DepthView, FacingView, carve_back_faces, carve_free_space, seen_through};
+pub use components::drop_small_components;
 pub use error::MeshError;
 pub use grid::MeshGrid;
 pub use marching_cubes::{

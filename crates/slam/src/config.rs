@@ -384,6 +384,14 @@ pub struct MeshConfig {
     /// the back of the truncation band, under floors and behind walls, where no loss constrains the
     /// field (crates/mesh/NOTES.md, "Back-face carving").
     pub back_face_carving: bool,
+    /// Drop the final mesh's connected pieces (faces sharing vertices) smaller than this area, square
+    /// metres, when no vertex of theirs lies near a surface mark (`surface_voxel_m`): the specks where
+    /// the field crosses zero in isolated pockets away from everything measured. 0 keeps every piece.
+    /// 0.1 was chosen on the floor scene (Accuracy 5.34 → 4.54 cm, Completion 2.77 → 2.74 cm); on
+    /// office0 0–599 Accuracy 1.062 → 1.032 cm at the same Completion; on the demo, whose frustum rule
+    /// scores completions, Accuracy 0.998 → 0.829 cm and Completion 1.365 → 1.539 cm
+    /// (crates/mesh/NOTES.md, "Small pieces").
+    pub min_component_area_m2: f64,
     /// Side of the surface voxels that every mapped frame's depth points mark (docs/model.md §Meshing),
     /// saved with the run. Meshing visits the cells near them as well as the keyframes' cells: frames
     /// between keyframes measure surfaces no keyframe sees (floor scene Completion 4.89 → 2.77 cm,
@@ -416,6 +424,7 @@ impl Default for MeshConfig {
             depth_margin_m: -1.0,
             free_space_carving: true,
             back_face_carving: true,
+            min_component_area_m2: 0.1,
             surface_voxel_m: 0.05,
             measured_surfaces_only: false,
         }

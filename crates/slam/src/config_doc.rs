@@ -53,6 +53,7 @@ pub fn section_docs() -> impl Iterator<Item = &'static SectionDoc> {
 /// Key-name suffixes that give a key's unit (names carry their units): `(suffix, unit, meaning)`.
 pub const UNIT_SUFFIXES: &[(&str, &str, &str)] = &[
     ("_m", "m", "metres"),
+    ("_m2", "m²", "square metres"),
     ("_deg", "deg", "degrees"),
     ("_px", "px", "pixels"),
     ("_tr", "tr", "multiples of `render.trunc_m`"),

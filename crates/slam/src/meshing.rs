@@ -107,6 +107,8 @@ pub struct SceneMesh {
     pub carved_faces: usize,
     /// Faces back-face carving removed (`mesh.back_face_carving`).
     pub back_faces: usize,
+    /// Faces in connected components smaller than `mesh.min_component_area_m2`, removed.
+    pub small_component_faces: usize,
     /// Keyframes free-space carving left out because their depth minima were not recorded (runs
     /// saved by older versions).
     pub keyframes_without_minima: usize,
@@ -183,29 +185,62 @@ pub fn mesh_submaps(
         }
         // One submap: its mesh as it is.
         if parts.len() == 1 {
-            return Ok(part);
+            return Ok(without_small_components(part, config, &marks));
         }
         merge.add(i, part);
     }
-    Ok(merge.finish())
+    Ok(without_small_components(merge.finish(), config, &marks))
+}
+
+/// `scene` (in the world frame) without its connected components under `mesh.min_component_area_m2`
+/// that lie away from every surface mark. Judged on the final mesh, after both carvings and the
+/// merge: a part's piece whose rest another submap owns would otherwise go, leaving a hole.
+fn without_small_components(
+    mut scene: SceneMesh,
+    config: &SlamConfig,
+    marks: &[(Option<&SurfaceVoxels>, Option<Se3>)],
+) -> SceneMesh {
+    let min_area_m2 = config.mesh.min_component_area_m2;
+    if min_area_m2 > 0.0 {
+        let world_marks = match marks {
+            [(set, None)] => set.map(std::borrow::Cow::Borrowed),
+            _ => marks
+                .iter()
+                .any(|m| m.0.is_some())
+                .then(|| std::borrow::Cow::Owned(surface_marks_in(marks, None, None))),
+        };
+        let near = |p: [f32; 3]| world_marks.as_ref().is_some_and(|m| m.near(p));
+        let anchored: Option<&dyn Fn([f32; 3]) -> bool> = world_marks.is_some().then_some(&near);
+        scene.small_component_faces = s3slam_mesh::drop_small_components(&mut scene.mesh, min_area_m2, anchored);
+    }
+    scene
 }
 
 /// Every submap's surface marks (`(marks, world_from_mapped)` per submap, `None` where it has none or
 /// was not moved) in the mapped frame of submap `i`: `mapped_i_from_world · world_from_mapped_j`.
 fn surface_marks_in_frame_of(marks: &[(Option<&SurfaceVoxels>, Option<Se3>)], i: usize) -> SurfaceVoxels {
+    surface_marks_in(marks, marks[i].1.map(|c| c.inverse()), Some(i))
+}
+
+/// Every submap's surface marks in the frame `target_from_world` leads to (`None`: the world's);
+/// those of submap `own`, when given, are taken to be in that frame already.
+fn surface_marks_in(
+    marks: &[(Option<&SurfaceVoxels>, Option<Se3>)],
+    target_from_world: Option<Se3>,
+    own: Option<usize>,
+) -> SurfaceVoxels {
     // Every set has the run's `mesh.surface_voxel_m`; a submap without marks takes the others'.
-    let voxel_m = marks[i]
-        .0
+    let voxel_m = own
+        .and_then(|i| marks[i].0)
         .or_else(|| marks.iter().find_map(|m| m.0))
         .map_or_else(|| crate::config::MeshConfig::default().surface_voxel_m, SurfaceVoxels::voxel_m);
     let mut union = SurfaceVoxels::new(voxel_m);
-    let mapped_i_from_world = marks[i].1.map(|c| c.inverse());
     for (j, &(set, world_from_mapped_j)) in marks.iter().enumerate() {
         let Some(set) = set else { continue };
         // Its own marks, and those of submaps in the same frame, are copied as they are.
-        let moved = match (mapped_i_from_world, world_from_mapped_j) {
+        let moved = match (target_from_world, world_from_mapped_j) {
             (None, None) => None,
-            _ if j == i => None,
+            _ if Some(j) == own => None,
             (a, b) => Some(a.unwrap_or_else(Se3::identity) * b.unwrap_or_else(Se3::identity)),
         };
         union.mark_moved(set, moved.as_ref());
@@ -296,6 +331,7 @@ impl<'a> SubmapMeshMerge<'a> {
     pub fn add(&mut self, s: usize, part: SceneMesh) {
         self.merged.carved_faces += part.carved_faces;
         self.merged.back_faces += part.back_faces;
+        self.merged.small_component_faces += part.small_component_faces;
         self.merged.keyframes_without_minima += part.keyframes_without_minima;
         let mesh = part.mesh;
         use rayon::prelude::*;
@@ -407,7 +443,12 @@ pub fn mesh_scene(
         Some(c) => {
             let (mesh, carved_faces) = s3slam_mesh::carve_free_space(&mesh, &c.views, c.margin_m)
                 .map_err(|e| SlamError::model("mesh free-space carving", e))?;
-            Ok(SceneMesh { mesh, carved_faces, keyframes_without_minima: c.keyframes_without_minima, back_faces: 0 })
+            Ok(SceneMesh {
+                mesh,
+                carved_faces,
+                keyframes_without_minima: c.keyframes_without_minima,
+                ..SceneMesh::default()
+            })
         }
         None => Ok(SceneMesh { mesh, ..Default::default() }),
     }

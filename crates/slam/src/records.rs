@@ -311,6 +311,10 @@ pub struct RunMetrics {
     /// before it existed).
     #[serde(default)]
     pub mesh_back_faces: usize,
+    /// Faces in connected components under `mesh.min_component_area_m2`, removed from the mesh (0 in
+    /// files written before it existed).
+    #[serde(default)]
+    pub mesh_small_component_faces: usize,
     /// Number of flagged frames.
     pub n_flagged: usize,
     /// The run was stopped before its last frame (Ctrl-C); the folder holds what resumes it.

@@ -1071,6 +1071,7 @@ impl Slam {
             mesh_faces: mesh.mesh.num_faces(),
             mesh_carved_faces: mesh.carved_faces,
             mesh_back_faces: mesh.back_faces,
+            mesh_small_component_faces: mesh.small_component_faces,
             n_flagged: records.flagged.len(),
             interrupted: run.interrupted,
             resumed: run.resumed,

@@ -1,5 +1,5 @@
 //! `s3slam mesh`: re-meshes a saved run's field at any voxel size (docs/model.md §Meshing), over the box its
-//! keyframes observed and only in cells some keyframe frustum saw.
+//! keyframes observed and only in the cells its meshing rule visits.
 
 use crate::cli::MeshArgs;
 use anyhow::{Context, Result, bail};
@@ -22,6 +22,12 @@ pub fn run(args: MeshArgs) -> Result<()> {
     }
     if args.measured_surfaces_only {
         run.config.mesh.measured_surfaces_only = true;
+    }
+    if let Some(area) = args.min_component_area {
+        if !(area.is_finite() && area >= 0.0) {
+            bail!("--min-component-area must be a finite area >= 0 in square metres, got {area}");
+        }
+        run.config.mesh.min_component_area_m2 = area;
     }
     if run.config.mesh.measured_surfaces_only && run.submaps.iter().any(|s| s.surface.is_none()) {
         bail!(
@@ -47,12 +53,13 @@ pub fn run(args: MeshArgs) -> Result<()> {
     s3slam_io::ply::write_ply(&out, &mesh)?;
     let from = if submaps > 1 { format!(" from {submaps} submaps") } else { String::new() };
     println!(
-        "mesh{from}: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind) at {} m voxels \
-         in {:.2} s -> {}",
+        "mesh{from}: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind, {} in small \
+         pieces) at {} m voxels in {:.2} s -> {}",
         mesh.num_vertices(),
         mesh.num_faces(),
         scene.carved_faces,
         scene.back_faces,
+        scene.small_component_faces,
         args.voxel,
         t.elapsed().as_secs_f64(),
         out.display()
