@@ -2,6 +2,8 @@
 //! errors on bad input, and a tiny demo run that must produce a complete run folder. They do not
 //! check numerical quality (the library crates' tests do); they check the product's surface.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod common;
 
 use common::{TINY_SETS, bin, output, tmp_dir};

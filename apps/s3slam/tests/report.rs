@@ -2,6 +2,8 @@
 //! must leave decodable, non-empty PNGs and a `report.md` naming every metric; `s3slam report`
 //! regenerates it from the folder alone; `s3slam compare` gives hand-computed differences.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 mod common;
 
 use common::{TINY_SETS, bin, output, tmp_dir};

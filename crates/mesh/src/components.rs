@@ -87,9 +87,9 @@ pub fn drop_small_components(
             }
         }
         let mut kept = 0usize;
-        for i in 0..mesh.positions.len() {
-            if new_index[i] == 0 {
-                new_index[i] = kept as u32;
+        for (i, index) in new_index.iter_mut().enumerate() {
+            if *index == 0 {
+                *index = kept as u32;
                 mesh.positions[kept] = mesh.positions[i];
                 if let Some(&c) = mesh.colors.get(i) {
                     mesh.colors[kept] = c;

@@ -484,6 +484,46 @@ mod tests {
         assert_eq!(surface_marks_in_frame_of(&marks, 2).len(), 2);
     }
 
+    #[test]
+    fn small_pieces_go_unless_near_some_submaps_marks_in_the_world_frame() {
+        // A 2 m² wall and two specks of 0.005 m² at y = 3, at world x = 0 and x = 5.
+        let scene = || {
+            let mut scene = wall(8, [1; 3]);
+            for x in [0.0f32, 5.0] {
+                let b = scene.mesh.positions.len() as u32;
+                scene.mesh.positions.extend([[x, 3.0, 0.5], [x + 0.1, 3.0, 0.5], [x, 3.0, 0.6]]);
+                scene.mesh.colors.extend([[1; 3]; 3]);
+                scene.mesh.faces.push([b, b + 1, b + 2]);
+            }
+            scene
+        };
+        let wall_faces = wall(8, [1; 3]).mesh.faces.len();
+        // Submap 0 measured the wall; submap 1, moved 1 m along x, measured a point at mapped x = 4.02,
+        // which lies by the second speck in the world frame.
+        let (mut a, mut b) = (SurfaceVoxels::new(0.05), SurfaceVoxels::new(0.05));
+        a.mark(&Vec3::new(1.0, 1.0, 0.5));
+        b.mark(&Vec3::new(4.02, 3.0, 0.52));
+        let shift = Se3::new(s3slam_math::So3::identity(), Vec3::new(1.0, 0.0, 0.0));
+        let config = SlamConfig::default();
+        assert_eq!(config.mesh.min_component_area_m2, 0.1);
+        let out = without_small_components(scene(), &config, &[(Some(&a), None), (Some(&b), Some(shift))]);
+        assert_eq!(out.small_component_faces, 1);
+        assert_eq!(out.mesh.faces.len(), wall_faces + 1);
+        assert!(
+            out.mesh.positions.iter().any(|p| p[0] == 5.0)
+                && !out.mesh.positions.iter().any(|p| p[1] == 3.0 && p[0] < 1.0)
+        );
+        // Unmoved, submap 1's mark lies 1 m from the speck, which goes too.
+        let out = without_small_components(scene(), &config, &[(Some(&a), None), (Some(&b), None)]);
+        assert_eq!(out.small_component_faces, 2);
+        // Without marks every small piece goes; with no limit none does.
+        assert_eq!(without_small_components(scene(), &config, &[(None, None)]).small_component_faces, 2);
+        let mut keep_all = config.clone();
+        keep_all.mesh.min_component_area_m2 = 0.0;
+        let out = without_small_components(scene(), &keep_all, &[(Some(&a), None)]);
+        assert_eq!((out.small_component_faces, out.mesh.faces.len()), (0, wall_faces + 2));
+    }
+
     /// A wide camera (about 136° across), so that a keyframe 1 m from the test wall sees all of it.
     fn wide() -> PinholeCamera {
         PinholeCamera::new(100, 100, 20.0, 20.0, 49.5, 49.5).unwrap()
