@@ -85,17 +85,9 @@ pub fn carve_free_space(mesh: &TriMesh, views: &[DepthView<'_>], margin_m: f64) 
 /// old order; also the number of faces removed.
 fn keep_faces(mesh: &TriMesh, kept_faces: Vec<[u32; 3]>) -> (TriMesh, usize) {
     let removed = mesh.faces.len() - kept_faces.len();
-    // Renumber the vertices that kept faces still use, in their old order.
-    let mut used = vec![false; mesh.positions.len()];
-    for f in &kept_faces {
-        for &i in f {
-            used[i as usize] = true;
-        }
-    }
-    let mut new_index = vec![u32::MAX; mesh.positions.len()];
-    let mut out = TriMesh::default();
-    for (i, _) in used.iter().enumerate().filter(|(_, u)| **u) {
-        new_index[i] = out.positions.len() as u32;
+    let (new_index, kept) = number_used_vertices(mesh.positions.len(), &kept_faces, Vec::new());
+    let mut out = TriMesh { positions: Vec::with_capacity(kept), ..TriMesh::default() };
+    for (i, _) in new_index.iter().enumerate().filter(|(_, n)| **n != u32::MAX) {
         out.positions.push(mesh.positions[i]);
         if let Some(c) = mesh.colors.get(i) {
             out.colors.push(*c);
@@ -106,6 +98,25 @@ fn keep_faces(mesh: &TriMesh, kept_faces: Vec<[u32; 3]>) -> (TriMesh, usize) {
     }
     out.faces = kept_faces.iter().map(|f| f.map(|i| new_index[i as usize])).collect();
     (out, removed)
+}
+
+/// The new number of each of `n_vertices` vertices once those `faces` do not use are gone, in their
+/// old order (`u32::MAX` for the gone ones), written over `numbers` (any length; its buffer is reused);
+/// also how many stay.
+pub(crate) fn number_used_vertices(n_vertices: usize, faces: &[[u32; 3]], mut numbers: Vec<u32>) -> (Vec<u32>, usize) {
+    numbers.clear();
+    numbers.resize(n_vertices, u32::MAX);
+    for f in faces {
+        for &i in f {
+            numbers[i as usize] = 0;
+        }
+    }
+    let mut kept = 0u32;
+    for n in numbers.iter_mut().filter(|n| **n == 0) {
+        *n = kept;
+        kept += 1;
+    }
+    (numbers, kept as usize)
 }
 
 /// A keyframe camera that tells which side of a face it sees: back-face carving and the submap merge

@@ -78,23 +78,12 @@ pub fn drop_small_components(
     drop((component_area, stays));
     let removed = before - mesh.faces.len();
     if removed > 0 {
-        // The union-find's array becomes the vertices' new numbers, in their old order.
-        let mut new_index = sets.parent;
-        new_index.fill(u32::MAX);
-        for f in &mesh.faces {
-            for &i in f {
-                new_index[i as usize] = 0;
-            }
-        }
-        let mut kept = 0usize;
-        for (i, index) in new_index.iter_mut().enumerate() {
-            if *index == 0 {
-                *index = kept as u32;
-                mesh.positions[kept] = mesh.positions[i];
-                if let Some(&c) = mesh.colors.get(i) {
-                    mesh.colors[kept] = c;
-                }
-                kept += 1;
+        // The union-find's array becomes the vertices' new numbers; each moves down to its own.
+        let (new_index, kept) = crate::carve::number_used_vertices(mesh.positions.len(), &mesh.faces, sets.parent);
+        for (i, &n) in new_index.iter().enumerate().filter(|(_, n)| **n != u32::MAX) {
+            mesh.positions[n as usize] = mesh.positions[i];
+            if let Some(&c) = mesh.colors.get(i) {
+                mesh.colors[n as usize] = c;
             }
         }
         mesh.positions.truncate(kept);

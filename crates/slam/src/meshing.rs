@@ -165,6 +165,7 @@ pub fn mesh_submaps(
         .collect();
     let mut merge = SubmapMeshMerge::new(&world_bounds, &owners, cam, config.render.depth_max_m)?;
     let marks: Vec<(Option<&SurfaceVoxels>, Option<Se3>)> = parts.iter().map(|p| (p.surface, p.correction)).collect();
+    let world_marks = WorldMarks::new(&marks);
     for (i, p) in parts.iter().enumerate() {
         let Some(bounds) = &p.bounds else { continue };
         let mapped_from_world = p.correction.map(|c| c.inverse());
@@ -173,9 +174,17 @@ pub fn mesh_submaps(
         let limits = depth_limits.map(|d| &d[p.keyframes.clone()]);
         // A surface one submap's frames measured may be meshed from another submap's field (the merge
         // picks each face's owner by the keyframes that see its front), so each part is judged
-        // against every submap's marks, moved into its own mapped frame.
-        let union = (parts.len() > 1 && p.surface.is_some()).then(|| surface_marks_in_frame_of(&marks, i));
-        let surface = union.as_ref().or(p.surface);
+        // against every submap's marks, moved into its own mapped frame; an unmoved submap's frame is
+        // the world's, whose union is built once.
+        let moved_union;
+        let surface = match (parts.len() > 1, p.surface, p.correction) {
+            (true, Some(_), None) => world_marks.get(),
+            (true, Some(_), Some(_)) => {
+                moved_union = surface_marks_in_frame_of(&marks, i);
+                Some(&moved_union)
+            }
+            _ => p.surface,
+        };
         let mut part = mesh_keyframes(p.model, config, cam, &poses, limits, surface, bounds, voxel_m)?;
         if let Some(c) = p.correction {
             for q in &mut part.mesh.positions {
@@ -185,32 +194,43 @@ pub fn mesh_submaps(
         }
         // One submap: its mesh as it is.
         if parts.len() == 1 {
-            return Ok(without_small_components(part, config, &marks));
+            return Ok(without_small_components(part, config, &world_marks));
         }
         merge.add(i, part);
     }
-    Ok(without_small_components(merge.finish(), config, &marks))
+    Ok(without_small_components(merge.finish(), config, &world_marks))
+}
+
+/// Every submap's surface marks in the world frame, built when first asked; a single unmoved
+/// submap's are its own, and without marks there are none.
+struct WorldMarks<'a> {
+    marks: &'a [(Option<&'a SurfaceVoxels>, Option<Se3>)],
+    union: std::cell::OnceCell<SurfaceVoxels>,
+}
+
+impl<'a> WorldMarks<'a> {
+    fn new(marks: &'a [(Option<&'a SurfaceVoxels>, Option<Se3>)]) -> Self {
+        Self { marks, union: std::cell::OnceCell::new() }
+    }
+
+    fn get(&self) -> Option<&SurfaceVoxels> {
+        match self.marks {
+            [(set, None)] => *set,
+            marks if marks.iter().all(|m| m.0.is_none()) => None,
+            marks => Some(self.union.get_or_init(|| surface_marks_in(marks, None, None))),
+        }
+    }
 }
 
 /// `scene` (in the world frame) without its connected components under `mesh.min_component_area_m2`
 /// that lie away from every surface mark. Judged on the final mesh, after both carvings and the
 /// merge: a part's piece whose rest another submap owns would otherwise go, leaving a hole.
-fn without_small_components(
-    mut scene: SceneMesh,
-    config: &SlamConfig,
-    marks: &[(Option<&SurfaceVoxels>, Option<Se3>)],
-) -> SceneMesh {
+fn without_small_components(mut scene: SceneMesh, config: &SlamConfig, world_marks: &WorldMarks<'_>) -> SceneMesh {
     let min_area_m2 = config.mesh.min_component_area_m2;
     if min_area_m2 > 0.0 {
-        let world_marks = match marks {
-            [(set, None)] => set.map(std::borrow::Cow::Borrowed),
-            _ => marks
-                .iter()
-                .any(|m| m.0.is_some())
-                .then(|| std::borrow::Cow::Owned(surface_marks_in(marks, None, None))),
-        };
-        let near = |p: [f32; 3]| world_marks.as_ref().is_some_and(|m| m.near(p));
-        let anchored: Option<&dyn Fn([f32; 3]) -> bool> = world_marks.is_some().then_some(&near);
+        let marks = world_marks.get();
+        let near = |p: [f32; 3]| marks.is_some_and(|m| m.near(p));
+        let anchored: Option<&dyn Fn([f32; 3]) -> bool> = marks.is_some().then_some(&near);
         scene.small_component_faces = s3slam_mesh::drop_small_components(&mut scene.mesh, min_area_m2, anchored);
     }
     scene
@@ -331,7 +351,6 @@ impl<'a> SubmapMeshMerge<'a> {
     pub fn add(&mut self, s: usize, part: SceneMesh) {
         self.merged.carved_faces += part.carved_faces;
         self.merged.back_faces += part.back_faces;
-        self.merged.small_component_faces += part.small_component_faces;
         self.merged.keyframes_without_minima += part.keyframes_without_minima;
         let mesh = part.mesh;
         use rayon::prelude::*;
@@ -506,7 +525,8 @@ mod tests {
         let shift = Se3::new(s3slam_math::So3::identity(), Vec3::new(1.0, 0.0, 0.0));
         let config = SlamConfig::default();
         assert_eq!(config.mesh.min_component_area_m2, 0.1);
-        let out = without_small_components(scene(), &config, &[(Some(&a), None), (Some(&b), Some(shift))]);
+        let out =
+            without_small_components(scene(), &config, &WorldMarks::new(&[(Some(&a), None), (Some(&b), Some(shift))]));
         assert_eq!(out.small_component_faces, 1);
         assert_eq!(out.mesh.faces.len(), wall_faces + 1);
         assert!(
@@ -514,13 +534,16 @@ mod tests {
                 && !out.mesh.positions.iter().any(|p| p[1] == 3.0 && p[0] < 1.0)
         );
         // Unmoved, submap 1's mark lies 1 m from the speck, which goes too.
-        let out = without_small_components(scene(), &config, &[(Some(&a), None), (Some(&b), None)]);
+        let out = without_small_components(scene(), &config, &WorldMarks::new(&[(Some(&a), None), (Some(&b), None)]));
         assert_eq!(out.small_component_faces, 2);
         // Without marks every small piece goes; with no limit none does.
-        assert_eq!(without_small_components(scene(), &config, &[(None, None)]).small_component_faces, 2);
+        assert_eq!(
+            without_small_components(scene(), &config, &WorldMarks::new(&[(None, None)])).small_component_faces,
+            2
+        );
         let mut keep_all = config.clone();
         keep_all.mesh.min_component_area_m2 = 0.0;
-        let out = without_small_components(scene(), &keep_all, &[(Some(&a), None)]);
+        let out = without_small_components(scene(), &keep_all, &WorldMarks::new(&[(Some(&a), None)]));
         assert_eq!((out.small_component_faces, out.mesh.faces.len()), (0, wall_faces + 2));
     }
 
