@@ -332,7 +332,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..s3slam_slam::slam::map_params(&cfg, iters, first)
     };
     let t = Instant::now();
-    let k = store.add(&f0, gt0, f64::NAN, cfg.keyframes.ray_fraction, &mut root.fork(1))?;
+    let k = store.add(&f0, gt0, f64::NAN, cfg.keyframes.ray_budget(), &mut root.fork(1))?;
     let mut pose = gt0;
     let stats = mapper.map_frame(
         &mut model,
@@ -435,7 +435,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let overlap =
             reprojection_overlap(&cam, &frame.depth_m, &gt, &last, cfg.keyframes.overlap_stride_px, depth_max);
         let keyframe = if overlap.is_some_and(|o| o < cfg.keyframes.overlap_threshold) {
-            Some(store.add(&frame, gt, f64::NAN, cfg.keyframes.ray_fraction, &mut root.fork(3 * fi as u64 + 7))?)
+            Some(store.add(&frame, gt, f64::NAN, cfg.keyframes.ray_budget(), &mut root.fork(3 * fi as u64 + 7))?)
         } else {
             None
         };

@@ -705,7 +705,10 @@ mod tests {
             (TrackingMethod::Adam, 1, 500, 0.0)
         );
         assert_eq!((c.mapping.global_fraction, c.mapping.rho), (0.1, 0.1));
-        assert_eq!((c.keyframes.overlap_threshold, c.keyframes.ray_fraction), (0.8, 0.05));
+        assert_eq!(
+            (c.keyframes.overlap_threshold, c.keyframes.ray_fraction, c.keyframes.max_rays),
+            (0.8, 0.05, 76_800)
+        );
         assert_eq!((c.tracking.lr_rot, c.tracking.lr_trans), (0.005, 0.005));
         assert_eq!(c.scene.bounds, SceneBounds::Auto);
         assert_eq!(c.scene.min_side_m, 7.0);

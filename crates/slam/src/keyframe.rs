@@ -87,8 +87,13 @@ pub struct KeyframeConfig {
     pub overlap_threshold: f64,
     /// Grid step of the pixel subsample used for that overlap test.
     pub overlap_stride_px: u32,
-    /// Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA; bounds memory.
+    /// Fraction of each keyframe's pixels kept as rays (pixel, colour, depth) for BA, up to `max_rays`;
+    /// bounds memory. The paper's 5 %. More helps the floor scene's noisy far walls and hurts noisy
+    /// office0 (crates/slam/NOTES.md, "Keyframe rays").
     pub ray_fraction: f64,
+    /// At most this many rays per keyframe, whatever the resolution (76 800: every pixel of 320 × 240, a
+    /// quarter of 640 × 480; 12 bytes a ray). At 5 % it binds only above 1.5 megapixels.
+    pub max_rays: u32,
     /// Turn-back keyframes (not in the paper; docs/model.md §Turn-back keyframes): also make a keyframe
     /// when the camera turns away from surface no keyframe covers, which the overlap rule misses when the
     /// view swings out and back. `false` keeps the paper's rule alone.
@@ -104,6 +109,7 @@ impl Default for KeyframeConfig {
             overlap_threshold: 0.8,
             overlap_stride_px: 8,
             ray_fraction: 0.05,
+            max_rays: 76_800,
             turn_back: true,
             turn_back_min_unseen: 0.05,
         }
@@ -131,7 +137,36 @@ impl KeyframeConfig {
         if !(self.ray_fraction > 0.0 && self.ray_fraction <= 1.0) {
             return Err(bad("ray_fraction", self.ray_fraction, "must lie in (0, 1]"));
         }
+        if self.max_rays == 0 {
+            return Err(bad("max_rays", 0.0, "must be at least 1"));
+        }
         Ok(())
+    }
+
+    /// How many of a keyframe's pixels to store.
+    pub fn ray_budget(&self) -> RayBudget {
+        RayBudget { fraction: self.ray_fraction, max_rays: self.max_rays as usize }
+    }
+}
+
+/// How many pixels a keyframe stores: a fraction of them, at most `max_rays`, at least one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RayBudget {
+    /// Fraction of the pixels, in (0, 1].
+    pub fraction: f64,
+    /// Cap on the count.
+    pub max_rays: usize,
+}
+
+impl RayBudget {
+    /// A fraction of the pixels, uncapped.
+    pub fn fraction(fraction: f64) -> Self {
+        Self { fraction, max_rays: usize::MAX }
+    }
+
+    /// Rays stored for an image of `n_pixels`.
+    pub fn rays(&self, n_pixels: usize) -> usize {
+        ((self.fraction * n_pixels as f64).round() as usize).min(self.max_rays).clamp(1, n_pixels.max(1))
     }
 }
 
@@ -437,14 +472,14 @@ impl KeyframeStore {
         Self { keyframes, ray_prefix, pick_scratch: Vec::new() }
     }
 
-    /// Makes `frame` a keyframe at `world_from_cam`, storing `round(ray_fraction × pixels)` (at least
-    /// one) distinct pixels drawn with `rng`. Returns the new keyframe's index.
+    /// Makes `frame` a keyframe at `world_from_cam`, storing `budget.rays(pixels)` distinct pixels drawn
+    /// with `rng`. Returns the new keyframe's index.
     pub fn add(
         &mut self,
         frame: &Frame,
         world_from_cam: Se3,
         best_loss: f64,
-        ray_fraction: f64,
+        budget: RayBudget,
         rng: &mut Rng,
     ) -> Result<usize, SlamError> {
         if frame.width > u16::MAX as u32 + 1 || frame.height > u16::MAX as u32 + 1 {
@@ -454,7 +489,7 @@ impl KeyframeStore {
             });
         }
         let n_pixels = frame.width as usize * frame.height as usize;
-        let n_keep = ((ray_fraction * n_pixels as f64).round() as usize).clamp(1, n_pixels.max(1));
+        let n_keep = budget.rays(n_pixels);
         // Partial Fisher–Yates: the first n_keep entries become a uniform random subset.
         self.pick_scratch.clear();
         self.pick_scratch.extend(0..n_pixels as u32);
@@ -563,7 +598,7 @@ mod tests {
     fn the_selector_applies_its_rules_in_order_and_keeps_their_state() {
         let config = KeyframeConfig::default();
         let mut store = KeyframeStore::new();
-        store.add(&frame_at(2.0), Se3::identity(), 0.1, 0.01, &mut Rng::new(1)).unwrap();
+        store.add(&frame_at(2.0), Se3::identity(), 0.1, RayBudget::fraction(0.01), &mut Rng::new(1)).unwrap();
         let depth = flat_depth(2.0);
         let yaw = |deg: f64| Se3::new(So3::exp(&Vec3::new(0.0, deg.to_radians(), 0.0)), Vec3::zeros());
         let mut sel = KeyframeSelector::default();
@@ -679,8 +714,8 @@ mod tests {
     fn store_keeps_distinct_pixels_and_locates_global_indices() {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(3);
-        store.add(&frame(0), Se3::identity(), 1.0, 0.1, &mut rng).unwrap();
-        store.add(&frame(5), Se3::identity(), 2.0, 0.05, &mut rng).unwrap();
+        store.add(&frame(0), Se3::identity(), 1.0, RayBudget::fraction(0.1), &mut rng).unwrap();
+        store.add(&frame(5), Se3::identity(), 2.0, RayBudget::fraction(0.05), &mut rng).unwrap();
         assert_eq!(store.keyframes()[0].rays.len(), 20);
         assert_eq!(store.keyframes()[1].rays.len(), 10);
         assert_eq!(store.total_rays(), 30);
@@ -702,10 +737,25 @@ mod tests {
     }
 
     #[test]
+    fn ray_budget_takes_the_fraction_up_to_the_cap_and_at_least_one_ray() {
+        let capped = KeyframeConfig { ray_fraction: 1.0, ..KeyframeConfig::default() }.ray_budget();
+        assert_eq!(capped.rays(320 * 240), 76_800);
+        assert_eq!(capped.rays(640 * 480), 76_800);
+        assert_eq!(capped.rays(100), 100);
+        assert_eq!(KeyframeConfig::default().ray_budget().rays(1200 * 680), 40_800);
+        let five = RayBudget::fraction(0.05);
+        assert_eq!((five.rays(640 * 480), five.rays(10), five.rays(0)), (15_360, 1, 1));
+        let mut store = KeyframeStore::default();
+        let budget = RayBudget { fraction: 0.5, max_rays: 7 };
+        store.add(&frame(0), Se3::identity(), 1.0, budget, &mut Rng::new(3)).unwrap();
+        assert_eq!(store.keyframes()[0].rays.len(), 7);
+    }
+
+    #[test]
     fn store_is_deterministic_per_seed() {
         let pick = |seed| {
             let mut s = KeyframeStore::new();
-            s.add(&frame(0), Se3::identity(), 1.0, 0.2, &mut Rng::new(seed)).unwrap();
+            s.add(&frame(0), Se3::identity(), 1.0, RayBudget::fraction(0.2), &mut Rng::new(seed)).unwrap();
             s.keyframes()[0].rays.clone()
         };
         assert_eq!(pick(1), pick(1));

@@ -36,7 +36,9 @@ mod test_support;
 
 pub use config::{SceneBounds, SlamConfig};
 pub use error::SlamError;
-pub use keyframe::{Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore, StoredRay, reprojection_overlap};
+pub use keyframe::{
+    Keyframe, KeyframeReason, KeyframeSelector, KeyframeStore, RayBudget, StoredRay, reprojection_overlap,
+};
 pub use model::{PassLoss, PassMode, PointSample, SceneModel, SceneQuery, SlotLoss};
 pub use neural::NeuralModel;
 pub use observer::{FrameData, FrameProgress, LiveView, NullObserver, RunObserver, TeeObserver};

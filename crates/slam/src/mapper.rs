@@ -343,7 +343,7 @@ mod tests {
     fn keyframes_at(n: usize, pose: Se3, loss: f64, rng: &mut Rng) -> KeyframeStore {
         let mut store = KeyframeStore::new();
         for i in 0..n {
-            store.add(&frame(i), pose, loss, 0.05, rng).unwrap();
+            store.add(&frame(i), pose, loss, crate::RayBudget::fraction(0.05), rng).unwrap();
         }
         store
     }

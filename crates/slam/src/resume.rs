@@ -514,7 +514,7 @@ mod tests {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(4);
         for i in 0..3 {
-            store.add(&frame(i), pose(i as f64), 0.1 + i as f64, 0.05, &mut rng).unwrap();
+            store.add(&frame(i), pose(i as f64), 0.1 + i as f64, crate::RayBudget::fraction(0.05), &mut rng).unwrap();
         }
         let records = RunRecords {
             timings: PhaseTimings { tracking_s: 1.0 / 7.0, ..PhaseTimings::default() },

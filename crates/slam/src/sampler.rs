@@ -263,7 +263,7 @@ mod tests {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(6);
         for i in 0..6 {
-            store.add(&frame(i, 40, 30), Se3::identity(), 1.0, 0.1, &mut rng).unwrap();
+            store.add(&frame(i, 40, 30), Se3::identity(), 1.0, crate::RayBudget::fraction(0.1), &mut rng).unwrap();
         }
         assert_eq!(store.rays_before(0), 0);
         assert_eq!(store.rays_before(6), store.total_rays());
@@ -284,7 +284,9 @@ mod tests {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(5);
         for i in 0..4 {
-            store.add(&frame(i, 40, 30), Se3::identity(), 1.0 + i as f64, 0.1, &mut rng).unwrap();
+            store
+                .add(&frame(i, 40, 30), Se3::identity(), 1.0 + i as f64, crate::RayBudget::fraction(0.1), &mut rng)
+                .unwrap();
         }
         let cur = frame(9, 40, 30);
         let plan = MappingPlan { n_rays: 200, global_fraction: 0.1, rho: 0.1, hba: true };
@@ -310,7 +312,9 @@ mod tests {
         let mut rng2 = Rng::new(5);
         let mut store2 = KeyframeStore::new();
         for i in 0..4 {
-            store2.add(&frame(i, 40, 30), Se3::identity(), 1.0 + i as f64, 0.1, &mut rng2).unwrap();
+            store2
+                .add(&frame(i, 40, 30), Se3::identity(), 1.0 + i as f64, crate::RayBudget::fraction(0.1), &mut rng2)
+                .unwrap();
         }
         MappingSampler::new().sample(
             &plan,
@@ -331,7 +335,9 @@ mod tests {
         let mut store = KeyframeStore::new();
         let mut rng = Rng::new(6);
         for i in 0..3 {
-            store.add(&frame(i, 40, 30), Se3::identity(), 10.0 * i as f64, 0.1, &mut rng).unwrap();
+            store
+                .add(&frame(i, 40, 30), Se3::identity(), 10.0 * i as f64, crate::RayBudget::fraction(0.1), &mut rng)
+                .unwrap();
         }
         let cur = frame(7, 40, 30);
         let plan = MappingPlan { n_rays: 100, global_fraction: 0.1, rho: 0.1, hba: false };

@@ -214,7 +214,7 @@ mod tests {
     fn observed_bounds_cover_the_stored_points_and_clip_to_the_box() {
         let (frame, cam) = wall(2.0);
         let mut store = KeyframeStore::new();
-        store.add(&frame, Se3::identity(), 1.0, 1.0, &mut Rng::new(0)).unwrap();
+        store.add(&frame, Se3::identity(), 1.0, crate::RayBudget::fraction(1.0), &mut Rng::new(0)).unwrap();
         let scene = Aabb::cube(Vec3::new(0.0, 0.0, 2.0), 12.0);
         let b = observed_bounds(store.keyframes(), None, &cam, &scene, 0.1, 10.0).unwrap();
         assert!((b.min.z - 1.9).abs() < 1e-6 && (b.max.z - 2.1).abs() < 1e-6);

@@ -607,7 +607,7 @@ impl Slam {
         // Keyframe 0 (the gauge) and the first frame's mapping iterations.
         let t = Instant::now();
         let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-        let k = map.store.add(frame, pose0, f64::NAN, self.cfg.keyframes.ray_fraction, &mut rng)?;
+        let k = map.store.add(frame, pose0, f64::NAN, self.cfg.keyframes.ray_budget(), &mut rng)?;
         let mut pose = pose0;
         let params = map_params(&self.cfg, self.cfg.mapping.first_frame_iters, true);
         let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
@@ -712,7 +712,7 @@ impl Slam {
         let keyframe = match reason {
             Some(_) => {
                 let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-                Some(map.store.add(frame, pose, loss, cfg.keyframes.ray_fraction, &mut rng)?)
+                Some(map.store.add(frame, pose, loss, cfg.keyframes.ray_budget(), &mut rng)?)
             }
             None => None,
         };
@@ -765,7 +765,7 @@ impl Slam {
                         Some(k) => k,
                         None => {
                             let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-                            map.store.add(frame, pose, loss, cfg.keyframes.ray_fraction, &mut rng)?
+                            map.store.add(frame, pose, loss, cfg.keyframes.ray_budget(), &mut rng)?
                         }
                     };
                     map.selector.keyframe_made();
