@@ -589,11 +589,11 @@ impl SlamConfig {
         if !self.mesh.depth_margin_m.is_finite() {
             return Err(bad("mesh.depth_margin_m", self.mesh.depth_margin_m, "must be finite"));
         }
-        let surface = self.mesh.surface_voxel_m;
-        if !(surface.is_finite() && surface >= 0.0) {
-            return Err(bad("mesh.surface_voxel_m", surface, "must be 0 (off) or a positive size"));
-        }
-        Ok(())
+        let off_or_positive = |key: &str, v: f64| -> Result<(), SlamError> {
+            if v >= 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be 0 (off) or positive and finite")) }
+        };
+        off_or_positive("mesh.surface_voxel_m", self.mesh.surface_voxel_m)?;
+        off_or_positive("mesh.min_component_area_m2", self.mesh.min_component_area_m2)
     }
 }
 
@@ -765,6 +765,8 @@ mod tests {
             "tracking.rolling_shutter_readout=-0.1",
             "tracking.photometric_weight=-1",
             "tracking.photometric_weight=nan",
+            "mesh.min_component_area_m2=-0.1",
+            "mesh.min_component_area_m2=nan",
             "tracking.motion_prior_m=-0.01",
             "tracking.motion_prior_rad=inf",
             "scene.bounds=cube",

@@ -24,10 +24,8 @@ pub fn run(args: MeshArgs) -> Result<()> {
         run.config.mesh.measured_surfaces_only = true;
     }
     if let Some(area) = args.min_component_area {
-        if !(area.is_finite() && area >= 0.0) {
-            bail!("--min-component-area must be a finite area >= 0 in square metres, got {area}");
-        }
         run.config.mesh.min_component_area_m2 = area;
+        run.config.validate().context("--min-component-area")?;
     }
     if run.config.mesh.measured_surfaces_only && run.submaps.iter().any(|s| s.surface.is_none()) {
         bail!(
