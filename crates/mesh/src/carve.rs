@@ -81,6 +81,39 @@ pub fn carve_free_space(mesh: &TriMesh, views: &[DepthView<'_>], margin_m: f64) 
     Ok(keep_faces(mesh, kept_faces))
 }
 
+/// Drops from `mesh`, in place, the faces with a vertex `dropped` holds for, and the vertices no face
+/// uses any more; returns the number of faces removed. Vertex and face order are kept. In place for
+/// the same reason as [`crate::drop_small_components`]: the final mesh is a large scene's largest
+/// allocation.
+pub fn drop_faces_at(mesh: &mut TriMesh, dropped: impl Fn([f32; 3]) -> bool + Sync) -> usize {
+    let gone: Vec<bool> = mesh.positions.par_iter().map(|&p| dropped(p)).collect();
+    let before = mesh.faces.len();
+    mesh.faces.retain(|f| !f.iter().any(|&i| gone.get(i as usize).copied().unwrap_or(true)));
+    drop(gone);
+    let removed = before - mesh.faces.len();
+    if removed > 0 {
+        drop_unused_vertices(mesh, Vec::new());
+    }
+    removed
+}
+
+/// Removes the vertices `mesh`'s faces no longer use, in place, moving each kept one down to its new
+/// number; `buffer` is reused for the numbers.
+pub(crate) fn drop_unused_vertices(mesh: &mut TriMesh, buffer: Vec<u32>) {
+    let (new_index, kept) = number_used_vertices(mesh.positions.len(), &mesh.faces, buffer);
+    for (i, &n) in new_index.iter().enumerate().filter(|(_, n)| **n != u32::MAX) {
+        mesh.positions[n as usize] = mesh.positions[i];
+        if let Some(&c) = mesh.colors.get(i) {
+            mesh.colors[n as usize] = c;
+        }
+    }
+    mesh.positions.truncate(kept);
+    mesh.colors.truncate(kept);
+    for f in &mut mesh.faces {
+        *f = f.map(|i| new_index[i as usize]);
+    }
+}
+
 /// `mesh` reduced to `kept_faces` (some of its faces, in order) and the vertices they use, in their
 /// old order; also the number of faces removed.
 fn keep_faces(mesh: &TriMesh, kept_faces: Vec<[u32; 3]>) -> (TriMesh, usize) {
@@ -203,6 +236,33 @@ mod tests {
             colors: vec![[1, 2, 3], [4, 5, 6], [7, 8, 9], [10, 11, 12]],
             faces: vec![[0, 1, 2], [0, 2, 3]],
         }
+    }
+
+    /// Faces with a dropped vertex go, the rest keep their order, and the kept vertices keep their
+    /// colours under their new numbers.
+    #[test]
+    fn faces_at_dropped_vertices_go_in_place() {
+        let mut mesh = TriMesh::default();
+        for i in 0..=4 {
+            mesh.positions.extend([[i as f32, 0.0, 0.0], [i as f32, 1.0, 0.0]]);
+            mesh.colors.extend([[i as u8, 0, 0], [i as u8, 1, 0]]);
+        }
+        for i in 0..4u32 {
+            mesh.faces.extend([[2 * i, 2 * i + 2, 2 * i + 3], [2 * i, 2 * i + 3, 2 * i + 1]]);
+        }
+        let before = mesh.clone();
+        assert_eq!(drop_faces_at(&mut mesh, |_| false), 0);
+        assert_eq!(mesh, before);
+        // Dropping x = 3 removes the four faces of the two squares that touch it; the two left of them
+        // stay, and the vertices at x = 4 go with their faces.
+        assert_eq!(drop_faces_at(&mut mesh, |p| p[0] == 3.0), 4);
+        assert_eq!(mesh.faces.len(), 4);
+        assert_eq!(mesh.positions.len(), 6);
+        assert!(mesh.positions.iter().all(|p| p[0] <= 2.0));
+        for (p, c) in mesh.positions.iter().zip(&mesh.colors) {
+            assert_eq!((c[0], c[1]), (p[0] as u8, p[1] as u8));
+        }
+        assert!(mesh.validate().is_ok());
     }
 
     #[test]

@@ -78,19 +78,8 @@ pub fn drop_small_components(
     drop((component_area, stays));
     let removed = before - mesh.faces.len();
     if removed > 0 {
-        // The union-find's array becomes the vertices' new numbers; each moves down to its own.
-        let (new_index, kept) = crate::carve::number_used_vertices(mesh.positions.len(), &mesh.faces, sets.parent);
-        for (i, &n) in new_index.iter().enumerate().filter(|(_, n)| **n != u32::MAX) {
-            mesh.positions[n as usize] = mesh.positions[i];
-            if let Some(&c) = mesh.colors.get(i) {
-                mesh.colors[n as usize] = c;
-            }
-        }
-        mesh.positions.truncate(kept);
-        mesh.colors.truncate(kept);
-        for f in &mut mesh.faces {
-            *f = f.map(|i| new_index[i as usize]);
-        }
+        // The union-find's array becomes the vertices' new numbers.
+        crate::carve::drop_unused_vertices(mesh, sets.parent);
     }
     removed
 }

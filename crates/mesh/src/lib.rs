@@ -11,7 +11,7 @@ mod mc_table;
 pub mod observed;
 pub mod raycast;
 
-pub use carve::{DepthView, FacingView, carve_back_faces, carve_free_space, seen_through};
+pub use carve::{DepthView, FacingView, carve_back_faces, carve_free_space, drop_faces_at, seen_through};
 pub use components::drop_small_components;
 pub use error::MeshError;
 pub use grid::MeshGrid;
