@@ -405,12 +405,22 @@ pub struct MeshConfig {
     /// completions are the paper's (crates/mesh/NOTES.md, "Surfaces no frame measured", "Frames between
     /// keyframes").
     pub measured_surfaces_only: bool,
+    /// Side of the free-space voxels, metres, that every mapped frame's rays mark where they pass at
+    /// least `render.trunc_m` in front of their measured depth (docs/model.md §Meshing), saved with the
+    /// surface voxels. The final mesh loses the faces with a vertex in such a voxel and away from every
+    /// surface mark: sheets the field grew in space the frames saw through but no keyframe depth
+    /// carved. On the floor scene Accuracy 4.54 → 3.98 cm and Completion 2.74 → 2.48 cm; office0 0–599
+    /// Accuracy 1.032 → 1.018 cm at the same Completion; the demo's frustum rule Completion 1.539 →
+    /// 1.565 cm (crates/mesh/NOTES.md, "Seen-through space"). 0 records none and carves nothing; needs
+    /// `surface_voxel_m` > 0.
+    pub free_voxel_m: f64,
 }
 
 impl MeshConfig {
-    /// An empty surface-voxel set of the configured side, `None` when off.
+    /// An empty surface-voxel set of the configured sides, `None` when off.
     pub fn new_surface_voxels(&self) -> Option<crate::surface_voxels::SurfaceVoxels> {
-        (self.surface_voxel_m > 0.0).then(|| crate::surface_voxels::SurfaceVoxels::new(self.surface_voxel_m))
+        (self.surface_voxel_m > 0.0)
+            .then(|| crate::surface_voxels::SurfaceVoxels::new(self.surface_voxel_m).with_free_space(self.free_voxel_m))
     }
 }
 
@@ -427,6 +437,7 @@ impl Default for MeshConfig {
             min_component_area_m2: 0.1,
             surface_voxel_m: 0.05,
             measured_surfaces_only: false,
+            free_voxel_m: 0.1,
         }
     }
 }
@@ -593,6 +604,7 @@ impl SlamConfig {
             if v >= 0.0 && v.is_finite() { Ok(()) } else { Err(bad(key, v, "must be 0 (off) or positive and finite")) }
         };
         off_or_positive("mesh.surface_voxel_m", self.mesh.surface_voxel_m)?;
+        off_or_positive("mesh.free_voxel_m", self.mesh.free_voxel_m)?;
         off_or_positive("mesh.min_component_area_m2", self.mesh.min_component_area_m2)
     }
 }
@@ -767,6 +779,8 @@ mod tests {
             "tracking.photometric_weight=nan",
             "mesh.min_component_area_m2=-0.1",
             "mesh.min_component_area_m2=nan",
+            "mesh.free_voxel_m=-0.1",
+            "mesh.free_voxel_m=inf",
             "tracking.motion_prior_m=-0.01",
             "tracking.motion_prior_rad=inf",
             "scene.bounds=cube",

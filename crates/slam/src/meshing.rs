@@ -107,6 +107,9 @@ pub struct SceneMesh {
     pub carved_faces: usize,
     /// Faces back-face carving removed (`mesh.back_face_carving`).
     pub back_faces: usize,
+    /// Faces with a vertex in space the frames saw through and away from every surface mark, removed
+    /// (`mesh.free_voxel_m`).
+    pub seen_free_faces: usize,
     /// Faces in connected components smaller than `mesh.min_component_area_m2`, removed.
     pub small_component_faces: usize,
     /// Keyframes free-space carving left out because their depth minima were not recorded (runs
@@ -194,11 +197,30 @@ pub fn mesh_submaps(
         }
         // One submap: its mesh as it is.
         if parts.len() == 1 {
-            return Ok(without_small_components(part, config, &world_marks));
+            return Ok(finished(part, config, &world_marks));
         }
         merge.add(i, part);
     }
-    Ok(without_small_components(merge.finish(), config, &world_marks))
+    Ok(finished(merge.finish(), config, &world_marks))
+}
+
+/// The last steps on the final mesh (in the world frame), after both carvings and the merge:
+/// [`without_seen_free_faces`] (unless `mesh.free_voxel_m = 0`), then [`without_small_components`].
+fn finished(scene: SceneMesh, config: &SlamConfig, world_marks: &WorldMarks<'_>) -> SceneMesh {
+    let scene = if config.mesh.free_voxel_m > 0.0 { without_seen_free_faces(scene, world_marks) } else { scene };
+    without_small_components(scene, config, world_marks)
+}
+
+/// `scene` (in the world frame) without the faces that have a vertex in a free-space voxel of some
+/// submap and near no surface mark (docs/model.md §Meshing, step 7): the sheets the field grew in space
+/// its mapped frames saw through, which keyframe free-space carving misses because no keyframe's
+/// depth lies behind them. A vertex near a surface mark stays whatever the free space says, so a
+/// measured surface is never carved by a noisy or grazing ray. Nothing without free-space voxels.
+fn without_seen_free_faces(mut scene: SceneMesh, world_marks: &WorldMarks<'_>) -> SceneMesh {
+    if let Some(marks) = world_marks.get().filter(|m| m.free_len() > 0) {
+        scene.seen_free_faces = s3slam_mesh::drop_faces_at(&mut scene.mesh, |p| marks.seen_free(p) && !marks.near(p));
+    }
+    scene
 }
 
 /// Every submap's surface marks in the world frame, built when first asked; a single unmoved
@@ -217,13 +239,13 @@ impl<'a> WorldMarks<'a> {
         match self.marks {
             [(set, None)] => *set,
             marks if marks.iter().all(|m| m.0.is_none()) => None,
-            marks => Some(self.union.get_or_init(|| surface_marks_in(marks, None, None))),
+            marks => Some(self.union.get_or_init(|| surface_marks_in(marks, None, None, true))),
         }
     }
 }
 
 /// `scene` (in the world frame) without its connected components under `mesh.min_component_area_m2`
-/// that lie away from every surface mark. Judged on the final mesh, after both carvings and the
+/// that lie away from every surface mark. Judged on the final mesh, after the carvings and the
 /// merge: a part's piece whose rest another submap owns would otherwise go, leaving a hole.
 fn without_small_components(mut scene: SceneMesh, config: &SlamConfig, world_marks: &WorldMarks<'_>) -> SceneMesh {
     let min_area_m2 = config.mesh.min_component_area_m2;
@@ -239,15 +261,17 @@ fn without_small_components(mut scene: SceneMesh, config: &SlamConfig, world_mar
 /// Every submap's surface marks (`(marks, world_from_mapped)` per submap, `None` where it has none or
 /// was not moved) in the mapped frame of submap `i`: `mapped_i_from_world · world_from_mapped_j`.
 fn surface_marks_in_frame_of(marks: &[(Option<&SurfaceVoxels>, Option<Se3>)], i: usize) -> SurfaceVoxels {
-    surface_marks_in(marks, marks[i].1.map(|c| c.inverse()), Some(i))
+    surface_marks_in(marks, marks[i].1.map(|c| c.inverse()), Some(i), false)
 }
 
-/// Every submap's surface marks in the frame `target_from_world` leads to (`None`: the world's);
-/// those of submap `own`, when given, are taken to be in that frame already.
+/// Every submap's surface marks, and with `free_space` their free space, in the frame
+/// `target_from_world` leads to (`None`: the world's); those of submap `own`, when given, are taken to
+/// be in that frame already.
 fn surface_marks_in(
     marks: &[(Option<&SurfaceVoxels>, Option<Se3>)],
     target_from_world: Option<Se3>,
     own: Option<usize>,
+    free_space: bool,
 ) -> SurfaceVoxels {
     // Every set has the run's `mesh.surface_voxel_m`; a submap without marks takes the others'.
     let voxel_m = own
@@ -263,7 +287,7 @@ fn surface_marks_in(
             _ if Some(j) == own => None,
             (a, b) => Some(a.unwrap_or_else(Se3::identity) * b.unwrap_or_else(Se3::identity)),
         };
-        union.mark_moved(set, moved.as_ref());
+        union.mark_moved(set, moved.as_ref(), free_space);
     }
     union
 }
@@ -545,6 +569,55 @@ mod tests {
         keep_all.mesh.min_component_area_m2 = 0.0;
         let out = without_small_components(scene(), &keep_all, &WorldMarks::new(&[(Some(&a), None)]));
         assert_eq!((out.small_component_faces, out.mesh.faces.len()), (0, wall_faces + 2));
+    }
+
+    #[test]
+    fn faces_in_seen_through_space_go_unless_near_a_measured_surface() {
+        // A frame looking along +z at a wall 3 m away marks the wall and the space in front of it.
+        let cam = PinholeCamera::new(320, 240, 262.5, 262.5, 159.5, 119.5).unwrap();
+        let depth = vec![3.0f32; 320 * 240];
+        let config = SlamConfig::default();
+        let marked = |extra: Option<Vec3>| {
+            let mut m = config.mesh.new_surface_voxels().unwrap();
+            m.mark_frame(&depth, 320, &cam, &Se3::identity(), 10.0);
+            m.mark_free_space(&depth, 320, &cam, &Se3::identity(), 10.0, config.render.trunc_m);
+            if let Some(p) = extra {
+                m.mark(&p);
+            }
+            m
+        };
+        // One small face at each place: on the wall, in the free space, in the free space by a measured
+        // point, beside the view, behind the wall, and in the free space of a second submap moved 5 m
+        // along x.
+        let places =
+            [[0.0f32, 0.0, 3.0], [0.1, 0.1, 1.5], [0.0, 0.0, 2.0], [10.0, 0.0, 1.5], [0.0, 0.0, 3.5], [5.1, 0.1, 1.5]];
+        let scene = || {
+            let mut scene = SceneMesh::default();
+            for p in places {
+                let b = scene.mesh.positions.len() as u32;
+                scene.mesh.positions.extend([p, [p[0] + 0.01, p[1], p[2]], [p[0], p[1] + 0.01, p[2]]]);
+                scene.mesh.faces.push([b, b + 1, b + 2]);
+            }
+            scene
+        };
+        let (a, b) = (marked(Some(Vec3::new(0.0, 0.0, 2.02))), marked(None));
+        let shift = Se3::new(s3slam_math::So3::identity(), Vec3::new(5.0, 0.0, 0.0));
+        let kept = |out: &SceneMesh| -> Vec<bool> {
+            places.iter().map(|p| out.mesh.positions.iter().any(|q| q == p)).collect()
+        };
+        let out = without_seen_free_faces(scene(), &WorldMarks::new(&[(Some(&a), None), (Some(&b), Some(shift))]));
+        assert_eq!(out.seen_free_faces, 2);
+        assert_eq!(kept(&out), [true, false, true, true, true, false]);
+        // Unmoved, the second submap's free space lies where the first's does.
+        let out = without_seen_free_faces(scene(), &WorldMarks::new(&[(Some(&a), None), (Some(&b), None)]));
+        assert_eq!(kept(&out), [true, false, true, true, true, true]);
+        // Without free space (`mesh.free_voxel_m = 0`, or a run saved before it) nothing goes.
+        let mut off = config.clone();
+        off.mesh.free_voxel_m = 0.0;
+        let mut c = off.mesh.new_surface_voxels().unwrap();
+        c.mark_free_space(&depth, 320, &cam, &Se3::identity(), 10.0, off.render.trunc_m);
+        let out = without_seen_free_faces(scene(), &WorldMarks::new(&[(Some(&c), None)]));
+        assert_eq!((out.seen_free_faces, out.mesh.faces.len()), (0, places.len()));
     }
 
     /// A wide camera (about 136° across), so that a keyframe 1 m from the test wall sees all of it.

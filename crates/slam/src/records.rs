@@ -311,6 +311,10 @@ pub struct RunMetrics {
     /// before it existed).
     #[serde(default)]
     pub mesh_back_faces: usize,
+    /// Faces with a vertex in seen-through free space away from every surface mark, removed from the
+    /// mesh (`mesh.free_voxel_m`; 0 in files written before it existed).
+    #[serde(default)]
+    pub mesh_seen_free_faces: usize,
     /// Faces in connected components under `mesh.min_component_area_m2`, removed from the mesh (0 in
     /// files written before it existed).
     #[serde(default)]

@@ -394,11 +394,12 @@ fn finish(
         hooks,
         &format!(
             "mesh: {} vertices, {} faces, {} faces carved as seen-through free space, {} as seen from behind, {} in \
-             small pieces ({:.2} s)",
+             space the frames saw through away from measured surfaces, {} in small pieces ({:.2} s)",
             mesh.num_vertices(),
             mesh.num_faces(),
             outputs.mesh.carved_faces,
             outputs.mesh.back_faces,
+            outputs.mesh.seen_free_faces,
             outputs.mesh.small_component_faces,
             slam.records().timings.mesh_s
         ),

@@ -233,11 +233,16 @@ impl Map {
             .collect()
     }
 
-    /// Marks `frame`'s depth, seen from `world_from_cam`, in the active submap's surface voxels.
-    fn mark_surface(&mut self, frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, depth_max_m: f32) {
+    /// Marks `frame`'s depth, seen from `world_from_cam`, in the active submap's surface voxels, and
+    /// on a `mapped` frame the free space its rays crossed more than `trunc_m` in front of that depth.
+    fn mark_surface(&mut self, frame: &Frame, cam: &PinholeCamera, world_from_cam: &Se3, limits: MarkLimits) {
         let mapped_from_cam = self.to_mapped(world_from_cam);
         if let Some(surface) = &mut self.surface {
-            surface.mark_frame(&frame.depth_m, frame.width, cam, &mapped_from_cam, depth_max_m);
+            surface.mark_frame(&frame.depth_m, frame.width, cam, &mapped_from_cam, limits.depth_max_m);
+            if limits.mapped {
+                let (depth_max_m, trunc_m) = (limits.depth_max_m, limits.trunc_m);
+                surface.mark_free_space(&frame.depth_m, frame.width, cam, &mapped_from_cam, depth_max_m, trunc_m);
+            }
         }
     }
 
@@ -616,7 +621,8 @@ impl Slam {
         self.records.counters.add_mapping(&stats);
         let kf = &mut map.store.keyframes_mut()[k];
         kf.best_loss = kf.loss_ema;
-        map.mark_surface(frame, &self.cam, &pose0, self.depth_max_m);
+        let limits = MarkLimits { depth_max_m: self.depth_max_m, trunc_m: self.cfg.render.trunc_m, mapped: true };
+        map.mark_surface(frame, &self.cam, &pose0, limits);
         record(map, frame, pose0);
         let mapping_s = t.elapsed().as_secs_f64();
         self.records.timings.first_frame_mapping_s = mapping_s;
@@ -721,7 +727,8 @@ impl Slam {
         // HBA, on keyframes and every `mapping.every_frames`-th frame (counted from the first, so
         // the schedule needs no state of its own).
         let every = cfg.mapping.every_frames.max(1) as usize;
-        if keyframe.is_some() || map.poses.len() % every == 0 {
+        let mapped = keyframe.is_some() || map.poses.len() % every == 0;
+        if mapped {
             let t = Instant::now();
             let mut params = map_params(cfg, cfg.mapping.iters, false);
             params.gauge_keyframe = map.first_keyframe;
@@ -826,7 +833,12 @@ impl Slam {
             records.timings.mapping_s += dt;
         }
         records.flag(frame.index, &flags);
-        map.mark_surface(frame, &self.cam, &pose, self.depth_max_m);
+        map.mark_surface(
+            frame,
+            &self.cam,
+            &pose,
+            MarkLimits { depth_max_m: self.depth_max_m, trunc_m: cfg.render.trunc_m, mapped },
+        );
         record(map, frame, pose);
         outcome.world_from_cam = Some(pose);
         outcome.keyframe = reason;
@@ -1071,6 +1083,7 @@ impl Slam {
             mesh_faces: mesh.mesh.num_faces(),
             mesh_carved_faces: mesh.carved_faces,
             mesh_back_faces: mesh.back_faces,
+            mesh_seen_free_faces: mesh.seen_free_faces,
             mesh_small_component_faces: mesh.small_component_faces,
             n_flagged: records.flagged.len(),
             interrupted: run.interrupted,
@@ -1396,6 +1409,15 @@ pub fn map_params(cfg: &SlamConfig, iters: u32, first_frame: bool) -> MapParams 
         adam: PoseAdamParams::new(m.lr_trans, m.lr_rot),
         loss_ema_alpha: m.loss_ema_alpha,
     }
+}
+
+/// What a frame's surface and free-space marks need ([`SurfaceVoxels`]).
+#[derive(Clone, Copy)]
+struct MarkLimits {
+    depth_max_m: f32,
+    trunc_m: f64,
+    /// The frame was mapped: only mapped frames mark free space.
+    mapped: bool,
 }
 
 #[cfg(test)]

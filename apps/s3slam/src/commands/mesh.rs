@@ -51,12 +51,13 @@ pub fn run(args: MeshArgs) -> Result<()> {
     s3slam_io::ply::write_ply(&out, &mesh)?;
     let from = if submaps > 1 { format!(" from {submaps} submaps") } else { String::new() };
     println!(
-        "mesh{from}: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind, {} in small \
-         pieces) at {} m voxels in {:.2} s -> {}",
+        "mesh{from}: {} vertices, {} faces ({} carved as seen-through free space, {} as seen from behind, {} in space \
+         the frames saw through away from measured surfaces, {} in small pieces) at {} m voxels in {:.2} s -> {}",
         mesh.num_vertices(),
         mesh.num_faces(),
         scene.carved_faces,
         scene.back_faces,
+        scene.seen_free_faces,
         scene.small_component_faces,
         args.voxel,
         t.elapsed().as_secs_f64(),
