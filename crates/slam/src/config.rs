@@ -343,6 +343,31 @@ pub struct MappingConfig {
     /// Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (an exponential moving average
     /// started from its best tracking loss).
     pub loss_ema_alpha: f64,
+    /// Radius in pixels of the bilateral filter that smooths the depth mapping fits: the rays keyframes store
+    /// and the current frame's rays in BA (docs/model.md §Depth filter). Its range kernel follows
+    /// `tracking.depth_noise`, so a wall's noise averages out and a depth edge stays sharp; tracking keeps the
+    /// measured depth. 0 (the default, and every preset's) turns it off: it made noisy and real sequences
+    /// track better over 100 frames, but the floor scene's loop worse (crates/slam/NOTES.md, "Depth filter").
+    pub depth_filter_radius_px: u32,
+    /// Half-width of the depth filter's range kernel, in units of σ(z) of `tracking.depth_noise` at the centre
+    /// pixel's depth: neighbours further off in depth get no weight.
+    pub depth_filter_range_sigmas: f64,
+}
+
+/// The largest `mapping.depth_filter_radius_px`: a 17 × 17 window, beyond which the filter would cost
+/// more than tracking.
+pub const MAX_DEPTH_FILTER_RADIUS_PX: u32 = 8;
+
+impl MappingConfig {
+    /// The depth filter these settings describe, with the sensor's `noise` model (docs/model.md §Depth
+    /// filter).
+    pub fn depth_filter(&self, noise: DepthNoiseConfig) -> crate::depth_filter::DepthFilter {
+        crate::depth_filter::DepthFilter {
+            radius_px: self.depth_filter_radius_px,
+            range_sigmas: self.depth_filter_range_sigmas,
+            noise,
+        }
+    }
 }
 
 impl Default for MappingConfig {
@@ -361,6 +386,8 @@ impl Default for MappingConfig {
             lr_rot: 0.005,
             lr_trans: 0.005,
             loss_ema_alpha: 0.1,
+            depth_filter_radius_px: 0,
+            depth_filter_range_sigmas: 5.0,
         }
     }
 }
@@ -589,6 +616,14 @@ impl SlamConfig {
         if self.mapping.every_frames == 0 {
             return Err(bad("mapping.every_frames", 0, "must be at least 1"));
         }
+        if self.mapping.depth_filter_radius_px > MAX_DEPTH_FILTER_RADIUS_PX {
+            return Err(bad(
+                "mapping.depth_filter_radius_px",
+                self.mapping.depth_filter_radius_px,
+                &format!("must be at most {MAX_DEPTH_FILTER_RADIUS_PX}"),
+            ));
+        }
+        positive("mapping.depth_filter_range_sigmas", self.mapping.depth_filter_range_sigmas)?;
         if self.mapping.window == 0 {
             return Err(bad("mapping.window", 0, "must be at least 1"));
         }
@@ -775,6 +810,10 @@ mod tests {
             "tracking.loss_rays=0",
             "tracking.rolling_shutter_readout=1.5",
             "tracking.rolling_shutter_readout=-0.1",
+            "mapping.depth_filter_radius_px=9",
+            "mapping.depth_filter_radius_px=-1",
+            "mapping.depth_filter_range_sigmas=0",
+            "mapping.depth_filter_range_sigmas=nan",
             "tracking.photometric_weight=-1",
             "tracking.photometric_weight=nan",
             "mesh.min_component_area_m2=-0.1",

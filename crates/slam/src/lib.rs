@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod config_doc;
+pub mod depth_filter;
 pub mod error;
 pub mod intensity;
 pub mod keyframe;

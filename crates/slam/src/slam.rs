@@ -612,11 +612,13 @@ impl Slam {
         // Keyframe 0 (the gauge) and the first frame's mapping iterations.
         let t = Instant::now();
         let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-        let k = map.store.add(frame, pose0, f64::NAN, self.cfg.keyframes.ray_budget(), &mut rng)?;
+        let smoothed = smoothed_for_mapping(&self.cfg, frame);
+        let fitted = smoothed.as_ref().unwrap_or(frame);
+        let k = map.store.add(fitted, pose0, f64::NAN, self.cfg.keyframes.ray_budget(), &mut rng)?;
         let mut pose = pose0;
         let params = map_params(&self.cfg, self.cfg.mapping.first_frame_iters, true);
         let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
-        let current = CurrentFrame { frame, world_from_cam: &mut pose, loss: f64::NAN, keyframe: Some(k) };
+        let current = CurrentFrame { frame: fitted, world_from_cam: &mut pose, loss: f64::NAN, keyframe: Some(k) };
         let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
         self.records.counters.add_mapping(&stats);
         let kf = &mut map.store.keyframes_mut()[k];
@@ -706,6 +708,9 @@ impl Slam {
             return Ok(unmapped(map, records, outcome, pose, flags));
         }
 
+        // What keyframes and mapping fit: the frame with its depth smoothed when the filter is on,
+        // filtered only once a keyframe, a mapping pass or a submap needs it.
+        let smoothed = std::cell::OnceCell::new();
         let t = Instant::now();
         let candidate = Candidate {
             cam: &self.cam,
@@ -718,7 +723,7 @@ impl Slam {
         let keyframe = match reason {
             Some(_) => {
                 let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-                Some(map.store.add(frame, pose, loss, cfg.keyframes.ray_budget(), &mut rng)?)
+                Some(map.store.add(fitted(&smoothed, cfg, frame), pose, loss, cfg.keyframes.ray_budget(), &mut rng)?)
             }
             None => None,
         };
@@ -734,7 +739,8 @@ impl Slam {
             params.gauge_keyframe = map.first_keyframe;
             let mut rng = stream(&self.rng, frame.index, Stream::Mapping);
             let stats = map.in_mapped_frame(&mut pose, |map, pose| {
-                let current = CurrentFrame { frame, world_from_cam: pose, loss, keyframe };
+                let current =
+                    CurrentFrame { frame: fitted(&smoothed, cfg, frame), world_from_cam: pose, loss, keyframe };
                 map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)
             })?;
             records.counters.add_mapping(&stats);
@@ -772,7 +778,13 @@ impl Slam {
                         Some(k) => k,
                         None => {
                             let mut rng = stream(&self.rng, frame.index, Stream::KeyframePixels);
-                            map.store.add(frame, pose, loss, cfg.keyframes.ray_budget(), &mut rng)?
+                            map.store.add(
+                                fitted(&smoothed, cfg, frame),
+                                pose,
+                                loss,
+                                cfg.keyframes.ray_budget(),
+                                &mut rng,
+                            )?
                         }
                     };
                     map.selector.keyframe_made();
@@ -795,7 +807,12 @@ impl Slam {
                     params.gauge_keyframe = k;
                     let mut rng = stream(&self.rng, frame.index, Stream::Submap);
                     let mut start_pose = pose;
-                    let current = CurrentFrame { frame, world_from_cam: &mut start_pose, loss, keyframe: Some(k) };
+                    let current = CurrentFrame {
+                        frame: fitted(&smoothed, cfg, frame),
+                        world_from_cam: &mut start_pose,
+                        loss,
+                        keyframe: Some(k),
+                    };
                     let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
                     records.counters.add_mapping(&stats);
                     let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
@@ -1330,6 +1347,23 @@ fn bounds_of(parts: &[crate::meshing::MeshPart<'_>]) -> Option<Aabb> {
 }
 
 /// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
+/// The frame that keyframes and mapping fit when the depth filter is on (docs/model.md §Depth filter):
+/// `frame` with its depth smoothed; `None` when it is off. Tracking keeps the measured depth.
+fn smoothed_for_mapping(cfg: &SlamConfig, frame: &Frame) -> Option<Frame> {
+    let filter = cfg.mapping.depth_filter(cfg.tracking.depth_noise);
+    (!filter.is_off()).then(|| Frame {
+        depth_m: filter.smooth(&frame.depth_m, frame.width as usize),
+        rgb: frame.rgb.clone(),
+        ..*frame
+    })
+}
+
+/// [`smoothed_for_mapping`] of `frame`, made on the first call and kept in `cell`, or `frame` itself
+/// when the filter is off.
+fn fitted<'a>(cell: &'a std::cell::OnceCell<Option<Frame>>, cfg: &SlamConfig, frame: &'a Frame) -> &'a Frame {
+    cell.get_or_init(|| smoothed_for_mapping(cfg, frame)).as_ref().unwrap_or(frame)
+}
+
 fn record(map: &mut Map, frame: &Frame, pose: Se3) {
     let anchor = map.store.len() - 1; // never empty once started
     let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;

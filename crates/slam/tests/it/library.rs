@@ -83,3 +83,30 @@ fn mapping_every_third_frame_maps_keyframes_and_every_third_frame_only() {
     }
     assert!(mapped.iter().filter(|m| !**m).count() >= 3, "some frames are not mapped: {mapped:?}");
 }
+
+/// With the depth filter on, keyframes store the smoothed depth (docs/model.md §Depth filter); off, the
+/// default, they store the measured depth.
+#[test]
+fn keyframes_store_the_filtered_depth_when_the_filter_is_on() {
+    let seq = sequence(default_trajectory(2));
+    let mut frame = seq.frame(0).unwrap();
+    let mut rng = s3slam_math::Rng::new(1);
+    for d in frame.depth_m.iter_mut().filter(|d| **d > 0.0) {
+        *d += (0.01 * rng.normal()) as f32;
+    }
+    let mut cfg = tiny_config();
+    cfg.mapping.depth_filter_radius_px = 2;
+    let smoothed = cfg.mapping.depth_filter(cfg.tracking.depth_noise).smooth(&frame.depth_m, frame.width as usize);
+    assert!(smoothed != frame.depth_m);
+    for (radius, want) in [(0, &frame.depth_m), (2, &smoothed)] {
+        cfg.mapping.depth_filter_radius_px = radius;
+        let mut slam = Slam::new(cfg.clone(), seq.camera()).unwrap();
+        slam.step(&frame).unwrap();
+        let rays = &slam.keyframe_list()[0].rays;
+        assert!(rays.len() > 10, "{} rays", rays.len());
+        for r in rays {
+            let i = r.row as usize * frame.width as usize + r.col as usize;
+            assert_eq!(r.depth_m, want[i], "radius {radius}, pixel ({}, {})", r.col, r.row);
+        }
+    }
+}
