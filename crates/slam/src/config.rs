@@ -343,11 +343,12 @@ pub struct MappingConfig {
     /// Weight of the newest per-ray loss in a keyframe's running loss ℓ_k (an exponential moving average
     /// started from its best tracking loss).
     pub loss_ema_alpha: f64,
-    /// Radius in pixels of the bilateral filter that smooths the depth mapping fits: the rays keyframes store
+    /// Radius in pixels of the bilateral filter that smooths the depth mapping fits: what new keyframes store
     /// and the current frame's rays in BA (docs/model.md §Depth filter). Its range kernel follows
     /// `tracking.depth_noise`, so a wall's noise averages out and a depth edge stays sharp; tracking keeps the
-    /// measured depth. 0 (the default, and every preset's) turns it off: it made noisy and real sequences
-    /// track better over 100 frames, but the floor scene's loop worse (crates/slam/NOTES.md, "Depth filter").
+    /// measured depth. 0 (the default, and every preset's) turns it off: on the floor scene it traded
+    /// Completion for Accuracy, and on 100-frame tracking cases it helped some and hurt others
+    /// (crates/slam/NOTES.md, "Depth filter").
     pub depth_filter_radius_px: u32,
     /// Half-width of the depth filter's range kernel, in units of σ(z) of `tracking.depth_noise` at the centre
     /// pixel's depth: neighbours further off in depth get no weight.
