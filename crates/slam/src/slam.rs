@@ -1346,7 +1346,6 @@ fn bounds_of(parts: &[crate::meshing::MeshPart<'_>]) -> Option<Aabb> {
     all.is_valid().then_some(all)
 }
 
-/// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
 /// The frame that keyframes and mapping fit when the depth filter is on (docs/model.md §Depth filter):
 /// `frame` with its depth smoothed; `None` when it is off. Tracking keeps the measured depth.
 fn smoothed_for_mapping(cfg: &SlamConfig, frame: &Frame) -> Option<Frame> {
@@ -1364,6 +1363,7 @@ fn fitted<'a>(cell: &'a std::cell::OnceCell<Option<Frame>>, cfg: &SlamConfig, fr
     cell.get_or_init(|| smoothed_for_mapping(cfg, frame)).as_ref().unwrap_or(frame)
 }
 
+/// Records `pose` for `frame` relative to the newest keyframe, and shifts the velocity history.
 fn record(map: &mut Map, frame: &Frame, pose: Se3) {
     let anchor = map.store.len() - 1; // never empty once started
     let kf_from_cam = map.store.keyframes()[anchor].world_from_cam.inverse() * pose;

@@ -85,6 +85,13 @@ impl VoxelKeys {
         self.index([p.x, p.y, p.z]).map(Self::key)
     }
 
+    /// Marks the voxel holding `p` (nothing outside the packable range).
+    fn mark(&mut self, p: &Vec3) {
+        if let Some(k) = self.key_of(p) {
+            self.keys.insert(k);
+        }
+    }
+
     fn contains(&self, p: [f32; 3]) -> bool {
         self.index(p.map(f64::from)).is_some_and(|i| self.keys.contains(&Self::key(i)))
     }
@@ -106,9 +113,7 @@ impl VoxelKeys {
             _ => {
                 let moved = this_from_other.copied().unwrap_or_else(Se3::identity);
                 for c in other.centres() {
-                    if let Some(k) = self.key_of(&moved.transform_point(&c)) {
-                        self.keys.insert(k);
-                    }
+                    self.mark(&moved.transform_point(&c));
                 }
             }
         }
@@ -207,9 +212,7 @@ impl SurfaceVoxels {
 
     /// Marks the surface voxel holding `p`.
     pub fn mark(&mut self, p: &Vec3) {
-        if let Some(k) = self.surface.key_of(p) {
-            self.surface.keys.insert(k);
-        }
+        self.surface.mark(p);
     }
 
     /// Marks the depth points of a `width`-wide frame seen from `mapped_from_cam`: every
