@@ -348,6 +348,17 @@ impl<T: Real, F: RenderField<T>> BatchKernel<T, F> {
         self.times = PhaseTimes::default();
     }
 
+    /// Frees the per-group scratch and gradient accumulators (each as large as the field's
+    /// tables) and the per-pose buffers, keeping the configuration and the phase counters; the next
+    /// [`BatchKernel::run`] allocates them again, as a new kernel's first call does.
+    pub fn release_buffers(&mut self) {
+        self.groups = (0..self.cfg.parallel_groups).map(|_| Group::new()).collect();
+        self.kposes = Vec::new();
+        self.valid = Vec::new();
+        self.pose_losses = Vec::new();
+        self.pose_total = Vec::new();
+    }
+
     /// Per-pose loss sums of the last call (one entry per pose passed).
     pub fn pose_losses(&self) -> &[PoseLoss] {
         &self.pose_losses

@@ -228,6 +228,21 @@ fn gradients_accumulate_across_calls() {
     assert!(t.field_forward > std::time::Duration::ZERO);
 }
 
+#[test]
+fn released_buffers_keep_the_times_and_the_next_call_is_unchanged() {
+    let s = scene();
+    let rng = Rng::new(5);
+    let mut k = BatchKernel::<f64, AnalyticField>::new(cfg()).unwrap();
+    let mut before = vec![[0.0; 6]; 2];
+    let a = k.run(&s.field, &s.batch, &s.poses, &rng, Mode::Tracking { pose_grads: &mut before }).unwrap();
+    k.release_buffers();
+    assert_eq!(k.times().calls, 1, "the phase times survive");
+    let mut after = vec![[0.0; 6]; 2];
+    let b = k.run(&s.field, &s.batch, &s.poses, &rng, Mode::Tracking { pose_grads: &mut after }).unwrap();
+    assert_eq!((a, before), (b, after), "a released kernel renders as before");
+    assert_eq!(k.times().calls, 2);
+}
+
 /// Wraps the analytic field and records which gradients backward was asked for.
 struct Spy {
     inner: AnalyticField,

@@ -316,11 +316,9 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
 
     fn freeze(&mut self) {
         self.training = None;
-        // The kernel's per-group gradient accumulators are as large as the field's tables: a fresh
-        // kernel holds none (the config was valid when this one was made).
-        if let Ok(kernel) = BatchKernel::new(*self.kernel.config()) {
-            self.kernel = kernel;
-        }
+        // The kernel's per-group gradient accumulators are as large as the field's tables; its
+        // phase times stay, for the run's `model_timings`.
+        self.kernel.release_buffers();
         self.pose_grads = Vec::new();
     }
 }
