@@ -386,7 +386,8 @@ fn finish(
     t_start: Instant,
     stopped_at: Option<usize>,
 ) -> Result<RunSummary, SlamError> {
-    let outputs = slam.write_outputs(folder)?;
+    // A finished run is not stepped again: its training state goes before the final meshing.
+    let outputs = slam.write_outputs(folder, stopped_at.is_none())?;
     let last_frame = slam.records().frame_times.last().map_or(0, |f| f.frame);
     let mesh = &outputs.mesh.mesh;
     hooks.on_live(&LiveView { frame_index: last_frame, slam: &slam, final_mesh: Some(mesh), is_final: true });

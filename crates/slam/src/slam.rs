@@ -462,6 +462,9 @@ pub struct Slam {
     factory: Box<ModelFactory>,
     map: Option<Map>,
     records: RunRecords,
+    /// What the active model's training held (optimiser state, gradient buffers) when a finished
+    /// run froze it before its final meshing; `metrics.json` still reports it.
+    released_training: Vec<(&'static str, usize)>,
 }
 
 impl Slam {
@@ -487,6 +490,7 @@ impl Slam {
             factory,
             map: None,
             records: RunRecords::default(),
+            released_training: Vec::new(),
         })
     }
 
@@ -982,10 +986,17 @@ impl Slam {
 
     /// Every submap as meshing sees it, oldest first.
     fn mesh_parts<'a>(&self, map: &'a Map) -> Vec<crate::meshing::MeshPart<'a>> {
+        let bounds: Vec<Option<Aabb>> = map.submaps().iter().map(|s| self.submap_bounds(map, s)).collect();
+        self.mesh_parts_in(map, &bounds)
+    }
+
+    /// [`Self::mesh_parts`] with each submap's bounds already known.
+    fn mesh_parts_in<'a>(&self, map: &'a Map, bounds: &[Option<Aabb>]) -> Vec<crate::meshing::MeshPart<'a>> {
         map.submaps()
             .into_iter()
-            .map(|s| crate::meshing::MeshPart {
-                bounds: self.submap_bounds(map, &s),
+            .zip(bounds)
+            .map(|(s, bounds)| crate::meshing::MeshPart {
+                bounds: *bounds,
                 model: s.model,
                 keyframes: s.keyframes,
                 correction: s.correction,
@@ -1009,43 +1020,63 @@ impl Slam {
     /// Meshes the map at `mesh.voxel_m` and writes the run folder's outputs: `trajectory.txt`,
     /// `gt_trajectory.txt`, `keyframes.txt`, `run_info.json`, `keyframe_depth.safetensors`,
     /// `mesh.ply` and `field.safetensors` (the mesh and write times go into the records).
-    pub(crate) fn write_outputs(&mut self, folder: &RunFolder) -> Result<Outputs, SlamError> {
+    /// With `release_training` (a run that will not be stepped again) the active model is frozen
+    /// ([`SceneModel::freeze`]) once the fields are saved, so the final meshing does not hold its
+    /// optimiser state and gradient buffers; the files are the same either way.
+    pub(crate) fn write_outputs(&mut self, folder: &RunFolder, release_training: bool) -> Result<Outputs, SlamError> {
         let not_started = || SlamError::model("run folder", "no frame has started the map yet");
-        let map = self.map.as_ref().ok_or_else(not_started)?;
         let t = Instant::now();
         // Each submap's bounds walk its keyframes' rays: once, for the mesh, run_info.json and the records.
-        let parts = self.mesh_parts(map);
-        let mesh = self.mesh_of(map, &parts, self.cfg.mesh.voxel_m)?;
+        let (bounds, mesh_bounds, info) = {
+            let map = self.map.as_ref().ok_or_else(not_started)?;
+            let parts = self.mesh_parts(map);
+            let mesh_bounds = bounds_of(&parts);
+            let submaps = map.submaps();
+            // With several submaps every field is saved, so the folder re-meshes and renders them all.
+            let mut submap_fields = Vec::new();
+            if submaps.len() > 1 {
+                let last = submaps.len() - 1;
+                for (i, (s, part)) in submaps.iter().zip(&parts).enumerate() {
+                    let name = if i == last { files::FIELD.to_string() } else { files::submap_field(i) };
+                    if i < last {
+                        s.model.save_checkpoint(&folder.path(&name))?;
+                    }
+                    let bounds = part.bounds.as_ref();
+                    submap_fields.push(SubmapField::new(name, s.scene_box, bounds, s.keyframes.start, s.correction));
+                }
+            }
+            map.model.save_checkpoint(&folder.path(files::FIELD))?;
+            let info = RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, submaps.len(), submap_fields);
+            (parts.iter().map(|p| p.bounds).collect::<Vec<_>>(), mesh_bounds, info)
+        };
+        let fields_s = t.elapsed().as_secs_f64();
+        if release_training {
+            self.release_training();
+        }
+        let map = self.map.as_ref().ok_or_else(not_started)?;
+        let t = Instant::now();
+        let mesh = self.mesh_of(map, &self.mesh_parts_in(map, &bounds), self.cfg.mesh.voxel_m)?;
         let mesh_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
         folder.write_trajectory(&self.trajectory())?;
         // The ground truth of the processed frames, so `s3slam eval ate` needs nothing but the run folder.
         folder.write_gt_trajectory(&self.gt_trajectory())?;
         folder.write_keyframes(&KeyframeRow::of_store(&map.store))?;
-        let mesh_bounds = bounds_of(&parts);
-        let submaps = map.submaps();
-        // With several submaps every field is saved, so the folder re-meshes and renders them all.
-        let mut submap_fields = Vec::new();
-        if submaps.len() > 1 {
-            let last = submaps.len() - 1;
-            for (i, (s, part)) in submaps.iter().zip(&parts).enumerate() {
-                let name = if i == last { files::FIELD.to_string() } else { files::submap_field(i) };
-                if i < last {
-                    s.model.save_checkpoint(&folder.path(&name))?;
-                }
-                let bounds = part.bounds.as_ref();
-                submap_fields.push(SubmapField::new(name, s.scene_box, bounds, s.keyframes.start, s.correction));
-            }
-        }
-        let info = RunInfo::new(&self.cam, mesh_bounds.as_ref(), &map.scene_box, submaps.len(), submap_fields);
         folder.write_run_info(&info)?;
         folder.write_keyframe_depth(&map.store)?;
         folder.write_surface_voxels(&self.surfaces())?;
         folder.write_mesh(&mesh.mesh)?;
-        map.model.save_checkpoint(&folder.path(files::FIELD))?;
         self.records.timings.mesh_s = mesh_s;
-        self.records.timings.write_s = t.elapsed().as_secs_f64();
+        self.records.timings.write_s = fields_s + t.elapsed().as_secs_f64();
         Ok(Outputs { mesh, mesh_bounds })
+    }
+
+    /// Frees the active model's training state (optimiser state, gradient buffers) for good, keeping
+    /// what it held for the memory record; a mapping pass after it is an error.
+    fn release_training(&mut self) {
+        let Some(map) = self.map.as_mut() else { return };
+        self.released_training = map.model.memory_bytes();
+        map.model.freeze();
     }
 
     /// The run's `metrics.json` record, and the reason when ATE could not be computed.
@@ -1118,7 +1149,7 @@ impl Slam {
     pub fn save(&mut self, dir: &std::path::Path) -> Result<(), SlamError> {
         let folder = RunFolder::create(dir)?;
         folder.write_config(&self.cfg)?;
-        let outputs = self.write_outputs(&folder)?;
+        let outputs = self.write_outputs(&folder, false)?;
         let processed = self.records.frame_times.len();
         let session = crate::resume::SessionState {
             dataset: LIBRARY_DATASET.into(),
@@ -1176,10 +1207,10 @@ impl Slam {
             return MemoryAccount { samples, ..MemoryAccount::default() };
         };
         let mut model: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
-        for s in map.submaps() {
-            for (k, v) in s.model.memory_bytes() {
-                *model.entry(k).or_default() += v;
-            }
+        // A finished run's training state, freed before its final meshing, counts as held.
+        let held = map.submaps().into_iter().flat_map(|s| s.model.memory_bytes());
+        for (k, v) in held.chain(self.released_training.iter().copied()) {
+            *model.entry(k).or_default() += v;
         }
         let get = |k: &str| model.get(k).copied().unwrap_or(0);
         let r = &self.records;

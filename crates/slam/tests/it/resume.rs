@@ -211,6 +211,9 @@ fn memory_is_accounted_by_owner() {
     ];
     let sum = owners.iter().map(|k| get(k)).sum::<u64>();
     assert_eq!(get("accounted"), sum);
+    // A finished run frees its training state before the final meshing: the record above is what it
+    // held, and the kernel's phase times survive the freeing.
+    assert!(m["model_timings"]["kernel_wall_s"].as_f64().unwrap() > 0.0, "{}", m["model_timings"]);
     if cfg!(target_os = "linux") {
         assert!(get("peak_rss") >= get("rss_at_end"));
     }
