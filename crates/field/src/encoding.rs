@@ -16,7 +16,7 @@ use s3slam_math::Rng;
 use crate::FieldError;
 use crate::config::{EncodingLayout, FieldConfig, PLANE_AXES};
 use crate::grads::{BLOCK_ENTRIES, TableGrads, f32_nonzero, mark_nonzero_blocks};
-use crate::hugemem::{huge_copy, huge_vec};
+use crate::hugemem::{huge_copy, huge_vec, release_zero_pages};
 use crate::simd::{Isa, TILE};
 
 /// One multi-resolution sparse tri-plane encoding: layout plus its feature table.
@@ -50,6 +50,16 @@ impl TriPlaneEncoding {
             *v = rng.uniform_f32(-s, s);
         }
         Ok(Self { layout, table })
+    }
+
+    /// Moves the table into fresh memory on ordinary pages and hands back to the OS the pages that hold
+    /// only zeros ([`release_zero_pages`]). The values stay bit for bit. For a table that is only read
+    /// from now on (a frozen field): with zero-initialised tables its resident memory then follows the
+    /// area the samples reached, not the box. (Huge pages would keep a whole 2 MiB page for one value.)
+    pub(crate) fn compact(&mut self) {
+        let mut table = self.table.clone();
+        release_zero_pages(&mut table);
+        self.table = table;
     }
 
     /// Bitset over blocks of `BLOCK_ENTRIES` table entries: set where some feature is not zero.

@@ -335,6 +335,15 @@ impl Field {
         (self.geometry.stored_entries() + self.colour.stored_entries()) * f_n + self.decoder_param_count()
     }
 
+    /// Moves both tables into memory whose all-zero pages are never touched (values bit for bit the
+    /// same, no huge pages): for a field that is only queried from now on, such as a retired submap's,
+    /// whose resident memory then follows what its samples reached. Training it afterwards works, but
+    /// on 4 KiB pages.
+    pub fn compact_tables(&mut self) {
+        self.geometry.compact();
+        self.colour.compact();
+    }
+
     /// Bytes of all parameters (f32); optimiser state is not included.
     pub fn param_bytes(&self) -> usize {
         self.param_count() * std::mem::size_of::<f32>()

@@ -638,6 +638,40 @@ fn sparse_checkpoint_stores_touched_blocks_only() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Compacting the tables keeps every value bit for bit (a −0.0 and values on either side of a 4 KiB
+/// stretch boundary included), so queries answer exactly as before.
+#[test]
+fn compacted_tables_keep_every_value_and_query_alike() {
+    let cfg = FieldConfig { init_scale: 0.0, ..small_cfg() };
+    let mut field = Field::new(cfg, small_box(), 5).unwrap();
+    let n = field.geometry.table.len();
+    assert!(n > 3 * 1024, "the test wants several 4 KiB stretches");
+    let mut rng = Rng::new(11);
+    for i in [0, 1023, 1024, 2047, n - 1] {
+        field.geometry.table[i] = rng.uniform_f32(-0.5, 0.5);
+    }
+    field.colour.table[1500] = -0.0;
+    field.colour.table[7] = 0.25;
+    let mut decoded = field.clone();
+    decoded.geometry.table.iter_mut().step_by(97).for_each(|v| *v += 0.01);
+    let points: Vec<[f32; 3]> = (0..257).map(|_| rand_inside(&mut rng, &small_box()).map(|x| x as f32)).collect();
+    for f in [field, decoded] {
+        let (mut sdf, mut rgb) = (vec![0.0f32; points.len()], vec![[0.0f32; 3]; points.len()]);
+        f.query_sdf_batch(&points, &mut sdf).unwrap();
+        f.query_rgb_batch(&points, &mut rgb).unwrap();
+        let mut compact = f.clone();
+        compact.compact_tables();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(compact.geometry().table()), bits(f.geometry().table()));
+        assert_eq!(bits(compact.colour().table()), bits(f.colour().table()));
+        let (mut sdf2, mut rgb2) = (vec![0.0f32; points.len()], vec![[0.0f32; 3]; points.len()]);
+        compact.query_sdf_batch(&points, &mut sdf2).unwrap();
+        compact.query_rgb_batch(&points, &mut rgb2).unwrap();
+        assert_eq!(bits(&sdf2), bits(&sdf));
+        assert_eq!(rgb2, rgb);
+    }
+}
+
 /// Analytic SDF: a 2.4 m box with a sphere of radius 0.8 m cut out of it (max(box, −sphere)), in a
 /// 4 m cube. Fits the geometry encoding + SDF decoder on random samples for a fixed number of steps.
 ///

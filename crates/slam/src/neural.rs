@@ -53,6 +53,9 @@ pub trait FieldBackend: RenderField<f32, Scratch: Sync, Grads: Sync> + Send + Si
     fn sdf_batch(&self, points_world: &[[f32; 3]], out: &mut [f32]) -> Result<(), SlamError>;
     /// Colour at world points.
     fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError>;
+    /// Lets a field that will only be queried from now on hold less memory (values unchanged); by
+    /// default nothing.
+    fn compact(&mut self) {}
 }
 
 impl FieldBackend for Field {
@@ -106,6 +109,9 @@ impl FieldBackend for Field {
     }
     fn rgb_batch(&self, points_world: &[[f32; 3]], out: &mut [[f32; 3]]) -> Result<(), SlamError> {
         self.query_rgb_batch(points_world, out).map_err(|e| SlamError::model("colour query", e))
+    }
+    fn compact(&mut self) {
+        self.compact_tables();
     }
 }
 
@@ -189,14 +195,21 @@ impl NeuralModel {
 impl<F: FieldBackend> KernelModel<F> {
     /// Wraps `field` with a kernel for `render`; `seed` drives the ray samples.
     pub fn with_field(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
-        let mut model = Self::frozen(field, render, seed)?;
+        let mut model = Self::untrained(field, render, seed)?;
         model.training = Some((model.field.new_optimizer(), model.field.new_grads()));
         Ok(model)
     }
 
     /// Wraps `field` for queries only (meshing, rendering): no optimiser state or gradient buffers
-    /// are allocated, as after [`SceneModel::freeze`].
-    pub fn frozen(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
+    /// are allocated and the field is compacted ([`FieldBackend::compact`]), as after
+    /// [`SceneModel::freeze`].
+    pub fn frozen(mut field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
+        field.compact();
+        Self::untrained(field, render, seed)
+    }
+
+    /// `field` with a kernel and no training state.
+    fn untrained(field: F, render: RenderConfig, seed: u64) -> Result<Self, SlamError> {
         let kernel = BatchKernel::new(render).map_err(|e| SlamError::model("renderer", e))?;
         Ok(Self {
             field,
@@ -303,8 +316,10 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
 
     fn restore(&mut self, checkpoint: &Path, counter: u64) -> Result<(), SlamError> {
         self.field.load(self.training.as_mut().map(|t| &mut t.0), checkpoint)?;
-        if let Some((_, grads)) = self.training.as_mut() {
-            F::clear_grads(grads);
+        match self.training.as_mut() {
+            Some((_, grads)) => F::clear_grads(grads),
+            // A frozen model's loaded field is compacted, as freezing compacts it.
+            None => self.field.compact(),
         }
         self.passes = counter;
         Ok(())
@@ -320,6 +335,7 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         // phase times stay, for the run's `model_timings`.
         self.kernel.release_buffers();
         self.pose_grads = Vec::new();
+        self.field.compact();
     }
 }
 
