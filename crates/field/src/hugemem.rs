@@ -50,7 +50,7 @@ pub(crate) fn release_zero_pages(values: &mut [f32]) {
     const SC_PAGESIZE: i32 = 30;
     unsafe extern "C" {
         fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
-        fn sysconf(name: i32) -> i64;
+        fn sysconf(name: std::ffi::c_int) -> std::ffi::c_long;
     }
     // SAFETY: sysconf only reads a system constant.
     let page = unsafe { sysconf(SC_PAGESIZE) };
