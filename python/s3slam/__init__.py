@@ -202,6 +202,15 @@ class Slam:
         cam = None if camera is None else _camera_tuple(camera)
         return self._slam.render(pose, cam)
 
+    def refine_map(self) -> List[Dict[str, Any]]:
+        """The final refinement ``s3slam run`` does after the last frame (docs/model.md, "Final
+        refinement"): each submap's field takes ``mapping.final_iters`` more iterations on rays of
+        every frame mapped into it; the poses do not move. Call it once after the last :meth:`step`,
+        before :meth:`mesh` or :meth:`save`; a second call refines nothing. Returns one dict per
+        refined submap: ``submap``, ``frames``, ``rays``, ``iters``, ``first_loss``, ``last_loss``,
+        ``skipped_iterations``, ``time_s``."""
+        return self._slam.refine_map()
+
     def save(self, dir: PathLike) -> None:
         """Writes everything needed to continue into the folder ``dir`` (see :meth:`resume`)."""
         self._slam.save(os.fspath(dir))

@@ -218,6 +218,29 @@ impl Slam {
         self.with_state(py, |s| s.next_index)
     }
 
+    /// The final refinement (docs/model.md §Final refinement), as `s3slam run` does it at the end: one
+    /// dict per refined submap (`submap`, `frames`, `rays`, `iters`, `first_loss`, `last_loss`,
+    /// `skipped_iterations`, `time_s`). A second call refines nothing and returns an empty list.
+    fn refine_map<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let records = self.with_state(py, |s| s.slam.refine_map())?.map_err(|e| s3slam_err(&e))?;
+        let items = records
+            .iter()
+            .map(|r| {
+                let d = PyDict::new(py);
+                d.set_item("submap", r.submap)?;
+                d.set_item("frames", r.frames)?;
+                d.set_item("rays", r.rays)?;
+                d.set_item("iters", r.iters)?;
+                d.set_item("first_loss", r.first_loss)?;
+                d.set_item("last_loss", r.last_loss)?;
+                d.set_item("skipped_iterations", r.skipped_iterations)?;
+                d.set_item("time_s", r.time_s)?;
+                Ok(d)
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        PyList::new(py, items)
+    }
+
     /// Writes everything needed to continue to the folder `dir`.
     fn save(&self, py: Python<'_>, dir: PathBuf) -> PyResult<()> {
         self.with_state(py, |s| s.slam.save(&dir))?.map_err(|e| s3slam_err(&e))

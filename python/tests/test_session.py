@@ -55,6 +55,17 @@ def test_save_resume_gives_the_uninterrupted_poses(synth, tmp_path):
     gt = np.array([f["gt_pose"] for f in frames])
     assert np.abs(whole.trajectory()[:, :3, 3] - gt[:, :3, 3]).max() < 0.10
 
+    # The final refinement, after the last frame: one submap, its loss lower, a second call empty, and the
+    # resumed system (whose kept rays came through the save) refines the same way.
+    refined = whole.refine_map()
+    assert [r["submap"] for r in refined] == [0]
+    r = refined[0]
+    assert set(r) == {"submap", "frames", "rays", "iters", "first_loss", "last_loss", "skipped_iterations", "time_s"}
+    assert r["iters"] == 300 and r["frames"] >= 2 and r["rays"] > 0 and r["last_loss"] < r["first_loss"]
+    assert whole.refine_map() == []
+    again = resumed.refine_map()
+    assert [(x["rays"], x["last_loss"]) for x in again] == [(r["rays"], r["last_loss"])]
+
     v, f, c = whole.mesh()
     assert v.dtype == np.float32 and v.ndim == 2 and v.shape[1] == 3 and len(v) > 0
     assert f.dtype == np.int32 and f.shape[1] == 3 and 0 <= f.min() and f.max() < len(v)

@@ -353,6 +353,15 @@ pub struct MappingConfig {
     /// Half-width of the depth filter's range kernel, in units of σ(z) of `tracking.depth_noise` at the centre
     /// pixel's depth: neighbours further off in depth get no weight.
     pub depth_filter_range_sigmas: f64,
+    /// Final refinement (docs/model.md §Final refinement; not in the paper): once the last frame is in,
+    /// each submap's field takes this many more field-only iterations of `rays` rays, drawn from every
+    /// frame mapped into it at the pose it was mapped with. HBA replays the keyframes' few stored rays all run long and
+    /// fits their depth noise; the frames in between saw the same surfaces through other pixels. Tracking
+    /// is not touched. 0 turns it off (the `paper` preset), as does a run stopped to be resumed, which
+    /// refines when it finishes (crates/slam/NOTES.md, "Final refinement").
+    pub final_iters: u32,
+    /// Pixels of each mapped frame kept for the final refinement (12 bytes each, freed once it ran).
+    pub final_rays_per_frame: u32,
 }
 
 /// The largest `mapping.depth_filter_radius_px`: a 17 × 17 window, beyond which the filter would cost
@@ -389,6 +398,8 @@ impl Default for MappingConfig {
             loss_ema_alpha: 0.1,
             depth_filter_radius_px: 0,
             depth_filter_range_sigmas: 5.0,
+            final_iters: 300,
+            final_rays_per_frame: 19_200,
         }
     }
 }

@@ -387,6 +387,42 @@ impl LoopDepth {
 /// depth image, about 19 KB per 640×480 keyframe).
 pub const DEPTH_LIMIT_BLOCK_PX: u32 = 8;
 
+/// `n_keep` distinct pixels of `frame` drawn uniformly with `rng`, as stored rays in row-major order;
+/// `scratch` is a reused index buffer. An image too large for the rays' 16-bit pixel coordinates is an
+/// error.
+pub(crate) fn pick_rays(
+    frame: &Frame,
+    n_keep: usize,
+    rng: &mut Rng,
+    scratch: &mut Vec<u32>,
+) -> Result<Vec<StoredRay>, SlamError> {
+    if frame.width > u16::MAX as u32 + 1 || frame.height > u16::MAX as u32 + 1 {
+        return Err(SlamError::BadSequence {
+            dataset: format!("frame {}", frame.index),
+            msg: format!("image {}x{} is too large to store as rays", frame.width, frame.height),
+        });
+    }
+    let n_pixels = frame.width as usize * frame.height as usize;
+    let n_keep = n_keep.min(n_pixels);
+    // Partial Fisher–Yates: the first n_keep entries become a uniform random subset.
+    scratch.clear();
+    scratch.extend(0..n_pixels as u32);
+    for i in 0..n_keep {
+        let j = i + rng.below(n_pixels - i);
+        scratch.swap(i, j);
+    }
+    let picked = &mut scratch[..n_keep];
+    picked.sort_unstable(); // row-major order: friendlier to caches, and order-independent
+    let width = frame.width as usize;
+    Ok(picked
+        .iter()
+        .map(|&p| {
+            let p = p as usize;
+            StoredRay { col: (p % width) as u16, row: (p / width) as u16, rgb: frame.rgb[p], depth_m: frame.depth_m[p] }
+        })
+        .collect())
+}
+
 /// All keyframes, oldest first, with prefix sums of their ray counts for global sampling.
 #[derive(Clone, Debug, Default)]
 pub struct KeyframeStore {
@@ -482,36 +518,8 @@ impl KeyframeStore {
         budget: RayBudget,
         rng: &mut Rng,
     ) -> Result<usize, SlamError> {
-        if frame.width > u16::MAX as u32 + 1 || frame.height > u16::MAX as u32 + 1 {
-            return Err(SlamError::BadSequence {
-                dataset: format!("frame {}", frame.index),
-                msg: format!("image {}x{} is too large to store as keyframe rays", frame.width, frame.height),
-            });
-        }
-        let n_pixels = frame.width as usize * frame.height as usize;
-        let n_keep = budget.rays(n_pixels);
-        // Partial Fisher–Yates: the first n_keep entries become a uniform random subset.
-        self.pick_scratch.clear();
-        self.pick_scratch.extend(0..n_pixels as u32);
-        for i in 0..n_keep {
-            let j = i + rng.below(n_pixels - i);
-            self.pick_scratch.swap(i, j);
-        }
-        let picked = &mut self.pick_scratch[..n_keep];
-        picked.sort_unstable(); // row-major order: friendlier to caches, and order-independent
-        let width = frame.width as usize;
-        let rays: Vec<StoredRay> = picked
-            .iter()
-            .map(|&p| {
-                let p = p as usize;
-                StoredRay {
-                    col: (p % width) as u16,
-                    row: (p / width) as u16,
-                    rgb: frame.rgb[p],
-                    depth_m: frame.depth_m[p],
-                }
-            })
-            .collect();
+        let rays =
+            pick_rays(frame, budget.rays(frame.width as usize * frame.height as usize), rng, &mut self.pick_scratch)?;
         let depth_limit = s3slam_mesh::DepthLimit::from_depth(
             &frame.depth_m,
             frame.width,

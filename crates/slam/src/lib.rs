@@ -21,6 +21,7 @@ pub mod observer;
 pub mod pose_adam;
 pub mod pose_gn;
 pub mod records;
+pub mod refinement;
 pub mod resume;
 pub mod rolling_shutter;
 pub mod run_folder;

@@ -308,6 +308,8 @@ mod tests {
             Err(not_modelled("SharedWell", "checkpoint"))
         }
         fn freeze(&mut self) {}
+
+        fn thaw(&mut self) {}
     }
 
     fn camera() -> PinholeCamera {

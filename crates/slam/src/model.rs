@@ -154,4 +154,9 @@ pub trait SceneModel: SceneQuery {
     /// checkpoints (without optimiser state) keep working; a mapping pass or a field step is then an
     /// error.
     fn freeze(&mut self);
+
+    /// Makes a frozen model trainable again with a fresh optimiser state and zeroed gradients (the final
+    /// refinement of a retired submap; docs/model.md §Final refinement). A model that is not frozen keeps
+    /// its state.
+    fn thaw(&mut self);
 }

@@ -329,6 +329,12 @@ impl<F: FieldBackend> SceneModel for KernelModel<F> {
         self.field.save(self.training.as_ref().map(|t| &t.0), path)
     }
 
+    fn thaw(&mut self) {
+        if self.training.is_none() {
+            self.training = Some((self.field.new_optimizer(), self.field.new_grads()));
+        }
+    }
+
     fn freeze(&mut self) {
         self.training = None;
         // The kernel's per-group gradient accumulators are as large as the field's tables; its

@@ -21,6 +21,8 @@ pub struct PhaseTimings {
     pub keyframes_s: f64,
     /// HBA mapping after the first frame.
     pub mapping_s: f64,
+    /// The final refinement of every submap's field (docs/model.md §Final refinement).
+    pub refine_s: f64,
     /// Marching cubes.
     pub mesh_s: f64,
     /// Checkpoint and the other output files.
@@ -80,6 +82,10 @@ pub struct MemoryAccount {
     pub keyframe_store: usize,
     /// Of which: the keyframes' depth limits kept for meshing.
     pub keyframe_depth_for_meshing: usize,
+    /// Rays of the mapped frames kept for the final refinement (docs/model.md §Final refinement):
+    /// what they held when it ran and freed them, or hold now.
+    #[serde(default)]
+    pub refinement_rays: usize,
     /// Per-frame records that grow with the sequence: poses, tracking and flag records.
     pub per_frame_records: usize,
     /// Every submap's surface voxels (docs/model.md §Meshing), as hash-set capacity.
@@ -142,6 +148,33 @@ pub struct RunRecords {
     /// Every revisit candidate judged, accepted or not, in order (docs/model.md §Loop closure).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub loops: Vec<LoopRecord>,
+    /// The final refinement of each submap, oldest first (docs/model.md §Final refinement; empty when
+    /// it did not run).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refinement: Vec<RefinementRecord>,
+}
+
+/// One submap's final refinement (docs/model.md §Final refinement).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RefinementRecord {
+    /// The submap (0 = the first).
+    pub submap: usize,
+    /// Mapped frames whose kept rays it drew from.
+    pub frames: usize,
+    /// Rays those frames kept.
+    pub rays: usize,
+    /// Iterations run.
+    pub iters: u32,
+    /// Loss of the first iteration (the weighted terms of paper eq. (5), as mapping reports them).
+    #[serde(deserialize_with = "null_as_nan")]
+    pub first_loss: f64,
+    /// Loss of the last iteration.
+    #[serde(deserialize_with = "null_as_nan")]
+    pub last_loss: f64,
+    /// Iterations without a field step: a non-finite loss, or a step the optimiser refused.
+    pub skipped_iterations: u32,
+    /// Wall time, seconds.
+    pub time_s: f64,
 }
 
 /// A judged revisit: a new keyframe registered onto an older submap's keyframe.

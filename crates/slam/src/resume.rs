@@ -7,7 +7,8 @@
 //!   parts ([`SlamState`]: motion model, failure detector, keyframe rules, frame and keyframe poses,
 //!   the kernel's pass counter, the metrics records). TOML, because it writes and reads every f64
 //!   exactly (shortest round-trip digits), NaN and ∞ included; JSON has neither.
-//! - `resume-arrays.G.safetensors`: the keyframes' stored rays and depth limits (bulk arrays).
+//! - `resume-arrays.G.safetensors`: the keyframes' stored rays and depth limits, and the rays kept
+//!   for the final refinement (bulk arrays).
 //! - `resume-field.G.safetensors`: field parameters and their Adam state.
 //!
 //! G is a generation number. A checkpoint writes the two array files of a new generation first
@@ -19,6 +20,7 @@
 use crate::SlamError;
 use crate::keyframe::{Keyframe, KeyframeStore, StoredRay};
 use crate::records::MemorySample;
+use crate::refinement::{MappedRays, RefinementStore};
 use crate::run_folder::{RunFolder, files};
 use crate::slam::{Slam, SlamState};
 use s3slam_math::{Mat3, Se3, So3, Vec3};
@@ -89,6 +91,29 @@ pub struct KeyframeRecord {
     /// Loop-closure depth sample rows.
     #[serde(default)]
     pub loop_rows: u32,
+}
+
+/// A mapped frame kept for the final refinement, without its rays (those are in the arrays file).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RefinementFrameRecord {
+    /// Index of the frame in the stream.
+    pub frame_index: usize,
+    /// The submap it was mapped into.
+    pub submap: usize,
+    /// Its pose in that submap's mapped frame.
+    pub mapped_from_cam: PoseRecord,
+    /// Kept rays.
+    pub rays: usize,
+}
+
+/// The record of a kept frame for [`SlamState::refinement_frames`].
+pub fn refinement_frame_record(f: &MappedRays) -> RefinementFrameRecord {
+    RefinementFrameRecord {
+        frame_index: f.frame_index,
+        submap: f.submap,
+        mapped_from_cam: PoseRecord::from_pose(&f.mapped_from_cam),
+        rays: f.rays.len(),
+    }
 }
 
 /// The session loop's position and records (see [`crate::session`]).
@@ -192,14 +217,14 @@ fn generations(folder: &RunFolder) -> Result<Vec<(u64, std::path::PathBuf)>, Sla
 /// Returns the bytes written.
 pub fn save(folder: &RunFolder, session: SessionState, slam: &Slam) -> Result<u64, SlamError> {
     let state_path = folder.path(files::RESUME_STATE);
-    let Some((slam_state, store, model)) = slam.state() else {
+    let Some((slam_state, store, refinement, model)) = slam.state() else {
         return Err(err(&state_path, "nothing to save: no frame has started the map yet"));
     };
     let old = generations(folder)?;
     let generation = old.iter().map(|(g, _)| g + 1).max().unwrap_or(0);
     let arrays_path = folder.path(&arrays_name(generation));
     let field_path = folder.path(&field_name(generation));
-    let mut bytes = write_arrays(&arrays_path, store, &slam.surfaces(), slam.tracking_reference())?;
+    let mut bytes = write_arrays(&arrays_path, store, refinement, &slam.surfaces(), slam.tracking_reference())?;
     model.save_checkpoint(&field_path)?;
     bytes += std::fs::metadata(&field_path).map_err(|e| SlamError::os(&field_path, e))?.len();
     for (i, submap) in slam.retired_models().into_iter().enumerate() {
@@ -233,6 +258,7 @@ fn remove_file(path: &Path) -> Result<(), SlamError> {
 fn write_arrays(
     arrays_path: &Path,
     store: &KeyframeStore,
+    refinement: &RefinementStore,
     surfaces: &[Option<&crate::surface_voxels::SurfaceVoxels>],
     tracking_reference: Option<&[f32]>,
 ) -> Result<u64, SlamError> {
@@ -245,12 +271,7 @@ fn write_arrays(
         for d in &k.loop_depth.depth_m {
             loop_depth.extend_from_slice(&d.to_le_bytes());
         }
-        for r in &k.rays {
-            pixel.extend_from_slice(&r.col.to_le_bytes());
-            pixel.extend_from_slice(&r.row.to_le_bytes());
-            rgb.extend_from_slice(&r.rgb);
-            depth.extend_from_slice(&r.depth_m.to_le_bytes());
-        }
+        encode_rays(&k.rays, &mut pixel, &mut rgb, &mut depth);
         for d in &k.depth_limit.max_depth_m {
             limits.extend_from_slice(&d.to_le_bytes());
         }
@@ -272,6 +293,16 @@ fn write_arrays(
     if !loop_depth.is_empty() {
         tensors.push(("loop_depth.depth_m", Dtype::F32, vec![loop_depth.len() / 4], &loop_depth));
     }
+    let (mut refine_pixel, mut refine_rgb, mut refine_depth) = (Vec::new(), Vec::new(), Vec::new());
+    for f in refinement.frames() {
+        encode_rays(&f.rays, &mut refine_pixel, &mut refine_rgb, &mut refine_depth);
+    }
+    let n_refine = refine_rgb.len() / 3;
+    if n_refine > 0 {
+        tensors.push(("refine.pixel", Dtype::U16, vec![n_refine, 2], &refine_pixel));
+        tensors.push(("refine.rgb", Dtype::U8, vec![n_refine, 3], &refine_rgb));
+        tensors.push(("refine.depth_m", Dtype::F32, vec![n_refine], &refine_depth));
+    }
     let reference: Vec<u8> = tracking_reference.unwrap_or_default().iter().flat_map(|v| v.to_le_bytes()).collect();
     if !reference.is_empty() {
         tensors.push((TRACKING_REFERENCE, Dtype::F32, vec![reference.len() / 4], &reference));
@@ -282,6 +313,27 @@ fn write_arrays(
             surface_tensors.iter().map(|(name, dt, shape, bytes)| (name.clone(), *dt, shape.clone(), bytes.as_slice())),
         );
     crate::run_folder::write_safetensors(arrays_path, named, None, "resume arrays")
+}
+
+/// Appends `rays` to the little-endian arrays of their pixels, colours and depths.
+fn encode_rays(rays: &[StoredRay], pixel: &mut Vec<u8>, rgb: &mut Vec<u8>, depth: &mut Vec<u8>) {
+    for r in rays {
+        pixel.extend_from_slice(&r.col.to_le_bytes());
+        pixel.extend_from_slice(&r.row.to_le_bytes());
+        rgb.extend_from_slice(&r.rgb);
+        depth.extend_from_slice(&r.depth_m.to_le_bytes());
+    }
+}
+
+/// Ray `i` of the arrays [`encode_rays`] wrote.
+fn decode_ray(pixel: &[u8], rgb: &[u8], depth: &[u8], i: usize) -> StoredRay {
+    let u16_at = |j: usize| u16::from_le_bytes([pixel[2 * j], pixel[2 * j + 1]]);
+    StoredRay {
+        col: u16_at(2 * i),
+        row: u16_at(2 * i + 1),
+        rgb: [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]],
+        depth_m: f32::from_le_bytes([depth[4 * i], depth[4 * i + 1], depth[4 * i + 2], depth[4 * i + 3]]),
+    }
 }
 
 /// Removes the resume files of `folder` (after a run completed), if present.
@@ -307,6 +359,8 @@ pub struct Loaded {
     pub surfaces: Vec<Option<crate::surface_voxels::SurfaceVoxels>>,
     /// The tracker's reference image for the frame-to-frame term, when the run keeps one.
     pub tracking_reference: Option<Vec<f32>>,
+    /// The mapped frames kept for the final refinement.
+    pub refinement: RefinementStore,
 }
 
 /// Reads the state of `folder` and rebuilds its keyframe store.
@@ -338,8 +392,8 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
     let state: ResumeState = toml::from_str(&text).map_err(|e| err(&state_path, e.to_string()))?;
     let arrays_path = folder.path(&arrays_name(state.generation));
     let submaps = state.slam.retired_submaps.len() + 1;
-    let (keyframes, surfaces, tracking_reference) =
-        read_arrays(&arrays_path, &state_path, &state.slam.keyframes, submaps)?;
+    let (keyframes, surfaces, tracking_reference, refinement) =
+        read_arrays(&arrays_path, &state_path, &state.slam.keyframes, &state.slam.refinement_frames, submaps)?;
     if let Some(bad) = state.slam.frames.iter().position(|f| f.anchor_keyframe >= keyframes.len()) {
         return Err(err(&state_path, format!("frame record {bad} refers to a keyframe that is not stored")));
     }
@@ -353,18 +407,22 @@ pub fn load(folder: &RunFolder) -> Result<Loaded, SlamError> {
         submap_checkpoints,
         surfaces,
         tracking_reference,
+        refinement: RefinementStore::from_frames(refinement),
     })
 }
 
-/// What the arrays file holds: keyframes, every submap's surface voxels, the tracker's reference image.
-type Arrays = (Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>, Option<Vec<f32>>);
+/// What the arrays file holds: keyframes, every submap's surface voxels, the tracker's reference image,
+/// the frames kept for the final refinement.
+type Arrays = (Vec<Keyframe>, Vec<Option<crate::surface_voxels::SurfaceVoxels>>, Option<Vec<f32>>, Vec<MappedRays>);
 
-/// Reads the keyframes described by `records` (from the state file `state_path`) with their arrays,
-/// the `submaps` submaps' surface voxels and the tracker's reference image, if saved.
+/// Reads the keyframes described by `records` and the refinement frames described by `kept` (from
+/// the state file `state_path`) with their arrays, the `submaps` submaps' surface voxels and the
+/// tracker's reference image, if saved.
 fn read_arrays(
     arrays_path: &Path,
     state_path: &Path,
     records: &[KeyframeRecord],
+    kept: &[RefinementFrameRecord],
     submaps: usize,
 ) -> Result<Arrays, SlamError> {
     let bytes = std::fs::read(arrays_path).map_err(|e| SlamError::os(arrays_path, e))?;
@@ -397,7 +455,6 @@ fn read_arrays(
         Err(e) => return Err(err(arrays_path, format!("tensor `loop_depth.depth_m`: {e}"))),
     };
     let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
-    let u16_at = |b: &[u8], i: usize| u16::from_le_bytes([b[2 * i], b[2 * i + 1]]);
     let tracking_reference = match st.tensor(TRACKING_REFERENCE) {
         Ok(t) if t.dtype() == Dtype::F32 && t.shape().len() == 1 => {
             Some((0..t.shape()[0]).map(|i| f32_at(t.data(), i)).collect())
@@ -416,14 +473,7 @@ fn read_arrays(
     for (k, rec) in records.iter().enumerate() {
         let world_from_cam =
             rec.world_from_cam.to_pose().map_err(|e| err(state_path, format!("keyframe {k} pose: {e}")))?;
-        let rays = (ray..ray + rec.rays)
-            .map(|i| StoredRay {
-                col: u16_at(pixel, 2 * i),
-                row: u16_at(pixel, 2 * i + 1),
-                rgb: [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]],
-                depth_m: f32_at(depth, i),
-            })
-            .collect();
+        let rays = (ray..ray + rec.rays).map(|i| decode_ray(pixel, rgb, depth, i)).collect();
         ray += rec.rays;
         let blocks = rec.depth_cols as usize * rec.depth_rows as usize;
         let depth_limit = s3slam_mesh::DepthLimit {
@@ -453,7 +503,27 @@ fn read_arrays(
             depth_limit,
         });
     }
-    Ok((keyframes, surfaces, tracking_reference))
+    let n_refine: usize = kept.iter().map(|f| f.rays).sum();
+    let mut refinement = Vec::with_capacity(kept.len());
+    if n_refine > 0 {
+        let pixel = tensor("refine.pixel", Dtype::U16, &[n_refine, 2])?;
+        let rgb = tensor("refine.rgb", Dtype::U8, &[n_refine, 3])?;
+        let depth = tensor("refine.depth_m", Dtype::F32, &[n_refine])?;
+        let mut ray = 0usize;
+        for (k, rec) in kept.iter().enumerate() {
+            let mapped_from_cam = rec
+                .mapped_from_cam
+                .to_pose()
+                .map_err(|e| err(state_path, format!("refinement frame {k} pose: {e}")))?;
+            if rec.submap >= submaps {
+                return Err(err(state_path, format!("refinement frame {k} names submap {}, of {submaps}", rec.submap)));
+            }
+            let rays = (ray..ray + rec.rays).map(|i| decode_ray(pixel, rgb, depth, i)).collect();
+            ray += rec.rays;
+            refinement.push(MappedRays { frame_index: rec.frame_index, submap: rec.submap, mapped_from_cam, rays });
+        }
+    }
+    Ok((keyframes, surfaces, tracking_reference, refinement))
 }
 
 /// The record of keyframe `k` for [`SlamState::keyframes`].
@@ -516,6 +586,10 @@ mod tests {
         for i in 0..3 {
             store.add(&frame(i), pose(i as f64), 0.1 + i as f64, crate::RayBudget::fraction(0.05), &mut rng).unwrap();
         }
+        let mut refinement = RefinementStore::default();
+        for (i, submap) in [(4, 0), (8, 1), (8, 0)] {
+            refinement.add(&frame(i), submap, pose(0.5 * i as f64), 30 + i, &mut rng).unwrap();
+        }
         let records = RunRecords {
             timings: PhaseTimings { tracking_s: 1.0 / 7.0, ..PhaseTimings::default() },
             tracking: vec![TrackingRecord { frame: 3, initial_loss: f64::NAN, best_loss: f64::INFINITY }],
@@ -571,6 +645,7 @@ mod tests {
                 }],
                 loops: vec![crate::submaps::LoopEdge { from_submap: 0, to_submap: 1, from_to: pose(1.7) }],
                 active_correction: Some(pose(0.1 + 0.2)),
+                refinement_frames: refinement.frames().iter().map(refinement_frame_record).collect(),
             },
         };
         let text = toml::to_string(&state).unwrap();
@@ -594,9 +669,12 @@ mod tests {
         let mut surface = crate::surface_voxels::SurfaceVoxels::new(0.05);
         surface.mark(&Vec3::new(1.0, -2.0, 3.0));
         let reference = [0.25f32, f32::MIN_POSITIVE, 1.0, 0.1];
-        write_arrays(&path, &store, &[None, Some(&surface)], Some(&reference)).unwrap();
-        let (kfs, surfaces, tracking_reference) =
-            read_arrays(&path, &f.path(files::RESUME_STATE), &state.slam.keyframes, 2).unwrap();
+        write_arrays(&path, &store, &refinement, &[None, Some(&surface)], Some(&reference)).unwrap();
+        let slam = &state.slam;
+        let (kfs, surfaces, tracking_reference, kept) =
+            read_arrays(&path, &f.path(files::RESUME_STATE), &slam.keyframes, &slam.refinement_frames, 2).unwrap();
+        // The frames kept for the final refinement come back whole: rays, submap, exact pose.
+        assert_eq!(kept, refinement.frames());
         // The submaps' surface voxels ride along, a missing one stays missing; so does the tracker's
         // reference image, bit for bit.
         assert_eq!(surfaces, vec![None, Some(surface)]);

@@ -374,6 +374,29 @@ fn describe_flag(flag: &FrameFlag) -> String {
     }
 }
 
+/// The final refinement (docs/model.md §Final refinement), logged as it goes.
+fn refine(slam: &mut Slam, log: &mut RunLog, hooks: &mut dyn RunObserver) -> Result<(), SlamError> {
+    let (frames, submaps) = slam.refinement_pending();
+    if frames == 0 {
+        return Ok(());
+    }
+    let iters = slam.config().mapping.final_iters;
+    log.info(
+        hooks,
+        &format!("final refinement: {submaps} submap(s), {frames} mapped frames, {iters} iterations each"),
+    )?;
+    slam.refine_map_with(&mut |r| {
+        log.info(
+            hooks,
+            &format!(
+                "refined submap {}: {} frames, {} rays, loss {:.4} -> {:.4} ({:.1} s)",
+                r.submap, r.frames, r.rays, r.first_loss, r.last_loss, r.time_s
+            ),
+        )
+    })?;
+    Ok(())
+}
+
 /// The end of a session: outputs, resume state or its removal, ATE, metrics.
 #[allow(clippy::too_many_arguments)]
 fn finish(
@@ -386,6 +409,10 @@ fn finish(
     t_start: Instant,
     stopped_at: Option<usize>,
 ) -> Result<RunSummary, SlamError> {
+    // A finished run refines its map; one stopped for a resume keeps the rays for when it finishes.
+    if stopped_at.is_none() {
+        refine(&mut slam, log, hooks)?;
+    }
     // A finished run is not stepped again: its training state goes before the final meshing.
     let outputs = slam.write_outputs(folder, stopped_at.is_none())?;
     let last_frame = slam.records().frame_times.last().map_or(0, |f| f.frame);

@@ -21,9 +21,11 @@ use crate::meshing::SceneMesh;
 use crate::model::{SceneModel, SceneQuery};
 use crate::pose_adam::PoseAdamParams;
 use crate::pose_gn::GnParams;
+use crate::records::RefinementRecord;
 use crate::records::{
     FlagRecord, FrameTiming, MemoryAccount, MemorySample, RunMetrics, RunRecords, SkipRecord, TrackingRecord,
 };
+use crate::refinement::RefinementStore;
 use crate::resume::{KeyframeRecord, exact_pose, exact_pose_opt};
 use crate::rolling_shutter;
 use crate::run_folder::{KeyframeRow, RunFolder, RunInfo, SubmapField, files};
@@ -62,6 +64,12 @@ enum Stream {
 fn stream(root: &Rng, frame: usize, s: Stream) -> Rng {
     root.fork(frame as u64 * 4 + s as u64)
 }
+
+/// Sub-stream of a frame's mapping stream (plus the submap index) that picks its refinement pixels.
+const REFINE_PIXELS_TAG: u64 = 0x5245_4649_0000_0000;
+
+/// The root stream of the final refinement's ray draws, forked per submap.
+const REFINE_DRAWS_TAG: u64 = u64::MAX;
 
 /// The constant-velocity motion model's memory: the newest two poses.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -187,6 +195,8 @@ struct Map {
     poses: Vec<FramePose>,
     /// The active submap's surface voxels, in its mapped frame (`None` with `mesh.surface_voxel_m = 0`).
     surface: Option<SurfaceVoxels>,
+    /// Rays of every mapped frame for the final refinement (empty with `mapping.final_iters = 0`).
+    refinement: RefinementStore,
 }
 
 /// One submap as meshing and the records see it.
@@ -266,6 +276,26 @@ impl Map {
         }
         *pose = c * *pose;
         out
+    }
+
+    /// Keeps `mapping.final_rays_per_frame` pixels of the mapped `frame`, at `world_from_cam`, for the
+    /// active submap's final refinement. Its pixels come from their own stream of the frame, so keeping
+    /// them changes nothing else.
+    fn keep_for_refinement(
+        &mut self,
+        cfg: &SlamConfig,
+        root: &Rng,
+        frame: &Frame,
+        world_from_cam: &Se3,
+    ) -> Result<(), SlamError> {
+        if cfg.mapping.final_iters == 0 {
+            return Ok(());
+        }
+        // Tagged with the submap, so the hand-off frame draws other pixels for the new one.
+        let mut rng = stream(root, frame.index, Stream::Mapping).fork(REFINE_PIXELS_TAG + self.retired.len() as u64);
+        let n = cfg.mapping.final_rays_per_frame as usize;
+        let submap = self.retired.len();
+        self.refinement.add(frame, submap, self.to_mapped(world_from_cam), n, &mut rng)
     }
 
     /// The submap keyframe `k` belongs to.
@@ -428,6 +458,9 @@ pub struct SlamState {
     /// The active submap's loop-closure correction, `world_from_mapped`, once a loop moved it.
     #[serde(with = "exact_pose_opt", default, skip_serializing_if = "Option::is_none")]
     pub active_correction: Option<Se3>,
+    /// The mapped frames kept for the final refinement, oldest first (their rays are in the arrays).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refinement_frames: Vec<crate::resume::RefinementFrameRecord>,
 }
 
 /// A retired submap in the resume state.
@@ -465,6 +498,8 @@ pub struct Slam {
     /// What the active model's training held (optimiser state, gradient buffers) when a finished
     /// run froze it before its final meshing; `metrics.json` still reports it.
     released_training: Vec<(&'static str, usize)>,
+    /// Bytes the final refinement's kept rays held before it freed them, for the memory record.
+    released_refinement: usize,
 }
 
 impl Slam {
@@ -491,6 +526,7 @@ impl Slam {
             map: None,
             records: RunRecords::default(),
             released_training: Vec::new(),
+            released_refinement: 0,
         })
     }
 
@@ -611,6 +647,7 @@ impl Slam {
             motion: MotionModel { prev: pose0, prev2: None },
             poses: Vec::new(),
             surface: cfg.mesh.new_surface_voxels(),
+            refinement: RefinementStore::default(),
         });
 
         // Keyframe 0 (the gauge) and the first frame's mapping iterations.
@@ -629,6 +666,7 @@ impl Slam {
         kf.best_loss = kf.loss_ema;
         let limits = MarkLimits { depth_max_m: self.depth_max_m, trunc_m: self.cfg.render.trunc_m, mapped: true };
         map.mark_surface(frame, &self.cam, &pose0, limits);
+        map.keep_for_refinement(&self.cfg, &self.rng, fitted, &pose0)?;
         record(map, frame, pose0);
         let mapping_s = t.elapsed().as_secs_f64();
         self.records.timings.first_frame_mapping_s = mapping_s;
@@ -748,6 +786,7 @@ impl Slam {
                 map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)
             })?;
             records.counters.add_mapping(&stats);
+            map.keep_for_refinement(cfg, &self.rng, fitted(&smoothed, cfg, frame), &pose)?;
             outcome.timing.mapping_s = t.elapsed().as_secs_f64();
             records.timings.mapping_s += outcome.timing.mapping_s;
         }
@@ -819,6 +858,8 @@ impl Slam {
                     };
                     let stats = map.mapper.map_frame(map.model.as_mut(), &mut map.store, current, &params, &mut rng)?;
                     records.counters.add_mapping(&stats);
+                    // The hand-off frame is refined into both submaps, as it was mapped into both.
+                    map.keep_for_refinement(cfg, &self.rng, fitted(&smoothed, cfg, frame), &pose)?;
                     let (scene_box_min, scene_box_max) = crate::scene::corners(&scene_box);
                     records.submap_starts.push(crate::records::SubmapStart {
                         frame: frame.index,
@@ -1071,6 +1112,65 @@ impl Slam {
         Ok(Outputs { mesh, mesh_bounds })
     }
 
+    /// What the final refinement would fit now: the mapped frames kept and the submaps they belong to.
+    pub fn refinement_pending(&self) -> (usize, usize) {
+        let Some(map) = &self.map else { return (0, 0) };
+        let frames = map.refinement.frames();
+        let submaps = (0..=map.retired.len()).filter(|&s| frames.iter().any(|f| f.submap == s)).count();
+        (frames.len(), submaps)
+    }
+
+    /// The final refinement (docs/model.md §Final refinement): every submap's field, oldest first, takes
+    /// `mapping.final_iters` field-only iterations of `mapping.rays` rays drawn from the frames mapped
+    /// into it, at their final poses, which stay fixed. A retired submap's field is thawed for it (a
+    /// fresh optimiser state) and frozen again. The kept rays are freed, so a second call refines
+    /// nothing. Returns each refined submap's record, also kept for `metrics.json`.
+    pub fn refine_map(&mut self) -> Result<Vec<RefinementRecord>, SlamError> {
+        self.refine_map_with(&mut |_| Ok(()))
+    }
+
+    /// [`Slam::refine_map`], handing each submap's record to `on_submap` as soon as it is refined
+    /// (progress output).
+    pub(crate) fn refine_map_with(
+        &mut self,
+        on_submap: &mut dyn FnMut(&RefinementRecord) -> Result<(), SlamError>,
+    ) -> Result<Vec<RefinementRecord>, SlamError> {
+        let (iters, rays) = (self.cfg.mapping.final_iters, self.cfg.mapping.rays as usize);
+        let Some(map) = self.map.as_mut() else { return Ok(Vec::new()) };
+        if map.refinement.frames().is_empty() {
+            return Ok(Vec::new());
+        }
+        let t_all = Instant::now();
+        let root = self.rng.fork(REFINE_DRAWS_TAG);
+        let mut done = Vec::new();
+        for submap in 0..=map.retired.len() {
+            let frames = map.refinement.of_submap(submap);
+            if frames.is_empty() {
+                continue;
+            }
+            let t = Instant::now();
+            let mut rng = root.fork(submap as u64);
+            let record = match map.retired.get_mut(submap) {
+                Some(retired) => {
+                    retired.model.thaw();
+                    let record =
+                        crate::refinement::refine(retired.model.as_mut(), &self.cam, &frames, iters, rays, &mut rng);
+                    retired.model.freeze();
+                    record?
+                }
+                None => crate::refinement::refine(map.model.as_mut(), &self.cam, &frames, iters, rays, &mut rng)?,
+            };
+            let record = RefinementRecord { submap, time_s: t.elapsed().as_secs_f64(), ..record };
+            on_submap(&record)?;
+            done.push(record);
+        }
+        self.released_refinement = map.refinement.memory_bytes();
+        map.refinement.clear();
+        self.records.timings.refine_s += t_all.elapsed().as_secs_f64();
+        self.records.refinement.extend(done.iter().copied());
+        Ok(done)
+    }
+
     /// Frees the active model's training state (optimiser state, gradient buffers) for good, keeping
     /// what it held for the memory record; a mapping pass after it is an error.
     fn release_training(&mut self) {
@@ -1229,6 +1329,7 @@ impl Slam {
             gradient_buffers: get("gradient_buffers"),
             keyframe_store: map.store.memory_bytes(),
             keyframe_depth_for_meshing: map.store.depth_limit_bytes(),
+            refinement_rays: map.refinement.memory_bytes().max(self.released_refinement),
             per_frame_records,
             surface_voxels: self.surfaces().iter().flatten().map(|s| s.memory_bytes()).sum(),
             buffers,
@@ -1241,6 +1342,7 @@ impl Slam {
             + m.optimizer_state
             + m.gradient_buffers
             + m.keyframe_store
+            + m.refinement_rays
             + m.per_frame_records
             + m.surface_voxels
             + m.buffers;
@@ -1259,7 +1361,7 @@ impl Slam {
     }
 
     /// The core's state (`None` before the map started), with the keyframe store for its arrays.
-    pub(crate) fn state(&self) -> Option<(SlamState, &KeyframeStore, &dyn SceneModel)> {
+    pub(crate) fn state(&self) -> Option<(SlamState, &KeyframeStore, &RefinementStore, &dyn SceneModel)> {
         let map = self.map.as_ref()?;
         let (scene_box_min, scene_box_max) = crate::scene::corners(&map.scene_box);
         let state = SlamState {
@@ -1289,8 +1391,9 @@ impl Slam {
                 .collect(),
             loops: map.loops.clone(),
             active_correction: map.active_correction,
+            refinement_frames: map.refinement.frames().iter().map(crate::resume::refinement_frame_record).collect(),
         };
-        Some((state, &map.store, map.model.as_ref()))
+        Some((state, &map.store, &map.refinement, map.model.as_ref()))
     }
 
     /// The retired submaps' models, oldest first (the resume state saves each).
@@ -1301,8 +1404,15 @@ impl Slam {
     /// Continues from a loaded resume state: its core state, keyframe store, every submap's surface
     /// voxels and field checkpoints. Returns the session part of the state.
     pub(crate) fn restore(&mut self, loaded: crate::resume::Loaded) -> Result<crate::resume::SessionState, SlamError> {
-        let crate::resume::Loaded { state, store, field_checkpoint, submap_checkpoints, surfaces, tracking_reference } =
-            loaded;
+        let crate::resume::Loaded {
+            state,
+            store,
+            field_checkpoint,
+            submap_checkpoints,
+            surfaces,
+            tracking_reference,
+            refinement,
+        } = loaded;
         let (session, state) = (state.session, state.slam);
         let (checkpoint, submap_checkpoints) = (field_checkpoint.as_path(), submap_checkpoints.as_slice());
         if surfaces.len() != state.retired_submaps.len() + 1 {
@@ -1361,6 +1471,7 @@ impl Slam {
             motion: state.motion,
             poses: state.frames,
             surface: surfaces.next().flatten(),
+            refinement,
         });
         self.records = state.records;
         Ok(session)

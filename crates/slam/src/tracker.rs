@@ -534,6 +534,8 @@ mod tests {
             Err(not_modelled("PoseWell", "checkpoint"))
         }
         fn freeze(&mut self) {}
+
+        fn thaw(&mut self) {}
     }
 
     fn adam_params(iters: u32, lr: f64) -> TrackParams {

@@ -183,6 +183,9 @@ impl SceneModel for NanTracking {
     fn freeze(&mut self) {
         self.inner.freeze()
     }
+    fn thaw(&mut self) {
+        self.inner.thaw()
+    }
 }
 
 /// Queries go to the neural model unchanged.

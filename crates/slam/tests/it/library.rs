@@ -1,5 +1,5 @@
-//! The step core driven frame by frame, as a library user does: `Slam::step` gives the same run as
-//! `run` over the dataset, and `save` + `Slam::resume` continue it bit for bit.
+//! The step core driven frame by frame, as a library user does: `Slam::step` and `Slam::refine_map`
+//! give the same run as `run` over the dataset, and `save` + `Slam::resume` continue it bit for bit.
 
 use crate::pipeline::{out_dir, sequence, tiny_config};
 use s3slam_io::Dataset;
@@ -23,6 +23,15 @@ fn stepping_by_hand_equals_the_dataset_run_and_save_resume_continues_it() {
     for i in 0..seq.len() {
         slam.step(&seq.frame(i).unwrap()).unwrap();
     }
+    // The final refinement, as `run` does it: every submap once, with all its mapped frames.
+    let refined = slam.refine_map().unwrap();
+    assert_eq!(refined.len(), 1, "one submap");
+    assert_eq!((refined[0].submap, refined[0].iters, refined[0].skipped_iterations), (0, cfg.mapping.final_iters, 0));
+    let pixels = (seq.camera().width * seq.camera().height) as usize;
+    let per_frame = pixels.min(cfg.mapping.final_rays_per_frame as usize);
+    assert!(refined[0].frames >= 2 && refined[0].rays == refined[0].frames * per_frame, "{:?}", refined[0]);
+    assert!(refined[0].last_loss < refined[0].first_loss, "{:?}", refined[0]);
+    assert!(slam.refine_map().unwrap().is_empty(), "a second call refines nothing");
     let by_hand = out_dir("lib-by-hand");
     slam.save(&by_hand).unwrap();
     for f in files::REPRODUCIBLE {
@@ -46,6 +55,11 @@ fn stepping_by_hand_equals_the_dataset_run_and_save_resume_continues_it() {
         second.step(&seq.frame(i).unwrap()).unwrap();
     }
     assert_eq!(second.trajectory(), slam.trajectory(), "poses after save + resume");
+    // The rays kept before the save came back with the resume: the refined map is the same.
+    let untimed = |r: Vec<s3slam_slam::records::RefinementRecord>| -> Vec<_> {
+        r.into_iter().map(|r| s3slam_slam::records::RefinementRecord { time_s: 0.0, ..r }).collect()
+    };
+    assert_eq!(untimed(second.refine_map().unwrap()), untimed(refined));
     let resumed = out_dir("lib-resumed");
     second.save(&resumed).unwrap();
     for f in [files::TRAJECTORY, files::KEYFRAMES, files::MESH, files::FIELD] {

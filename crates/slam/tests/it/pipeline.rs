@@ -42,6 +42,8 @@ pub fn tiny_config() -> SlamConfig {
     c.mapping.iters = 4;
     c.mapping.rays = 512;
     c.mapping.first_frame_iters = 100;
+    // Enough to exercise the final refinement everywhere (resume included) at a tenth of its cost.
+    c.mapping.final_iters = 30;
     c.mesh.voxel_m = 0.05;
     c.validate().unwrap();
     c

@@ -205,10 +205,14 @@ fn memory_is_accounted_by_owner() {
         "optimizer_state",
         "gradient_buffers",
         "keyframe_store",
+        "refinement_rays",
         "per_frame_records",
         "surface_voxels",
         "buffers",
     ];
+    // The rays kept for the final refinement (12 bytes each), freed once it ran, are still counted.
+    let kept_rays = m["refinement"][0]["rays"].as_u64().unwrap();
+    assert!(kept_rays > 0 && get("refinement_rays") >= 12 * kept_rays, "{mem}");
     let sum = owners.iter().map(|k| get(k)).sum::<u64>();
     assert_eq!(get("accounted"), sum);
     // A finished run frees its training state before the final meshing: the record above is what it
