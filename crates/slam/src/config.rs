@@ -357,8 +357,11 @@ pub struct MappingConfig {
     /// each submap's field takes this many more field-only iterations of `rays` rays, drawn from every
     /// frame mapped into it at the pose it was mapped with. HBA replays the keyframes' few stored rays all run long and
     /// fits their depth noise; the frames in between saw the same surfaces through other pixels. Tracking
-    /// is not touched. 0 turns it off (the `paper` preset), as does a run stopped to be resumed, which
-    /// refines when it finishes (crates/slam/NOTES.md, "Final refinement").
+    /// is not touched. On the floor scene Accuracy 3.98 → 2.50 cm and 4.48 → 2.83 cm (seeds 0 / 1),
+    /// office0 0–599's mesh held or gained with and without depth noise, and the noise-free demo room traded
+    /// Accuracy (0.83 → 1.00 cm) for Completion; it costs 300 iterations per submap at the end
+    /// (crates/slam/NOTES.md, "Final refinement"). 0 turns it off (the `paper` preset); a run stopped to be
+    /// resumed refines when it finishes.
     pub final_iters: u32,
     /// Pixels of each mapped frame kept for the final refinement (12 bytes each, freed once it ran).
     pub final_rays_per_frame: u32,
