@@ -1,11 +1,11 @@
 //! Final refinement (not in the paper; docs/model.md §Final refinement): once the last frame is in,
 //! each submap's field takes `mapping.final_iters` more field-only iterations of the loss of paper
-//! eq. (5) on rays drawn uniformly from every frame mapped into it, at their final poses.
+//! eq. (5) on rays drawn uniformly from every frame mapped into it, at the poses they were mapped with.
 //!
 //! Why: HBA replays each keyframe's few stored rays all run long, so the field fits their noise
 //! (bumpy walls where the depth is noisy). The frames between keyframes saw the same surfaces
 //! through other pixels; fitting their rays once at the end averages that noise, as depth fusion
-//! does, without touching tracking (the poses are final and held fixed).
+//! does, without touching tracking (the poses are held fixed; HBA moves none by default).
 
 use crate::SlamError;
 use crate::keyframe::{StoredRay, pick_rays};
