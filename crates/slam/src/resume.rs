@@ -325,6 +325,11 @@ fn encode_rays(rays: &[StoredRay], pixel: &mut Vec<u8>, rgb: &mut Vec<u8>, depth
     }
 }
 
+/// The `i`-th little-endian f32 of `b`.
+fn f32_at(b: &[u8], i: usize) -> f32 {
+    f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]])
+}
+
 /// Ray `i` of the arrays [`encode_rays`] wrote.
 fn decode_ray(pixel: &[u8], rgb: &[u8], depth: &[u8], i: usize) -> StoredRay {
     let u16_at = |j: usize| u16::from_le_bytes([pixel[2 * j], pixel[2 * j + 1]]);
@@ -332,7 +337,7 @@ fn decode_ray(pixel: &[u8], rgb: &[u8], depth: &[u8], i: usize) -> StoredRay {
         col: u16_at(2 * i),
         row: u16_at(2 * i + 1),
         rgb: [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]],
-        depth_m: f32::from_le_bytes([depth[4 * i], depth[4 * i + 1], depth[4 * i + 2], depth[4 * i + 3]]),
+        depth_m: f32_at(depth, i),
     }
 }
 
@@ -454,7 +459,6 @@ fn read_arrays(
         Err(_) if n_loop == 0 => &[],
         Err(e) => return Err(err(arrays_path, format!("tensor `loop_depth.depth_m`: {e}"))),
     };
-    let f32_at = |b: &[u8], i: usize| f32::from_le_bytes([b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]]);
     let tracking_reference = match st.tensor(TRACKING_REFERENCE) {
         Ok(t) if t.dtype() == Dtype::F32 && t.shape().len() == 1 => {
             Some((0..t.shape()[0]).map(|i| f32_at(t.data(), i)).collect())

@@ -292,9 +292,9 @@ impl Map {
             return Ok(());
         }
         // Tagged with the submap, so the hand-off frame draws other pixels for the new one.
-        let mut rng = stream(root, frame.index, Stream::Mapping).fork(REFINE_PIXELS_TAG + self.retired.len() as u64);
-        let n = cfg.mapping.final_rays_per_frame as usize;
         let submap = self.retired.len();
+        let mut rng = stream(root, frame.index, Stream::Mapping).fork(REFINE_PIXELS_TAG + submap as u64);
+        let n = cfg.mapping.final_rays_per_frame as usize;
         self.refinement.add(frame, submap, self.to_mapped(world_from_cam), n, &mut rng)
     }
 
@@ -1122,7 +1122,7 @@ impl Slam {
 
     /// The final refinement (docs/model.md §Final refinement): every submap's field, oldest first, takes
     /// `mapping.final_iters` field-only iterations of `mapping.rays` rays drawn from the frames mapped
-    /// into it, at their final poses, which stay fixed. A retired submap's field is thawed for it (a
+    /// into it, at the poses they were mapped with, which stay fixed. A retired submap's field is thawed for it (a
     /// fresh optimiser state) and frozen again. The kept rays are freed, so a second call refines
     /// nothing. Returns each refined submap's record, also kept for `metrics.json`.
     pub fn refine_map(&mut self) -> Result<Vec<RefinementRecord>, SlamError> {
@@ -1150,17 +1150,15 @@ impl Slam {
             }
             let t = Instant::now();
             let mut rng = root.fork(submap as u64);
-            let record = match map.retired.get_mut(submap) {
-                Some(retired) => {
-                    retired.model.thaw();
-                    let record =
-                        crate::refinement::refine(retired.model.as_mut(), &self.cam, &frames, iters, rays, &mut rng);
-                    retired.model.freeze();
-                    record?
-                }
-                None => crate::refinement::refine(map.model.as_mut(), &self.cam, &frames, iters, rays, &mut rng)?,
-            };
-            let record = RefinementRecord { submap, time_s: t.elapsed().as_secs_f64(), ..record };
+            let retired = submap < map.retired.len();
+            let model = if retired { map.retired[submap].model.as_mut() } else { map.model.as_mut() };
+            // A no-op on the active model, which keeps its optimiser state.
+            model.thaw();
+            let record = crate::refinement::refine(model, &self.cam, &frames, iters, rays, &mut rng);
+            if retired {
+                model.freeze();
+            }
+            let record = RefinementRecord { submap, time_s: t.elapsed().as_secs_f64(), ..record? };
             on_submap(&record)?;
             done.push(record);
         }
